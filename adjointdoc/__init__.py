@@ -1,0 +1,1 @@
+from adjointdoc._version import __version__

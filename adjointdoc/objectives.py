@@ -1,0 +1,217 @@
+"""Objective terms of the reduced functional.
+
+An objective term maps the discrete path ``(phi, u)`` to a number and supplies
+its Euclidean derivatives with respect to every entry of ``phi`` and ``u``.
+Terms compose with ``+`` and scalar ``*``.
+
+Conventions (shared by every term)
+----------------------------------
+``phi`` : ndarray, shape (K + 1, ny, nx)
+    Density at the interval boundaries ``t_k = k Dt``, k = 0..K.
+``u`` : ndarray, shape (K, 2, ny, nx)
+    Cell-centred control, constant on interval k = [t_k, t_{k+1}); component
+    0 is x, component 1 is y (km/h).
+``problem`` : object with ``grid`` (:class:`adjointdoc.grid.Grid`),
+    ``interval`` (Dt, hours), ``n_intervals`` (K) and ``times`` (K + 1,).
+
+Running terms use the left-endpoint rule in time, ``Dt sum_{k<K} l(phi_k, u_k)``,
+which matches the piecewise-constant control: the density that enters interval k
+is the one the control of interval k acts on.
+
+``derivative`` returns ``(dJ/dphi, dJ/du)``: arrays of the same shapes as
+``phi`` and ``u`` holding the partial derivatives of the *discrete* J with respect
+to each entry (no division by cell area or Dt). Either may be ``None`` for zero.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from adjointdoc.errors import ValidationError
+
+__all__ = [
+    "Objective",
+    "WeightedSum",
+    "TrackingTerm",
+    "TerminalTrackingTerm",
+    "ControlEffort",
+    "TerminalPotential",
+]
+
+
+class Objective(ABC):
+    """A differentiable functional of the discrete path."""
+
+    #: short machine name, used in dataset attributes and tables
+    name: str = "objective"
+
+    @abstractmethod
+    def value(self, phi: np.ndarray, u: np.ndarray, problem) -> float:
+        """J(phi, u)."""
+
+    @abstractmethod
+    def derivative(self, phi: np.ndarray, u: np.ndarray, problem):
+        """Partial derivatives ``(dJ/dphi, dJ/du)``; shapes of ``phi`` and ``u``, or None."""
+
+    def value_and_derivative(self, phi, u, problem):
+        """``(J, dJ/dphi, dJ/du)``; override when sharing work pays."""
+        return (self.value(phi, u, problem), *self.derivative(phi, u, problem))
+
+    # ----------------------------------------------------------- composition
+    def __add__(self, other: Objective) -> WeightedSum:
+        return WeightedSum([(1.0, self), (1.0, other)])
+
+    def __rmul__(self, w: float) -> WeightedSum:
+        return WeightedSum([(float(w), self)])
+
+    __mul__ = __rmul__
+
+    def describe(self) -> dict:
+        """Plain-data description for dataset attributes."""
+        return {"name": self.name}
+
+
+class WeightedSum(Objective):
+    """``sum_i w_i J_i``; flattens nested sums."""
+
+    name = "sum"
+
+    def __init__(self, terms):
+        flat = []
+        for w, t in terms:
+            if not np.isfinite(w):
+                raise ValidationError(f"objective weight {w!r} must be finite")
+            if isinstance(t, WeightedSum):
+                flat.extend((w * wi, ti) for wi, ti in t.terms)
+            else:
+                flat.append((float(w), t))
+        self.terms = flat
+
+    def value(self, phi, u, problem):
+        return float(sum(w * t.value(phi, u, problem) for w, t in self.terms))
+
+    def derivative(self, phi, u, problem):
+        return self.value_and_derivative(phi, u, problem)[1:]
+
+    def value_and_derivative(self, phi, u, problem):
+        J = 0.0
+        dphi = np.zeros_like(phi)
+        du = np.zeros_like(u)
+        for w, t in self.terms:
+            j, gp, gu = t.value_and_derivative(phi, u, problem)
+            J += w * j
+            if gp is not None:
+                dphi += w * gp
+            if gu is not None:
+                du += w * gu
+        return J, dphi, du
+
+    def describe(self):
+        return {"name": "sum", "terms": [{"weight": w, **t.describe()} for w, t in self.terms]}
+
+
+class TrackingTerm(Objective):
+    """Running quadratic tracking ``(1/2) int_0^T int (phi - phi_ref)^2 dx dt``.
+
+    Parameters
+    ----------
+    target : ndarray, shape (ny, nx) or (K, ny, nx)
+        Reference density, static or one per interval.
+
+    Notes
+    -----
+    Discretely ``J = Dt dA / 2 sum_{k=0}^{K-1} sum_cells (phi_k - r_k)^2``.
+    """
+
+    name = "tracking"
+
+    def __init__(self, target: np.ndarray):
+        self.target = np.asarray(target, dtype=float)
+
+    def _diff(self, phi):
+        K = phi.shape[0] - 1
+        r = self.target if self.target.ndim == 3 else self.target[None]
+        return phi[:K] - r
+
+    def value(self, phi, u, problem):
+        d = self._diff(phi)
+        return 0.5 * problem.interval * problem.grid.cell_area * float(np.sum(d * d))
+
+    def derivative(self, phi, u, problem):
+        g = np.zeros_like(phi)
+        g[:-1] = problem.interval * problem.grid.cell_area * self._diff(phi)
+        return g, None
+
+
+class TerminalTrackingTerm(Objective):
+    """Terminal quadratic tracking ``(1/2) int (phi_T - phi_ref)^2 dx``."""
+
+    name = "terminal_tracking"
+
+    def __init__(self, target: np.ndarray):
+        self.target = np.asarray(target, dtype=float)
+
+    def value(self, phi, u, problem):
+        d = phi[-1] - self.target
+        return 0.5 * problem.grid.cell_area * float(np.sum(d * d))
+
+    def derivative(self, phi, u, problem):
+        g = np.zeros_like(phi)
+        g[-1] = problem.grid.cell_area * (phi[-1] - self.target)
+        return g, None
+
+
+class ControlEffort(Objective):
+    """Control effort ``(eps/2) int_0^T int phi |u|^2 dx dt``.
+
+    Notes
+    -----
+    Discretely ``J = eps Dt dA / 2 sum_{k<K} sum_cells phi_k |u_k|^2``: the
+    kinetic energy of the agents, each cell's agents moving at ``u_k``.
+    """
+
+    name = "control_effort"
+
+    def __init__(self, eps: float = 1.0):
+        if not (np.isfinite(eps) and eps >= 0):
+            raise ValidationError(f"control effort weight eps={eps!r} must be >= 0 and finite")
+        self.eps = float(eps)
+
+    def value(self, phi, u, problem):
+        c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
+        return c * float(np.sum(phi[:-1] * np.sum(u * u, axis=1)))
+
+    def derivative(self, phi, u, problem):
+        c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
+        gphi = np.zeros_like(phi)
+        gphi[:-1] = c * np.sum(u * u, axis=1)
+        gu = 2.0 * c * phi[:-1, None] * u
+        return gphi, gu
+
+    def describe(self):
+        return {"name": self.name, "eps": self.eps}
+
+
+class TerminalPotential(Objective):
+    """Terminal cost ``int phi_T g(x) dx``.
+
+    Parameters
+    ----------
+    g : ndarray, shape (ny, nx)
+        Potential at the cell centres.
+    """
+
+    name = "terminal_potential"
+
+    def __init__(self, g: np.ndarray):
+        self.g = np.asarray(g, dtype=float)
+
+    def value(self, phi, u, problem):
+        return problem.grid.cell_area * float(np.sum(phi[-1] * self.g))
+
+    def derivative(self, phi, u, problem):
+        gphi = np.zeros_like(phi)
+        gphi[-1] = problem.grid.cell_area * self.g
+        return gphi, None
