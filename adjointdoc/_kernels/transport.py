@@ -1,0 +1,673 @@
+"""Numba kernels of the finite-volume transport step and its exact transpose.
+
+Contract (PyClaw/stumpy style): plain float64 C-contiguous arrays in, results
+written into preallocated outputs, no validation. The public wrappers in
+:mod:`adjointdoc.transport` and :mod:`adjointdoc.adjoint` validate, allocate
+and call.
+
+Layout
+------
+``phi``  (ny, nx)      cell averages
+``ax``   (ny, nx + 1)  x-face normal velocities; columns 0 and nx are walls
+``ay``   (ny + 1, nx)  y-face normal velocities; rows 0 and ny are walls
+``cx, cy``             dt / dx and dt / dy
+
+Wall faces never carry flux, whatever ``ax``/``ay`` hold there.
+
+Every forward kernel is followed by its adjoint ("Transpose of ..."). The adjoint
+overwrites ``phi_bar`` and *accumulates* into ``ax_bar``/``ay_bar``, because the
+face velocities are shared by all substeps of one control interval.
+
+Performance notes (see shared NUMBA_NOTES): each face flux is computed once into
+a row buffer, one loop per direction, which lets LLVM vectorise; rows are split
+into chunks for ``prange`` so that each thread allocates its buffers once.
+Kernels are module-level functions (one per flag set) so the on-disk cache works.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+MINMOD = 0
+VANLEER = 1
+
+# ----------------------------------------------------------------------------
+# limiters
+# ----------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _minmod(a, b):
+    # 0.5 (sign a + sign b) min(|a|, |b|), branch-free so loops vectorise
+    return 0.5 * (np.sign(a) + np.sign(b)) * min(abs(a), abs(b))
+
+
+@njit(cache=True, inline="always")
+def _vanleer(a, b):
+    d = abs(a) + abs(b)
+    ds = d if d > 0.0 else 1.0
+    return (a * abs(b) + abs(a) * b) / ds
+
+
+@njit(cache=True, inline="always")
+def _minmod_partials(a, b):
+    # derivative where smooth: the selected argument has derivative 1
+    if a * b <= 0.0:
+        return 0.0, 0.0
+    if abs(a) < abs(b):
+        return 1.0, 0.0
+    return 0.0, 1.0
+
+
+@njit(cache=True, inline="always")
+def _vanleer_partials(a, b):
+    # s = 2ab/(a+b) for ab > 0: ds/da = 2 b^2/(a+b)^2, ds/db = 2 a^2/(a+b)^2
+    if a * b <= 0.0:
+        return 0.0, 0.0
+    s = a + b
+    return 2.0 * b * b / (s * s), 2.0 * a * a / (s * s)
+
+
+@njit(cache=True, inline="always")
+def _vanleer_frozen(a, b):
+    # s = a |b|/(|a|+|b|) + b |a|/(|a|+|b|): weights frozen at the reference state
+    if a * b <= 0.0:
+        return 0.0, 0.0
+    d = abs(a) + abs(b)
+    return abs(b) / d, abs(a) / d
+
+
+# ----------------------------------------------------------------------------
+# donor cell
+# ----------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _donor_rows(phi, ax, ay, cx, cy, j0, j1, out):
+    ny, nx = phi.shape
+    fx = np.empty(nx + 1)
+    fy0 = np.empty(nx)
+    fy1 = np.empty(nx)
+    fx[0] = 0.0
+    fx[nx] = 0.0
+    for j in range(j0, j1):
+        for i in range(1, nx):
+            a = ax[j, i]
+            fx[i] = max(a, 0.0) * phi[j, i - 1] + min(a, 0.0) * phi[j, i]
+        if j == 0:
+            fy0[:] = 0.0
+        else:
+            for i in range(nx):
+                a = ay[j, i]
+                fy0[i] = max(a, 0.0) * phi[j - 1, i] + min(a, 0.0) * phi[j, i]
+        if j == ny - 1:
+            fy1[:] = 0.0
+        else:
+            for i in range(nx):
+                a = ay[j + 1, i]
+                fy1[i] = max(a, 0.0) * phi[j, i] + min(a, 0.0) * phi[j + 1, i]
+        for i in range(nx):
+            out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+
+
+@njit(cache=True)
+def donor_step(phi, ax, ay, cx, cy, out):
+    """One forward-Euler donor-cell step, serial.
+
+    Notes
+    -----
+    ``out = phi - cx (F_{i+1/2} - F_{i-1/2}) - cy (G_{j+1/2} - G_{j-1/2})`` with
+    the upwind flux ``F = max(a, 0) phi_L + min(a, 0) phi_R`` and zero wall flux.
+    """
+    _donor_rows(phi, ax, ay, cx, cy, 0, phi.shape[0], out)
+
+
+@njit(cache=True, parallel=True)
+def donor_step_parallel(phi, ax, ay, cx, cy, out):
+    """Thread-parallel twin of :func:`donor_step` (rows split into chunks)."""
+    ny = phi.shape[0]
+    nchunk = min(ny, 32)
+    for c in prange(nchunk):
+        _donor_rows(phi, ax, ay, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk, out)
+
+
+@njit(cache=True, inline="always")
+def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar):
+    ny, nx = phi.shape
+    gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
+    gy0 = np.empty(nx)
+    gy1 = np.empty(nx)
+    gx[0] = 0.0
+    gx[nx] = 0.0
+    for j in range(j0, j1):
+        for i in range(1, nx):
+            g = cx * (lam[j, i] - lam[j, i - 1])
+            gx[i] = g
+            a = ax[j, i]
+            ax_bar[j, i] += g * (phi[j, i - 1] if a >= 0.0 else phi[j, i])
+        if j == 0:
+            gy0[:] = 0.0
+        else:
+            for i in range(nx):
+                g = cy * (lam[j, i] - lam[j - 1, i])
+                gy0[i] = g
+                a = ay[j, i]
+                ay_bar[j, i] += g * (phi[j - 1, i] if a >= 0.0 else phi[j, i])
+        if j == ny - 1:
+            gy1[:] = 0.0
+        else:
+            for i in range(nx):
+                gy1[i] = cy * (lam[j + 1, i] - lam[j, i])
+        for i in range(nx):
+            phi_bar[j, i] = (
+                lam[j, i]
+                + min(ax[j, i], 0.0) * gx[i]
+                + max(ax[j, i + 1], 0.0) * gx[i + 1]
+                + (min(ay[j, i], 0.0) * gy0[i] if j > 0 else 0.0)
+                + (max(ay[j + 1, i], 0.0) * gy1[i] if j < ny - 1 else 0.0)
+            )
+
+
+@njit(cache=True)
+def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
+    """Transpose of :func:`donor_step`, with the face-velocity derivative.
+
+    Notes
+    -----
+    With the flux cotangent ``g_{i+1/2} = cx (lam_{i+1} - lam_i)``:
+    ``phi_bar_i = lam_i + max(a_{i+1/2}, 0) g_{i+1/2} + min(a_{i-1/2}, 0) g_{i-1/2}``
+    (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
+    overwritten; ``ax_bar``/``ay_bar`` are accumulated.
+    """
+    _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar)
+
+
+@njit(cache=True, parallel=True)
+def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
+    """Thread-parallel twin of :func:`donor_step_adjoint`.
+
+    Row j owns the x faces of row j and the y face between rows j-1 and j, so
+    the accumulation into the velocity cotangents is race-free.
+    """
+    ny = phi.shape[0]
+    nchunk = min(ny, 32)
+    for c in prange(nchunk):
+        _donor_adjoint_rows(
+            phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
+            phi_bar, ax_bar, ay_bar,
+        )
+
+
+# ----------------------------------------------------------------------------
+# MUSCL
+# ----------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _slope_row_x(phi, j, limiter, s):
+    nx = phi.shape[1]
+    s[0] = 0.0
+    s[nx - 1] = 0.0
+    if limiter == MINMOD:
+        for i in range(1, nx - 1):
+            s[i] = _minmod(phi[j, i] - phi[j, i - 1], phi[j, i + 1] - phi[j, i])
+    else:
+        for i in range(1, nx - 1):
+            s[i] = _vanleer(phi[j, i] - phi[j, i - 1], phi[j, i + 1] - phi[j, i])
+
+
+@njit(cache=True, inline="always")
+def _slope_row_y(phi, j, limiter, s):
+    ny, nx = phi.shape
+    if j == 0 or j == ny - 1:
+        s[:] = 0.0
+    elif limiter == MINMOD:
+        for i in range(nx):
+            s[i] = _minmod(phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i])
+    else:
+        for i in range(nx):
+            s[i] = _vanleer(phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i])
+
+
+@njit(cache=True, inline="always")
+def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out):
+    ny, nx = phi.shape
+    sx = np.empty(nx)
+    sm = np.empty(nx)  # y slopes of row j - 1
+    s0 = np.empty(nx)  # row j
+    sp = np.empty(nx)  # row j + 1
+    fx = np.empty(nx + 1)
+    fy0 = np.empty(nx)
+    fy1 = np.empty(nx)
+    fx[0] = 0.0
+    fx[nx] = 0.0
+    if j0 > 0:
+        _slope_row_y(phi, j0 - 1, limiter, sm)
+    _slope_row_y(phi, j0, limiter, s0)
+    for j in range(j0, j1):
+        _slope_row_x(phi, j, limiter, sx)
+        for i in range(1, nx):
+            a = ax[j, i]
+            fx[i] = (
+                max(a, 0.0) * (phi[j, i - 1] + 0.5 * sx[i - 1])
+                + min(a, 0.0) * (phi[j, i] - 0.5 * sx[i])
+            )
+        if j < ny - 1:
+            _slope_row_y(phi, j + 1, limiter, sp)
+        if j == 0:
+            fy0[:] = 0.0
+        else:
+            for i in range(nx):
+                a = ay[j, i]
+                fy0[i] = (
+                    max(a, 0.0) * (phi[j - 1, i] + 0.5 * sm[i])
+                    + min(a, 0.0) * (phi[j, i] - 0.5 * s0[i])
+                )
+        if j == ny - 1:
+            fy1[:] = 0.0
+        else:
+            for i in range(nx):
+                a = ay[j + 1, i]
+                fy1[i] = (
+                    max(a, 0.0) * (phi[j, i] + 0.5 * s0[i])
+                    + min(a, 0.0) * (phi[j + 1, i] - 0.5 * sp[i])
+                )
+        for i in range(nx):
+            out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+        # roll the y-slope rows by copying (swapping buffers is slower, NUMBA_NOTES 4)
+        sm[:] = s0
+        s0[:] = sp
+
+
+@njit(cache=True)
+def muscl_step(phi, ax, ay, cx, cy, limiter, out):
+    """One forward-Euler MUSCL step (piecewise-linear, limited), serial.
+
+    Notes
+    -----
+    Slopes ``s_i = lim(phi_i - phi_{i-1}, phi_{i+1} - phi_i)`` in the interior,
+    zero in the wall cells. Face states ``phi_L = phi_{i} + s_i/2`` and
+    ``phi_R = phi_{i+1} - s_{i+1}/2``; upwind flux as in :func:`donor_step`.
+    ``limiter`` is 0 (minmod) or 1 (van Leer).
+    """
+    _muscl_rows(phi, ax, ay, cx, cy, limiter, 0, phi.shape[0], out)
+
+
+@njit(cache=True, parallel=True)
+def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out):
+    """Thread-parallel twin of :func:`muscl_step`."""
+    ny = phi.shape[0]
+    nchunk = min(ny, 32)
+    for c in prange(nchunk):
+        _muscl_rows(phi, ax, ay, cx, cy, limiter, c * ny // nchunk, (c + 1) * ny // nchunk, out)
+
+
+@njit(cache=True, inline="always")
+def _partials(a, b, limiter, frozen):
+    if limiter == MINMOD:
+        return _minmod_partials(a, b)
+    if frozen:
+        return _vanleer_frozen(a, b)
+    return _vanleer_partials(a, b)
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax_bar):
+    # x-direction part: phi_bar += (flux and slope transposes), ax_bar += ...
+    nx = phi.shape[1]
+    sx = np.empty(nx)
+    g = np.empty(nx + 1)  # flux cotangent per x face
+    sb = np.empty(nx)  # slope cotangent per cell
+    dm = np.empty(nx)  # sb * d(slope)/d(backward difference)
+    dp = np.empty(nx)  # sb * d(slope)/d(forward difference)
+    g[0] = 0.0
+    g[nx] = 0.0
+    for j in range(j0, j1):
+        _slope_row_x(phi, j, limiter, sx)
+        for i in range(1, nx):
+            gi = cx * (lam[j, i] - lam[j, i - 1])
+            g[i] = gi
+            a = ax[j, i]
+            if a >= 0.0:
+                ax_bar[j, i] += gi * (phi[j, i - 1] + 0.5 * sx[i - 1])
+            else:
+                ax_bar[j, i] += gi * (phi[j, i] - 0.5 * sx[i])
+        for i in range(nx):
+            lb = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
+            rb = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
+            phi_bar[j, i] += lb + rb
+            sb[i] = 0.5 * (lb - rb)
+        dm[0] = 0.0
+        dp[0] = 0.0
+        dm[nx - 1] = 0.0
+        dp[nx - 1] = 0.0
+        for i in range(1, nx - 1):
+            p, q = _partials(phi[j, i] - phi[j, i - 1], phi[j, i + 1] - phi[j, i], limiter, frozen)
+            dm[i] = sb[i] * p
+            dp[i] = sb[i] * q
+        for i in range(nx):
+            acc = dm[i] - dp[i]
+            if i > 0:
+                acc += dp[i - 1]
+            if i < nx - 1:
+                acc -= dm[i + 1]
+            phi_bar[j, i] += acc
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, ay_bar, dm, dp):
+    # y faces j (between rows j-1 and j) owned by row j; store the slope
+    # cotangent products dm/dp per cell so pass 2 can gather across rows.
+    ny, nx = phi.shape
+    sl = np.empty(nx)
+    s0 = np.empty(nx)
+    gl = np.empty(nx)
+    gh = np.empty(nx)
+    for j in range(j0, j1):
+        _slope_row_y(phi, j, limiter, s0)
+        if j > 0:
+            _slope_row_y(phi, j - 1, limiter, sl)
+            for i in range(nx):
+                gi = cy * (lam[j, i] - lam[j - 1, i])
+                gl[i] = gi
+                a = ay[j, i]
+                if a >= 0.0:
+                    ay_bar[j, i] += gi * (phi[j - 1, i] + 0.5 * sl[i])
+                else:
+                    ay_bar[j, i] += gi * (phi[j, i] - 0.5 * s0[i])
+        else:
+            gl[:] = 0.0
+        if j < ny - 1:
+            for i in range(nx):
+                gh[i] = cy * (lam[j + 1, i] - lam[j, i])
+        else:
+            gh[:] = 0.0
+        for i in range(nx):
+            lb = (max(ay[j + 1, i], 0.0) * gh[i]) if j < ny - 1 else 0.0
+            rb = (min(ay[j, i], 0.0) * gl[i]) if j > 0 else 0.0
+            phi_bar[j, i] += lb + rb
+            sbi = 0.5 * (lb - rb)
+            if j == 0 or j == ny - 1:
+                dm[j, i] = 0.0
+                dp[j, i] = 0.0
+            else:
+                p, q = _partials(
+                    phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i], limiter, frozen
+                )
+                dm[j, i] = sbi * p
+                dp[j, i] = sbi * q
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_y_pass2(j0, j1, phi_bar, dm, dp):
+    ny, nx = phi_bar.shape
+    for j in range(j0, j1):
+        for i in range(nx):
+            acc = dm[j, i] - dp[j, i]
+            if j > 0:
+                acc += dp[j - 1, i]
+            if j < ny - 1:
+                acc -= dm[j + 1, i]
+            phi_bar[j, i] += acc
+
+
+@njit(cache=True)
+def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar, work):
+    """Transpose of the linearisation of :func:`muscl_step`, serial.
+
+    Notes
+    -----
+    The flux cotangent ``g = c (lam_R - lam_L)`` is pulled back through the face
+    states onto the cells and the slopes; each slope cotangent is pulled back
+    through the limiter ``s = lim(d^-, d^+)``. With ``frozen`` the limiter's
+    derivative is replaced by its frozen weights (for van Leer
+    ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
+    derivative already equals its frozen selection. ``work`` is (2, ny, nx)
+    scratch. ``phi_bar`` is overwritten, velocity cotangents accumulated.
+    """
+    ny = phi.shape[0]
+    phi_bar[:] = lam
+    _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, 0, ny, phi_bar, ax_bar)
+    _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, 0, ny, phi_bar, ay_bar,
+                           work[0], work[1])
+    _muscl_adjoint_y_pass2(0, ny, phi_bar, work[0], work[1])
+
+
+@njit(cache=True, parallel=True)
+def muscl_step_adjoint_parallel(
+    phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar, work
+):
+    """Thread-parallel twin of :func:`muscl_step_adjoint` (three row passes)."""
+    ny = phi.shape[0]
+    nchunk = min(ny, 32)
+    for c in prange(nchunk):
+        j0 = c * ny // nchunk
+        j1 = (c + 1) * ny // nchunk
+        for j in range(j0, j1):
+            phi_bar[j, :] = lam[j, :]
+        _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax_bar)
+        _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, ay_bar,
+                               work[0], work[1])
+    for c in prange(nchunk):
+        _muscl_adjoint_y_pass2(c * ny // nchunk, (c + 1) * ny // nchunk, phi_bar,
+                               work[0], work[1])
+
+
+# ----------------------------------------------------------------------------
+# time steppers over one control interval
+# ----------------------------------------------------------------------------
+
+DONOR = 0
+MUSCL = 1
+EULER = 0
+SSPRK2 = 1
+
+
+@njit(cache=True)
+def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
+    if scheme == DONOR:
+        donor_step(phi, ax, ay, cx, cy, out)
+    else:
+        muscl_step(phi, ax, ay, cx, cy, limiter, out)
+
+
+@njit(cache=True)
+def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
+                   phi_bar, ax_bar, ay_bar, work):
+    if scheme == DONOR:
+        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
+    else:
+        muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
+                           phi_bar, ax_bar, ay_bar, work)
+
+
+@njit(cache=True)
+def _average(a, b, out):
+    # out may alias b
+    ny, nx = out.shape
+    for j in range(ny):
+        for i in range(nx):
+            out[j, i] = 0.5 * (a[j, i] + b[j, i])
+
+
+@njit(cache=True, parallel=True)
+def _average_parallel(a, b, out):
+    ny, nx = out.shape
+    for j in prange(ny):
+        for i in range(nx):
+            out[j, i] = 0.5 * (a[j, i] + b[j, i])
+
+
+@njit(cache=True)
+def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
+    """One substep: forward Euler, or SSP-RK2 ``out = phi/2 + E(E(phi))/2``.
+
+    ``stage`` is (ny, nx) scratch for the RK2 intermediate ``E(phi)``.
+    """
+    if stepper == EULER:
+        _euler(phi, ax, ay, cx, cy, scheme, limiter, out)
+    else:
+        _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
+        _euler(stage, ax, ay, cx, cy, scheme, limiter, out)
+        _average(phi, out, out)
+
+
+@njit(cache=True)
+def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
+                    phi_bar, ax_bar, ay_bar, stage, stage_bar, half, work):
+    """Transpose of :func:`substep` linearised at ``phi``.
+
+    Notes
+    -----
+    For SSP-RK2, with ``p1 = E(phi)`` recomputed here:
+    ``p1_bar = E'(p1)^T (lam/2)`` and ``phi_bar = lam/2 + E'(phi)^T p1_bar``;
+    both stages add their velocity cotangents.
+    """
+    if stepper == EULER:
+        _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
+                       phi_bar, ax_bar, ay_bar, work)
+    else:
+        ny, nx = phi.shape
+        _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
+        for j in range(ny):
+            for i in range(nx):
+                half[j, i] = 0.5 * lam[j, i]
+        _euler_adjoint(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
+                       stage_bar, ax_bar, ay_bar, work)
+        _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
+                       phi_bar, ax_bar, ay_bar, work)
+        for j in range(ny):
+            for i in range(nx):
+                phi_bar[j, i] += half[j, i]
+
+
+@njit(cache=True)
+def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
+    """Advance ``nsub`` substeps with fixed face velocities (serial).
+
+    Parameters
+    ----------
+    phi0 : (ny, nx)
+    out : (ny, nx)
+        Density after ``nsub`` substeps.
+    store : (nsub, ny, nx) or (0, ny, nx)
+        If non-empty, receives the density at the start of every substep
+        (what the backward sweep needs).
+    """
+    a = phi0.copy()
+    b = np.empty_like(phi0)
+    stage = np.empty_like(phi0)
+    keep = store.shape[0] > 0
+    for s in range(nsub):
+        if keep:
+            store[s] = a
+        substep(a, ax, ay, cx, cy, scheme, limiter, stepper, b, stage)
+        a, b = b, a
+    out[:] = a
+
+
+@njit(cache=True)
+def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                    lam_start, ax_bar, ay_bar):
+    """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
+
+    ``store`` holds the substep start states written by :func:`advance`.
+    ``lam_start`` is overwritten; ``ax_bar``/``ay_bar`` are accumulated.
+    """
+    nsub = store.shape[0]
+    ny, nx = lam_end.shape
+    lam = lam_end.copy()
+    nxt = np.empty_like(lam)
+    stage = np.empty_like(lam)
+    stage_bar = np.empty_like(lam)
+    half = np.empty_like(lam)
+    work = np.empty((2, ny, nx))
+    for s in range(nsub - 1, -1, -1):
+        substep_adjoint(store[s], ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
+                        nxt, ax_bar, ay_bar, stage, stage_bar, half, work)
+        lam, nxt = nxt, lam
+    lam_start[:] = lam
+
+
+# Threaded drivers. They loop in Python on purpose: a cached serial @njit
+# function that calls a parallel=True one segfaults when loaded from the cache
+# in a later process (seen with numba 0.68), and for the grids where threads pay
+# (> 200^2 cells, >= 40 us per step) the Python call overhead is below 3 %.
+
+
+def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out):
+    if scheme == DONOR:
+        donor_step_parallel(phi, ax, ay, cx, cy, out)
+    else:
+        muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out)
+
+
+def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
+    """Thread-parallel twin of :func:`advance`."""
+    a = phi0.copy()
+    b = np.empty_like(phi0)
+    stage = np.empty_like(phi0)
+    for s in range(nsub):
+        if store.shape[0] > 0:
+            store[s] = a
+        if stepper == EULER:
+            _euler_threaded(a, ax, ay, cx, cy, scheme, limiter, b)
+        else:
+            _euler_threaded(a, ax, ay, cx, cy, scheme, limiter, stage)
+            _euler_threaded(stage, ax, ay, cx, cy, scheme, limiter, b)
+            _average_parallel(a, b, b)
+        a, b = b, a
+    out[:] = a
+
+
+def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
+                            phi_bar, ax_bar, ay_bar, work):
+    if scheme == DONOR:
+        donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
+    else:
+        muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
+                                    phi_bar, ax_bar, ay_bar, work)
+
+
+def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                             lam_start, ax_bar, ay_bar):
+    """Thread-parallel twin of :func:`advance_adjoint`."""
+    ny, nx = lam_end.shape
+    lam = lam_end.copy()
+    nxt = np.empty_like(lam)
+    stage = np.empty_like(lam)
+    stage_bar = np.empty_like(lam)
+    work = np.empty((2, ny, nx))
+    for s in range(store.shape[0] - 1, -1, -1):
+        if stepper == EULER:
+            _euler_adjoint_threaded(store[s], ax, ay, lam, cx, cy, scheme, limiter, frozen,
+                                    nxt, ax_bar, ay_bar, work)
+        else:
+            _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, stage)
+            half = 0.5 * lam
+            _euler_adjoint_threaded(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
+                                    stage_bar, ax_bar, ay_bar, work)
+            _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
+                                    frozen, nxt, ax_bar, ay_bar, work)
+            nxt += half
+        lam, nxt = nxt, lam
+    lam_start[:] = lam
+
+
+@njit(cache=True)
+def stream_3in_1out(a, b, c, out):
+    """Bandwidth reference: ``out = a + b + c`` over (ny, nx) arrays, serial."""
+    ny, nx = out.shape
+    for j in range(ny):
+        for i in range(nx):
+            out[j, i] = a[j, i] + b[j, i] + c[j, i]
+
+
+@njit(cache=True, parallel=True)
+def stream_3in_1out_parallel(a, b, c, out):
+    """Thread-parallel twin of :func:`stream_3in_1out`."""
+    ny, nx = out.shape
+    for j in prange(ny):
+        for i in range(nx):
+            out[j, i] = a[j, i] + b[j, i] + c[j, i]

@@ -1,0 +1,426 @@
+"""Forward transport of an agent density: the continuity equation (6)–(10).
+
+``d(phi)/dt + div(phi v) = 0`` on [0, Lx] x [0, Ly] with zero-flux walls, where
+``v = u + w`` is the shared control plus a known drift. The control is constant
+on each of K intervals of length Dt; inside an interval, a fixed number of CFL
+substeps is taken, computed from the admissible speed bound ``u_max + max|w|``
+and never from the current control, so the discrete problem is the same for
+every optimiser iterate.
+
+Public pieces: :class:`Discretization` (scheme, limiter, stepper, CFL),
+:class:`TransportProblem` (grid, horizon, speed bound, drift) with
+:meth:`TransportProblem.forward` and :meth:`TransportProblem.solve`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from adjointdoc.errors import CFLError, ShapeError, ValidationError
+from adjointdoc.grid import Grid
+
+__all__ = [
+    "SCHEMES",
+    "LIMITERS",
+    "STEPPERS",
+    "POSITIVITY_LIMIT",
+    "Discretization",
+    "TransportProblem",
+    "cell_to_face",
+    "cell_to_face_adjoint",
+    "cfl_number",
+]
+
+SCHEMES = {"donor": 0, "muscl": 1}
+LIMITERS = {"minmod": 0, "vanleer": 1}
+STEPPERS = {"euler": 0, "ssprk2": 1}
+#: largest CFL number (outflow rate times dt) that keeps phi >= 0
+POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
+#: cells above which the threaded kernels pay (NUMBA_NOTES: 128^2 is faster serial)
+PARALLEL_MIN_CELLS = 200 * 200
+
+
+def _choice(kind: str, value: str, allowed: dict) -> str:
+    if value not in allowed:
+        import difflib
+
+        close = difflib.get_close_matches(str(value), list(allowed), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValidationError(
+            f"unknown {kind} {value!r}: allowed values are {sorted(allowed)}{hint}"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """How the continuity equation is discretised.
+
+    Parameters
+    ----------
+    scheme : {"donor", "muscl"}
+        Donor cell (first-order upwind) or MUSCL (limited piecewise-linear).
+    limiter : {"minmod", "vanleer"}
+        Slope limiter of MUSCL (ignored by donor cell).
+    stepper : {"euler", "ssprk2"}
+        Forward Euler or the two-stage strong-stability-preserving Runge–Kutta.
+    cfl : float
+        Target CFL number as a fraction of the scheme's positivity limit, in (0, 1].
+    frozen_limiter : bool
+        If true, the adjoint freezes the limiter weights instead of
+        differentiating them (an approximate gradient of MUSCL; exact for donor).
+    parallel : bool or None
+        Threaded kernels; ``None`` picks them above ``PARALLEL_MIN_CELLS`` cells.
+    """
+
+    scheme: str = "donor"
+    limiter: str = "vanleer"
+    stepper: str = "euler"
+    cfl: float = 0.9
+    frozen_limiter: bool = False
+    parallel: bool | None = None
+
+    def __post_init__(self) -> None:
+        _choice("scheme", self.scheme, SCHEMES)
+        _choice("limiter", self.limiter, LIMITERS)
+        _choice("stepper", self.stepper, STEPPERS)
+        if not (isinstance(self.cfl, int | float) and 0 < self.cfl <= 1):
+            raise ValidationError(
+                f"cfl={self.cfl!r} is the fraction of the positivity limit to use and must "
+                f"lie in (0, 1]; use e.g. cfl=0.9"
+            )
+
+    @property
+    def limit(self) -> float:
+        """Positivity limit of the CFL number for this scheme."""
+        return POSITIVITY_LIMIT[self.scheme]
+
+    def codes(self) -> tuple[int, int, int]:
+        """Integer codes ``(scheme, limiter, stepper)`` for the kernels."""
+        return SCHEMES[self.scheme], LIMITERS[self.limiter], STEPPERS[self.stepper]
+
+    def to_dict(self) -> dict:
+        return {
+            "scheme": self.scheme,
+            "limiter": self.limiter,
+            "stepper": self.stepper,
+            "cfl": self.cfl,
+            "frozen_limiter": self.frozen_limiter,
+        }
+
+
+def cell_to_face(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Map cell-centred velocities to face-normal velocities.
+
+    Parameters
+    ----------
+    u : ndarray, shape (..., 2, ny, nx)
+
+    Returns
+    -------
+    ax : ndarray, shape (..., ny, nx + 1)
+    ay : ndarray, shape (..., ny + 1, nx)
+
+    Notes
+    -----
+    ``a_{i-1/2} = (u_{i-1} + u_i) / 2`` on interior faces, zero on the walls.
+    """
+    ux, uy = u[..., 0, :, :], u[..., 1, :, :]
+    lead = ux.shape[:-2]
+    ny, nx = ux.shape[-2:]
+    ax = np.zeros(lead + (ny, nx + 1))
+    ay = np.zeros(lead + (ny + 1, nx))
+    ax[..., :, 1:-1] = 0.5 * (ux[..., :, :-1] + ux[..., :, 1:])
+    ay[..., 1:-1, :] = 0.5 * (uy[..., :-1, :] + uy[..., 1:, :])
+    return ax, ay
+
+
+def cell_to_face_adjoint(ax_bar: np.ndarray, ay_bar: np.ndarray) -> np.ndarray:
+    """Transpose of :func:`cell_to_face`.
+
+    Parameters
+    ----------
+    ax_bar : ndarray, shape (..., ny, nx + 1)
+    ay_bar : ndarray, shape (..., ny + 1, nx)
+
+    Returns
+    -------
+    ndarray, shape (..., 2, ny, nx)
+    """
+    lead = ax_bar.shape[:-2]
+    ny, nx = ay_bar.shape[-2] - 1, ay_bar.shape[-1]
+    u_bar = np.zeros(lead + (2, ny, nx))
+    gx = ax_bar[..., :, 1:-1]
+    u_bar[..., 0, :, :-1] += 0.5 * gx
+    u_bar[..., 0, :, 1:] += 0.5 * gx
+    gy = ay_bar[..., 1:-1, :]
+    u_bar[..., 1, :-1, :] += 0.5 * gy
+    u_bar[..., 1, 1:, :] += 0.5 * gy
+    return u_bar
+
+
+def cfl_number(ax: np.ndarray, ay: np.ndarray, dt: float, grid: Grid) -> float:
+    """Largest outflow CFL number ``dt * max_cells(outflow rate)``.
+
+    Notes
+    -----
+    The outflow rate of a cell is
+    ``(max(a_{i+1/2}, 0) - min(a_{i-1/2}, 0)) / dx + (same in y) / dy``;
+    donor cell keeps ``phi >= 0`` exactly when ``dt`` times it is at most 1.
+    """
+    ax = ax.copy()
+    ay = ay.copy()
+    ax[..., :, [0, -1]] = 0.0
+    ay[..., [0, -1], :] = 0.0
+    out_x = np.maximum(ax[..., :, 1:], 0) - np.minimum(ax[..., :, :-1], 0)
+    out_y = np.maximum(ay[..., 1:, :], 0) - np.minimum(ay[..., :-1, :], 0)
+    return float(dt * np.max(out_x / grid.dx + out_y / grid.dy))
+
+
+@dataclass(frozen=True, eq=False)
+class TransportProblem:
+    """A transport problem over K control intervals.
+
+    Parameters
+    ----------
+    grid : Grid
+    interval : float
+        Control interval Dt, hours (the paper uses 10 min = 1/6 h).
+    n_intervals : int
+        Number of control intervals K; the horizon is ``K * Dt``.
+    speed_bound : float
+        ``u_max``, km/h: every component of the control is at most this in size.
+    drift : ndarray, shape (2, ny, nx) or (K, 2, ny, nx), optional
+        Known drift ``w`` (an ocean current), km/h.
+    discretization : Discretization
+
+    Notes
+    -----
+    The number of substeps per interval is
+    ``s = ceil(Dt S (1/dx + 1/dy) / (cfl * limit))`` with
+    ``S = u_max + max|w|``; a face velocity is an average of two cell values, so
+    each component is bounded by S and the outflow CFL number by
+    ``(Dt/s) S (1/dx + 1/dy) <= cfl * limit``.
+    """
+
+    grid: Grid
+    interval: float
+    n_intervals: int
+    speed_bound: float
+    drift: np.ndarray | None = None
+    discretization: Discretization = field(default_factory=Discretization)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.interval) and self.interval > 0):
+            raise ValidationError(
+                f"interval Dt={self.interval!r} h must be positive and finite; "
+                f"the paper uses Dt = 10 min = {1 / 6:.4f} h"
+            )
+        if isinstance(self.n_intervals, bool) or not isinstance(self.n_intervals, int | np.integer):
+            raise ValidationError(f"n_intervals={self.n_intervals!r} must be an integer >= 1")
+        if self.n_intervals < 1:
+            raise ValidationError(
+                f"n_intervals={self.n_intervals} must be at least 1 (the horizon is K * Dt)"
+            )
+        if not (np.isfinite(self.speed_bound) and self.speed_bound > 0):
+            raise ValidationError(
+                f"speed bound u_max={self.speed_bound!r} km/h must be positive and finite "
+                f"(an AUV moves at about 5.4-7.2 km/h); set u_max > 0"
+            )
+        if self.drift is not None:
+            w = np.asarray(self.drift, dtype=float)
+            if w.shape not in ((2,) + self.grid.shape, (self.n_intervals, 2) + self.grid.shape):
+                raise ShapeError(
+                    f"drift has shape {w.shape}; expected (2, ny, nx) = "
+                    f"{(2,) + self.grid.shape} or (K, 2, ny, nx) = "
+                    f"{(self.n_intervals, 2) + self.grid.shape}"
+                )
+            if not np.all(np.isfinite(w)):
+                raise ValidationError("drift contains NaN or inf; every value must be finite")
+            object.__setattr__(self, "drift", w)
+        object.__setattr__(self, "n_intervals", int(self.n_intervals))
+
+    # ------------------------------------------------------------- derived
+    @property
+    def K(self) -> int:
+        return self.n_intervals
+
+    @property
+    def horizon(self) -> float:
+        """T = K Dt, hours."""
+        return self.n_intervals * self.interval
+
+    @property
+    def times(self) -> np.ndarray:
+        """Interval boundaries ``t_k = k Dt``, shape (K + 1,), hours."""
+        return np.arange(self.n_intervals + 1) * self.interval
+
+    @property
+    def drift_bound(self) -> float:
+        return 0.0 if self.drift is None else float(np.max(np.abs(self.drift)))
+
+    @property
+    def substeps(self) -> int:
+        """Fixed number of substeps per interval, from the speed bound."""
+        g = self.grid
+        S = self.speed_bound + self.drift_bound
+        c = self.interval * S * (1.0 / g.dx + 1.0 / g.dy)
+        target = self.discretization.cfl * self.discretization.limit
+        return max(1, math.ceil(c / target * (1 - 1e-12)))
+
+    @property
+    def dt(self) -> float:
+        """Substep length Dt / s, hours."""
+        return self.interval / self.substeps
+
+    @property
+    def parallel(self) -> bool:
+        p = self.discretization.parallel
+        if p is None:
+            import numba
+
+            return self.grid.nx * self.grid.ny >= PARALLEL_MIN_CELLS and numba.get_num_threads() > 1
+        return bool(p)
+
+    @property
+    def control_shape(self) -> tuple[int, int, int, int]:
+        return (self.n_intervals, 2) + self.grid.shape
+
+    def drift_at(self, k: int) -> np.ndarray | None:
+        if self.drift is None:
+            return None
+        return self.drift if self.drift.ndim == 3 else self.drift[k]
+
+    def velocity(self, u: np.ndarray) -> np.ndarray:
+        """Transport velocity ``v = u + w``, shape (K, 2, ny, nx)."""
+        if self.drift is None:
+            return u
+        return u + (self.drift[None] if self.drift.ndim == 3 else self.drift)
+
+    def faces(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Face velocities of ``u + w`` per interval, (K, ny, nx+1) and (K, ny+1, nx)."""
+        ax, ay = cell_to_face(self.velocity(u))
+        return np.ascontiguousarray(ax), np.ascontiguousarray(ay)
+
+    def zero_control(self) -> np.ndarray:
+        return np.zeros(self.control_shape)
+
+    # ---------------------------------------------------------- validation
+    def check_density(self, phi0: np.ndarray, name: str = "phi0", rtol: float = 1e-8) -> np.ndarray:
+        """Validate an initial density: shape, finiteness, sign, unit mass."""
+        phi0 = self.grid.check_field(name, phi0)
+        if not np.all(np.isfinite(phi0)):
+            bad = int(np.sum(~np.isfinite(phi0)))
+            raise ValidationError(
+                f"{name} has {bad} NaN or inf values; a density must be finite everywhere"
+            )
+        if np.any(phi0 < 0):
+            raise ValidationError(
+                f"{name} has negative values (min {phi0.min():.3g}); a density must be >= 0 "
+                f"(clip with np.clip({name}, 0, None) and renormalise with grid.normalize)"
+            )
+        mass = float(self.grid.integrate(phi0))
+        if abs(mass - 1.0) > rtol:
+            raise ValidationError(
+                f"{name} integrates to {mass:.12g}, not 1 (allowed |mass - 1| <= {rtol:g}); "
+                f"normalise it with grid.normalize({name})"
+            )
+        return phi0
+
+    def check_control(self, u: np.ndarray, name: str = "u") -> np.ndarray:
+        """Validate a control: shape (K, 2, ny, nx), finite, within the speed bound."""
+        u = np.asarray(u)
+        if u.shape != self.control_shape:
+            raise ShapeError(
+                f"{name} has shape {u.shape}, expected (K, 2, ny, nx) = {self.control_shape}"
+            )
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if not np.all(np.isfinite(u)):
+            raise ValidationError(f"{name} contains NaN or inf; every control value must be finite")
+        umax = float(np.max(np.abs(u))) if u.size else 0.0
+        if umax > self.speed_bound * (1 + 1e-9):
+            raise CFLError(
+                f"{name} has a component of size {umax:.6g} km/h above the speed bound "
+                f"u_max = {self.speed_bound:.6g} km/h, for which the {self.substeps} substeps "
+                f"were sized; clip the control or raise speed_bound to at least {umax:.6g}"
+            )
+        return u
+
+    def check_cfl(self, ax: np.ndarray, ay: np.ndarray) -> float:
+        c = cfl_number(ax, ay, self.dt, self.grid)
+        lim = self.discretization.limit
+        if c > lim * (1 + 1e-12):
+            need = math.ceil(self.substeps * c / lim)
+            raise CFLError(
+                f"CFL {c:.4g} exceeds {lim:g} for {self.discretization.scheme}; "
+                f"use at least {need} substeps or dt <= {self.dt * lim / c:.4g} h"
+            )
+        return c
+
+    # -------------------------------------------------------------- solves
+    def forward(self, phi0: np.ndarray, u: np.ndarray | None = None, *,
+                validate: bool = True) -> np.ndarray:
+        """Densities at the interval boundaries.
+
+        Parameters
+        ----------
+        phi0 : ndarray, shape (ny, nx)
+            Initial density, unit mass.
+        u : ndarray, shape (K, 2, ny, nx), optional
+            Control per interval, km/h (zero if omitted).
+
+        Returns
+        -------
+        ndarray, shape (K + 1, ny, nx)
+        """
+        from adjointdoc._kernels import transport as kt
+
+        if u is None:
+            u = self.zero_control()
+        if validate:
+            phi0 = self.check_density(phi0)
+            u = self.check_control(u)
+        ax, ay = self.faces(u)
+        if validate:
+            self.check_cfl(ax, ay)
+        g = self.grid
+        sch, lim, stp = self.discretization.codes()
+        phi = np.empty((self.n_intervals + 1,) + g.shape)
+        phi[0] = phi0
+        empty = np.empty((0,) + g.shape)
+        cx, cy = self.dt / g.dx, self.dt / g.dy
+        run = kt.advance_threaded if self.parallel else kt.advance
+        for k in range(self.n_intervals):
+            run(phi[k], ax[k], ay[k], cx, cy, self.substeps, sch, lim, stp, phi[k + 1], empty)
+        return phi
+
+    def solve(self, phi0: np.ndarray, u: np.ndarray | None = None, **attrs):
+        """Forward solve returned as an xarray Dataset (DESIGN section 7).
+
+        Returns
+        -------
+        xarray.Dataset
+            ``density`` on (time, y, x), ``velocity_x``/``velocity_y`` on
+            (interval, y, x), with units and the discretisation in attributes.
+        """
+        from adjointdoc.io import solution_dataset
+
+        if u is None:
+            u = self.zero_control()
+        phi = self.forward(phi0, u)
+        return solution_dataset(self, phi, u, **attrs)
+
+    def describe(self) -> dict:
+        """Plain-data description for dataset attributes."""
+        return {
+            "grid": self.grid.to_dict(),
+            "interval_hours": self.interval,
+            "n_intervals": self.n_intervals,
+            "speed_bound_kmh": self.speed_bound,
+            "drift_bound_kmh": self.drift_bound,
+            "substeps": self.substeps,
+            **self.discretization.to_dict(),
+        }
