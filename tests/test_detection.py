@@ -1,0 +1,427 @@
+"""Tests of the track-detection probability P_t and its derivative."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+import pytest
+
+from adjointdoc.detection import (
+    TargetModel,
+    TrackDetectionObjective,
+    coverage,
+    detection_function,
+    direct_coverage,
+    evaluate_dataset,
+    main,
+    probability,
+    probability_and_derivative,
+    subcell_points,
+)
+from adjointdoc.errors import ConfigError, ShapeError, ValidationError
+from adjointdoc.grid import Grid
+from adjointdoc.scenario import Scenario
+
+
+# ------------------------------------------------------------------ fixtures
+def small_scenario(**kw) -> Scenario:
+    """3 intervals of 30 min, 1 h windows starting every interval (2 windows)."""
+    base = dict(
+        Lx=30.0,
+        Ly=27.0,
+        nx=30,
+        ny=27,
+        horizon_hours=1.5,
+        interval_minutes=30.0,
+        window_hours=1.0,
+        window_stride_intervals=1,
+        sensor_range_km=3.0,
+        speed_min_kmh=4.0,
+        speed_max_kmh=8.0,
+        n_headings=4,
+        n_speeds=2,
+        kernel_supersample=3,
+        n_agents=20,
+        gamma=3,
+        heading_kappa=1.0,
+    )
+    base.update(kw)
+    return Scenario(**base)
+
+
+@pytest.fixture(scope="module")
+def small():
+    sc = small_scenario()
+    return sc, TargetModel.from_scenario(sc), sc.grid
+
+
+def moving_blob(grid: Grid, K: int) -> np.ndarray:
+    """A Gaussian that drifts 4 km east per interval, shape (K, ny, nx)."""
+    return np.stack([grid.gaussian((9.0 + 4.0 * k, 13.0), 25.0) for k in range(K)])
+
+
+# ------------------------------------------------------------ stadium check
+def _stadium_errors(nx: int) -> np.ndarray:
+    L = 160.0
+    sc = Scenario(
+        Lx=L,
+        Ly=L,
+        nx=nx,
+        ny=nx,
+        horizon_hours=1.0,
+        window_hours=1.0,
+        n_headings=8,
+        n_speeds=2,
+        speed_min_kmh=8.0,
+        speed_max_kmh=16.0,
+        kernel_supersample=6,
+    )
+    model = TargetModel.from_scenario(sc)
+    grid = sc.grid
+    c = coverage(grid.uniform(), model, grid)
+    r, tau = sc.sensor_range_km, sc.window_hours
+    # a central start: every track of at most 16 km + r stays far from the walls
+    centre = c[0, :, :, nx // 2, nx // 2]
+    exact = sc.n_agents * (2 * r * model.speed * tau + np.pi * r * r) / grid.area
+    return sc.n_agents * centre / exact[None, :] - 1.0
+
+
+def test_static_uniform_coverage_is_the_stadium_area():
+    coarse = _stadium_errors(80)  # dx = 2 km = r / 2
+    fine = _stadium_errors(160)  # dx = 1 km
+    assert np.max(np.abs(coarse)) < 0.02
+    assert np.max(np.abs(fine)) < 0.006
+    assert np.mean(np.abs(fine)) < 0.6 * np.mean(np.abs(coarse))
+
+
+def test_pieces_add_up_to_the_stadium(small):
+    sc, model, grid = small
+    for j in range(model.heading.size):
+        K, _ = model.kernels(grid, j, 1)
+        # disjoint pieces: each cell fraction is a probability, and the total is one stadium
+        assert K.shape[0] == sc.window_intervals
+        assert np.all(K >= 0) and np.all(K.sum(axis=0) <= 1 + 1e-12)
+        V = model.speed[1]
+        area = 2 * sc.sensor_range_km * V * sc.window_hours + np.pi * sc.sensor_range_km**2
+        assert abs(K.sum() * grid.cell_area / area - 1) < 0.03
+
+
+def test_subcell_pattern_is_point_symmetric():
+    for S in (1, 2, 3, 6):
+        u, v = subcell_points(S)
+        a = set(zip(np.round(u, 12), np.round(v, 12), strict=True))
+        b = set(zip(np.round(-u, 12), np.round(-v, 12), strict=True))
+        assert a == b and len(a) == S * S
+        assert np.all(np.abs(u) < 0.5) and np.all(np.abs(v) < 0.5)
+
+
+# ------------------------------------------------------- direct-summation twin
+def test_fft_coverage_equals_direct_summation():
+    sc = small_scenario(nx=13, ny=11, Lx=20.0, Ly=17.0, n_headings=6)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    rng = np.random.default_rng(1)
+    phi = rng.random((model.n_intervals, *grid.shape))
+    a = coverage(phi, model, grid)
+    b = direct_coverage(phi, model, grid)
+    assert a.shape == (model.n_windows, 6, 2, 11, 13)
+    assert np.max(np.abs(a - b)) <= 1e-12 * np.max(np.abs(b))
+    # a static density is the constant series
+    s = coverage(phi[0], model, grid)
+    c = coverage(np.broadcast_to(phi[0], phi.shape), model, grid)
+    assert np.max(np.abs(s - c)) <= 1e-13 * np.max(np.abs(c))
+
+
+def test_probability_paths_agree(small):
+    _, model, grid = small
+    phi = moving_blob(grid, model.n_intervals)
+    for form in ("poisson", "binomial"):
+        c = direct_coverage(phi, model, grid)
+        F, _ = detection_function(c, model.n_agents, model.gamma, form)
+        w = (
+            model.window_weights[:, None, None]
+            * model.heading_weights[:, :, None]
+            * model.speed_weight[None, None, :]
+        )
+        ref = float(np.einsum("sjv,sjvyx->", w, F)) / grid.nx / grid.ny
+        P1 = probability(phi, model, grid, form=form)
+        P2, _ = probability_and_derivative(phi, model, grid, form=form)
+        assert abs(P1 - ref) < 1e-13 and abs(P2 - ref) < 1e-13
+
+
+# --------------------------------------------------------------- Monte Carlo
+def _in_piece(d, theta, V, r, dt, M):
+    """Piece index (0..M-1) of relative positions d (..., 2), or -1 outside the stadium."""
+    e = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+    a = np.sum(d * e, axis=-1)
+    b = d[..., 1] * e[..., 0] - d[..., 0] * e[..., 1]
+    L = V * dt * M
+    inside = (a - np.clip(a, 0, L)) ** 2 + b**2 <= r * r
+    piece = np.clip(np.floor(a / (V * dt)), 0, M - 1).astype(int)
+    return np.where(inside, piece, -1)
+
+
+def _draw_targets(model, grid, n, rng):
+    s = rng.integers(0, model.n_windows, n)
+    cdf = np.cumsum(model.heading_weights, axis=1)
+    j = np.minimum((cdf[s] < rng.random(n)[:, None]).sum(1), model.heading.size - 1)
+    v = rng.choice(model.speed.size, size=n, p=model.speed_weight)
+    cell = rng.integers(0, grid.nx * grid.ny, n)
+    x0 = np.stack([grid.x[cell % grid.nx], grid.y[cell // grid.nx]], axis=1)
+    return s, model.heading[j], model.speed[v], x0
+
+
+def _draw_sensors(phi, grid, S, shape, rng):
+    """Sensor positions (shape + (2,)): a cell with probability phi dA, then a sub-point."""
+    p = (phi * grid.cell_area).ravel()
+    cell = rng.choice(p.size, size=shape, p=p / p.sum())
+    u, v = subcell_points(S)
+    k = rng.integers(0, u.size, size=shape)
+    return np.stack(
+        [grid.x[cell % grid.nx] + u[k] * grid.dx, grid.y[cell // grid.nx] + v[k] * grid.dy],
+        axis=-1,
+    )
+
+
+def _mc(model, grid, phi_k, n, rng, form):
+    """Monte Carlo estimate (mean, standard error) of exactly the modelled P_t.
+
+    Targets are drawn from the quadrature law (window, heading node, speed node,
+    start cell centre). Sensors sit at one of the cell's kernel sub-points, the
+    discrete geometry the model integrates, so a sensor in cell x lies in piece
+    m with probability K_m(x - x0).
+
+    * binomial, static phi: N sensors iid from phi; a sensor detects when it
+      lies in the stadium (pieces are disjoint, so P(detect) = c exactly) and
+      the count of detecting sensors is Bin(N, c).
+    * poisson, any phi_k: in each interval s+m of the window a fresh Poisson(N)
+      number of sensors is drawn iid from phi_{s+m}; those in piece m detect.
+      The hit counts are independent Poisson(N c_m), so the total is
+      Poisson(N c) and each hit is a distinct sensor draw.
+    """
+    s, theta, V, x0 = _draw_targets(model, grid, n, rng)
+    dt, M, S = model.interval_hours, model.window_intervals, model.kernel_supersample
+    r, N = model.sensor_range_km, model.n_agents
+    starts = model.window_index[s]
+    hits = np.zeros(n, dtype=int)
+    if form == "binomial":
+        pos = _draw_sensors(phi_k[0], grid, S, (n, N), rng)
+        piece = _in_piece(pos - x0[:, None], theta[:, None], V[:, None], r, dt, M)
+        hits = (piece >= 0).sum(axis=1)
+    else:
+        nmax = N + 8 * int(np.sqrt(N)) + 8
+        for m in range(M):
+            count = rng.poisson(N, n)
+            assert count.max() < nmax
+            pos = np.empty((n, nmax, 2))
+            for k in np.unique(starts + m):
+                sel = starts + m == k
+                pos[sel] = _draw_sensors(phi_k[k], grid, S, (sel.sum(), nmax), rng)
+            piece = _in_piece(pos - x0[:, None], theta[:, None], V[:, None], r, dt, M)
+            live = np.arange(nmax)[None, :] < count[:, None]
+            hits += ((piece == m) & live).sum(axis=1)
+    det = hits >= model.gamma
+    p = det.mean()
+    return p, np.sqrt(p * (1 - p) / n)
+
+
+@pytest.mark.parametrize(
+    "case, form",
+    [("static", "binomial"), ("static", "poisson"), ("moving", "poisson")],
+)
+def test_probability_matches_monte_carlo(small, case, form):
+    _, model, grid = small
+    K = model.n_intervals
+    if case == "static":
+        phi = grid.normalize(grid.gaussian((12.0, 15.0), 30.0) + 0.5 * grid.uniform())
+        phi_k = np.broadcast_to(phi, (K, *grid.shape))
+    else:
+        phi_k = moving_blob(grid, K)
+    P = probability(phi_k, model, grid, form=form)
+    p_mc, se = _mc(model, grid, phi_k, 30000, np.random.default_rng(7), form)
+    assert 0.1 < P < 0.9  # a test with power
+    assert abs(P - p_mc) < 3 * se, (P, p_mc, se)
+
+
+# ---------------------------------------------------------------- derivative
+def _taylor_rate(J, dJ, x, d, h0=0.5, n=5):
+    J0 = J(x)
+    slope = float(np.sum(dJ * d))
+    hs = h0 * 0.5 ** np.arange(n)
+    rem = np.array([abs(J(x + h * d) - J0 - h * slope) for h in hs])
+    return np.polyfit(np.log(hs), np.log(rem), 1)[0], rem
+
+
+@pytest.mark.parametrize("form", ["poisson", "binomial"])
+def test_taylor_remainder_is_second_order(small, form):
+    _, model, grid = small
+    rng = np.random.default_rng(3)
+    phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
+    d = (rng.random(phi.shape) - 0.5) * phi
+
+    def J(p):
+        return -probability(p, model, grid, form=form)
+
+    P, dP = probability_and_derivative(phi, model, grid, form=form)
+    rate, rem = _taylor_rate(J, -dP, phi, d)
+    assert 1.9 < rate < 2.1, (rate, rem)
+    assert rem[-1] > 1e-12  # well above round-off, so the rate is meaningful
+
+
+def test_static_derivative_is_the_sum_over_intervals(small):
+    _, model, grid = small
+    phi = grid.gaussian((15.0, 12.0), 40.0)
+    P1, d1 = probability_and_derivative(phi, model, grid)
+    P2, d2 = probability_and_derivative(np.broadcast_to(phi, (3, *grid.shape)), model, grid)
+    assert d1.shape == grid.shape and d2.shape == (3, *grid.shape)
+    assert abs(P1 - P2) < 1e-14
+    np.testing.assert_allclose(d1, d2.sum(axis=0), rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize("form", ["poisson", "binomial"])
+def test_detection_function_derivative(form):
+    c = np.linspace(1e-4, 0.3, 200)
+    F, dF = detection_function(c, 20, 3, form)
+    h = 1e-5 * c  # relative step: F ~ c^gamma near zero
+    Fp, _ = detection_function(c + h, 20, 3, form)
+    Fm, _ = detection_function(c - h, 20, 3, form)
+    np.testing.assert_allclose(dF, (Fp - Fm) / (2 * h), rtol=1e-6, atol=1e-9)
+    assert np.all(np.diff(F) > 0) and np.all((F >= 0) & (F <= 1))
+
+
+def test_objective_places_minus_derivative(small):
+    _, model, grid = small
+    K = model.n_intervals
+
+    class Problem:
+        pass
+
+    pb = Problem()
+    pb.grid, pb.interval, pb.n_intervals = grid, model.interval_hours, K
+    pb.times = np.arange(K + 1) * model.interval_hours
+    phi = np.concatenate([moving_blob(grid, K), grid.uniform()[None]])
+    u = np.zeros((K, 2, *grid.shape))
+    obj = TrackDetectionObjective(model)
+    J, gphi, gu = obj.value_and_derivative(phi, u, pb)
+    P, dP = probability_and_derivative(phi[:K], model, grid)
+    assert J == pytest.approx(-P, abs=1e-14) and obj.value(phi, u, pb) == pytest.approx(J)
+    assert gu is None and np.all(gphi[K] == 0)
+    np.testing.assert_allclose(gphi[:K], -dP, rtol=1e-12, atol=1e-16)
+    pb.n_intervals = K + 1
+    with pytest.raises(ValidationError, match="target model expects 3"):
+        obj.value(np.concatenate([phi, phi[:1]]), u, pb)
+
+
+# ---------------------------------------------------------- Poisson vs binomial
+def test_binomial_approaches_poisson_as_n_grows():
+    lam = np.linspace(0.05, 8.0, 400)
+    gaps = []
+    for N in (10, 40, 160, 640):
+        Fp, _ = detection_function(lam / N, N, 3, "poisson")
+        Fb, _ = detection_function(lam / N, N, 3, "binomial")
+        gaps.append(np.max(np.abs(Fp - Fb)))
+    gaps = np.array(gaps)
+    assert np.all(np.diff(gaps) < 0)
+    # the gap is O(1/N): quadrupling N cuts it about four-fold
+    assert np.all(gaps[1:] / gaps[:-1] < 0.35)
+    assert gaps[-1] < 0.005
+
+
+def test_poisson_and_binomial_close_on_the_model(small):
+    _, model, grid = small
+    phi = grid.uniform()
+    Pp = probability(phi, model, grid, form="poisson")
+    Pb = probability(phi, model, grid, form="binomial")
+    # N = 20 >> gamma = 3 with c << 1: the forms differ by well under a tenth
+    assert 0 < abs(Pp - Pb) < 0.1 * Pp
+
+
+# ------------------------------------------------------------ target model
+def test_heading_pdf_is_normalised_and_drifts():
+    sc = Scenario.quick(window_hours=1.0)
+    model = TargetModel.from_scenario(sc)
+    dth = 2 * np.pi / model.heading.size
+    assert model.n_windows == sc.n_intervals // sc.window_intervals
+    np.testing.assert_allclose(model.heading_pdf.sum(axis=1) * dth, 1.0, rtol=1e-12)
+    assert np.max(np.abs(np.diff(model.heading_pdf, axis=0))) > 1e-3
+    np.testing.assert_allclose(model.speed_weight.sum(), 1.0)
+    assert np.all((model.speed > sc.speed_min_kmh) & (model.speed < sc.speed_max_kmh))
+    # seeded: the same scenario draws the same model
+    again = TargetModel.from_scenario(sc)
+    np.testing.assert_array_equal(model.heading_pdf, again.heading_pdf)
+
+
+def test_sample_follows_the_model(small):
+    sc, model, grid = small
+    rng = np.random.default_rng(5)
+    n = 40000
+    smp = model.sample(n, rng, region=grid)
+    assert smp["x0"].shape == (n, 2) and smp["theta"].shape == (n,)
+    assert np.all((smp["x0"] >= 0) & (smp["x0"] <= [grid.Lx, grid.Ly]))
+    assert np.all((smp["speed"] >= sc.speed_min_kmh) & (smp["speed"] <= sc.speed_max_kmh))
+    assert set(np.unique(smp["t_start"])) <= set(model.window_start)
+    # node-cell frequencies match the heading weights (averaged over windows)
+    dth = 2 * np.pi / model.heading.size
+    node = np.round(smp["theta"] / dth).astype(int) % model.heading.size
+    freq = np.bincount(node, minlength=model.heading.size) / n
+    want = model.heading_weights.mean(axis=0)
+    assert np.max(np.abs(freq - want)) < 4 * np.sqrt(0.25 / n)
+    with pytest.raises(ValidationError, match="needs region"):
+        model.sample(3, rng)
+
+
+def test_dataset_round_trip_and_cli(small, tmp_path, capsys):
+    import xarray as xr
+
+    _, model, grid = small
+    K = model.n_intervals
+    phi = np.concatenate([moving_blob(grid, K), grid.uniform()[None]])
+    ds = model.to_dataset().assign(
+        density=xr.Variable(("time", "y", "x"), phi),
+    )
+    ds = ds.assign_coords(time=np.arange(K + 1) * model.interval_hours, **grid.coords())
+    for name in ("n_agents", "sensor_range_km", "gamma", "window_hours"):
+        assert name in ds.attrs
+    assert ds["heading_pdf"].dims == ("window_start", "heading")
+    path = tmp_path / "solution.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    with xr.open_dataset(path, engine="h5netcdf") as back:
+        res = evaluate_dataset(back.load())
+    assert res["P_t"] == pytest.approx(probability(phi[:K], model, grid), rel=1e-12)
+    assert res["P_t_binomial"] == pytest.approx(
+        probability(phi[:K], model, grid, form="binomial"), rel=1e-12
+    )
+    assert main([str(path)]) == 0
+    assert "P_t =" in capsys.readouterr().out
+    with pytest.raises(ConfigError, match="lacks the target model"):
+        evaluate_dataset(ds.drop_vars("heading_pdf"))
+    with pytest.raises(ShapeError, match="time levels"):
+        evaluate_dataset(ds.isel(time=slice(0, 2)))
+
+
+# --------------------------------------------------------------- validation
+def test_validation_errors(small):
+    _, model, grid = small
+    with pytest.raises(ShapeError, match=r"expected \(3, 27, 30\)"):
+        probability(np.ones((2, 27, 30)), model, grid)
+    with pytest.raises(ConfigError, match="not one of"):
+        probability(grid.uniform(), model, grid, form="gaussian")
+    with pytest.raises(ConfigError, match="not one of"):
+        detection_function(np.ones(2), 5, 2, "gauss")
+    with pytest.raises(ConfigError, match="not one of"):
+        TrackDetectionObjective(model, form="bin")
+    kw = {k: getattr(model, k) for k in model.__dataclass_fields__ if not k.startswith("_")}
+    with pytest.raises(ValidationError, match="gamma=30 must lie in"):
+        TargetModel(**{**kw, "gamma": 30})
+    with pytest.raises(ValidationError, match="sensor_range_km=-1"):
+        TargetModel(**{**kw, "sensor_range_km": -1.0})
+    with pytest.raises(ValidationError, match="longer than the horizon"):
+        TargetModel(**{**kw, "window_hours": 2.0})
+    with pytest.raises(ValidationError, match="must be even"):
+        TargetModel(**{**kw, "heading": np.arange(3) * 2 * np.pi / 3})
+    with pytest.raises(ShapeError, match="heading_pdf has shape"):
+        TargetModel(**{**kw, "heading_pdf": model.heading_pdf[:1]})
+    with pytest.raises(ValidationError, match="speed_weight must sum to one"):
+        TargetModel(**{**kw, "speed_weight": 2 * model.speed_weight})
