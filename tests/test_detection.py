@@ -425,3 +425,31 @@ def test_validation_errors(small):
         TargetModel(**{**kw, "heading_pdf": model.heading_pdf[:1]})
     with pytest.raises(ValidationError, match="speed_weight must sum to one"):
         TargetModel(**{**kw, "speed_weight": 2 * model.speed_weight})
+
+
+def test_taylor_through_transport_with_respect_to_u(small):
+    """J(u) = -P_t(phi(u)) with phi from the donor-cell transport solve."""
+    from adjointdoc.adjoint import ReducedFunctional
+    from adjointdoc.transport import Discretization, TransportProblem
+
+    sc, model, grid = small
+    K = model.n_intervals
+    problem = TransportProblem(
+        grid=grid,
+        interval=model.interval_hours,
+        n_intervals=K,
+        speed_bound=sc.u_max_kmh,
+        discretization=Discretization(scheme="donor", stepper="euler", parallel=False),
+    )
+    rf = ReducedFunctional(
+        problem, grid.gaussian((10.0, 12.0), 20.0), TrackDetectionObjective(model)
+    )
+    rng = np.random.default_rng(11)
+    # a control of fixed sign keeps the upwind switches still, so J is smooth in u
+    u = np.empty((K, 2, *grid.shape))
+    u[:, 0] = 3.0 + 0.5 * rng.random((K, *grid.shape))
+    u[:, 1] = -2.0 + 0.5 * rng.random((K, *grid.shape))
+    d = rng.random(u.shape) - 0.5
+    J0, dJ = rf.value_and_derivative(u)
+    rate, rem = _taylor_rate(rf.value, dJ, u, d, h0=0.5)
+    assert 1.9 < rate < 2.1, (rate, rem)
