@@ -1,0 +1,264 @@
+"""Tests of the vehicle model and the potential-field agents (issue 5)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from adjointdoc._kernels import agents as kern
+from adjointdoc.agents import (
+    ControllerParams,
+    ConvexPolygon,
+    Disc,
+    agent_kde,
+    l1_tracking_error,
+    obstacle_distance,
+    simulate_agents,
+)
+from adjointdoc.errors import ShapeError, ValidationError
+from adjointdoc.grid import Grid
+from adjointdoc.vehicle import VehicleParams, step_velocity, terminal_speed
+
+GRID = Grid(40, 40, 40.0, 40.0)
+PHI = 0.6 * GRID.gaussian((14.0, 15.0), 25.0) + 0.4 * GRID.gaussian((27.0, 26.0), 16.0)
+CTRL = ControllerParams(repulsion_length_km=0.15, kde_bandwidth_km=2.0)
+
+
+# ------------------------------------------------------------------- vehicle
+def test_terminal_speed_is_u_max():
+    vp = VehicleParams()
+    assert terminal_speed(vp, 1.0) == pytest.approx(vp.u_max_kmh, rel=1e-12)
+    a1, a2, f_max = vp.rates()
+    v = np.zeros((1, 2))
+    for _ in range(2000):
+        v = step_velocity(v, np.array([[f_max, 0.0]]), 10 / 3600, vp)
+    # backward Euler has the exact fixed point of the ODE
+    assert v[0, 0] == pytest.approx(vp.u_max_kmh, rel=1e-12)
+
+
+def test_step_velocity_never_exceeds_u_max():
+    vp = VehicleParams(u_max_kmh=7.2)
+    rng = np.random.default_rng(3)
+    _, _, f_max = vp.rates()
+    ang = rng.uniform(0, 2 * np.pi, 5000)
+    v = vp.u_max_kmh * np.stack([np.cos(ang), np.sin(ang)], -1) * rng.random((5000, 1))
+    f = 50 * f_max * rng.normal(size=(5000, 2))
+    for dt in (1 / 3600, 10 / 3600, 0.1, 10.0):
+        w = step_velocity(v, f, dt, vp)
+        assert np.all(np.linalg.norm(w, axis=-1) <= vp.u_max_kmh)
+
+
+def test_vehicle_validation_messages():
+    with pytest.raises(ValidationError, match="u_max_kmh=-1.*must be positive"):
+        VehicleParams(u_max_kmh=-1)
+    with pytest.raises(ValidationError, match="without drag"):
+        VehicleParams(linear_drag_kg_s=0.0, quadratic_drag_kg_m=0.0)
+    with pytest.raises(ValidationError, match="thrust_fraction"):
+        terminal_speed(VehicleParams(), 1.5)
+
+
+# ------------------------------------------------------------ neighbour twin
+@pytest.mark.parametrize("n, cut", [(300, 1.0), (1000, 0.4), (50, 7.0)])
+def test_cell_list_matches_brute_force(n, cut):
+    rng = np.random.default_rng(n)
+    x = rng.random(n) * 20.0
+    y = rng.random(n) * 13.0
+    x[:10] = x[10]  # coincident points and points on cell edges
+    y[:10] = y[10]
+    x[10:20] = np.round(x[10:20] / cut) * cut
+    cs = cut * 1.3
+    ncx, ncy = max(1, int(20.0 // cs)), max(1, int(13.0 // cs))
+    cap = n * n
+    pc = np.empty((cap, 2), np.int64)
+    pb = np.empty((cap, 2), np.int64)
+    mc = kern.neighbour_pairs_cells(x, y, cs, ncx, ncy, cut, cap, pc)
+    mb = kern.neighbour_pairs_brute(x, y, cut, cap, pb)
+    assert mc == mb > 0
+    sc = pc[:mc][np.lexsort((pc[:mc, 1], pc[:mc, 0]))]
+    sb = pb[:mb][np.lexsort((pb[:mb, 1], pb[:mb, 0]))]
+    np.testing.assert_array_equal(sc, sb)
+    f = [np.empty(n) for _ in range(6)]
+    kern.repulsion_cells(x, y, cs, ncx, ncy, 1.3, 0.3, cut, f[0], f[1], f[2])
+    kern.repulsion_brute(x, y, 1.3, 0.3, cut, f[3], f[4], f[5])
+    # same pairs, different summation order: equal to round-off only
+    np.testing.assert_allclose(f[0], f[3], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(f[1], f[4], rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(f[2], f[5])
+
+
+# ---------------------------------------------------------------- obstacles
+def test_obstacle_signed_distance_analytic():
+    sq = ConvexPolygon([(0, 0), (0, 2), (2, 2), (2, 0)])  # clockwise on input
+    d = Disc((5.0, 5.0), 1.0)
+    x = np.array([1.0, 3.0, 3.0, 1.0, 5.0, 7.0])
+    y = np.array([1.0, 1.0, 3.0, 1.5, 5.5, 5.0])
+    out = obstacle_distance(x, y, [sq, d])
+    np.testing.assert_allclose(out[0, :4], [-1.0, 1.0, math.sqrt(2), -0.5])
+    np.testing.assert_allclose(out[1, 4:], [-0.5, 1.0])
+
+
+def test_polygon_validation():
+    with pytest.raises(ValidationError, match="not strictly convex"):
+        ConvexPolygon([(0, 0), (2, 0), (1, 0.2), (2, 2), (0, 2)])
+    with pytest.raises(ValidationError, match="shape"):
+        ConvexPolygon([(0, 0), (1, 1)])
+
+
+def test_agents_never_enter_obstacles():
+    obstacles = (
+        Disc((14.0, 15.0), 3.0),  # on the main mode of phi: agents are pulled into it
+        ConvexPolygon([(24, 22), (30, 23), (29, 29), (25, 28)], known_from=1.0),
+    )
+    ds = simulate_agents(
+        PHI, np.array([0.0, 3.0]), GRID, 150, CTRL, initial="random", seed=4,
+        obstacles=obstacles,
+    )  # fmt: skip
+    x = ds.x.values.ravel()
+    y = ds.y.values.ravel()
+    dist = obstacle_distance(x, y, obstacles)
+    assert dist.min() > 0.0
+    # the pull towards the disc is real: agents crowd its rim
+    assert np.sum(dist[0] < 1.0) > 0
+    assert json.loads(ds.attrs["obstacles"])[1]["known_from"] == 1.0
+
+
+# ------------------------------------------------------------------- safety
+def test_crowded_minimum_distance_and_speed_bound():
+    # 200 agents start on a 0.3 km lattice at the centre of a narrow target:
+    # repulsion must spread them to at least the repulsion length.
+    g = Grid(30, 30, 30.0, 30.0)
+    phi = g.gaussian((15.0, 15.0), 4.0)
+    side = np.arange(-7, 7) * 0.3
+    X, Y = np.meshgrid(side, side)
+    pos = np.stack([X.ravel(), Y.ravel()], -1)[:196] + 15.0
+    ctrl = ControllerParams(repulsion_length_km=0.5, repulsion_strength=2.0, kde_bandwidth_km=1.5)
+    vp = VehicleParams(u_max_kmh=6.0)
+    ds = simulate_agents(
+        phi, np.array([0.0, 2.0]), g, 196, ctrl, vp, initial=pos, record_every=1
+    )
+    x, y = ds.x.values[-60:], ds.y.values[-60:]
+    dmin = np.inf
+    for k in range(x.shape[0]):
+        d = np.hypot(x[k][:, None] - x[k][None, :], y[k][:, None] - y[k][None, :])
+        d[np.diag_indices_from(d)] = np.inf
+        dmin = min(dmin, d.min())
+    assert dmin > ctrl.repulsion_length_km
+    speed = np.hypot(ds.vx.values, ds.vy.values)
+    assert speed.max() <= vp.u_max_kmh
+    assert ds.attrs["max_water_speed_kmh"] <= vp.u_max_kmh
+    # agents did reach full speed, so the bound was exercised
+    assert speed.max() > 0.9 * vp.u_max_kmh
+
+
+def test_speed_bound_with_drift():
+    w = np.zeros((2,) + GRID.shape)
+    w[0] = 3.0  # a 3 km/h eastward current
+    vp = VehicleParams()
+    ds = simulate_agents(
+        PHI, np.array([0.0, 2.0]), GRID, 100, CTRL, vp, initial="random", seed=2, drift=w,
+        record_every=1,
+    )  # fmt: skip
+    assert np.hypot(ds.vx, ds.vy).max() <= vp.u_max_kmh
+    # ground speed exceeds the water speed bound somewhere: the drift is felt
+    gx = np.diff(ds.x.values, axis=0) / ds.attrs["sensor_step_hours"]
+    assert np.max(gx) > vp.u_max_kmh
+
+
+# ----------------------------------------------------------------- tracking
+def _final_error(n, seed, hours=6.0):
+    ds = simulate_agents(
+        PHI, np.array([0.0, hours]), GRID, n, CTRL, initial="random", seed=seed,
+        record_every=180,
+    )  # fmt: skip
+    frames = range(ds.sizes["time"])
+    return np.array(
+        [l1_tracking_error(ds.x[k].values, ds.y[k].values, PHI, GRID, 5) for k in frames]
+    )
+
+
+def test_tracking_error_falls_and_decreases_with_n():
+    ns = np.array([50, 200, 800])
+    curves = np.array([np.mean([_final_error(n, s) for s in (0, 1)], axis=0) for n in ns])
+    # falls from the random deployment ...
+    assert np.all(curves[:, -1] < 0.5 * curves[:, 0])
+    # ... and settles: the last hour changes little
+    assert np.all(np.abs(curves[:, -1] - curves[:, -3]) < 0.1)
+    settled = curves[:, -3:].mean(axis=1)
+    tol = {50: 0.45, 200: 0.25, 800: 0.12}
+    for n, e in zip(ns, settled, strict=True):
+        assert e < tol[n], (n, e)
+    slope = np.polyfit(np.log(ns), np.log(settled), 1)[0]
+    # iid samples give about -0.5; the controlled agents do at least as well
+    assert slope < -0.4, slope
+
+
+def test_sample_initialisation_starts_close():
+    ds = simulate_agents(
+        PHI, np.array([0.0, 0.5]), GRID, 800, CTRL, initial="sample", seed=0, record_every=90
+    )
+    e0 = l1_tracking_error(ds.x[0].values, ds.y[0].values, PHI, GRID, 5)
+    assert e0 < 0.25  # iid from phi: ~0.17 expected
+    assert l1_tracking_error(ds.x[-1].values, ds.y[-1].values, PHI, GRID, 5) < e0 + 0.05
+
+
+def test_time_varying_target_is_followed():
+    # the target jumps at t = 3 h; agents must follow the new frame
+    phi1 = GRID.gaussian((28.0, 28.0), 16.0)
+    series = np.stack([PHI, phi1, phi1])
+    ds = simulate_agents(
+        series, np.array([0.0, 3.0, 8.0]), GRID, 200, CTRL, initial="sample", seed=1,
+        record_every=180,
+    )  # fmt: skip
+    e = l1_tracking_error(ds.x[-1].values, ds.y[-1].values, phi1, GRID, 5)
+    e_old = l1_tracking_error(ds.x[-1].values, ds.y[-1].values, PHI, GRID, 5)
+    assert e < 0.3 < e_old
+
+
+def test_agent_kde_mass_and_centre():
+    rng = np.random.default_rng(0)
+    x = 20 + rng.normal(size=4000)
+    y = 20 + rng.normal(size=4000)
+    rho = agent_kde(x, y, GRID, 2.0)
+    assert GRID.integrate(rho) == pytest.approx(1.0, abs=1e-12)
+    X, Y = GRID.mesh()
+    assert np.sum(rho * X) * GRID.cell_area == pytest.approx(20.0, abs=0.1)
+
+
+# ------------------------------------------------------------------ dataset
+def test_dataset_round_trip(tmp_path):
+    ds = simulate_agents(PHI, np.array([0.0, 0.25]), GRID, 20, CTRL, seed=0, record_every=9)
+    assert ds.x.dims == ("time", "agent")
+    assert ds.sizes["time"] == 11
+    assert ds.time.attrs["units"] == "hours"
+    assert json.loads(ds.attrs["controller"])["kde_bandwidth_km"] == 2.0
+    assert json.loads(ds.attrs["vehicle"])["u_max_kmh"] == 5.4
+    path = tmp_path / "agents.nc"
+    ds.to_netcdf(path, engine="h5netcdf")
+    back = xr.load_dataset(path, engine="h5netcdf")
+    xr.testing.assert_identical(ds, back)
+
+
+def test_simulation_validation_messages():
+    t = np.array([0.0, 1.0])
+    with pytest.raises(ValidationError, match="initial='grid'.*allowed: 'sample'"):
+        simulate_agents(PHI, t, GRID, 10, initial="grid")
+    with pytest.raises(ValidationError, match="n_agents=0 must be an integer >= 1"):
+        simulate_agents(PHI, t, GRID, 0)
+    with pytest.raises(ValidationError, match="does not divide the horizon"):
+        simulate_agents(PHI, t, GRID, 5, sensor_step_hours=0.3)
+    with pytest.raises(ShapeError, match=r"expected \(3, 40, 40\)"):
+        simulate_agents(np.stack([PHI, PHI]), np.array([0.0, 1.0, 2.0]), GRID, 5)
+    with pytest.raises(ShapeError, match="drift has shape"):
+        simulate_agents(PHI, t, GRID, 5, drift=np.zeros((3, 40, 40)))
+    with pytest.raises(ValidationError, match="inside an obstacle"):
+        simulate_agents(
+            PHI, t, GRID, 1, initial=np.array([[5.0, 5.0]]), obstacles=[Disc((5, 5), 1.0)]
+        )
+    with pytest.raises(ValidationError, match="kde_bandwidth_km=0.*must be positive"):
+        ControllerParams(kde_bandwidth_km=0.0)
+    with pytest.raises(ValidationError, match="non-negative"):
+        simulate_agents(-PHI, t, GRID, 5)
