@@ -1,0 +1,236 @@
+"""Monte Carlo track detection on real agent trajectories.
+
+Targets cross the recorded sensor trajectories; a sensor detects a target when
+it comes within the sensor range r during the target's observation window, and
+a track is detected when at least gamma distinct sensors detect it (paper
+Section V). The empirical fraction is the Monte Carlo P_t that
+:func:`monte_carlo_probability` sets next to the macroscopic
+:func:`adjointdoc.detection.probability` of the density the agents followed.
+
+Which distance the detector uses
+--------------------------------
+Within one sensor step both the sensor and the target move, each along a
+segment, at the same time. The sensor sees the target when their *simultaneous*
+positions come within r, i.e. when
+
+    min_{s in [0, 1]} |(a0 + s (a1 - a0)) - (b0 + s (b1 - b0))| <= r,
+
+the distance from the origin to the segment from ``a0 - b0`` to ``a1 - b1``
+(:func:`closest_approach`). The exact segment-segment distance
+(:func:`segment_segment_distance`) minimises over the two parameters
+independently; it is a lower bound of the closest approach and would count a
+detection when the sensor passes a point of the target's path before or after
+the target is there. Within a 10 s step the two differ by at most the distance
+either moves in the step (about 15 m for the sensor), but the simultaneous form
+is the correct one, so the detector uses it; the segment-segment distance is
+public for geometry and tests.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from adjointdoc.errors import ShapeError, ValidationError
+
+__all__ = [
+    "segment_segment_distance",
+    "closest_approach",
+    "detect_tracks",
+    "monte_carlo_probability",
+]
+
+
+def _pt(name: str, p) -> tuple[float, float]:
+    a = np.asarray(p, dtype=float)
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        raise ShapeError(f"{name} must be a finite point of shape (2,), got shape {a.shape}")
+    return float(a[0]), float(a[1])
+
+
+def segment_segment_distance(p0, p1, q0, q1) -> float:
+    """Exact minimum distance between the segments [p0, p1] and [q0, q1].
+
+    Parameters
+    ----------
+    p0, p1, q0, q1 : array_like, shape (2,)
+        Endpoints, km.
+
+    Returns
+    -------
+    float
+        ``min_{s, t in [0, 1]} |p(s) - q(t)|``, km; zero when they intersect.
+
+    Notes
+    -----
+    Two planar segments either intersect (distance 0, decided by orientation
+    signs, with the collinear cases) or attain their minimum distance at an
+    endpoint of one of them, so the result is the least of the four
+    endpoint-to-segment distances.
+    """
+    from adjointdoc._kernels.agents import segment_segment_distance as kern
+
+    return float(kern(*_pt("p0", p0), *_pt("p1", p1), *_pt("q0", q0), *_pt("q1", q1)))
+
+
+def closest_approach(a0, a1, b0, b1) -> float:
+    """Closest approach of two points moving uniformly over the same time step.
+
+    Parameters
+    ----------
+    a0, a1 : array_like, shape (2,)
+        First point at the start and end of the step, km.
+    b0, b1 : array_like, shape (2,)
+        Second point at the start and end of the step, km.
+
+    Returns
+    -------
+    float
+        ``min_{s in [0, 1]} |a(s) - b(s)|``, km.
+
+    Notes
+    -----
+    ``a(s) - b(s) = (a0 - b0) + s ((a1 - b1) - (a0 - b0))`` runs along a
+    segment, so the minimum is the distance from the origin to that segment.
+    It is never below :func:`segment_segment_distance` of the two paths.
+    """
+    from adjointdoc._kernels.agents import closest_approach as kern
+
+    return float(kern(*_pt("a0", a0), *_pt("a1", a1), *_pt("b0", b0), *_pt("b1", b1)))
+
+
+def detect_tracks(
+    agent_x: np.ndarray,
+    agent_y: np.ndarray,
+    times: np.ndarray,
+    targets: dict,
+    window_hours: float,
+    sensor_range_km: float,
+    gamma: int,
+) -> tuple[float, float, np.ndarray]:
+    """Cooperative track detection of sampled targets by recorded sensors.
+
+    Parameters
+    ----------
+    agent_x, agent_y : ndarray, shape (T, N)
+        Sensor positions at ``times``, km; linear in time between records.
+    times : ndarray, shape (T,)
+        Strictly increasing, hours.
+    targets : dict
+        ``t_start`` (n,) h, ``x0`` (n, 2) km, ``theta`` (n,) rad, ``speed``
+        (n,) km/h, as :meth:`adjointdoc.detection.TargetModel.sample` returns.
+    window_hours : float
+        Observation window tau of every target, hours.
+    sensor_range_km : float
+        Detection range r, km.
+    gamma : int
+        Distinct detecting sensors needed for a track detection.
+
+    Returns
+    -------
+    p_hat : float
+        Fraction of targets detected.
+    stderr : float
+        ``sqrt(p_hat (1 - p_hat) / n)``; valid when the targets are independent
+        given the trajectories (the variance over target draws).
+    counts : ndarray, shape (n,)
+        Number of distinct sensors that detected each target.
+
+    Notes
+    -----
+    Target k moves as ``x0 + V (cos theta, sin theta) (t - t_s)`` for
+    ``t in [t_s, t_s + tau]``. For every step ``[t_m, t_m+1]`` of ``times``
+    overlapping the window (clipped to it), sensor j detects when
+    :func:`closest_approach` of the two simultaneous motions is ``<= r``. Parts
+    of a window outside ``[times[0], times[-1]]`` see no sensors.
+    """
+    from adjointdoc._kernels.agents import detect_counts
+
+    ax = np.ascontiguousarray(agent_x, dtype=float)
+    ay = np.ascontiguousarray(agent_y, dtype=float)
+    t = np.ascontiguousarray(times, dtype=float)
+    if ax.ndim != 2 or ax.shape != ay.shape or ax.shape[0] != t.shape[0] or t.ndim != 1:
+        raise ShapeError(
+            f"agent_x {ax.shape}, agent_y {ay.shape} and times {t.shape} must be (T, N), "
+            "(T, N) and (T,) with the same T"
+        )
+    if t.size < 2 or not np.all(np.diff(t) > 0):
+        raise ValidationError("times must hold at least 2 strictly increasing values (hours)")
+    for name, val in (("window_hours", window_hours), ("sensor_range_km", sensor_range_km)):
+        if not np.isfinite(val) or val <= 0:
+            raise ValidationError(f"{name}={val!r} must be positive and finite")
+    if isinstance(gamma, bool) or not isinstance(gamma, int | np.integer) or gamma < 1:
+        raise ValidationError(f"gamma={gamma!r} must be an integer >= 1 (the paper uses 3)")
+    missing = {"t_start", "x0", "theta", "speed"} - set(targets)
+    if missing:
+        raise ValidationError(
+            f"targets lacks {sorted(missing)}; it needs t_start, x0, theta and speed "
+            "(see TargetModel.sample)"
+        )
+    ts = np.ascontiguousarray(targets["t_start"], dtype=float).ravel()
+    x0 = np.asarray(targets["x0"], dtype=float)
+    th = np.asarray(targets["theta"], dtype=float).ravel()
+    v = np.asarray(targets["speed"], dtype=float).ravel()
+    n = ts.size
+    if n == 0 or x0.shape != (n, 2) or th.shape != (n,) or v.shape != (n,):
+        raise ShapeError(
+            f"targets have t_start {ts.shape}, x0 {x0.shape}, theta {th.shape}, speed "
+            f"{v.shape}; expected (n,), (n, 2), (n,), (n,) with n >= 1"
+        )
+    counts = np.empty(n, np.int64)
+    detect_counts(
+        ax, ay, t, ts,
+        np.ascontiguousarray(x0[:, 0]), np.ascontiguousarray(x0[:, 1]),
+        v * np.cos(th), v * np.sin(th),
+        float(window_hours), float(sensor_range_km), np.empty(ax.shape[1], np.bool_), counts,
+    )  # fmt: skip
+    p = float(np.mean(counts >= gamma))
+    return p, float(np.sqrt(p * (1.0 - p) / n)), counts
+
+
+def monte_carlo_probability(agents_ds, model, n_targets: int, seed: int | None = 0) -> dict:
+    """Empirical P_t of recorded agents, for targets drawn from ``model``.
+
+    Parameters
+    ----------
+    agents_ds : xarray.Dataset
+        Output of :func:`adjointdoc.agents.simulate_agents` (dims time, agent;
+        the ``grid`` attribute gives the region the targets start in).
+    model : adjointdoc.detection.TargetModel
+        Target law, range, gamma and window; ``model.n_agents`` must equal the
+        number of agents, so that the macroscopic P_t is comparable.
+    n_targets : int
+    seed : int or None
+
+    Returns
+    -------
+    dict
+        ``p_hat``, ``stderr``, ``n_targets`` and ``counts`` (n_targets,).
+
+    Notes
+    -----
+    Window start times of the model are measured from ``time[0]`` of the
+    dataset, the start of the density series the agents followed.
+    """
+    from adjointdoc.grid import Grid
+
+    n_agents = agents_ds.sizes["agent"]
+    if model.n_agents != n_agents:
+        raise ValidationError(
+            f"model.n_agents={model.n_agents} differs from the {n_agents} agents of the "
+            "dataset; build the TargetModel with n_agents equal to the simulated number"
+        )
+    if isinstance(n_targets, bool) or not isinstance(n_targets, int | np.integer) or n_targets < 1:
+        raise ValidationError(f"n_targets={n_targets!r} must be an integer >= 1")
+    g = json.loads(agents_ds.attrs["grid"])
+    grid = Grid(g["nx"], g["ny"], g["Lx"], g["Ly"])
+    rng = np.random.default_rng(seed)
+    targets = model.sample(int(n_targets), rng, region=grid)
+    t = agents_ds.time.values
+    targets = {**targets, "t_start": targets["t_start"] + t[0]}
+    p, se, counts = detect_tracks(
+        agents_ds.x.values, agents_ds.y.values, t, targets,
+        model.window_hours, model.sensor_range_km, int(model.gamma),
+    )  # fmt: skip
+    return {"p_hat": p, "stderr": se, "n_targets": int(n_targets), "counts": counts}
