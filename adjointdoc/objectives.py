@@ -164,12 +164,24 @@ class TerminalTrackingTerm(Objective):
 
 
 class ControlEffort(Objective):
-    """Control effort ``(eps/2) int_0^T int phi |u|^2 dx dt``.
+    """Control effort ``(eps/2) int_0^T int phi |u|^2 dx dt``, the agents' kinetic energy.
 
     Notes
     -----
-    Discretely ``J = eps Dt dA / 2 sum_{k<K} sum_cells phi_k |u_k|^2``: the
-    kinetic energy of the agents, each cell's agents moving at ``u_k``.
+    The energy is charged on the faces, where the transport sees the control:
+    with the face velocities ``a = cell_to_face(u_k)`` and the upwind density
+    ``phi_up`` (upwind with respect to the transport velocity ``u + w``),
+
+        J = eps Dt dA / 2 sum_k [ sum_{x faces} phi_up a_x^2 + sum_{y faces} phi_up a_y^2 ].
+
+    This is the kinetic energy of the mass that actually crosses each face.
+    Charging ``phi_cell |u_cell|^2`` instead would let an optimiser move mass
+    for free: a fast control on the empty cell ahead of a front and none on the
+    occupied cell give a non-zero face velocity at no cost.
+
+    The density of interval k is ``phi_k`` at its start, which is exact for one
+    substep per interval and first-order in Dt otherwise; choose Dt so that
+    ``problem.substeps == 1`` where the effort term decides the answer.
     """
 
     name = "control_effort"
@@ -179,16 +191,42 @@ class ControlEffort(Objective):
             raise ValidationError(f"control effort weight eps={eps!r} must be >= 0 and finite")
         self.eps = float(eps)
 
+    @staticmethod
+    def _faces(u, problem):
+        from adjointdoc.transport import cell_to_face
+
+        au_x, au_y = cell_to_face(u)
+        av_x, av_y = problem.faces(u)
+        return au_x, au_y, av_x >= 0, av_y >= 0
+
     def value(self, phi, u, problem):
-        c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
-        return c * float(np.sum(phi[:-1] * np.sum(u * u, axis=1)))
+        return self.value_and_derivative(phi, u, problem)[0]
 
     def derivative(self, phi, u, problem):
+        return self.value_and_derivative(phi, u, problem)[1:]
+
+    def value_and_derivative(self, phi, u, problem):
+        from adjointdoc.transport import cell_to_face_adjoint
+
         c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
+        p = phi[:-1]
+        au_x, au_y, px, py = self._faces(u, problem)
+        ax2 = au_x[..., 1:-1] ** 2
+        ay2 = au_y[..., 1:-1, :] ** 2
+        upx = np.where(px[..., 1:-1], p[..., :-1], p[..., 1:])
+        upy = np.where(py[..., 1:-1, :], p[..., :-1, :], p[..., 1:, :])
+        J = c * float(np.sum(upx * ax2) + np.sum(upy * ay2))
         gphi = np.zeros_like(phi)
-        gphi[:-1] = c * np.sum(u * u, axis=1)
-        gu = 2.0 * c * phi[:-1, None] * u
-        return gphi, gu
+        gp = gphi[:-1]
+        gp[..., :-1] += c * np.where(px[..., 1:-1], ax2, 0.0)
+        gp[..., 1:] += c * np.where(px[..., 1:-1], 0.0, ax2)
+        gp[..., :-1, :] += c * np.where(py[..., 1:-1, :], ay2, 0.0)
+        gp[..., 1:, :] += c * np.where(py[..., 1:-1, :], 0.0, ay2)
+        gx = np.zeros_like(au_x)
+        gy = np.zeros_like(au_y)
+        gx[..., 1:-1] = 2 * c * upx * au_x[..., 1:-1]
+        gy[..., 1:-1, :] = 2 * c * upy * au_y[..., 1:-1, :]
+        return J, gphi, cell_to_face_adjoint(gx, gy)
 
     def describe(self):
         return {"name": self.name, "eps": self.eps}

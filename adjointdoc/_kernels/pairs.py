@@ -1,0 +1,135 @@
+"""Forward/adjoint pairs of the transport kernels, registered for the dot test.
+
+Each entry draws random inputs and returns ``(<J dx, y>, <dx, J^T y>)``, where
+``J dx`` is the tangent-linear map (the NumPy twin, itself checked against
+finite differences in the tests) and ``J^T y`` is the Numba adjoint. A new
+forward kernel without an entry here fails ``tests/test_adjoint.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc._kernels import reference as R
+from adjointdoc._kernels import transport as kt
+from adjointdoc.verification import register_pair
+
+#: forward kernels of ``adjointdoc._kernels.transport`` and the pairs covering them
+COVERS = {
+    "donor_step": ["donor_step"],
+    "donor_step_parallel": ["donor_step_parallel"],
+    "muscl_step": ["muscl_step/minmod", "muscl_step/vanleer", "muscl_step/vanleer/frozen"],
+    "muscl_step_parallel": ["muscl_step_parallel/minmod", "muscl_step_parallel/vanleer",
+                            "muscl_step_parallel/vanleer/frozen"],
+    "substep": ["substep/ssprk2/donor", "substep/ssprk2/muscl"],
+    "advance": ["advance/euler/donor", "advance/ssprk2/muscl"],
+    "advance_threaded": ["advance_threaded/ssprk2/muscl", "advance_threaded/euler/donor"],
+    "cell_to_face": ["cell_to_face"],
+}
+
+CX, CY = 0.09, 0.07
+
+
+def _inputs(rng, ny=13, nx=17):
+    phi = rng.random((ny, nx)) + 0.1
+    ax = rng.standard_normal((ny, nx + 1))
+    ay = rng.standard_normal((ny + 1, nx))
+    ax[:, [0, -1]] = 0.0
+    ay[[0, -1], :] = 0.0
+    dphi = rng.standard_normal((ny, nx))
+    dax = rng.standard_normal(ax.shape)
+    day = rng.standard_normal(ay.shape)
+    dax[:, [0, -1]] = 0.0
+    day[[0, -1], :] = 0.0
+    lam = rng.standard_normal((ny, nx))
+    return phi, ax, ay, dphi, dax, day, lam
+
+
+def _step_pair(scheme, limiter, frozen, parallel):
+    def pair(rng):
+        phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
+        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, CX, CY, scheme, limiter, frozen)
+        pb = np.empty_like(phi)
+        axb = np.zeros_like(ax)
+        ayb = np.zeros_like(ay)
+        if scheme == kt.DONOR:
+            f = kt.donor_step_adjoint_parallel if parallel else kt.donor_step_adjoint
+            f(phi, ax, ay, lam, CX, CY, pb, axb, ayb)
+        else:
+            f = kt.muscl_step_adjoint_parallel if parallel else kt.muscl_step_adjoint
+            f(phi, ax, ay, lam, CX, CY, limiter, frozen, pb, axb, ayb, np.empty((2,) + phi.shape))
+        return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
+                                                + np.sum(day * ayb))
+
+    return pair
+
+
+for _par, _name in ((False, "donor_step"), (True, "donor_step_parallel")):
+    register_pair(_name)(_step_pair(kt.DONOR, kt.MINMOD, False, _par))
+for _par, _base in ((False, "muscl_step"), (True, "muscl_step_parallel")):
+    register_pair(f"{_base}/minmod")(_step_pair(kt.MUSCL, kt.MINMOD, False, _par))
+    register_pair(f"{_base}/vanleer")(_step_pair(kt.MUSCL, kt.VANLEER, False, _par))
+    register_pair(f"{_base}/vanleer/frozen")(_step_pair(kt.MUSCL, kt.VANLEER, True, _par))
+
+
+def _substep_pair(scheme):
+    def pair(rng):
+        phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
+        ax *= 0.5
+        ay *= 0.5
+        tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, CX, CY, scheme, kt.VANLEER, kt.SSPRK2)
+        pb = np.empty_like(phi)
+        axb = np.zeros_like(ax)
+        ayb = np.zeros_like(ay)
+        kt.substep_adjoint(phi, ax, ay, lam, CX, CY, scheme, kt.VANLEER, kt.SSPRK2, False,
+                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
+                           np.empty_like(phi), np.empty((2,) + phi.shape))
+        return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
+                                                + np.sum(day * ayb))
+
+    return pair
+
+
+register_pair("substep/ssprk2/donor")(_substep_pair(kt.DONOR))
+register_pair("substep/ssprk2/muscl")(_substep_pair(kt.MUSCL))
+
+
+def _advance_pair(scheme, stepper, threaded, nsub=4):
+    def pair(rng):
+        phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
+        ax *= 0.5
+        ay *= 0.5
+        # tangent of nsub substeps by the chain rule on the NumPy twins
+        p, dp = phi, dphi
+        for _ in range(nsub):
+            dp = R.substep_tlm(p, ax, ay, dp, dax, day, CX, CY, scheme, kt.VANLEER, stepper)
+            p = R.substep(p, ax, ay, CX, CY, scheme, kt.VANLEER, stepper)
+        store = np.empty((nsub,) + phi.shape)
+        out = np.empty_like(phi)
+        fwd = kt.advance_threaded if threaded else kt.advance
+        bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
+        fwd(phi, ax, ay, CX, CY, nsub, scheme, kt.VANLEER, stepper, out, store)
+        pb = np.empty_like(phi)
+        axb = np.zeros_like(ax)
+        ayb = np.zeros_like(ay)
+        bwd(store, ax, ay, lam, CX, CY, scheme, kt.VANLEER, stepper, False, pb, axb, ayb)
+        return float(np.sum(dp * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
+                                               + np.sum(day * ayb))
+
+    return pair
+
+
+register_pair("advance/euler/donor")(_advance_pair(kt.DONOR, kt.EULER, False))
+register_pair("advance/ssprk2/muscl")(_advance_pair(kt.MUSCL, kt.SSPRK2, False))
+register_pair("advance_threaded/ssprk2/muscl")(_advance_pair(kt.MUSCL, kt.SSPRK2, True))
+register_pair("advance_threaded/euler/donor")(_advance_pair(kt.DONOR, kt.EULER, True))
+
+
+@register_pair("cell_to_face")
+def _cell_to_face_pair(rng):
+    from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
+
+    u = rng.standard_normal((2, 2, 9, 11))
+    ax, ay = cell_to_face(u)
+    bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
+    return float(np.sum(ax * bx) + np.sum(ay * by)), float(np.sum(u * cell_to_face_adjoint(bx, by)))
