@@ -63,8 +63,11 @@ class ControllerParams:
         Standard deviation h of the Gaussian KDE kernel, km. Default 4 km, the
         paper's sensor range: occupation is judged at the scale a sensor covers.
     kde_update_hours : float
-        Interval between KDE rebuilds, hours. Default 1 min (6 sensor steps): an
-        agent moves at most ~0.1 km between rebuilds, far below h.
+        Interval between KDE rebuilds, hours. Default 5 min (30 sensor steps),
+        half the paper's control interval: an agent moves at most 0.45 km between
+        rebuilds, well below h, and the settled tracking error of the test case
+        is the same for 1, 5 and 10 min. Each rebuild costs O(grid), which at
+        N = 10^3 would otherwise dominate the cost per agent-step.
     gain_length_km : float
         Thrust gain: a potential slope of ``1 / gain_length_km`` per km gives full
         thrust. Default 4 km (tuned: converges from a random deployment within
@@ -84,13 +87,14 @@ class ControllerParams:
         ``eps`` of the likelihood in units of the uniform density ``1 / area``.
         Default 1e-3; it only matters where both phi* and rho vanish.
     kde_truncate : float
-        Kernel truncation, in bandwidths. Default 4.
+        Kernel truncation, in bandwidths. Default 3 (the target and the agents are
+        blurred by the same truncated kernel, so truncation adds no bias).
     parallel : bool
         Use the ``prange`` pass over agents (worth it from ~10^4 agents).
     """
 
     kde_bandwidth_km: float = 4.0
-    kde_update_hours: float = 1.0 / 60.0
+    kde_update_hours: float = 5.0 / 60.0
     gain_length_km: float = 4.0
     repulsion_strength: float = 1.0
     repulsion_length_km: float = 0.5
@@ -99,7 +103,7 @@ class ControllerParams:
     obstacle_length_km: float = 0.5
     obstacle_cutoff: float = 5.0
     likelihood_floor: float = 1e-3
-    kde_truncate: float = 4.0
+    kde_truncate: float = 3.0
     parallel: bool = False
 
     def __post_init__(self) -> None:

@@ -57,12 +57,16 @@ def blur(src, taps_x, taps_y, tmp, out):
     ny, nx = src.shape
     mx = taps_x.shape[0] // 2
     my = taps_y.shape[0] // 2
+    # taps outside, cells inside: the inner loops are contiguous and vectorise
+    # (a per-cell tap loop made the KDE rebuild dominate at N = 10^3)
     for j in range(ny):
         for i in range(nx):
-            acc = 0.0
-            for q in range(max(0, i - mx), min(nx, i + mx + 1)):
-                acc += taps_x[q - i + mx] * src[j, q]
-            tmp[j, i] = acc
+            tmp[j, i] = 0.0
+        for q in range(2 * mx + 1):
+            off = q - mx
+            w = taps_x[q]
+            for i in range(max(0, -off), min(nx, nx - off)):
+                tmp[j, i] += w * src[j, i + off]
     for j in range(ny):
         for i in range(nx):
             out[j, i] = 0.0
@@ -84,8 +88,8 @@ def log_posterior_gradient(phihat, rhohat, eps, dx, dy, w, gx, gy):
     for j in range(ny):
         for i in range(nx):
             p = phihat[j, i]
-            # 1e-300 keeps log finite where the target underflows to zero.
-            w[j, i] = np.log(p + 1e-300) - np.log(p + rhohat[j, i] + eps)
+            # one log per cell; 1e-300 keeps it finite where the target underflows
+            w[j, i] = np.log((p + 1e-300) / (p + rhohat[j, i] + eps))
     for j in range(ny):
         for i in range(nx):
             if i == 0:
@@ -158,27 +162,30 @@ def repulsion_at(i, px, py, xs, ys, order, start, cs, ncx, ncy, amp, length, cut
     cx = min(max(int(px / cs), 0), ncx - 1)
     cy = min(max(int(py / cs), 0), ncy - 1)
     cut2 = cut * cut
+    inv_len = 1.0 / length
+    amp_len = amp * inv_len
     fx = 0.0
     fy = 0.0
-    dmin = np.inf
+    d2min = np.inf
+    qx0 = max(cx - 1, 0)
+    qx1 = min(cx + 1, ncx - 1)
     for qy in range(max(cy - 1, 0), min(cy + 2, ncy)):
-        for qx in range(max(cx - 1, 0), min(cx + 2, ncx)):
-            c = qy * ncx + qx
-            for p in range(start[c], start[c + 1]):
-                if order[p] == i:
-                    continue
-                ddx = px - xs[p]
-                ddy = py - ys[p]
-                d2 = ddx * ddx + ddy * ddy
-                if d2 < cut2:
+        # cells are row-major and sorted, so the three cells of a stencil row
+        # are one contiguous run of the sorted arrays
+        for p in range(start[qy * ncx + qx0], start[qy * ncx + qx1 + 1]):
+            if order[p] == i:
+                continue
+            ddx = px - xs[p]
+            ddy = py - ys[p]
+            d2 = ddx * ddx + ddy * ddy
+            if d2 < cut2:
+                d2min = min(d2min, d2)
+                if d2 > 0.0:
                     d = np.sqrt(d2)
-                    if d < dmin:
-                        dmin = d
-                    if d > 0.0:
-                        mag = amp / length * np.exp(-d / length) / d
-                        fx += mag * ddx
-                        fy += mag * ddy
-    return fx, fy, dmin
+                    mag = amp_len * np.exp(-d * inv_len) / d
+                    fx += mag * ddx
+                    fy += mag * ddy
+    return fx, fy, np.sqrt(d2min)
 
 
 @njit(cache=True)
