@@ -631,6 +631,74 @@ def _project_path(knots_mu: np.ndarray, knots_w: np.ndarray, step: np.ndarray, g
     return mu, w
 
 
+class _KnotProblem:
+    """P_t as a function of the scaled knot variables, with its exact derivative.
+
+    ``x = [mu_{1..N} / sigma, w_{1..N} z]`` (knot 0 is the fixed initial
+    mixture). Means over sigma and weights times z are both O(1), which keeps
+    SLSQP's identity-started BFGS model balanced between the two blocks.
+    """
+
+    def __init__(self, grid, model, B, sigma, mu0, w0, workers=1):
+        self.grid, self.model, self.B, self.sigma = grid, model, B, float(sigma)
+        self.mu0, self.w0, self.workers = mu0, w0, int(workers)
+        self.z = mu0.shape[0]
+        self.N = B.shape[1] - 1
+        self.K = B.shape[0] - 1
+        self.s_mu, self.s_w = self.sigma, 1.0 / self.z
+        self.n_mu = self.N * self.z * 2
+        self.n_evaluations = 0
+        self._key: bytes | None = None
+
+    def x0(self) -> np.ndarray:
+        """The constant initial mixture at every knot."""
+        N = self.N
+        return np.concatenate(
+            [
+                np.tile(self.mu0, (N, 1, 1)).ravel() / self.s_mu,
+                np.tile(self.w0, (N, 1)).ravel() / self.s_w,
+            ]
+        )
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Knot means (N + 1, z, 2) and weights (N + 1, z), knot 0 included."""
+        N, z = self.N, self.z
+        mu = np.concatenate([self.mu0[None], x[: self.n_mu].reshape(N, z, 2) * self.s_mu])
+        w = np.concatenate([self.w0[None], x[self.n_mu :].reshape(N, z) * self.s_w])
+        return mu, w
+
+    def levels(self, mu: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Means (K + 1, z, 2) and weights (K + 1, z) on every level."""
+        return np.einsum("kn,nzc->kzc", self.B, mu), self.B @ w
+
+    def value_and_derivative(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``P_t(x)`` and ``dP_t/dx`` (cached on the last x: SLSQP asks twice)."""
+        from adjointdoc.detection import probability_and_derivative
+
+        key = np.asarray(x, dtype=float).tobytes()
+        if self._key != key:
+            mus, ws = self.levels(*self.unpack(np.asarray(x, dtype=float)))
+            phi = mixture_series(self.grid, mus, ws, self.sigma)
+            K = self.K
+            P, dP = probability_and_derivative(phi[:K], self.model, self.grid, workers=self.workers)
+            phi_bar = np.zeros_like(phi)
+            phi_bar[:K] = dP
+            mb, wb = mixture_vjp(self.grid, mus, ws, self.sigma, phi_bar)
+            gmu = np.einsum("kn,kzc->nzc", self.B, mb)[1:] * self.s_mu
+            gw = (self.B.T @ wb)[1:] * self.s_w
+            self._val = (float(P), np.concatenate([gmu.ravel(), gw.ravel()]))
+            self._key = key
+            self.n_evaluations += 1
+        return self._val
+
+    def value(self, x: np.ndarray) -> float:
+        return self.value_and_derivative(x)[0]
+
+    def derivative(self, x: np.ndarray) -> np.ndarray:
+        return self.value_and_derivative(x)[1]
+
+
+
 def solve_mixture(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -692,7 +760,7 @@ def solve_mixture(
     (:func:`_project_path`) so that (21) holds to round-off, and P_t is
     recomputed at the projected point.
     """
-    from adjointdoc.detection import TargetModel, probability_and_derivative
+    from adjointdoc.detection import TargetModel, probability
 
     t_start = time.perf_counter()
     grid = grid or scenario.grid
@@ -720,38 +788,14 @@ def solve_mixture(
     step = np.diff(levels) * u_max * dt  # (N,) bound per knot segment, km
     mu0, w0 = initial_mixture(scenario, grid, seed)
 
-    # Scaled variables: means / sigma and weights * z are both O(1), which keeps
-    # SLSQP's identity-started BFGS model balanced between the two blocks.
-    s_mu, s_w = sigma, 1.0 / z
-    n_mu = N * z * 2
-
-    def unpack(x):
-        mu = np.concatenate([mu0[None], x[:n_mu].reshape(N, z, 2) * s_mu])
-        w = np.concatenate([w0[None], x[n_mu:].reshape(N, z) * s_w])
-        return mu, w
-
-    def levels_of(mu, w):
-        return np.einsum("kn,nzc->kzc", B, mu), B @ w
-
-    x0 = np.concatenate([np.tile(mu0, (N, 1, 1)).ravel() / s_mu, np.tile(w0, (N, 1)).ravel() / s_w])
-    cache: dict[str, Any] = {}
-    n_eval = [0]
+    prob = _KnotProblem(grid, model, B, sigma, mu0, w0, workers)
+    x0 = prob.x0()
+    N, n_mu = prob.N, prob.n_mu
+    s_mu, s_w = prob.s_mu, prob.s_w
+    unpack, levels_of = prob.unpack, prob.levels
 
     def evaluate(x):
-        key = x.tobytes()
-        if cache.get("key") != key:
-            mu, w = unpack(x)
-            mus, ws = levels_of(mu, w)
-            phi = mixture_series(grid, mus, ws, sigma)
-            P, dP = probability_and_derivative(phi[:K], model, grid, workers=workers)
-            phi_bar = np.zeros_like(phi)
-            phi_bar[:K] = dP
-            mb, wb = mixture_vjp(grid, mus, ws, sigma, phi_bar)
-            gmu = np.einsum("kn,kzc->nzc", B, mb)[1:] * s_mu
-            gw = (B.T @ wb)[1:] * s_w
-            cache.update(key=key, P=P, grad=np.concatenate([gmu.ravel(), gw.ravel()]))
-            n_eval[0] += 1
-        return cache["P"], cache["grad"]
+        return prob.value_and_derivative(x)
 
     P_init = evaluate(x0)[0]
     scale = 1.0 / P_init
@@ -820,8 +864,6 @@ def solve_mixture(
     weights = np.clip(weights, 0.0, None)
     weights /= weights.sum(axis=1, keepdims=True)
     density = mixture_series(grid, means, weights, sigma)
-    from adjointdoc.detection import probability
-
     P_final = probability(density[:K], model, grid, workers=workers)
 
     t_vel = time.perf_counter()
@@ -869,7 +911,7 @@ def solve_mixture(
         status=int(res.status),
         message=str(res.message),
         iterations=int(res.nit),
-        evaluations=n_eval[0],
+        evaluations=prob.n_evaluations,
         seconds=time.perf_counter() - t_start,
         seconds_velocity=seconds_velocity,
         history=history,
