@@ -168,16 +168,19 @@ class ControlEffort(Objective):
 
     Notes
     -----
-    The energy is charged on the faces, where the transport sees the control:
-    with the face velocities ``a = cell_to_face(u_k)`` and the upwind density
-    ``phi_up`` (upwind with respect to the transport velocity ``u + w``),
+    The energy is charged on the faces, where the transport sees the control,
+    with the density the flux carries there: with the control's face velocities
+    ``a = cell_to_face(u_k)`` and the scheme's upwind face state ``phi_f`` (the
+    donor cell value, or the limited MUSCL reconstruction; upwind with respect
+    to the transport velocity ``u + w``),
 
-        J = eps Dt dA / 2 sum_k [ sum_{x faces} phi_up a_x^2 + sum_{y faces} phi_up a_y^2 ].
+        J = eps Dt dA / 2 sum_k [ sum_{x faces} phi_f a_x^2 + sum_{y faces} phi_f a_y^2 ].
 
-    This is the kinetic energy of the mass that actually crosses each face.
-    Charging ``phi_cell |u_cell|^2`` instead would let an optimiser move mass
-    for free: a fast control on the empty cell ahead of a front and none on the
-    occupied cell give a non-zero face velocity at no cost.
+    Without drift this is ``sum F a``, the mass flux times the velocity: the
+    kinetic energy of the mass that actually crosses each face. Charging
+    ``phi_cell |u_cell|^2`` instead lets an optimiser move mass for free: a fast
+    control on the empty cell ahead of a front and none on the occupied cell give
+    a non-zero face velocity at no cost.
 
     The density of interval k is ``phi_k`` at its start, which is exact for one
     substep per interval and first-order in Dt otherwise; choose Dt so that
@@ -191,14 +194,6 @@ class ControlEffort(Objective):
             raise ValidationError(f"control effort weight eps={eps!r} must be >= 0 and finite")
         self.eps = float(eps)
 
-    @staticmethod
-    def _faces(u, problem):
-        from adjointdoc.transport import cell_to_face
-
-        au_x, au_y = cell_to_face(u)
-        av_x, av_y = problem.faces(u)
-        return au_x, au_y, av_x >= 0, av_y >= 0
-
     def value(self, phi, u, problem):
         return self.value_and_derivative(phi, u, problem)[0]
 
@@ -206,26 +201,25 @@ class ControlEffort(Objective):
         return self.value_and_derivative(phi, u, problem)[1:]
 
     def value_and_derivative(self, phi, u, problem):
-        from adjointdoc.transport import cell_to_face_adjoint
+        from adjointdoc._kernels import reference as R
+        from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
 
         c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
+        sch, lim, _ = problem.discretization.codes()
+        frozen = problem.discretization.frozen_limiter
         p = phi[:-1]
-        au_x, au_y, px, py = self._faces(u, problem)
+        au_x, au_y = cell_to_face(u)
+        av_x, av_y = problem.faces(u)
+        sx, sy = R.upwind_states(p, av_x, av_y, sch, lim)
         ax2 = au_x[..., 1:-1] ** 2
         ay2 = au_y[..., 1:-1, :] ** 2
-        upx = np.where(px[..., 1:-1], p[..., :-1], p[..., 1:])
-        upy = np.where(py[..., 1:-1, :], p[..., :-1, :], p[..., 1:, :])
-        J = c * float(np.sum(upx * ax2) + np.sum(upy * ay2))
+        J = c * float(np.sum(sx * ax2) + np.sum(sy * ay2))
         gphi = np.zeros_like(phi)
-        gp = gphi[:-1]
-        gp[..., :-1] += c * np.where(px[..., 1:-1], ax2, 0.0)
-        gp[..., 1:] += c * np.where(px[..., 1:-1], 0.0, ax2)
-        gp[..., :-1, :] += c * np.where(py[..., 1:-1, :], ay2, 0.0)
-        gp[..., 1:, :] += c * np.where(py[..., 1:-1, :], 0.0, ay2)
+        gphi[:-1] = c * R.upwind_states_adjoint(p, av_x, av_y, ax2, ay2, sch, lim, frozen)
         gx = np.zeros_like(au_x)
         gy = np.zeros_like(au_y)
-        gx[..., 1:-1] = 2 * c * upx * au_x[..., 1:-1]
-        gy[..., 1:-1, :] = 2 * c * upy * au_y[..., 1:-1, :]
+        gx[..., 1:-1] = 2 * c * sx * au_x[..., 1:-1]
+        gy[..., 1:-1, :] = 2 * c * sy * au_y[..., 1:-1, :]
         return J, gphi, cell_to_face_adjoint(gx, gy)
 
     def describe(self):

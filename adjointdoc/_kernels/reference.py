@@ -89,15 +89,8 @@ def _tlm_1d(phi, a, dphi, da, c, scheme, limiter, frozen):
     return _div(dF, c)
 
 
-def _adjoint_1d(phi, a, lam, c, scheme, limiter, frozen):
-    """Transpose of ``_tlm_1d``: returns ``(phi_bar, a_bar)`` of this direction only."""
-    L, R = _states(phi, scheme, limiter)
-    ai = a[..., 1:-1]
-    g = c * (lam[..., 1:] - lam[..., :-1])
-    a_bar = np.zeros_like(a)
-    a_bar[..., 1:-1] = g * np.where(ai >= 0, L, R)
-    Lb = np.maximum(ai, 0) * g
-    Rb = np.minimum(ai, 0) * g
+def _states_adjoint(phi, Lb, Rb, scheme, limiter, frozen):
+    """Transpose of the face-state map ``phi -> (L, R)`` linearised at ``phi``."""
     phi_bar = np.zeros_like(phi)
     phi_bar[..., :-1] += Lb
     phi_bar[..., 1:] += Rb
@@ -112,7 +105,49 @@ def _adjoint_1d(phi, a, lam, c, scheme, limiter, frozen):
         phi_bar[..., 1:-1] += sbi * (p - q)
         phi_bar[..., :-2] -= sbi * p
         phi_bar[..., 2:] += sbi * q
+    return phi_bar
+
+
+def _adjoint_1d(phi, a, lam, c, scheme, limiter, frozen):
+    """Transpose of ``_tlm_1d``: returns ``(phi_bar, a_bar)`` of this direction only."""
+    L, R = _states(phi, scheme, limiter)
+    ai = a[..., 1:-1]
+    g = c * (lam[..., 1:] - lam[..., :-1])
+    a_bar = np.zeros_like(a)
+    a_bar[..., 1:-1] = g * np.where(ai >= 0, L, R)
+    phi_bar = _states_adjoint(phi, np.maximum(ai, 0) * g, np.minimum(ai, 0) * g, scheme,
+                              limiter, frozen)
     return phi_bar, a_bar
+
+
+def upwind_states(phi, ax, ay, scheme=DONOR, limiter=MINMOD):
+    """The face states the flux uses, upwind of the face velocity.
+
+    Returns
+    -------
+    sx : ndarray, shape (..., ny, nx - 1)
+        On the interior x faces.
+    sy : ndarray, shape (..., ny - 1, nx)
+        On the interior y faces.
+    """
+    L, R = _states(phi, scheme, limiter)
+    sx = np.where(ax[..., 1:-1] >= 0, L, R)
+    Lt, Rt = _states(np.swapaxes(phi, -1, -2), scheme, limiter)
+    sy = np.swapaxes(np.where(np.swapaxes(ay, -1, -2)[..., 1:-1] >= 0, Lt, Rt), -1, -2)
+    return sx, sy
+
+
+def upwind_states_adjoint(phi, ax, ay, bx, by, scheme=DONOR, limiter=MINMOD, frozen=False):
+    """Transpose of :func:`upwind_states` (linearised at ``phi``) applied to ``(bx, by)``."""
+    px = ax[..., 1:-1] >= 0
+    out = _states_adjoint(phi, np.where(px, bx, 0.0), np.where(px, 0.0, bx), scheme, limiter,
+                          frozen)
+    pt = np.swapaxes(phi, -1, -2)
+    py = np.swapaxes(ay, -1, -2)[..., 1:-1] >= 0
+    byt = np.swapaxes(by, -1, -2)
+    out += np.swapaxes(_states_adjoint(pt, np.where(py, byt, 0.0), np.where(py, 0.0, byt),
+                                       scheme, limiter, frozen), -1, -2)
+    return out
 
 
 # ------------------------------------------------------------ Euler steps

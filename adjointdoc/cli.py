@@ -1,0 +1,225 @@
+"""The ``adjointdoc`` command line.
+
+Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``evaluate``.
+Every error adjointdoc raises on purpose is printed as one line without a
+traceback, with exit code 2 (bad input) or 3 (numerical failure); a failed
+verification exits with 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_NUMERIC = 0, 1, 2, 3
+
+
+def _out_dir(path: str, overwrite: bool, marker: str) -> Path:
+    from adjointdoc.errors import OutputError
+
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {path!r} is a file; give a folder")
+    if (out / marker).exists() and not overwrite:
+        raise OutputError(
+            f"{path!r} already holds {marker}; pass --overwrite to replace it or choose "
+            f"another --out folder"
+        )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the output folder {path!r}: {e.strerror}") from e
+    probe = out / ".adjointdoc-write-test"
+    try:
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(
+            f"the output folder {path!r} is not writable ({e.strerror}); choose another --out"
+        ) from e
+    return out
+
+
+# ----------------------------------------------------------------- commands
+
+
+def cmd_paper(args) -> int:
+    from adjointdoc.paper import run_paper
+
+    out = _out_dir(args.out, True, "summary.json")
+    s = run_paper(out, quick=args.quick, overwrite=True)
+    print(f"Table I ({out / 'table1.md'}):")
+    print((out / "table1.md").read_text())
+    print(f"total {s['total_seconds']:.1f} s")
+    return EXIT_OK
+
+
+def cmd_verify(args) -> int:
+    from adjointdoc.battery import run_battery
+
+    rows = run_battery(quick=args.quick)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        w = max(len(r["check"]) for r in rows)
+        print(f"{'check':<{w}}  {'value':>12}  {'threshold':>12}  pass")
+        for r in rows:
+            print(f"{r['check']:<{w}}  {r['value']:>12.4g}  {r['threshold']:>12.4g}  "
+                  f"{'yes' if r['passed'] else 'NO'}")
+        print(f"{sum(r['passed'] for r in rows)}/{len(rows)} checks passed")
+    return EXIT_OK if all(r["passed"] for r in rows) else EXIT_FAIL
+
+
+def _load_scenario(path: str, overrides: list[str]):
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.from_toml(path) if path else Scenario()
+    return sc.with_overrides(overrides) if overrides else sc
+
+
+def cmd_run(args) -> int:
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import solve_adjoint_doc
+    from adjointdoc.io import atomic_write_text, write_netcdf
+
+    sc = _load_scenario(args.scenario, args.overrides)
+    out = _out_dir(args.out, args.overwrite, "solution.nc")
+    model = TargetModel.from_scenario(sc)
+
+    def cb(it, u, J, r):
+        print(f"iteration {it}: J = {J:.6g}, projected residual {r:.3g}", flush=True)
+
+    res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
+                               callback=cb)
+    phi = J.state(res.u)
+    P = probability(phi[:-1], model, sc.grid)
+    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P)
+    ds = ds.assign(model.to_dataset_vars())
+    ds.attrs.update(model.to_attrs())
+    write_netcdf(ds, out / "solution.nc")
+    summary = {"P_t": P, "J": res.J, "status": res.status, "iterations": res.n_iter,
+               "projected_residual": res.residual, "seconds": res.seconds,
+               "scenario": sc.to_dict()}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations); wrote {out}")
+    return EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    from adjointdoc.detection import evaluate_dataset
+    from adjointdoc.io import read_netcdf
+
+    ds = read_netcdf(args.file, require=("density", "heading_pdf"))
+    result = evaluate_dataset(ds, form=args.form)
+    if args.json:
+        print(json.dumps(result, indent=1, default=float))
+    else:
+        for k, v in result.items():
+            print(f"{k}: {v}")
+    return EXIT_OK
+
+
+def cmd_plot(args) -> int:
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.plotting import plot_dataset
+
+    ds = read_netcdf(args.file)
+    if "density" not in ds.variables and "x" not in ds.data_vars:
+        from adjointdoc.errors import ValidationError
+
+        raise ValidationError(
+            f"{args.file!r} holds neither a density (solution file) nor agent tracks; "
+            f"give a file written by adjointdoc"
+        )
+    out = Path(args.output) if args.output else Path(args.file).with_suffix(".png")
+    plot_dataset(ds, out)
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
+def cmd_study(args) -> int:
+    from adjointdoc.studies import run_study_file
+
+    out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
+                         out=args.out, overrides=args.overrides)
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
+# -------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="adjointdoc",
+        description="Distributed optimal control of agent densities by the adjoint method.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("paper", help="regenerate Fig. 1, Fig. 3 and Table I")
+    s.add_argument("--out", default="paper_output", help="output folder (default paper_output)")
+    s.add_argument("--quick", action="store_true", help="reduced run for smoke tests (< 2 min)")
+    s.set_defaults(func=cmd_paper)
+
+    s = sub.add_parser("verify", help="run the verification battery (dot, Taylor, LQ, ...)")
+    s.add_argument("--json", action="store_true", help="print a JSON list of checks")
+    s.add_argument("--quick", action="store_true", help="skip the slower checks")
+    s.set_defaults(func=cmd_verify)
+
+    s = sub.add_parser("run", help="solve a scenario by the adjoint method")
+    s.add_argument("scenario", nargs="?", default="",
+                   help="scenario TOML file (default: the paper's Section VI)")
+    s.add_argument("overrides", nargs="*", metavar="key=value", help="scenario overrides")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--method", default="lbfgsb", choices=["lbfgsb", "projected_gradient"])
+    s.add_argument("--maxiter", type=int, default=60)
+    s.add_argument("--overwrite", action="store_true", help="replace an existing solution")
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("study", help="run a parameter study (on Dask)")
+    s.add_argument("study", help="study TOML file")
+    s.add_argument("overrides", nargs="*", metavar="key=value", help="base scenario overrides")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    g.add_argument("--workers", type=int, help="workers of the embedded LocalCluster")
+    s.add_argument("--out", help="output folder (default: from the study file)")
+    s.set_defaults(func=cmd_study)
+
+    s = sub.add_parser("plot", help="plot a solution or agents NetCDF file")
+    s.add_argument("file")
+    s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
+    s.set_defaults(func=cmd_plot)
+
+    s = sub.add_parser("evaluate", help="P_t of a stored density")
+    s.add_argument("file")
+    s.add_argument("--form", choices=["poisson", "binomial"], default=None)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_evaluate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from adjointdoc.errors import AdjointdocError, NumericalError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except NumericalError as e:
+        print(f"adjointdoc {args.command}: numerical failure: {e}", file=sys.stderr)
+        return EXIT_NUMERIC
+    except AdjointdocError as e:
+        print(f"adjointdoc {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print(f"adjointdoc {args.command}: interrupted; outputs already written are complete",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""The continuous costate PDE, discretised on its own, for comparison.
+
+The optimisers use the exact discrete adjoint (:mod:`adjointdoc.adjoint`). This
+module solves the costate equation of the corrected optimality system
+(``docs/theory.md``),
+
+    -d(lam)/dt - v . grad(lam) = dL/dphi,        lam(T) = dPhi/dphi,
+
+by first-order upwinding backward in time, and, as an option, the seed paper's
+form (16), which drops the advective term and keeps ``lam div v``:
+
+    -d(lam)/dt = dL/dphi + lam div(v).
+
+With the costate, the continuous reduced gradient is
+``dJ/du = dL/du + phi grad(lam)`` (G = I for f = u + w).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc.transport import TransportProblem
+
+__all__ = ["FORMS", "continuous_costate", "continuous_gradient"]
+
+FORMS = ("corrected", "seed")
+
+
+def _grad_upwind(lam, vx, vy, dx, dy):
+    """``v . grad(lam)`` upwinded for the backward-in-time advection.
+
+    Notes
+    -----
+    In reversed time the costate is carried by ``-v``: where ``v_x > 0`` the
+    information comes from the right, so the forward difference is used, and
+    vice versa. At a wall the missing neighbour is replaced by the cell itself
+    (zero normal gradient), consistent with zero normal velocity there.
+    """
+    fwd_x = np.zeros_like(lam)
+    bwd_x = np.zeros_like(lam)
+    fwd_x[:, :-1] = (lam[:, 1:] - lam[:, :-1]) / dx
+    bwd_x[:, 1:] = (lam[:, 1:] - lam[:, :-1]) / dx
+    fwd_y = np.zeros_like(lam)
+    bwd_y = np.zeros_like(lam)
+    fwd_y[:-1] = (lam[1:] - lam[:-1]) / dy
+    bwd_y[1:] = (lam[1:] - lam[:-1]) / dy
+    gx = np.where(vx > 0, fwd_x, bwd_x)
+    gy = np.where(vy > 0, fwd_y, bwd_y)
+    return vx * gx + vy * gy
+
+
+def _divergence(vx, vy, dx, dy):
+    return np.gradient(vx, dx, axis=1) + np.gradient(vy, dy, axis=0)
+
+
+def continuous_costate(problem: TransportProblem, u: np.ndarray, dJ_dphi: np.ndarray, *,
+                       form: str = "corrected", substeps: int | None = None) -> np.ndarray:
+    """Solve the costate PDE backward over the horizon.
+
+    Parameters
+    ----------
+    problem : TransportProblem
+    u : ndarray, shape (K, 2, ny, nx)
+    dJ_dphi : ndarray, shape (K + 1, ny, nx)
+        The objective's discrete partial derivatives (as for the discrete
+        adjoint). They are turned into the PDE data: the terminal value
+        ``lam(T) = dJ/dphi_K / dA`` and the running source
+        ``dL/dphi = dJ/dphi_k / (dA Dt)`` on interval k.
+    form : {"corrected", "seed"}
+    substeps : int, optional
+        Backward substeps per interval (default: the forward count).
+
+    Returns
+    -------
+    ndarray, shape (K + 1, ny, nx)
+        ``lam`` at the interval boundaries.
+    """
+    if form not in FORMS:
+        from adjointdoc.errors import ValidationError
+
+        raise ValidationError(f"unknown costate form {form!r}: allowed values are {list(FORMS)}")
+    g = problem.grid
+    K = problem.n_intervals
+    s = problem.substeps if substeps is None else int(substeps)
+    dt = problem.interval / s
+    v = problem.velocity(u)
+    lam = np.empty((K + 1,) + g.shape)
+    lam[K] = dJ_dphi[K] / g.cell_area
+    cur = lam[K].copy()
+    for k in range(K - 1, -1, -1):
+        vx, vy = v[k, 0], v[k, 1]
+        src = dJ_dphi[k] / (g.cell_area * problem.interval)
+        div = _divergence(vx, vy, g.dx, g.dy) if form == "seed" else None
+        for _ in range(s):
+            if form == "corrected":
+                cur = cur + dt * (_grad_upwind(cur, vx, vy, g.dx, g.dy) + src)
+            else:
+                cur = cur + dt * (cur * div + src)
+        lam[k] = cur
+    return lam
+
+
+def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarray, objective,
+                        *, form: str = "corrected") -> np.ndarray:
+    """L2 reduced gradient ``dL/du + phi grad(lam)`` from the continuous costate.
+
+    Returns
+    -------
+    ndarray, shape (K, 2, ny, nx)
+        Comparable with ``ReducedFunctional.gradient``.
+
+    Notes
+    -----
+    On interval k the product ``phi grad(lam)`` is averaged over the substeps,
+    with the forward substep densities (recomputed) and the costate
+    interpolated linearly in time between ``lam_k`` and ``lam_{k+1}``.
+    """
+    from adjointdoc._kernels import transport as kt
+    from adjointdoc.optimize import costate_gradient
+
+    g = problem.grid
+    K, s = problem.n_intervals, problem.substeps
+    phi = problem.forward(phi0, u)
+    _, dphi, du = objective.value_and_derivative(phi, u, problem)
+    lam = continuous_costate(problem, u, dphi, form=form)
+    ax, ay = problem.faces(u)
+    sch, lim, stp = problem.discretization.codes()
+    store = np.empty((s,) + g.shape)
+    out = np.empty(g.shape)
+    grad = np.zeros(problem.control_shape)
+    for k in range(K):
+        kt.advance(phi[k], ax[k], ay[k], problem.dt / g.dx, problem.dt / g.dy, s, sch, lim, stp,
+                   out, store)
+        for m in range(s):
+            w = (m + 0.5) / s
+            lam_t = (1 - w) * lam[k] + w * lam[k + 1]
+            grad[k] += store[m][None] * costate_gradient(lam_t, g) / s
+    if du is not None:
+        grad += du / (g.cell_area * problem.interval)
+    return grad

@@ -1,0 +1,313 @@
+"""Reproduction of the paper's Fig. 1, Fig. 3 and Table I (``adjointdoc paper``).
+
+Stages, each timed and logged:
+
+1. Fig. 1 — a PDF moved in a circle about the centre at constant speed (a spiral).
+2. Baselines — the random and uniform constant mixtures of Section VI.
+3. DOC by the adjoint method (the main method) from the random mixture.
+4. DOC by the Section IV Gaussian-mixture NLP (19)–(21).
+5. The static optimum — the best stationary density, placed at t = 0.
+6. Agents — N AUVs driven by potential fields follow each density; a Monte Carlo
+   over their real trajectories measures P_t.
+7. Table I (CSV and Markdown), Fig. 3, the NetCDF datasets and ``summary.json``.
+
+Compute writes datasets; the figures are drawn from them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adjointdoc._version import __version__
+from adjointdoc.errors import OutputError
+from adjointdoc.grid import Grid
+from adjointdoc.io import atomic_write_text, json_attr, write_netcdf
+from adjointdoc.transport import Discretization, TransportProblem
+
+__all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
+
+#: Table I of the paper; its DOC row was computed with the mixture NLP
+PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
+CASES = ["random", "uniform", "doc_mixture", "doc_adjoint", "static_optimum"]
+LABELS = {
+    "random": "Random distribution",
+    "uniform": "Uniform distribution",
+    "doc_mixture": "DOC (Gaussian-mixture NLP, Sec. IV)",
+    "doc_adjoint": "DOC (adjoint method)",
+    "static_optimum": "Static optimum (beyond the paper)",
+}
+
+
+# ---------------------------------------------------------------------- Fig. 1
+
+
+def fig1_dataset(n: int = 192, speed: float = 6.5, hours: float = 6.0):
+    """Fig. 1: a PDF moved in a circle about the centre at constant speed.
+
+    Parameters
+    ----------
+    n : int
+        Cells along x (y is scaled to keep square cells).
+    speed : float
+        Constant tangential speed about the centre, km/h.
+    hours : float
+        Horizon; the paper shows t = 0, 4 and 6 h.
+
+    Notes
+    -----
+    The velocity is ``v = speed * e_theta`` about the centre c of the paper's
+    90 km x 82.51 km region. Its angular velocity ``speed / |x - c|`` is larger
+    near the centre, so an off-centre blob shears into a spiral.
+    """
+    g = Grid(n, max(2, round(n * 82.51 / 90.0)), 90.0, 82.51)
+    K = round(hours * 6)  # the paper's 10 min intervals
+    p = TransportProblem(g, hours / K, K, speed,
+                         discretization=Discretization("muscl", "vanleer", "ssprk2"))
+    X, Y = g.mesh()
+    cx, cy = g.centre
+    r = np.hypot(X - cx, Y - cy)
+    r = np.where(r > 0, r, 1.0)
+    u = np.zeros(p.control_shape)
+    u[:, 0] = -speed * (Y - cy) / r
+    u[:, 1] = speed * (X - cx) / r
+    phi0 = g.gaussian((cx + 18.0, cy), np.diag([60.0, 120.0]))
+    return p.solve(phi0, u, method="prescribed rotation (paper Fig. 1)",
+                   tangential_speed_kmh=speed)
+
+
+# ------------------------------------------------------------------ pipeline
+
+
+class _Log:
+    def __init__(self, echo):
+        self.echo = echo
+        self.t0 = time.perf_counter()
+        self.stages: dict[str, float] = {}
+
+    def __call__(self, msg: str) -> None:
+        if self.echo:
+            print(f"[{time.perf_counter() - self.t0:7.1f} s] {msg}", flush=True)
+
+    def stage(self, name):
+        log = self
+
+        class _Stage:
+            def __enter__(self):
+                self.t = time.perf_counter()
+                log(f"{name} ...")
+
+            def __exit__(self, *exc):
+                log.stages[name] = time.perf_counter() - self.t
+                if exc[0] is None:
+                    log(f"{name} done in {log.stages[name]:.1f} s")
+
+        return _Stage()
+
+
+def _series_dataset(problem, phi, u, model, scenario, method, P_t, **attrs):
+    from adjointdoc.io import solution_dataset
+
+    ds = solution_dataset(problem, phi, u, method=method, P_t=P_t,
+                          scenario=scenario.to_dict(), seed=scenario.seed, **attrs)
+    ds = ds.assign(model.to_dataset_vars())
+    ds.attrs.update({k: v for k, v in model.to_attrs().items()})
+    return ds
+
+
+def _constant_series(phi, K):
+    return np.repeat(phi[None], K + 1, axis=0)
+
+
+def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = True,
+              maxiter: int | None = None) -> dict:
+    """Run every stage and write the outputs into ``out``.
+
+    Parameters
+    ----------
+    out : path
+        Output folder (created if missing).
+    quick : bool
+        Reduced grid, quadrature and iteration counts (a smoke run, < 2 min).
+    overwrite : bool
+        Replace existing outputs; otherwise an existing ``table1.csv`` is an error.
+
+    Returns
+    -------
+    dict
+        The summary also written to ``summary.json``.
+    """
+    from adjointdoc.agents import simulate_agents
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import solve_adjoint_doc, solve_static_optimum, transport_problem
+    from adjointdoc.mixture import solve_mixture
+    from adjointdoc.montecarlo import monte_carlo_probability
+    from adjointdoc.plotting import plot_density_panels, plot_sensors_over_density
+    from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
+
+    out = Path(out)
+    if (out / "table1.csv").exists() and not overwrite:
+        raise OutputError(f"{str(out)!r} already holds a table1.csv; pass --overwrite")
+    out.mkdir(parents=True, exist_ok=True)
+    log = _Log(echo)
+    scenario = Scenario.quick() if quick else Scenario()
+    grid = scenario.grid
+    n_targets = 4000 if quick else 20000
+    iters = maxiter if maxiter is not None else (8 if quick else 60)
+    summary: dict = {"adjointdoc_version": __version__, "quick": quick,
+                     "scenario": scenario.to_dict(), "rows": {}}
+
+    with log.stage("Fig. 1 (transport demo)"):
+        ds1 = fig1_dataset(n=96 if quick else 192)
+        write_netcdf(ds1, out / "fig1.nc")
+        plot_density_panels(ds1, [0, 4, 6], out / "fig1.png",
+                            title="PDF moved in a circle at constant speed (Fig. 1)")
+        summary["fig1"] = {"mass_error": float(ds1.attrs["mass_error"]),
+                           "min_density": float(ds1.density.min())}
+
+    problem = transport_problem(scenario)
+    model = TargetModel.from_scenario(scenario)
+    K = problem.n_intervals
+    series: dict[str, np.ndarray] = {}
+    controls: dict[str, np.ndarray] = {}
+    seconds: dict[str, float] = {}
+    extra: dict[str, dict] = {}
+
+    with log.stage("baselines"):
+        for case, phi in (("random", random_mixture_density(scenario, grid)),
+                          ("uniform", uniform_mixture_density(scenario, grid))):
+            t = time.perf_counter()
+            series[case] = _constant_series(phi, K)
+            controls[case] = problem.zero_control()
+            p = probability(series[case][:K], model, grid)
+            seconds[case] = time.perf_counter() - t
+            log(f"  {case}: P_t = {p:.4f}")
+
+    with log.stage("DOC, adjoint method"):
+        t = time.perf_counter()
+
+        def cb(it, u, J, r):
+            if it % 5 == 0:
+                log(f"  iteration {it}: P_t = {-J:.4f}, projected residual {r:.3g}")
+
+        res, J = solve_adjoint_doc(scenario, model=model, maxiter=iters, eps=0.0, callback=cb)
+        series["doc_adjoint"] = J.state(res.u)
+        controls["doc_adjoint"] = res.u
+        seconds["doc_adjoint"] = time.perf_counter() - t
+        extra["doc_adjoint"] = {"status": res.status, "iterations": res.n_iter,
+                                "projected_residual": res.residual,
+                                "initial_residual": res.history["residual"][0],
+                                "objective_history": res.history["objective"],
+                                "control_effort_weight": 0.0}
+
+    with log.stage("DOC, Gaussian-mixture NLP"):
+        t = time.perf_counter()
+        mres = solve_mixture(scenario, grid=grid, model=model, quick=quick,
+                             callback=lambda it, p: log(f"  SLSQP iteration {it}: P_t = {p:.4f}")
+                             if it % 10 == 0 else None)
+        series["doc_mixture"] = mres.density
+        controls["doc_mixture"] = mres.velocity
+        seconds["doc_mixture"] = time.perf_counter() - t
+        extra["doc_mixture"] = {
+            "status": mres.message, "success": bool(mres.success),
+            "iterations": int(mres.iterations),
+            "weight_sum_error": float(mres.weight_sum_error),
+            "min_weight": float(mres.min_weight),
+            "displacement_ratio": float(mres.displacement_ratio),
+            "transport_residual_l1_max": float(np.max(mres.residual_l1)),
+            "recovered_max_speed_kmh": float(mres.max_speed),
+            "recovered_max_speed_bulk_kmh": float(mres.max_speed_bulk),
+            "fast_mass_fraction_max": float(np.max(mres.fast_mass_fraction)),
+        }
+
+    with log.stage("static optimum"):
+        t = time.perf_counter()
+        st = solve_static_optimum(scenario, model=model, maxiter=15 if quick else 60)
+        series["static_optimum"] = _constant_series(st.density, K)
+        controls["static_optimum"] = problem.zero_control()
+        seconds["static_optimum"] = time.perf_counter() - t
+        extra["static_optimum"] = {"status": st.status, "iterations": len(st.history)}
+
+    rows = []
+    agents_all = {}
+    with log.stage("agents and Monte Carlo"):
+        times = problem.times
+        for i, case in enumerate(CASES):
+            t = time.perf_counter()
+            P = probability(series[case][:K], model, grid)
+            agents = simulate_agents(series[case], times, grid, scenario.n_agents,
+                                     initial="sample", seed=scenario.seed + i,
+                                     sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
+                                     record_every=6)
+            agents_all[case] = agents
+            mc = monte_carlo_probability(agents, model, n_targets, seed=scenario.seed + 100 + i)
+            seconds[case] += time.perf_counter() - t
+            rows.append({
+                "case": case, "label": LABELS[case], "P_t": P,
+                "P_t_monte_carlo": float(mc["p_hat"]),
+                "P_t_monte_carlo_stderr": float(mc["stderr"]),
+                "paper_P_t": PAPER_TABLE.get(case, float("nan")),
+                "seconds": seconds[case],
+            })
+            log(f"  {case}: P_t = {P:.4f}, Monte Carlo {mc['p_hat']:.4f} "
+                f"+- {mc['stderr']:.4f}")
+
+    with log.stage("outputs"):
+        for case in CASES:
+            P = next(r["P_t"] for r in rows if r["case"] == case)
+            ds = _series_dataset(problem, series[case], controls[case], model, scenario,
+                                 LABELS[case], P, case=case, **{
+                                     k: v for k, v in extra.get(case, {}).items()
+                                     if not isinstance(v, list)})
+            write_netcdf(ds, out / f"solution_{case}.nc")
+            ag = agents_all[case]
+            ag.attrs.update({"adjointdoc_version": __version__, "case": case,
+                             "scenario": json_attr(scenario.to_dict()), "seed": scenario.seed})
+            write_netcdf(ag, out / f"agents_{case}.nc")
+        doc = _series_dataset(problem, series["doc_adjoint"], controls["doc_adjoint"], model,
+                              scenario, LABELS["doc_adjoint"], rows[3]["P_t"])
+        plot_sensors_over_density(doc, agents_all["doc_adjoint"], [0, 6, 12], out / "fig3.png",
+                                  title="Sensors over the optimal PDF (DOC, adjoint)")
+        _write_table(out, rows)
+        summary["rows"] = {r["case"]: r for r in rows}
+        summary["details"] = extra
+        summary["ratios"] = _ratios(rows)
+        summary["stage_seconds"] = log.stages
+        summary["total_seconds"] = time.perf_counter() - log.t0
+        atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
+    log(f"wrote {out}/table1.csv, table1.md, fig1.png, fig3.png, summary.json and NetCDF files")
+    return summary
+
+
+def _ratios(rows) -> dict:
+    p = {r["case"]: r["P_t"] for r in rows}
+    return {
+        "doc_adjoint/uniform": p["doc_adjoint"] / p["uniform"],
+        "doc_adjoint/random": p["doc_adjoint"] / p["random"],
+        "doc_mixture/uniform": p["doc_mixture"] / p["uniform"],
+        "doc_mixture/random": p["doc_mixture"] / p["random"],
+        "paper doc/uniform": PAPER_TABLE["doc_mixture"] / PAPER_TABLE["uniform"],
+        "paper doc/random": PAPER_TABLE["doc_mixture"] / PAPER_TABLE["random"],
+    }
+
+
+def _write_table(out: Path, rows) -> None:
+    cols = ["case", "P_t", "P_t_monte_carlo", "P_t_monte_carlo_stderr", "paper_P_t", "seconds"]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in cols})
+    atomic_write_text(out / "table1.csv", buf.getvalue())
+    lines = ["| Case | P_t (density) | P_t (agents, Monte Carlo) | Paper | Time (s) |",
+             "|---|---|---|---|---|"]
+    for r in rows:
+        paper = "" if np.isnan(r["paper_P_t"]) else f"{r['paper_P_t']:.4f}"
+        lines.append(f"| {r['label']} | {r['P_t']:.4f} | {r['P_t_monte_carlo']:.4f} ± "
+                     f"{r['P_t_monte_carlo_stderr']:.4f} | {paper} | {r['seconds']:.1f} |")
+    atomic_write_text(out / "table1.md", "\n".join(lines) + "\n")
