@@ -722,14 +722,18 @@ def solve_mixture(
     model : TargetModel, optional
         Defaults to ``TargetModel.from_scenario(scenario)``.
     quick : bool
-        Coarser knots and fewer iterations (for ``Scenario.quick()`` smoke runs).
+        Fewer iterations (for ``Scenario.quick()`` smoke runs, well under 30 s).
     maxiter : int, optional
-        SLSQP iterations; default 150 (quick: 60).
+        SLSQP iterations; default 120 (quick: 60).
     seed : int, optional
         Seed of the initial random mixture; default ``scenario.seed`` (the
         "random" baseline).
     knot_every : int, optional
-        Intervals between knots; default 6 (quick: 12), capped at K.
+        Intervals between knots; default 12 (2 h at Dt = 10 min), capped at K.
+        SLSQP's dense QP costs O(n^3) in the n = 3 z K / knot_every variables:
+        about 2 s per iteration at knot_every = 6 (720 variables) against
+        0.25 s at 12 (360 variables), next to 0.85 s for P_t and its derivative
+        on the 128 x 128 grid.
     ftol : float
         SLSQP tolerance on the objective ``-P_t / P_t_initial``.
     floor_rel : float
@@ -772,11 +776,11 @@ def solve_mixture(
             f"the TargetModel from the same scenario"
         )
     if maxiter is None:
-        maxiter = 60 if quick else 150
+        maxiter = 60 if quick else 120
     if isinstance(maxiter, bool) or not isinstance(maxiter, int | np.integer) or maxiter < 1:
         raise ValidationError(f"maxiter={maxiter!r} must be an integer >= 1; use e.g. 150")
     if knot_every is None:
-        knot_every = min(12 if quick else 6, K)
+        knot_every = min(12, K)
     if not (np.isfinite(ftol) and ftol > 0):
         raise ValidationError(f"ftol={ftol!r} must be positive and finite; use e.g. 1e-9")
     B, levels = knot_matrix(K, knot_every)
