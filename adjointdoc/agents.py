@@ -397,7 +397,7 @@ def _density_frames(density_series, times, grid: Grid) -> tuple[np.ndarray, np.n
     return phi / mass[:, None, None], times
 
 
-def _drift_frames(drift, times: np.ndarray, grid: Grid, n_frames_phi: int) -> np.ndarray | None:
+def _drift_frames(drift, times: np.ndarray, grid: Grid) -> np.ndarray | None:
     if drift is None:
         return None
     K = times.size - 1
@@ -581,15 +581,14 @@ def simulate_agents(
         )
     obstacles = tuple(obstacles)
     obs, vstart, pvx, pvy = _pack_obstacles(obstacles)
-    w = _drift_frames(drift, times, grid, phi.shape[0])
+    w = _drift_frames(drift, times, grid)
 
+    # control interval of every step; the tiny shift puts a step that starts
+    # exactly on t_k into interval k
     t_steps = t0 + np.arange(n_steps) * dt
-    if static:
-        step_k = np.zeros(n_steps, np.int64)
-    else:
-        # tiny shift so a step that starts exactly on t_k uses frame k
-        step_k = np.searchsorted(times, t_steps + 1e-9 * dt, side="right") - 1
-        step_k = np.clip(step_k, 0, times.size - 2).astype(np.int64)
+    interval = np.searchsorted(times, t_steps + 1e-9 * dt, side="right") - 1
+    interval = np.clip(interval, 0, times.size - 2).astype(np.int64)
+    step_k = np.zeros(n_steps, np.int64) if static else interval
     if w is None:
         has_drift = False
         w_arr = np.zeros((1, 2, grid.ny, grid.nx))
@@ -597,7 +596,7 @@ def simulate_agents(
     else:
         has_drift = True
         w_arr = w
-        step_w = np.zeros(n_steps, np.int64) if w.shape[0] == 1 else step_k.copy()
+        step_w = np.minimum(interval, w.shape[0] - 1)
 
     rng = np.random.default_rng(seed)
     pos = _initial_positions(initial, int(n_agents), phi[0], grid, rng, obstacles)

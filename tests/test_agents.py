@@ -128,11 +128,12 @@ def test_agents_never_enter_obstacles():
 
 # ------------------------------------------------------------------- safety
 def test_crowded_minimum_distance_and_speed_bound():
-    # 200 agents start on a 0.3 km lattice at the centre of a narrow target:
-    # repulsion must spread them to at least the repulsion length.
+    # 196 agents start on a 0.6 km lattice at the centre of a narrow target that
+    # wants them at ~0.36 km spacing (196 / (2 pi 4 km^2) per km^2 at the peak):
+    # the attraction compresses them and repulsion must hold them apart.
     g = Grid(30, 30, 30.0, 30.0)
     phi = g.gaussian((15.0, 15.0), 4.0)
-    side = np.arange(-7, 7) * 0.3
+    side = np.arange(-7, 7) * 0.6
     X, Y = np.meshgrid(side, side)
     pos = np.stack([X.ravel(), Y.ravel()], -1)[:196] + 15.0
     ctrl = ControllerParams(repulsion_length_km=0.5, repulsion_strength=2.0, kde_bandwidth_km=1.5)
@@ -140,18 +141,38 @@ def test_crowded_minimum_distance_and_speed_bound():
     ds = simulate_agents(
         phi, np.array([0.0, 2.0]), g, 196, ctrl, vp, initial=pos, record_every=1
     )
-    x, y = ds.x.values[-60:], ds.y.values[-60:]
+    x, y = ds.x.values, ds.y.values
     dmin = np.inf
     for k in range(x.shape[0]):
         d = np.hypot(x[k][:, None] - x[k][None, :], y[k][:, None] - y[k][None, :])
         d[np.diag_indices_from(d)] = np.inf
         dmin = min(dmin, d.min())
     assert dmin > ctrl.repulsion_length_km
+    assert ds.attrs["min_neighbour_distance_km"] > ctrl.repulsion_length_km
+    # the crowd was compressed: the agents are closer than their starting lattice
+    assert dmin < 0.6
     speed = np.hypot(ds.vx.values, ds.vy.values)
     assert speed.max() <= vp.u_max_kmh
     assert ds.attrs["max_water_speed_kmh"] <= vp.u_max_kmh
     # agents did reach full speed, so the bound was exercised
     assert speed.max() > 0.9 * vp.u_max_kmh
+
+
+def test_time_varying_drift_with_static_target():
+    # the current reverses at t = 1 h; a static target must still see both frames
+    w = np.zeros((2, 2) + GRID.shape)
+    w[0, 0] = 2.0
+    w[1, 0] = -2.0
+    ds = simulate_agents(
+        PHI, np.array([0.0, 1.0, 2.0]), GRID, 30, CTRL, initial="sample", seed=5, drift=w,
+        record_every=1,
+    )  # fmt: skip
+    ux = (np.diff(ds.x.values, axis=0) / ds.attrs["sensor_step_hours"] - ds.vx.values[1:])
+    # ground minus water velocity is the drift, where no wall clamps the step
+    inside = (ds.x.values[1:] > 0.5) & (ds.x.values[1:] < GRID.Lx - 0.5)
+    first = np.arange(ux.shape[0]) < 360
+    np.testing.assert_allclose(ux[first[:, None] & inside], 2.0, atol=1e-9)
+    np.testing.assert_allclose(ux[~first[:, None] & inside], -2.0, atol=1e-9)
 
 
 def test_speed_bound_with_drift():
