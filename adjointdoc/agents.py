@@ -90,7 +90,10 @@ class ControllerParams:
         Kernel truncation, in bandwidths. Default 3 (the target and the agents are
         blurred by the same truncated kernel, so truncation adds no bias).
     parallel : bool
-        Use the ``prange`` pass over agents (worth it from ~10^4 agents).
+        Run the agent pass on all Numba threads; otherwise on one. Only worth it
+        from ~10^4 agents on idle cores. On a shared machine, set
+        ``OMP_WAIT_POLICY=PASSIVE`` before numba loads: busy-waiting OpenMP threads
+        made a 10^3-agent step ~50x slower here.
     """
 
     kde_bandwidth_km: float = 4.0

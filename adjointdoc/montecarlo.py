@@ -189,7 +189,9 @@ def detect_tracks(
     return p, float(np.sqrt(p * (1.0 - p) / n)), counts
 
 
-def monte_carlo_probability(agents_ds, model, n_targets: int, seed: int | None = 0) -> dict:
+def monte_carlo_probability(
+    agents_ds, model, n_targets: int, seed: int | None = 0, density: np.ndarray | None = None
+) -> dict:
     """Empirical P_t of recorded agents, for targets drawn from ``model``.
 
     Parameters
@@ -202,11 +204,16 @@ def monte_carlo_probability(agents_ds, model, n_targets: int, seed: int | None =
         number of agents, so that the macroscopic P_t is comparable.
     n_targets : int
     seed : int or None
+    density : ndarray, shape (K, ny, nx) or (ny, nx), optional
+        The density the agents followed, on the dataset's grid. When given, the
+        macroscopic :func:`adjointdoc.detection.probability` of it is returned
+        as ``p_analytic`` next to the Monte Carlo value.
 
     Returns
     -------
     dict
-        ``p_hat``, ``stderr``, ``n_targets`` and ``counts`` (n_targets,).
+        ``p_hat``, ``stderr``, ``n_targets``, ``counts`` (n_targets,) and, with
+        ``density``, ``p_analytic``.
 
     Notes
     -----
@@ -233,4 +240,9 @@ def monte_carlo_probability(agents_ds, model, n_targets: int, seed: int | None =
         agents_ds.x.values, agents_ds.y.values, t, targets,
         model.window_hours, model.sensor_range_km, int(model.gamma),
     )  # fmt: skip
-    return {"p_hat": p, "stderr": se, "n_targets": int(n_targets), "counts": counts}
+    out = {"p_hat": p, "stderr": se, "n_targets": int(n_targets), "counts": counts}
+    if density is not None:
+        from adjointdoc.detection import probability
+
+        out["p_analytic"] = float(probability(np.asarray(density, dtype=float), model, grid))
+    return out

@@ -193,6 +193,9 @@ def test_monte_carlo_probability_glue():
     assert out["p_hat"] == p and out["stderr"] == se
     np.testing.assert_array_equal(out["counts"], counts)
     assert 0.0 < p < 1.0
+    phi = grid.normalize(grid.gaussian((12.0, 15.0), 30.0))
+    both = monte_carlo_probability(ds, model, 50, seed=3, density=phi)
+    assert both["p_analytic"] == probability(phi, model, grid)
     with pytest.raises(ValidationError, match="model.n_agents=50 differs from the 30 agents"):
         monte_carlo_probability(ds, TargetModel.from_scenario(_scenario()), 10)
 
