@@ -1,0 +1,631 @@
+"""Parameter studies: study files, one Dask task per case, one merged Dataset.
+
+A study is a base :class:`~adjointdoc.scenario.Scenario`, a sweep (the full
+product of lists of values of some scenario keys) and a list of methods. Every
+(sweep point, method) pair is one *case*, solved by :func:`run_case` as one
+``dask.distributed`` task. The results merge into an xarray Dataset with one
+dimension per swept key plus ``method``, written atomically as NetCDF.
+
+Study file (TOML)::
+
+    name = "pt_vs_n"                      # default: the file's stem
+    scenario_file = "base.toml"           # optional, relative to the study file
+    methods = ["doc_adjoint", "uniform", "random"]
+    maxiter = 20                          # optimiser iterations of every method
+    quick = true                          # start from Scenario.quick() resolution
+    output = "study_output/pt_vs_n"       # relative to the working directory
+
+    [scenario]                            # optional, applied over scenario_file
+    horizon_hours = 6.0
+
+    [sweep]                               # one dimension per key, full product
+    n_agents = [10, 20, 50]
+
+Resuming. Each finished case is written atomically to
+``OUTPUT/cases/<key>.json``, where the key hashes everything the result depends
+on (the full scenario, the method, ``maxiter``, ``quick``). A rerun loads those
+files and submits only the missing cases, so an interrupted study continues
+where it stopped, and a changed base scenario never reuses a stale case.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import itertools
+import json
+import logging
+import math
+import os
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from adjointdoc._version import __version__
+from adjointdoc.errors import AdjointdocError, ConfigError, ValidationError
+from adjointdoc.scenario import Scenario
+
+__all__ = [
+    "METHODS",
+    "Study",
+    "StudyError",
+    "load_study",
+    "case_key",
+    "run_case",
+    "run_study",
+    "run_study_file",
+]
+
+METHODS = ("doc_adjoint", "uniform", "random", "doc_mixture", "static_optimum")
+
+_STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "methods", "maxiter", "output",
+               "quick")
+
+# Retries of a case whose task raised or whose worker died; the scheduler also
+# reschedules the tasks of a lost worker on its own (distributed's allowed-failures).
+_RETRIES = 2
+
+
+class StudyError(AdjointdocError, RuntimeError):
+    """Some cases of a study failed; the finished ones are kept on disk."""
+
+
+# ==================================================================== study
+@dataclass(frozen=True)
+class Study:
+    """A validated parameter study.
+
+    Parameters
+    ----------
+    name : str
+        Label, stored in the Dataset attributes and used for the NetCDF name.
+    base : Scenario
+        The scenario every case starts from.
+    sweep : dict of str to tuple
+        Scenario key -> values, in file order; one dimension per key, and the
+        cases are the full product.
+    methods : tuple of str
+        Among :data:`METHODS`.
+    maxiter : int
+        Iterations of the optimising methods (``doc_adjoint``, ``doc_mixture``,
+        ``static_optimum``); ignored by the baselines.
+    output : str
+        Output folder.
+    quick : bool
+        Whether ``base`` was built from :meth:`Scenario.quick` (also passed to
+        :func:`adjointdoc.mixture.solve_mixture`).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown method or scenario key, a wrong type, an empty or
+        repeated sweep list, or a sweep point that makes an invalid scenario.
+    """
+
+    name: str
+    base: Scenario
+    sweep: dict = field(default_factory=dict)
+    methods: tuple = ("uniform", "random", "doc_adjoint")
+    maxiter: int = 30
+    output: str = "study_output/study"
+    quick: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"study key name={self.name!r} must be a non-empty string")
+        if not isinstance(self.base, Scenario):
+            raise ConfigError(f"study base must be a Scenario, got {type(self.base).__name__}")
+        methods = _check_methods(self.methods)
+        object.__setattr__(self, "methods", methods)
+        if isinstance(self.maxiter, bool) or not isinstance(self.maxiter, int) \
+                or self.maxiter < 1:
+            raise ConfigError(
+                f"study key maxiter={self.maxiter!r} must be an integer >= 1 (allowed: 1 <= "
+                f"maxiter); use e.g. maxiter = 30"
+            )
+        if not isinstance(self.output, str) or not self.output:
+            raise ConfigError(
+                f"study key output={self.output!r} must be a folder name (a non-empty string)"
+            )
+        if not isinstance(self.quick, bool):
+            raise ConfigError(f"study key quick={self.quick!r} must be true or false")
+        object.__setattr__(self, "sweep", _check_sweep(self.sweep, self.base))
+
+    # --------------------------------------------------------------- cases
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Swept keys, in file order (the Dataset dimensions before ``method``)."""
+        return tuple(self.sweep)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Number of values per swept key, then the number of methods."""
+        return tuple(len(v) for v in self.sweep.values()) + (len(self.methods),)
+
+    @property
+    def n_cases(self) -> int:
+        return math.prod(self.shape)
+
+    def points(self) -> list[tuple[tuple[int, ...], dict[str, Any]]]:
+        """Every sweep point as (index tuple, {key: value}), C order."""
+        keys = self.dims
+        ranges = [range(len(self.sweep[k])) for k in keys]
+        return [(idx, {k: self.sweep[k][i] for k, i in zip(keys, idx, strict=True)})
+                for idx in itertools.product(*ranges)]
+
+    def cases(self) -> list[dict[str, Any]]:
+        """Every case as plain data: ``index``, ``point``, ``scenario`` (dict), ``method``, ``key``.
+
+        ``index`` runs over the swept dimensions and then ``method``.
+        """
+        out = []
+        for idx, point in self.points():
+            sc = self.base.replace(**point).to_dict()
+            for m_i, method in enumerate(self.methods):
+                out.append({"index": (*idx, m_i), "point": point, "scenario": sc,
+                            "method": method, "key": case_key(sc, method, self.maxiter,
+                                                              self.quick)})
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (the base scenario in full), for the Dataset attributes."""
+        return {"name": self.name, "scenario": self.base.to_dict(),
+                "sweep": {k: list(v) for k, v in self.sweep.items()},
+                "methods": list(self.methods), "maxiter": self.maxiter,
+                "output": self.output, "quick": self.quick}
+
+    # -------------------------------------------------------- constructors
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, root: str | Path = ".",
+                  default_name: str = "study",
+                  overrides: list[str] | tuple[str, ...] = ()) -> Study:
+        """Validate a parsed study file.
+
+        Parameters
+        ----------
+        d : dict
+            The TOML tables (see the module docstring for the keys).
+        root : path
+            Folder that a relative ``scenario_file`` is resolved against.
+        default_name : str
+            Name when ``d`` has none (the file's stem).
+        overrides : list of str
+            ``key=value`` scenario overrides applied to the base scenario (the
+            sweep still sets the swept keys).
+        """
+        if not isinstance(d, dict):
+            raise ConfigError(f"a study must be a TOML table, got {type(d).__name__}")
+        for key in d:
+            if key not in _STUDY_KEYS:
+                hint = difflib.get_close_matches(str(key), _STUDY_KEYS, n=1)
+                extra = f" Did you mean {hint[0]!r}?" if hint else ""
+                raise ConfigError(
+                    f"unknown study key {key!r}.{extra} Allowed keys: {', '.join(_STUDY_KEYS)}"
+                )
+        quick = d.get("quick", False)
+        if not isinstance(quick, bool):
+            raise ConfigError(f"study key quick={quick!r} must be true or false")
+        table: dict[str, Any] = {}
+        sfile = d.get("scenario_file")
+        if sfile is not None:
+            if not isinstance(sfile, str):
+                raise ConfigError(
+                    f"study key scenario_file={sfile!r} must be a path string (relative to "
+                    f"the study file)"
+                )
+            p = Path(sfile) if Path(sfile).is_absolute() else Path(root) / sfile
+            if not p.is_file():
+                raise ConfigError(
+                    f"study key scenario_file={sfile!r}: {str(p)!r} does not exist; give a "
+                    f"path relative to the study file"
+                )
+            try:
+                table.update(tomllib.loads(p.read_text()))
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"scenario file {p} is not valid TOML: {exc}") from None
+        inline = d.get("scenario", {})
+        if not isinstance(inline, dict):
+            raise ConfigError(
+                f"study key scenario={inline!r} must be a table ([scenario] with scenario keys)"
+            )
+        table.update(inline)
+        base = _base_scenario(table, quick)
+        if overrides:
+            base = base.with_overrides(list(overrides))
+        sweep = d.get("sweep", {})
+        if not isinstance(sweep, dict):
+            raise ConfigError(
+                f"study key sweep={sweep!r} must be a table ([sweep] mapping scenario keys to "
+                f"lists of values)"
+            )
+        return cls(name=d.get("name", default_name), base=base, sweep=sweep,
+                   methods=d.get("methods", cls.methods), maxiter=d.get("maxiter", cls.maxiter),
+                   output=d.get("output", f"study_output/{d.get('name', default_name)}"),
+                   quick=quick)
+
+    @classmethod
+    def from_toml(cls, path: str | Path,
+                  overrides: list[str] | tuple[str, ...] = ()) -> Study:
+        """Read and validate a study file (see :meth:`from_dict`)."""
+        return load_study(path, overrides)
+
+
+def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Study:
+    """Read a study TOML file.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, is not TOML, or fails validation.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"study file {str(p)!r} does not exist; give the path of a .toml file")
+    try:
+        d = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"study file {p} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"study file {p} is not a text (TOML) file") from None
+    return Study.from_dict(d, root=p.parent, default_name=p.stem, overrides=overrides)
+
+
+def _base_scenario(table: dict[str, Any], quick: bool) -> Scenario:
+    # from_dict first, so that unknown keys and wrong types get the ConfigError
+    # wording even when quick defaults are layered underneath.
+    sc = Scenario.from_dict(table)
+    if not quick:
+        return sc
+    full, small = Scenario().to_dict(), Scenario.quick().to_dict()
+    reduced = {k: v for k, v in small.items() if v != full[k]}
+    return Scenario.from_dict({**reduced, **table})
+
+
+def _check_methods(methods: Any) -> tuple[str, ...]:
+    if isinstance(methods, str) or not isinstance(methods, list | tuple) or not methods:
+        raise ConfigError(
+            f"study key methods={methods!r} must be a non-empty list; allowed entries: "
+            f"{list(METHODS)}"
+        )
+    for m in methods:
+        if m not in METHODS:
+            hint = difflib.get_close_matches(str(m), METHODS, n=1)
+            extra = f"; did you mean {hint[0]!r}?" if hint else ""
+            raise ConfigError(f"study key methods: {m!r} is not one of {list(METHODS)}{extra}")
+    if len(set(methods)) != len(methods):
+        raise ConfigError(f"study key methods={list(methods)!r} lists a method twice")
+    return tuple(methods)
+
+
+def _check_sweep(sweep: Any, base: Scenario) -> dict[str, tuple]:
+    if not isinstance(sweep, dict):
+        raise ConfigError(f"study key sweep={sweep!r} must map scenario keys to lists")
+    allowed = list(base.to_dict())
+    out: dict[str, tuple] = {}
+    for key, values in sweep.items():
+        if key not in allowed:
+            hint = difflib.get_close_matches(str(key), allowed, n=1)
+            extra = f" Did you mean {hint[0]!r}?" if hint else ""
+            raise ConfigError(
+                f"sweep key {key!r} is not a scenario key.{extra} Allowed keys: "
+                f"{', '.join(allowed)}"
+            )
+        if isinstance(values, str) or not isinstance(values, list | tuple) or not values:
+            raise ConfigError(
+                f"sweep key {key}={values!r} must be a non-empty list of values, e.g. "
+                f"{key} = [{getattr(base, key)!r}]"
+            )
+        want = type(getattr(base, key))
+        clean = []
+        for v in values:
+            try:
+                # The dataclass coerces and range-checks a single change cheaply.
+                clean.append(getattr(Scenario.from_dict({key: v}), key))
+            except ConfigError as e:
+                raise ConfigError(f"sweep key {key}: {e}") from None
+            except ValidationError:
+                # Out of range only in combination with the base; checked below.
+                if want is float and isinstance(v, int) and not isinstance(v, bool):
+                    v = float(v)
+                clean.append(v)
+        if len(set(clean)) != len(clean):
+            raise ConfigError(
+                f"sweep key {key}={list(values)!r} repeats a value; each value is one "
+                f"coordinate of the study Dataset, so list it once"
+            )
+        out[key] = tuple(clean)
+    keys = list(out)
+    for combo in itertools.product(*out.values()):
+        point = dict(zip(keys, combo, strict=True))
+        try:
+            base.replace(**point)
+        except ValidationError as e:
+            raise ConfigError(f"sweep point {point} gives an invalid scenario: {e}") from None
+    return out
+
+
+# ==================================================================== cases
+def case_key(scenario: dict[str, Any], method: str, maxiter: int, quick: bool) -> str:
+    """Content hash of one case: 20 hex digits of SHA-256 of its inputs.
+
+    The key covers the full scenario, so two studies that share a case (and a
+    case folder) share its result, and a changed scenario never matches.
+    """
+    blob = json.dumps({"scenario": scenario, "method": method, "maxiter": int(maxiter),
+                       "quick": bool(quick), "version": 1}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def run_case(scenario: dict[str, Any], method: str, maxiter: int = 30,
+             quick: bool = False) -> dict[str, Any]:
+    """Solve one case; a pure function of plain data (the Dask task).
+
+    Parameters
+    ----------
+    scenario : dict
+        :meth:`Scenario.to_dict` of the case.
+    method : str
+        One of :data:`METHODS`.
+    maxiter : int
+        Iterations of the optimising methods.
+    quick : bool
+        Passed to :func:`adjointdoc.mixture.solve_mixture`.
+
+    Returns
+    -------
+    dict
+        ``P_t`` (float), ``iterations`` (int), ``seconds`` (float, wall time of
+        the case including the target model), ``status`` (str).
+
+    Notes
+    -----
+    P_t is always the analytic :func:`adjointdoc.detection.probability` of the
+    density series the method produced (constant for the baselines and the
+    static optimum), with the scenario's detection form.
+    """
+    from adjointdoc.detection import TargetModel, probability
+
+    t0 = time.perf_counter()
+    sc = Scenario.from_dict(scenario)
+    grid = sc.grid
+    model = TargetModel.from_scenario(sc)
+    K = sc.n_intervals
+    if method in ("uniform", "random"):
+        from adjointdoc.scenario import random_mixture_density, uniform_mixture_density
+
+        phi = (uniform_mixture_density(sc, grid) if method == "uniform"
+               else random_mixture_density(sc, grid))
+        P, n_iter, status = probability(phi, model, grid), 0, "evaluated"
+    elif method == "doc_adjoint":
+        from adjointdoc.doc import solve_adjoint_doc
+
+        res, J = solve_adjoint_doc(sc, maxiter=maxiter, model=model)
+        P = probability(J.state(res.u)[:K], model, grid)
+        n_iter, status = res.n_iter, res.status
+    elif method == "doc_mixture":
+        from adjointdoc.mixture import solve_mixture
+
+        mres = solve_mixture(sc, grid=grid, model=model, quick=quick, maxiter=maxiter)
+        P, n_iter = mres.P_t, int(mres.iterations)
+        status = "converged" if mres.success else f"slsqp: {mres.message}"
+    elif method == "static_optimum":
+        from adjointdoc.doc import solve_static_optimum
+
+        st = solve_static_optimum(sc, model=model, maxiter=maxiter)
+        P, n_iter, status = st.P_t, len(st.history), st.status
+    else:
+        raise ConfigError(f"method {method!r} is not one of {list(METHODS)}")
+    return {"P_t": float(P), "iterations": int(n_iter),
+            "seconds": time.perf_counter() - t0, "status": str(status)}
+
+
+# =================================================================== runner
+def _machine_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _case_dir(out: Path) -> Path:
+    d = out / "cases"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def _load_case(path: Path) -> dict[str, Any] | None:
+    """A finished case file, or None if absent or unreadable (then it is rerun)."""
+    try:
+        rec = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    need = ("P_t", "iterations", "seconds", "status")
+    return rec if isinstance(rec, dict) and all(k in rec for k in need) else None
+
+
+def run_study(study: Study, scheduler: str | None = None, workers: int | None = None,
+              out: str | Path | None = None, *, progress: bool = True,
+              client: Any = None) -> Any:
+    """Run every case of a study on Dask and merge the results.
+
+    Parameters
+    ----------
+    study : Study
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``). Default: an
+        embedded ``LocalCluster``.
+    workers : int, optional
+        Worker processes of the embedded cluster (one thread each); default
+        the cores available, capped at the number of cases to run.
+    out : path, optional
+        Output folder; default ``study.output``.
+    progress : bool
+        Show a tqdm bar over the cases (on stderr).
+    client : distributed.Client, optional
+        Use this client instead (tests, notebooks); it is not closed.
+
+    Returns
+    -------
+    xarray.Dataset
+        Variables ``P_t`` (float), ``iterations`` (int, -1 if the case failed),
+        ``seconds`` (float) and ``status`` (str), each on ``(*study.dims,
+        "method")``; coordinates the swept values and the methods. Written to
+        ``OUT/<name>.nc``; ``attrs["n_computed"]`` counts the cases solved in
+        this call (the others came from ``OUT/cases``).
+
+    Raises
+    ------
+    StudyError
+        After writing the Dataset (failed cases as NaN), if some case failed on
+        every retry; rerunning retries those cases only.
+    """
+    from adjointdoc.io import atomic_write_text
+
+    if scheduler is not None and workers is not None:
+        raise ConfigError("give either scheduler (an existing cluster) or workers, not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ConfigError(f"workers={workers!r} must be an integer >= 1")
+    out = Path(study.output if out is None else out)
+    cdir = _case_dir(out)
+    cases = study.cases()
+    results: dict[str, dict[str, Any]] = {}
+    todo = []
+    for c in cases:
+        if c["key"] in results:
+            continue
+        rec = _load_case(cdir / f"{c['key']}.json")
+        if rec is None:
+            todo.append(c)
+            results[c["key"]] = {}
+        else:
+            results[c["key"]] = rec
+    todo_keys = {c["key"]: c for c in todo}
+    failures: dict[str, str] = {}
+    if todo_keys:
+        failures = _compute(list(todo_keys.values()), results, cdir, study, scheduler,
+                            workers, client, progress, len(cases), atomic_write_text)
+    ds = _merge(study, cases, results)
+    ds.attrs["n_computed"] = len(todo_keys) - len(failures)
+    ds.attrs["n_failed"] = len(failures)
+    from adjointdoc.io import write_netcdf
+
+    path = write_netcdf(ds, out / f"{study.name}.nc")
+    ds.attrs["path"] = str(path)
+    if failures:
+        lines = "; ".join(f"{k}: {v}" for k, v in list(failures.items())[:3])
+        raise StudyError(
+            f"{len(failures)} of {len(todo_keys)} cases failed after {_RETRIES} retries "
+            f"({lines}); the others are saved in {cdir}, rerun the study to retry the failed ones"
+        )
+    return ds
+
+
+def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n_total,
+             write_text) -> dict[str, str]:
+    """Submit the missing cases, write each case file as it finishes."""
+    from distributed import Client, LocalCluster, as_completed
+    from tqdm.auto import tqdm
+
+    cluster = None
+    own_client = client is None
+    if client is None:
+        if scheduler is not None:
+            try:
+                client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as e:
+                raise ConfigError(
+                    f"cannot connect to the Dask scheduler {scheduler!r} ({e}); start one with "
+                    f"'dask scheduler' and 'dask worker ADDRESS', or drop --scheduler to run "
+                    f"on this machine"
+                ) from None
+        else:
+            n = min(workers or _machine_workers(), len(todo))
+            # One thread per worker process: the kernels are single-threaded
+            # (NUMBA_NUM_THREADS=1) and processes sidestep the GIL.
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster)
+    failures: dict[str, str] = {}
+    try:
+        futures = {}
+        for c in todo:
+            f = client.submit(run_case, c["scenario"], c["method"], study.maxiter, study.quick,
+                              key=f"adjointdoc-case-{c['key']}", retries=_RETRIES, pure=False)
+            futures[f] = c
+        bar = tqdm(total=n_total, initial=n_total - len(todo), desc=study.name, unit="case",
+                   disable=not progress)
+        try:
+            for fut in as_completed(futures):
+                c = futures[fut]
+                try:
+                    rec = fut.result()
+                except Exception as e:  # the task's own error, after the retries
+                    failures[c["key"]] = f"{c['method']} at {c['point']}: {type(e).__name__}: {e}"
+                    bar.update(1)
+                    continue
+                rec = {**rec, "method": c["method"], "point": c["point"],
+                       "scenario": c["scenario"], "maxiter": study.maxiter,
+                       "quick": study.quick, "adjointdoc_version": __version__}
+                write_text(cdir / f"{c['key']}.json", json.dumps(rec, indent=1))
+                results[c["key"]] = rec
+                bar.update(1)
+        finally:
+            bar.close()
+    finally:
+        if own_client:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    return failures
+
+
+def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[str, Any]]):
+    import xarray as xr
+
+    from adjointdoc.io import json_attr
+
+    shape = study.shape
+    P = np.full(shape, np.nan)
+    it = np.full(shape, -1, dtype=np.int64)
+    sec = np.full(shape, np.nan)
+    status = np.full(shape, "failed", dtype=object)
+    for c in cases:
+        rec = results.get(c["key"]) or {}
+        if rec:
+            idx = c["index"]
+            P[idx], it[idx], sec[idx] = rec["P_t"], rec["iterations"], rec["seconds"]
+            status[idx] = rec["status"]
+    dims = (*study.dims, "method")
+    coords: dict[str, Any] = {k: (k, np.asarray(v), {"long_name": f"swept scenario key {k}"})
+                              for k, v in study.sweep.items()}
+    coords["method"] = ("method", np.asarray(study.methods, dtype=object),
+                        {"long_name": "solution method"})
+    data = {
+        "P_t": (dims, P, {"units": "1", "long_name": "track-detection probability"}),
+        "iterations": (dims, it, {"long_name": "optimiser iterations (-1: failed)"}),
+        "seconds": (dims, sec, {"units": "s", "long_name": "wall time of the case"}),
+        "status": (dims, status.astype(str), {"long_name": "solver status"}),
+    }
+    attrs = {"adjointdoc_version": __version__, "study": json_attr(study.to_dict()),
+             "scenario": json_attr(study.base.to_dict()), "name": study.name,
+             "n_cases": len(cases)}
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def run_study_file(path: str | Path, scheduler: str | None = None, workers: int | None = None,
+                   out: str | Path | None = None,
+                   overrides: list[str] | tuple[str, ...] = ()) -> Path:
+    """Load a study file, run it (:func:`run_study`) and return the NetCDF path.
+
+    ``overrides`` are ``key=value`` strings applied to the base scenario, as on
+    the command line (``adjointdoc study FILE n_agents=100``).
+    """
+    study = load_study(path, overrides or ())
+    ds = run_study(study, scheduler=scheduler, workers=workers, out=out)
+    return Path(ds.attrs["path"])
+
