@@ -1,0 +1,219 @@
+"""Built-in verification problems run by ``adjointdoc verify``.
+
+Each check returns a row ``{"check", "value", "threshold", "passed"}``; the
+threshold is an upper bound unless the check name says ``>=`` or gives a range.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.grid import Grid
+from adjointdoc.objectives import (
+    ControlEffort,
+    TerminalPotential,
+    TerminalTrackingTerm,
+    TrackingTerm,
+)
+from adjointdoc.transport import Discretization, TransportProblem
+from adjointdoc.verification import dot_test, fit_order, taylor_test
+
+__all__ = ["run_battery", "smooth_control", "contraction_problem", "lq_problem"]
+
+
+def _row(check, value, threshold, passed):
+    return {"check": check, "value": float(value), "threshold": float(threshold),
+            "passed": bool(passed)}
+
+
+def smooth_control(problem: TransportProblem, rng) -> np.ndarray:
+    """A random control whose face velocities keep one sign per interval and component.
+
+    Upwinding is piecewise linear in the face velocity; a random control with
+    sign changes puts faces at the kink ``a = 0``, where a finite-step Taylor
+    remainder is only O(h). Away from the kinks the discrete J is smooth.
+    """
+    sign = rng.choice([-1.0, 1.0], size=(problem.n_intervals, 2, 1, 1))
+    return sign * rng.uniform(0.2, 0.6, problem.control_shape) * problem.speed_bound
+
+
+def taylor_point(problem: TransportProblem, rng, phi0: np.ndarray):
+    """A Taylor-test point ``(phi0, u)`` at which the discrete J is differentiable.
+
+    Donor cell: ``phi0`` as given and a cell-wise random :func:`smooth_control`.
+
+    MUSCL: the limiters switch branch (minmod where ``|d-| = |d+|``, van Leer at
+    every local extremum), so a finite-step remainder at a generic state picks
+    up O(h) jumps. The test then uses a monotone density (an exponential ramp,
+    ``|d-| < |d+|`` strictly everywhere) under a control that is random per
+    interval and component but uniform in space and directed up the ramp, which
+    keeps the density monotone along the whole Taylor path.
+    """
+    if problem.discretization.scheme == "donor":
+        return phi0, smooth_control(problem, rng)
+    g = problem.grid
+    X, Y = g.mesh()
+    # doubling per cell: the depleting wall cell can never bring |d-| up to |d+|
+    ramp = g.normalize(np.exp(np.log(2.0) * (X / g.dx + Y / g.dy)))
+    u = np.ones(problem.control_shape)
+    u *= rng.uniform(0.2, 0.6, (problem.n_intervals, 2, 1, 1)) * problem.speed_bound
+    return ramp, u
+
+
+def taylor_rows(quick: bool = False, seed: int = 0) -> list[dict]:
+    g = Grid(24, 20, 90.0, 82.51)
+    X, Y = g.mesh()
+    rng = np.random.default_rng(seed)
+    discs = [Discretization("donor", stepper="euler"), Discretization("donor", stepper="ssprk2"),
+             Discretization("muscl", "vanleer", "ssprk2"), Discretization("muscl", "minmod",
+                                                                          "euler")]
+    objs = [TrackingTerm(g.gaussian((50, 30), 100.0)), ControlEffort(0.1),
+            TerminalPotential(((X - 60) ** 2 + (Y - 40) ** 2) / 1000),
+            TerminalTrackingTerm(g.uniform())]
+    rows = []
+    for disc in discs[:2] if quick else discs:
+        p = TransportProblem(g, 1 / 6, 6, 6.0, discretization=disc)
+        for obj in objs:
+            phi0, u = taylor_point(p, rng, g.gaussian((40, 45), 150.0))
+            J = ReducedFunctional(p, phi0, obj)
+            r = taylor_test(J, u, h0=0.5, n=10, seed=seed)
+            name = f"taylor rate {obj.name} {disc.scheme}"
+            if disc.scheme == "muscl":
+                name += f"/{disc.limiter}"
+            name += f"/{disc.stepper} in [1.9, 2.1]"
+            rows.append(_row(name, r.rate, 2.1, r.passed()))
+    return rows
+
+
+def contraction_problem(n: int, a: float = 0.2, T: float = 2.0, K: int = 8):
+    """Contraction ``v = -a (x - c)`` with a smooth terminal cost on [0, 10]^2."""
+    g = Grid(n, n, 10.0, 10.0)
+    X, Y = g.mesh()
+    c = np.array(g.centre)
+
+    def gfun(x, y):
+        return np.sin(0.5 * x) * np.cos(0.3 * y) + 0.05 * x * y
+
+    p = TransportProblem(g, T / K, K, a * 5.0, discretization=Discretization("donor"))
+    u = np.zeros(p.control_shape)
+    u[:, 0] = -a * (X - c[0])
+    u[:, 1] = -a * (Y - c[1])
+    phi0 = g.gaussian((4.0, 6.0), 1.0)
+    obj = TerminalPotential(gfun(X, Y))
+    s0 = np.exp(-a * T)
+    exact0 = gfun(c[0] + s0 * (X - c[0]), c[1] + s0 * (Y - c[1]))
+    seed0 = gfun(X, Y) * np.exp(-2 * a * T)
+    inner = (np.abs(X - c[0]) < 3) & (np.abs(Y - c[1]) < 3)
+    return p, u, phi0, obj, exact0, seed0, inner
+
+
+def costate_rows(quick: bool = False) -> list[dict]:
+    from adjointdoc.costate import continuous_costate, continuous_gradient
+
+    rows = []
+    ns = (32, 64) if quick else (32, 64, 128)
+    errs_d, errs_c, gdiff = [], [], []
+    for n in ns:
+        p, u, phi0, obj, exact0, seed0, inner = contraction_problem(n)
+        J = ReducedFunctional(p, phi0, obj)
+        lam_d = J.costate(u)
+        phi = J.state(u)
+        _, dphi, _ = obj.value_and_derivative(phi, u, p)
+        lam_c = continuous_costate(p, u, dphi)
+        lam_s = continuous_costate(p, u, dphi, form="seed")
+        errs_d.append(np.max(np.abs(lam_d[0] - exact0)[inner]))
+        errs_c.append(np.max(np.abs(lam_c[0] - exact0)[inner]))
+        seed_err = np.max(np.abs(lam_s[0] - exact0)[inner])
+        seed_own = np.max(np.abs(lam_s[0] - seed0)[inner])
+        gd, gc = J.gradient(u), continuous_gradient(p, phi0, u, obj)
+        gdiff.append(np.linalg.norm(gd - gc) / np.linalg.norm(gd))
+        K = p.n_intervals
+        duality = [float(np.sum(lam_d[k] * phi[k])) for k in range(K + 1)]
+    h = 10.0 / np.array(ns)
+    rows.append(_row(f"contraction: discrete costate error vs g(e^(-a(T-t))x), n={ns[-1]}",
+                     errs_d[-1], 0.05, errs_d[-1] < 0.05))
+    rows.append(_row(f"contraction: continuous costate error, n={ns[-1]}", errs_c[-1], 0.05,
+                     errs_c[-1] < 0.05))
+    rows.append(_row("contraction: discrete costate order >= 0.8", fit_order(h, errs_d), 0.8,
+                     fit_order(h, errs_d) >= 0.8))
+    rows.append(_row("contraction: seed form (16) misses the solution (error >= 0.5)",
+                     seed_err, 0.5, seed_err >= 0.5))
+    rows.append(_row("contraction: seed form matches g(x) e^(-2a(T-t)) instead", seed_own, 0.05,
+                     seed_own < 0.05))
+    o = fit_order(h, gdiff)
+    rows.append(_row("continuous -> discrete gradient, fitted order >= 0.5", o, 0.5, o >= 0.5))
+    spread = (max(duality) - min(duality)) / abs(duality[0])
+    rows.append(_row("duality: sum lam_k phi_k constant (donor, no running cost)", spread,
+                     1e-12, spread <= 1e-12))
+    return rows
+
+
+def lq_problem(n: int, scheme: str = "muscl", beta: float = 1.0, T: float = 1.0,
+               umax: float = 8.0):
+    """Closed-form linear-quadratic problem (DESIGN/issue): returns (J, u_exact, J_star).
+
+    f = u, L = phi |u|^2 / 2, Phi = int phi_T beta |x - x*|^2 / 2, Gaussian phi0 on
+    [0, 10]^2. The optimum is ``u = -p(t)(x - x*)``, ``p = beta / (1 + beta (T - t))``
+    and ``J* = beta (|m0 - x*|^2 + tr Sigma0) / (2 (1 + beta T))``. The interval is
+    chosen so that one substep fits in it (the effort quadrature is then exact in time).
+    """
+    g = Grid(n, n, 10.0, 10.0)
+    X, Y = g.mesh()
+    xs, m0, s2 = np.array([6.0, 6.0]), np.array([3.0, 3.0]), 0.49
+    disc = Discretization(scheme, "vanleer", "ssprk2")
+    K = math.ceil(T * umax * (1 / g.dx + 1 / g.dy) / (disc.cfl * disc.limit))
+    p = TransportProblem(g, T / K, K, umax, discretization=disc)
+    obj = ControlEffort(1.0) + TerminalPotential(0.5 * beta * ((X - xs[0]) ** 2
+                                                               + (Y - xs[1]) ** 2))
+    J = ReducedFunctional(p, g.gaussian(m0, s2), obj)
+    tk = p.times[:-1] + 0.5 * p.interval
+    pt = beta / (1 + beta * (T - tk))
+    u_exact = np.clip(-pt[:, None, None, None] * np.stack([X - xs[0], Y - xs[1]])[None],
+                      -umax, umax)
+    J_star = beta * (np.sum((m0 - xs) ** 2) + 2 * s2) / (2 * (1 + beta * T))
+    return J, u_exact, J_star
+
+
+def lq_rows(quick: bool = False) -> list[dict]:
+    from adjointdoc.optimize import lbfgsb
+
+    rows = []
+    for n in (24,) if quick else (24, 40):
+        J, u_exact, J_star = lq_problem(n)
+        res = lbfgsb(J, u_exact * 0.0, maxiter=150 if quick else 300, rtol=1e-6)
+        err = abs(res.J - J_star) / J_star
+        rows.append(_row(f"LQ closed form: |J - J*|/J*, n={n}", err, 0.05, err <= 0.05))
+    return rows
+
+
+def run_battery(quick: bool = False) -> list[dict]:
+    """Run the checks; ``quick`` skips the slower ones (LQ, some Taylor cases)."""
+    rows = []
+    for name, err in dot_test().items():
+        rows.append(_row(f"dot test {name}", err, 1e-12, err <= 1e-12))
+    rows += taylor_rows(quick)
+    rows += costate_rows(quick)
+    rows += _detection_rows()
+    if not quick:
+        rows += lq_rows(quick)
+    return rows
+
+
+def _detection_rows() -> list[dict]:
+    from adjointdoc.doc import doc_functional
+    from adjointdoc.scenario import Scenario
+
+    rows = []
+    rng = np.random.default_rng(3)
+    for scheme in ("donor", "muscl"):
+        sc = Scenario.quick(nx=32, ny=30, horizon_hours=4.0, window_hours=1.0, scheme=scheme)
+        J = doc_functional(sc, eps=1e-4)
+        phi0, u = taylor_point(J.problem, rng, J.phi0)
+        J = doc_functional(sc, eps=1e-4, phi0=phi0)
+        r = taylor_test(J, u, h0=0.5, n=8)
+        rows.append(_row(f"taylor rate -P_t + effort through {scheme} transport in [1.9, 2.1]",
+                         r.rate, 2.1, r.passed()))
+    return rows
