@@ -126,6 +126,25 @@ def test_agents_never_enter_obstacles():
     assert json.loads(ds.attrs["obstacles"])[1]["known_from"] == 1.0
 
 
+def test_obstacle_known_from_gates_the_repulsion():
+    # the target sits inside a disc: agents that know the disc hover outside it,
+    # agents that never learn of it are stopped on its rim by the hard guard
+    g = Grid(30, 30, 30.0, 30.0)
+    phi = g.gaussian((15.0, 15.0), 4.0)
+    t = np.array([0.0, 2.0])
+    dist = {}
+    for label, known in (("known", None), ("unknown", 5.0)):
+        disc = Disc((15.0, 15.0), 3.0, known_from=known)
+        ds = simulate_agents(
+            phi, t, g, 20, CTRL, initial="random", seed=1, obstacles=[disc], record_every=10
+        )
+        d = obstacle_distance(ds.x.values[-1], ds.y.values[-1], [disc])[0]
+        dist[label] = (d, ds.attrs["guard_projections"])
+    assert dist["known"][1] == 0 and dist["known"][0].min() > 0.3
+    assert dist["unknown"][1] > 0
+    assert 0.0 < dist["unknown"][0].min() < 0.01
+
+
 # ------------------------------------------------------------------- safety
 def test_crowded_minimum_distance_and_speed_bound():
     # 196 agents start on a 0.6 km lattice at the centre of a narrow target that

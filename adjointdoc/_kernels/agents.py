@@ -522,8 +522,10 @@ def run_agents(
 ):  # fmt: skip
     """Integrate all agents over ``len(step_k)`` sensor steps.
 
-    Parameters (selected)
-    ---------------------
+    Parameters
+    ----------
+    The arguments not listed are named as in :func:`agents_pass`.
+
     st : (4, N) float64
         Initial x, y, vx, vy; overwritten with the final state.
     step_k, step_w : (n_steps,) int64
