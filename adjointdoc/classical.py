@@ -1,0 +1,460 @@
+"""Classical optimal control of the N agents, for comparison with DOC.
+
+The same track-coverage problem as :mod:`adjointdoc.doc`, posed on the
+agents' positions instead of their density and solved by direct multiple
+shooting with CasADi + IPOPT (the optional extra ``pip install
+adjointdoc[classical]``). The point of the comparison is the paper's
+motivation: the classical problem grows with N, the density problem does not.
+
+Problem
+-------
+Agents i = 1..N follow x_i' = u_i with ``u_x^2 + u_y^2 <= u_max^2`` (a smooth
+constraint, the same speed bound as DOC's disk), start at fixed positions drawn
+from DOC's initial density (the random mixture), and stay in the region A. The
+horizon T is split into ``K_c = K / coarsen`` control intervals (``coarsen = 6``
+turns the scenario's 72 ten-minute intervals into 12 one-hour intervals: the
+variable count and the IPOPT time drop six-fold, and one hour of straight
+motion at 6.5 km/h is still finer than the 9 km mixture width DOC works with).
+
+Multiple shooting: the node states X_k (N x 2) and the controls U_k are all
+variables, tied by the shooting map ``X_{k+1} = X_k + Dt_c U_k``. For
+single-integrator dynamics with piecewise-constant control this map is the
+exact flow, so no numerical integrator is needed (RK4 would return the same).
+
+Objective: for a fixed sample of M target tracks (``TargetModel.sample``),
+with S sampled times t_{j,s} in each track's window, the smooth detection
+indicator of agent i and track j is the soft OR of sigmoids
+
+    q_ij = 1 - prod_s (1 - sigma((r - d_ij(t_{j,s})) / w))
+         = 1 - exp(-sum_s softplus((r - d_ij(t_{j,s})) / w)),
+
+(d the agent-target distance, w the sigmoid width), the expected detecting
+count is ``c_j = sum_i q_ij`` and
+
+    P_t ~= (1/M) sum_j F(c_j),   F(c) = 1 - e^{-c} sum_{z<gamma} c^z / z!
+
+(Poisson, eq. 29; the binomial form uses ``P(Bin(N, c/N) >= gamma)``). IPOPT
+maximises it with a limited-memory Hessian (the exact Hessian couples all N
+agents through every track and is dense).
+
+Evaluation
+----------
+The smooth objective is a surrogate fitted to its own track sample. The
+classical P_t reported by :func:`solve_classical` is the hard one: the
+fraction of ``n_eval_tracks`` *fresh* tracks that at least gamma agents come
+within r of (:func:`adjointdoc.montecarlo.detect_tracks`, exact closest
+approach along the piecewise-linear trajectories). DOC's P_t is the analytic
+:func:`adjointdoc.detection.probability` of its density, which is the same
+probability with the sensors drawn from the density (the detection tests check
+it against a Monte Carlo of sampled sensors to 1-2 %).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from adjointdoc.errors import ConfigError, ValidationError
+from adjointdoc.scenario import Scenario
+
+__all__ = ["ClassicalResult", "solve_classical", "scaling_study", "crossover", "initial_positions"]
+
+
+def _casadi():
+    try:
+        import casadi
+    except ImportError:
+        raise ConfigError(
+            "the classical optimal-control comparison needs CasADi, which is not installed; "
+            "install the optional extra with: pip install adjointdoc[classical]"
+        ) from None
+    return casadi
+
+
+@dataclass
+class ClassicalResult:
+    """Solution of the classical N-agent problem, from :func:`solve_classical`.
+
+    Attributes
+    ----------
+    times : ndarray, shape (K_c + 1,)
+        Node times, h.
+    positions : ndarray, shape (K_c + 1, N, 2)
+        Agent positions at the nodes, km.
+    controls : ndarray, shape (K_c, N, 2)
+        Agent velocities per interval, km/h.
+    P_t : float
+        Hard Monte Carlo P_t of the trajectories on fresh tracks.
+    P_t_stderr : float
+        Its standard error.
+    P_t_surrogate : float
+        The smooth objective at the solution (on the optimisation tracks).
+    P_t_surrogate_initial : float
+        The smooth objective of the agents standing still at their start.
+    P_t_initial : float
+        Hard Monte Carlo P_t of the agents standing still (same fresh tracks).
+    max_speed : float
+        ``max |u|``, km/h (the bound holds to IPOPT's tolerance).
+    status : str
+        IPOPT's return status.
+    iterations : int
+    seconds : float
+        Wall time of building and solving the NLP (not the evaluation).
+    seconds_build : float
+        Part spent building the CasADi graph.
+    n_variables, n_constraints : int
+    info : dict
+        Sizes: ``n_agents``, ``n_tracks``, ``samples_per_track``, ``coarsen``.
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+    controls: np.ndarray
+    P_t: float
+    P_t_stderr: float
+    P_t_surrogate: float
+    P_t_surrogate_initial: float
+    P_t_initial: float
+    max_speed: float
+    status: str
+    iterations: int
+    seconds: float
+    seconds_build: float
+    n_variables: int
+    n_constraints: int
+    info: dict = field(default_factory=dict)
+
+
+def initial_positions(scenario: Scenario, n: int | None = None,
+                      seed: int | None = None) -> np.ndarray:
+    """N start positions drawn from DOC's initial density (the random mixture).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Cell chosen with probability ``phi dA``, then uniform inside the cell, km.
+    """
+    from adjointdoc.scenario import random_mixture_density
+
+    grid = scenario.grid
+    n = scenario.n_agents if n is None else int(n)
+    rng = np.random.default_rng(scenario.seed + 7 if seed is None else seed)
+    p = (random_mixture_density(scenario, grid) * grid.cell_area).ravel()
+    cell = rng.choice(p.size, size=n, p=p / p.sum())
+    iy, ix = np.divmod(cell, grid.nx)
+    return np.stack([(ix + rng.random(n)) * grid.dx, (iy + rng.random(n)) * grid.dy], axis=1)
+
+
+def _interpolation(times: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Linear-interpolation weights of node values at times ``t``.
+
+    Returns an ndarray of shape (len(t), len(times)).
+    """
+    k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.size - 2)
+    a = (t - times[k]) / (times[k + 1] - times[k])
+    A = np.zeros((t.size, times.size))
+    A[np.arange(t.size), k] = 1.0 - a
+    A[np.arange(t.size), k + 1] = a
+    return A
+
+
+def _detect_F(ca, c, N: int, gamma: int, form: str):
+    """The detection function F of the expected count c (CasADi expression)."""
+    if form == "poisson":
+        s = 0
+        for z in range(gamma):
+            s = s + c**z / math.factorial(z)
+        return 1 - ca.exp(-c) * s
+    p = c / N
+    s = 0
+    for z in range(gamma):
+        s = s + math.comb(N, z) * p**z * (1 - p) ** (N - z)
+    return 1 - s
+
+
+def solve_classical(
+    scenario: Scenario,
+    *,
+    n_tracks: int = 200,
+    coarsen: int = 6,
+    sample_step_hours: float | None = None,
+    sigmoid_width_km: float | None = None,
+    form: str | None = None,
+    maxiter: int = 300,
+    tol: float = 1e-6,
+    n_eval_tracks: int = 20000,
+    seed: int | None = None,
+    start: np.ndarray | None = None,
+    print_level: int = 0,
+) -> ClassicalResult:
+    """Solve the track-coverage problem for N individual agents with IPOPT.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        N, r, gamma, region, horizon, Dt, tau, u_max and the target law.
+    n_tracks : int
+        Target tracks M of the objective's fixed sample.
+    coarsen : int
+        Scenario intervals per classical control interval; must divide K.
+    sample_step_hours : float, optional
+        Spacing of the sampled times in each window; default ``r / (Vmax +
+        u_max)`` (the relative motion between two samples is at most r).
+    sigmoid_width_km : float, optional
+        Width w of the detection sigmoid; default ``r / 8``.
+    form : {"poisson", "binomial"}, optional
+        Default the scenario's ``detection_form``.
+    maxiter : int
+        IPOPT iterations.
+    tol : float
+        IPOPT tolerance.
+    n_eval_tracks : int
+        Fresh tracks of the hard Monte Carlo evaluation.
+    seed : int, optional
+        Seed of the tracks and the start positions; default ``scenario.seed``.
+    start : ndarray, shape (N, 2), optional
+        Start positions; default :func:`initial_positions`.
+    print_level : int
+        IPOPT verbosity (0 silent, 5 the usual log).
+
+    Returns
+    -------
+    ClassicalResult
+
+    Raises
+    ------
+    ConfigError
+        If CasADi is missing (``pip install adjointdoc[classical]``) or an
+        option is out of range.
+    """
+    from adjointdoc.detection import TargetModel
+    from adjointdoc.montecarlo import detect_tracks
+
+    ca = _casadi()
+    t_build = time.perf_counter()
+    N, r, gamma = scenario.n_agents, scenario.sensor_range_km, scenario.gamma
+    K = scenario.n_intervals
+    form = scenario.detection_form if form is None else form
+    if form not in ("poisson", "binomial"):
+        raise ConfigError(f"form={form!r} is not one of ['poisson', 'binomial']")
+    if isinstance(coarsen, bool) or not isinstance(coarsen, int) or coarsen < 1 or K % coarsen:
+        divisors = [d for d in range(1, K + 1) if K % d == 0]
+        raise ConfigError(
+            f"coarsen={coarsen!r} must be a positive divisor of the K={K} scenario intervals "
+            f"(allowed: {divisors})"
+        )
+    for name, v, lo in (("n_tracks", n_tracks, 1), ("maxiter", maxiter, 1),
+                        ("n_eval_tracks", n_eval_tracks, 1)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+            raise ConfigError(f"{name}={v!r} must be an integer >= {lo}")
+    seed = scenario.seed if seed is None else int(seed)
+    Kc = K // coarsen
+    dtc = scenario.interval_hours * coarsen
+    times = np.arange(Kc + 1) * dtc
+    u_max = scenario.u_max_kmh
+    Lx, Ly = scenario.Lx, scenario.Ly
+    w = r / 8.0 if sigmoid_width_km is None else float(sigmoid_width_km)
+    step = r / (scenario.speed_max_kmh + u_max) if sample_step_hours is None \
+        else float(sample_step_hours)
+    if not (w > 0 and step > 0):
+        raise ConfigError(
+            f"sigmoid_width_km={w!r} and sample_step_hours={step!r} must be positive"
+        )
+    x0 = initial_positions(scenario, N, seed + 7) if start is None else np.asarray(start, float)
+    if x0.shape != (N, 2):
+        raise ValidationError(f"start has shape {x0.shape}; expected (N, 2) = ({N}, 2)")
+
+    model = TargetModel.from_scenario(scenario)
+    rng = np.random.default_rng(seed + 11)
+    tr = model.sample(n_tracks, rng, (Lx, Ly))
+    tau = scenario.window_hours
+    S = max(2, int(np.ceil(tau / step)) + 1)
+    frac = np.linspace(0.0, 1.0, S)
+    # rows ordered track-major: row = j * S + s
+    ts = (tr["t_start"][:, None] + tau * frac[None, :]).ravel()
+    vel = tr["speed"][:, None] * np.stack([np.cos(tr["theta"]), np.sin(tr["theta"])], axis=1)
+    rel = (tau * frac)[None, :, None] * vel[:, None, :]
+    target = (tr["x0"][:, None, :] + rel).reshape(-1, 2)
+    A = _interpolation(times, ts)
+    MS = ts.size
+    G = ca.DM.triplet(list(np.repeat(np.arange(n_tracks), S)), list(range(MS)),
+                      ca.DM.ones(MS), n_tracks, MS)
+
+    opti = ca.Opti()
+    Xx, Xy = opti.variable(Kc + 1, N), opti.variable(Kc + 1, N)
+    Ux, Uy = opti.variable(Kc, N), opti.variable(Kc, N)
+    D = np.diff(np.eye(Kc + 1), axis=0)  # (Kc, Kc + 1): X_{k+1} - X_k
+    opti.subject_to(ca.vec(ca.mtimes(ca.DM(D), Xx) - dtc * Ux) == 0)
+    opti.subject_to(ca.vec(ca.mtimes(ca.DM(D), Xy) - dtc * Uy) == 0)
+    opti.subject_to(ca.vec(Ux**2 + Uy**2) <= u_max**2)
+    opti.subject_to(opti.bounded(0, ca.vec(Xx[1:, :]), Lx))
+    opti.subject_to(opti.bounded(0, ca.vec(Xy[1:, :]), Ly))
+    opti.subject_to(ca.vec(Xx[0, :]) == ca.DM(x0[:, 0]))
+    opti.subject_to(ca.vec(Xy[0, :]) == ca.DM(x0[:, 1]))
+
+    def surrogate(px, py):
+        dx = px - ca.repmat(ca.DM(target[:, 0]), 1, N)
+        dy = py - ca.repmat(ca.DM(target[:, 1]), 1, N)
+        # the 1e-6 km^2 keeps sqrt differentiable when an agent sits on a target
+        d = ca.sqrt(dx**2 + dy**2 + 1e-6)
+        z = (r - d) / w
+        # softplus(z) = log(1 + e^z); z <= r / w, so the exponential cannot overflow
+        hit = ca.mtimes(G, ca.log1p(ca.exp(z)))  # (M, N)
+        q = 1 - ca.exp(-hit)
+        c = ca.sum2(q)
+        return ca.sum1(_detect_F(ca, c, N, gamma, form)) / n_tracks
+
+    Ad = ca.DM(A)
+    P_sur = surrogate(ca.mtimes(Ad, Xx), ca.mtimes(Ad, Xy))
+    opti.minimize(-P_sur)
+    still_x = np.repeat(x0[None, :, 0], Kc + 1, axis=0)
+    still_y = np.repeat(x0[None, :, 1], Kc + 1, axis=0)
+    opti.set_initial(Xx, still_x)
+    opti.set_initial(Xy, still_y)
+    opti.set_initial(Ux, 0)
+    opti.set_initial(Uy, 0)
+    opti.solver("ipopt", {"print_time": False},
+                {"max_iter": maxiter, "tol": tol, "print_level": print_level,
+                 "sb": "yes", "hessian_approximation": "limited-memory",
+                 "mu_strategy": "adaptive"})
+    seconds_build = time.perf_counter() - t_build
+    try:
+        sol = opti.solve()
+        stats = sol.stats()
+        get = sol.value
+    except RuntimeError:
+        # IPOPT stopped without success (e.g. the iteration limit): keep its last iterate
+        stats = opti.stats()
+        get = opti.debug.value
+    seconds = time.perf_counter() - t_build
+    px, py = np.asarray(get(Xx)).reshape(Kc + 1, N), np.asarray(get(Xy)).reshape(Kc + 1, N)
+    ux, uy = np.asarray(get(Ux)).reshape(Kc, N), np.asarray(get(Uy)).reshape(Kc, N)
+    P_s = float(get(P_sur))
+    f0 = ca.Function("f0", [Xx, Xy], [P_sur])
+    P_s0 = float(f0(still_x, still_y))
+
+    eval_tr = model.sample(n_eval_tracks, np.random.default_rng(seed + 13), (Lx, Ly))
+    p, se, _ = detect_tracks(px, py, times, eval_tr, tau, r, gamma)
+    p0, _, _ = detect_tracks(still_x, still_y, times, eval_tr, tau, r, gamma)
+    return ClassicalResult(
+        times=times, positions=np.stack([px, py], axis=-1), controls=np.stack([ux, uy], -1),
+        P_t=p, P_t_stderr=se, P_t_surrogate=P_s, P_t_surrogate_initial=P_s0, P_t_initial=p0,
+        max_speed=float(np.sqrt(ux**2 + uy**2).max()), status=str(stats.get("return_status")),
+        iterations=int(stats.get("iter_count", -1)), seconds=seconds,
+        seconds_build=seconds_build, n_variables=int(opti.nx), n_constraints=int(opti.ng),
+        info={"n_agents": N, "n_tracks": n_tracks, "samples_per_track": S, "coarsen": coarsen,
+              "sigmoid_width_km": w, "form": form},
+    )
+
+
+def crossover(Ns: np.ndarray, t_classical: np.ndarray, t_doc: np.ndarray) -> float:
+    """N where the classical time first exceeds DOC's, interpolated in log-log.
+
+    Returns the first grid N if classical is already slower there, and NaN if
+    it is never slower on the grid.
+    """
+    Ns, tc, td = (np.asarray(a, dtype=float) for a in (Ns, t_classical, t_doc))
+    slower = tc > td
+    if not slower.any():
+        return float("nan")
+    i = int(np.argmax(slower))
+    if i == 0:
+        return float(Ns[0])
+    # log(tc / td) changes sign between i - 1 and i
+    a, b = np.log(tc[i - 1] / td[i - 1]), np.log(tc[i] / td[i])
+    s = a / (a - b)
+    return float(np.exp(np.log(Ns[i - 1]) + s * (np.log(Ns[i]) - np.log(Ns[i - 1]))))
+
+
+def scaling_study(
+    Ns: list[int] | tuple[int, ...] = (5, 10, 20, 50, 100, 200),
+    scenario: Scenario | None = None,
+    *,
+    doc_maxiter: int = 30,
+    classical: dict[str, Any] | None = None,
+    echo: bool = True,
+) -> Any:
+    """Time the classical and the DOC solve against N; P_t of both.
+
+    Parameters
+    ----------
+    Ns : sequence of int
+        Agent counts (each >= the scenario's gamma).
+    scenario : Scenario, optional
+        Default ``Scenario.quick()`` (48 x 44 grid, the paper's horizon, r,
+        gamma and target law).
+    doc_maxiter : int
+        L-BFGS-B iterations of :func:`adjointdoc.doc.solve_adjoint_doc`.
+    classical : dict, optional
+        Keyword arguments of :func:`solve_classical`.
+    echo : bool
+        Print one line per N.
+
+    Returns
+    -------
+    xarray.Dataset
+        On dim ``n_agents``: ``seconds_classical``, ``seconds_doc``,
+        ``P_t_classical`` (hard Monte Carlo, fresh tracks), ``P_t_classical_stderr``,
+        ``P_t_classical_surrogate``, ``P_t_classical_initial``, ``P_t_doc``
+        (analytic), ``P_t_doc_initial`` (the random start density),
+        ``iterations_classical``, ``iterations_doc``, ``n_variables_classical``,
+        ``status_classical``, ``status_doc``. Attribute ``crossover_n_agents``
+        from :func:`crossover` (NaN if classical is never slower).
+
+    Notes
+    -----
+    DOC's cost does not depend on N: N enters only the detection function
+    F(N phi_t), so every DOC solve works on the same grid with the same number
+    of FFTs; the solve is still repeated per N because the optimum changes
+    with N. Each time is one serial solve with one thread.
+    """
+    import xarray as xr
+
+    from adjointdoc._version import __version__
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import solve_adjoint_doc
+    from adjointdoc.io import json_attr
+    from adjointdoc.scenario import random_mixture_density
+
+    base = Scenario.quick() if scenario is None else scenario
+    classical = dict(classical or {})
+    Ns = [int(n) for n in Ns]
+    rows: list[dict[str, Any]] = []
+    for n in Ns:
+        sc = base.replace(n_agents=n)
+        cr = solve_classical(sc, **classical)
+        t0 = time.perf_counter()
+        model = TargetModel.from_scenario(sc)
+        res, J = solve_adjoint_doc(sc, maxiter=doc_maxiter, model=model)
+        P_doc = probability(J.state(res.u)[: sc.n_intervals], model, sc.grid)
+        t_doc = time.perf_counter() - t0
+        P_doc0 = probability(random_mixture_density(sc), model, sc.grid)
+        rows.append({"seconds_classical": cr.seconds, "seconds_doc": t_doc,
+                     "P_t_classical": cr.P_t, "P_t_classical_stderr": cr.P_t_stderr,
+                     "P_t_classical_surrogate": cr.P_t_surrogate,
+                     "P_t_classical_initial": cr.P_t_initial, "P_t_doc": P_doc,
+                     "P_t_doc_initial": P_doc0, "iterations_classical": cr.iterations,
+                     "iterations_doc": res.n_iter, "n_variables_classical": cr.n_variables,
+                     "status_classical": cr.status, "status_doc": res.status})
+        if echo:
+            print(f"N={n:4d}  classical {cr.seconds:7.2f} s ({cr.iterations} it, "
+                  f"{cr.status}) P_t {cr.P_t:.4f}  |  DOC {t_doc:6.2f} s ({res.n_iter} it) "
+                  f"P_t {P_doc:.4f}", flush=True)
+    data = {}
+    for k in rows[0]:
+        vals = np.asarray([row[k] for row in rows])
+        data[k] = ("n_agents", vals.astype(str) if vals.dtype.kind in "OU" else vals)
+    ds = xr.Dataset(data, coords={"n_agents": ("n_agents", np.asarray(Ns),
+                                               {"long_name": "number of agents N"})})
+    for k in ("seconds_classical", "seconds_doc"):
+        ds[k].attrs["units"] = "s"
+    ds.attrs.update({
+        "adjointdoc_version": __version__, "scenario": json_attr(base.to_dict()),
+        "classical_options": json_attr(classical), "doc_maxiter": doc_maxiter,
+        "crossover_n_agents": crossover(Ns, ds.seconds_classical.values, ds.seconds_doc.values),
+    })
+    return ds
