@@ -1,0 +1,201 @@
+"""Parameter studies: study-file validation, a 2 x 2 study on a real LocalCluster, resuming."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+os.environ["NUMBA_NUM_THREADS"] = "1"
+
+from adjointdoc import studies  # noqa: E402
+from adjointdoc.errors import ConfigError  # noqa: E402
+from adjointdoc.io import read_netcdf  # noqa: E402
+from adjointdoc.studies import Study, StudyError, load_study, run_study  # noqa: E402
+
+TINY = """
+name = "tiny"
+quick = true
+methods = ["uniform", "random"]
+maxiter = 2
+
+[scenario]
+nx = 24
+ny = 24
+horizon_hours = 2.0
+n_headings = 4
+n_speeds = 1
+
+[sweep]
+n_agents = [20, 50]
+sensor_range_km = [3.0, 4.0]
+"""
+
+
+@pytest.fixture
+def tiny_file(tmp_path):
+    p = tmp_path / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def write(tmp_path, text, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+# ------------------------------------------------------------------ loading
+def test_load_tiny_study(tiny_file):
+    st = load_study(tiny_file)
+    assert st.name == "tiny"
+    assert st.dims == ("n_agents", "sensor_range_km")
+    assert st.shape == (2, 2, 2)
+    assert st.n_cases == 8
+    # quick resolution under the inline table
+    assert st.base.nx == 24 and st.base.kernel_supersample == 4
+    keys = {c["key"] for c in st.cases()}
+    assert len(keys) == 8
+
+
+def test_scenario_file_and_overrides(tmp_path):
+    write(tmp_path, "nx = 30\nny = 28\ngamma = 2\n", "base.toml")
+    p = write(tmp_path, 'scenario_file = "base.toml"\n[scenario]\nny = 26\n'
+                        '[sweep]\nn_agents = [10, 20]\n')
+    st = load_study(p, overrides=["gamma=3"])
+    assert (st.base.nx, st.base.ny, st.base.gamma) == (30, 26, 3)
+    assert st.name == "s" and st.methods == ("uniform", "random", "doc_adjoint")
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("methds = ['uniform']", r"unknown study key 'methds'.*Did you mean 'methods'"),
+        ("methods = ['uniform', 'doc_adjiont']",
+         r"'doc_adjiont' is not one of .*did you mean 'doc_adjoint'"),
+        ("methods = 'uniform'", r"methods='uniform' must be a non-empty list"),
+        ("methods = []", r"methods=\[\] must be a non-empty list"),
+        ("maxiter = 'ten'", r"maxiter='ten' must be an integer >= 1"),
+        ("maxiter = 0", r"maxiter=0 must be an integer >= 1"),
+        ("quick = 1", r"quick=1 must be true or false"),
+        ("output = 3", r"output=3 must be a folder name"),
+        ("[sweep]\nn_agent = [1, 2]", r"sweep key 'n_agent' is not a scenario key.*'n_agents'"),
+        ("[sweep]\nn_agents = []", r"sweep key n_agents=\[\] must be a non-empty list"),
+        ("[sweep]\nn_agents = 10", r"sweep key n_agents=10 must be a non-empty list"),
+        ("[sweep]\nn_agents = [10, 10]", r"n_agents=\[10, 10\] repeats a value"),
+        ("[sweep]\nn_agents = [10, 'many']", r"sweep key n_agents: .*'many'.*expected int"),
+        ("[sweep]\nn_agents = [0, 10]", r"sweep point \{'n_agents': 0\}.*n_agents=0 must be >= 1"),
+        ("[sweep]\ngamma = [2, 60]", r"sweep point \{'gamma': 60\}.*1 <= gamma <= n_agents=50"),
+        ("[sweep]\nscheme = ['donor', 'upwind']", r"scheme='upwind' is not one of"),
+        ("[scenario]\nn_agnts = 3", r"unknown scenario key 'n_agnts'.*'n_agents'"),
+        ("[scenario]\nnx = 2.5", r"nx=2.5 has type float; expected int"),
+        ("scenario = 3", r"scenario=3 must be a table"),
+        ("scenario_file = 'missing.toml'", r"scenario_file='missing.toml'.*does not exist"),
+        ("sweep = [1]", r"sweep=\[1\] must be a table"),
+        ("name = = 2", r"not valid TOML"),
+    ],
+)
+def test_bad_study_files(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_study(write(tmp_path, text))
+
+
+def test_missing_study_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"does not exist; give the path of a .toml file"):
+        load_study(tmp_path / "nope.toml")
+
+
+def test_study_dataclass_is_checked():
+    st = Study.from_dict({"sweep": {"gamma": [1, 2]}})
+    with pytest.raises(ConfigError, match="maxiter=-1"):
+        Study(name="x", base=st.base, maxiter=-1)
+    with pytest.raises(ConfigError, match="not both"):
+        run_study(st, scheduler="tcp://127.0.0.1:1", workers=1)
+
+
+def test_case_key_depends_on_every_input(tiny_file):
+    st = load_study(tiny_file)
+    c = st.cases()[0]
+    k = studies.case_key(c["scenario"], c["method"], 2, True)
+    assert k == c["key"]
+    assert studies.case_key(c["scenario"], c["method"], 3, True) != k
+    assert studies.case_key({**c["scenario"], "seed": 1}, c["method"], 2, True) != k
+
+
+# ------------------------------------------------------------------ running
+def test_two_by_two_on_local_cluster_and_resume(tiny_file, tmp_path):
+    st = load_study(tiny_file)
+    out = tmp_path / "out"
+    ds = run_study(st, workers=2, out=out, progress=False)
+    assert ds.P_t.dims == ("n_agents", "sensor_range_km", "method")
+    assert ds.P_t.shape == (2, 2, 2)
+    assert list(ds.method.values) == ["uniform", "random"]
+    np.testing.assert_array_equal(ds.n_agents.values, [20, 50])
+    assert ds.attrs["n_computed"] == 8
+    assert np.all(np.isfinite(ds.P_t)) and np.all((ds.P_t > 0) & (ds.P_t < 1))
+    # more sensors and a larger range detect more
+    assert np.all(ds.P_t.sel(n_agents=50) > ds.P_t.sel(n_agents=20))
+    assert np.all(ds.P_t.sel(sensor_range_km=4.0) > ds.P_t.sel(sensor_range_km=3.0))
+    assert set(np.unique(ds.status.values)) == {"evaluated"}
+
+    stored = read_netcdf(out / "tiny.nc")
+    np.testing.assert_array_equal(stored.P_t.values, ds.P_t.values)
+    assert json.loads(stored.attrs["study"])["sweep"]["n_agents"] == [20, 50]
+
+    files = sorted((out / "cases").glob("*.json"))
+    assert len(files) == 8
+    files[3].unlink()
+    again = run_study(st, workers=2, out=out, progress=False)
+    assert again.attrs["n_computed"] == 1
+    np.testing.assert_allclose(again.P_t.values, ds.P_t.values, rtol=1e-12)
+
+    # nothing to do: no cluster is started and nothing is recomputed
+    third = run_study(st, out=out, progress=False)
+    assert third.attrs["n_computed"] == 0
+
+
+def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
+    """A case that raises is reported, not stored, and is the only one rerun."""
+    from distributed import Client, LocalCluster
+
+    st = load_study(tiny_file)
+    out = tmp_path / "out"
+    real = studies.run_case
+
+    def flaky(scenario, method, maxiter=30, quick=False):
+        if method == "random" and scenario["n_agents"] == 50 and scenario["sensor_range_km"] == 4:
+            raise FloatingPointError("boom")
+        return real(scenario, method, maxiter, quick)
+
+    # processes=False: the workers live in this process and see the patched function
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster:
+        monkeypatch.setattr(studies, "run_case", flaky)
+        with pytest.raises(StudyError, match=r"1 of 8 cases failed.*FloatingPointError: boom"):
+            run_study(st, scheduler=cluster.scheduler_address, out=out, progress=False)
+        partial = read_netcdf(out / "tiny.nc")
+        # a dict: sel(method=...) is the nearest-neighbour option of sel, not the dimension
+        bad = partial.sel({"n_agents": 50, "sensor_range_km": 4.0, "method": "random"})
+        assert np.isnan(bad.P_t) and str(bad.status.values) == "failed"
+        assert int(np.isfinite(partial.P_t).sum()) == 7
+        assert len(list((out / "cases").glob("*.json"))) == 7
+        monkeypatch.setattr(studies, "run_case", real)
+        with Client(cluster) as client:
+            ds = run_study(st, client=client, out=out, progress=False)
+    assert ds.attrs["n_computed"] == 1
+    assert np.all(np.isfinite(ds.P_t))
+
+
+def test_run_case_doc_adjoint_two_iterations():
+    sc = load_study_text_base()
+    rec = studies.run_case(sc, "doc_adjoint", maxiter=2, quick=True)
+    assert rec["iterations"] == 2 and 0 < rec["P_t"] < 1
+    assert set(rec) == {"P_t", "iterations", "seconds", "status"}
+
+
+def load_study_text_base():
+    from adjointdoc.scenario import Scenario
+
+    return Scenario.quick(nx=24, ny=24, horizon_hours=2.0, n_headings=4, n_speeds=1).to_dict()
