@@ -595,8 +595,11 @@ def run_agents(
         build_cells(cur[0], cur[1], cs, ncx, ncy, count, start, order, xs, ys)
         for p in range(n):
             q = order[p]
-            for r in range(4):
-                nxt[r, p] = cur[r, q]
+            # build_cells already gathered the positions
+            nxt[0, p] = xs[p]
+            nxt[1, p] = ys[p]
+            nxt[2, p] = cur[2, q]
+            nxt[3, p] = cur[3, q]
             ident2[p] = ident[q]
             sm2[p] = sm[q]
             ng2[p] = ng[q]
