@@ -79,7 +79,7 @@ def taylor_rows(quick: bool = False, seed: int = 0) -> list[dict]:
         for obj in objs:
             phi0, u = taylor_point(p, rng, g.gaussian((40, 45), 150.0))
             J = ReducedFunctional(p, phi0, obj)
-            r = taylor_test(J, u, h0=0.5, n=10, seed=seed)
+            r = taylor_test(J, u, h0=0.1, n=10, seed=seed)
             name = f"taylor rate {obj.name} {disc.scheme}"
             if disc.scheme == "muscl":
                 name += f"/{disc.limiter}"

@@ -1,0 +1,318 @@
+"""Discrete adjoint and reduced functional: dot tests, Taylor tests, costates, closed forms."""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import pytest
+from conftest import fitted_order
+
+from adjointdoc._kernels import pairs
+from adjointdoc._kernels import transport as kt
+from adjointdoc.adjoint import ReducedFunctional, backward_sweep
+from adjointdoc.battery import contraction_problem, lq_problem, smooth_control, taylor_point
+from adjointdoc.costate import continuous_costate, continuous_gradient
+from adjointdoc.errors import ValidationError
+from adjointdoc.grid import Grid
+from adjointdoc.objectives import (
+    ControlEffort,
+    TerminalPotential,
+    TerminalTrackingTerm,
+    TrackingTerm,
+)
+from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient
+from adjointdoc.transport import Discretization, TransportProblem
+from adjointdoc.verification import PAIRS, dot_test, optimality_residual, taylor_test
+
+# ------------------------------------------------------------------ dot tests
+
+
+def test_dot_test_every_registered_pair():
+    errs = dot_test(seed=7)
+    assert len(errs) >= 15
+    for name, e in errs.items():
+        assert e <= 1e-12, name
+
+
+def test_every_forward_kernel_has_an_adjoint_pair():
+    """A new forward kernel without a registered pair fails here."""
+    dot_test()  # loads the registry
+    forward = {
+        name for name, f in vars(kt).items()
+        if callable(f) and getattr(f, "__module__", "") == kt.__name__
+        and not name.startswith(("_", "stream")) and "adjoint" not in name
+    }
+    forward.add("cell_to_face")  # the cell-to-face map lives in adjointdoc.transport
+    assert forward == set(pairs.COVERS)
+    for names in pairs.COVERS.values():
+        assert all(n in PAIRS for n in names)
+
+
+def test_tangent_twin_matches_finite_differences(rng):
+    from adjointdoc._kernels import reference as R
+
+    phi = rng.random((11, 13)) + 0.5
+    ax, ay = rng.standard_normal((11, 14)), rng.standard_normal((12, 13))
+    d = [rng.standard_normal(a.shape) for a in (phi, ax, ay)]
+    for scheme, limiter in ((0, 0), (1, 0), (1, 1)):
+        tl = R.euler_step_tlm(phi, ax, ay, *d, 0.1, 0.1, scheme, limiter)
+        errs = []
+        for h in (1e-3, 1e-4):
+            fd = (R.euler_step(phi + h * d[0], ax + h * d[1], ay + h * d[2], 0.1, 0.1, scheme,
+                               limiter)
+                  - R.euler_step(phi - h * d[0], ax - h * d[1], ay - h * d[2], 0.1, 0.1,
+                                 scheme, limiter)) / (2 * h)
+            errs.append(np.max(np.abs(fd - tl)))
+        assert errs[1] < max(1e-9, 0.05 * errs[0])
+
+
+# ----------------------------------------------------------------- Taylor tests
+
+DISCS = [
+    Discretization("donor", stepper="euler"),
+    Discretization("donor", stepper="ssprk2"),
+    Discretization("muscl", "minmod", "euler"),
+    Discretization("muscl", "minmod", "ssprk2"),
+    Discretization("muscl", "vanleer", "euler"),
+    Discretization("muscl", "vanleer", "ssprk2"),
+]
+
+
+def _objectives(g):
+    X, Y = g.mesh()
+    return {
+        "tracking": TrackingTerm(g.gaussian((50, 30), 100.0)),
+        "terminal_tracking": TerminalTrackingTerm(g.uniform()),
+        "control_effort": ControlEffort(0.1),
+        "terminal_potential": TerminalPotential(((X - 60) ** 2 + (Y - 40) ** 2) / 1000),
+    }
+
+
+@pytest.mark.parametrize("disc", DISCS, ids=lambda d: f"{d.scheme}-{d.limiter}-{d.stepper}")
+@pytest.mark.parametrize("name", ["tracking", "terminal_tracking", "control_effort",
+                                  "terminal_potential"])
+def test_taylor_rate_two(disc, name):
+    g = Grid(24, 20, 90.0, 82.51)
+    p = TransportProblem(g, 1 / 6, 6, 6.0, discretization=disc)
+    key = f"{disc.scheme}{disc.limiter}{disc.stepper}{name}".encode()
+    rng = np.random.default_rng(zlib.crc32(key))
+    phi0, u = taylor_point(p, rng, g.gaussian((40, 45), 150.0))
+    J = ReducedFunctional(p, phi0, _objectives(g)[name])
+    r = taylor_test(J, u, h0=0.1, n=10, seed=int(rng.integers(1 << 30)))
+    assert r.used.sum() >= 6
+    assert 1.9 <= r.rate <= 2.1, (r.rate, r.remainders)
+
+
+def test_taylor_weighted_sum_and_threaded_path():
+    g = Grid(24, 20, 90.0, 82.51)
+    disc = Discretization("donor", stepper="ssprk2", parallel=True)
+    p = TransportProblem(g, 1 / 6, 4, 6.0, discretization=disc)
+    objs = _objectives(g)
+    obj = objs["tracking"] + 0.3 * objs["control_effort"] + 2.0 * objs["terminal_potential"]
+    rng = np.random.default_rng(5)
+    J = ReducedFunctional(p, g.gaussian((40, 45), 150.0), obj)
+    assert 1.9 <= taylor_test(J, smooth_control(p, rng), h0=0.5).rate <= 2.1
+
+
+def test_first_order_remainder_of_a_wrong_derivative_is_caught():
+    g = Grid(16, 16, 90.0, 82.51)
+    p = TransportProblem(g, 1 / 6, 3, 6.0)
+    J = ReducedFunctional(p, g.gaussian((40, 45), 150.0), _objectives(g)["terminal_potential"])
+    rng = np.random.default_rng(2)
+    u = smooth_control(p, rng)
+    r = taylor_test(J.value, u, derivative=lambda v: 1.01 * J.derivative(v), h0=0.5)
+    assert r.rate < 1.5
+
+
+def test_gradient_is_derivative_over_cell_area_and_interval():
+    g = Grid(16, 14, 90.0, 82.51)
+    p = TransportProblem(g, 1 / 6, 3, 6.0)
+    J = ReducedFunctional(p, g.gaussian((40, 45), 150.0), ControlEffort(1.0))
+    u = smooth_control(p, np.random.default_rng(0))
+    assert np.allclose(J.gradient(u), J.derivative(u) / (g.cell_area * p.interval), rtol=1e-14)
+
+
+def test_backward_sweep_memory_is_one_interval_of_substeps():
+    """Memory grows with K like a few grids per interval, not like s grids per interval."""
+    import tracemalloc
+
+    g = Grid(48, 48, 90.0, 82.51)
+    peaks = {}
+    for K in (4, 16):
+        p = TransportProblem(g, 6.0, K, 6.0)
+        phi = p.forward(g.gaussian((40, 45), 150.0))
+        u = p.zero_control()
+        backward_sweep(p, phi, u, np.ones_like(phi))  # compile outside the measurement
+        tracemalloc.start()
+        lam, _ = backward_sweep(p, phi, u, np.ones_like(phi))
+        peaks[K] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        # with dJ/dphi_k = 1 for all k, lam_k = K - k + 1 (mass is conserved)
+        for k in range(K + 1):
+            assert np.allclose(lam[k], K - k + 1, rtol=1e-12)
+    s = p.substeps
+    assert s >= 40
+    per_interval = (peaks[16] - peaks[4]) / 12 / (g.nx * g.ny * 8)
+    assert per_interval < 12 < s  # storing every substep would cost s grids per interval
+
+
+# ---------------------------------------------------- continuous vs discrete
+
+
+def test_contraction_costate_corrected_vs_seed():
+    """v = -a x: lam = g(e^{-a(T-t)} x); the seed's (16) gives g(x) e^{-2a(T-t)}."""
+    errs_d, errs_c = [], []
+    for n in (32, 64):
+        p, u, phi0, obj, exact0, seed0, inner = contraction_problem(n)
+        J = ReducedFunctional(p, phi0, obj)
+        lam_d = J.costate(u)
+        _, dphi, _ = obj.value_and_derivative(J.state(u), u, p)
+        lam_c = continuous_costate(p, u, dphi)
+        lam_s = continuous_costate(p, u, dphi, form="seed")
+        errs_d.append(np.max(np.abs(lam_d[0] - exact0)[inner]))
+        errs_c.append(np.max(np.abs(lam_c[0] - exact0)[inner]))
+        assert np.max(np.abs(lam_s[0] - exact0)[inner]) > 0.5
+        assert np.max(np.abs(lam_s[0] - seed0)[inner]) < 0.05
+    assert errs_d[1] < 0.6 * errs_d[0] and errs_d[1] < 0.03
+    assert errs_c[1] < 0.6 * errs_c[0] and errs_c[1] < 0.02
+
+
+def test_continuous_gradient_converges_to_discrete():
+    ns = np.array([32, 64, 128])
+    diffs = []
+    for n in ns:
+        p, u, phi0, obj, *_ = contraction_problem(int(n))
+        J = ReducedFunctional(p, phi0, obj)
+        gd = J.gradient(u)
+        gc = continuous_gradient(p, phi0, u, obj)
+        diffs.append(np.linalg.norm(gd - gc) / np.linalg.norm(gd))
+    order = fitted_order(10.0 / ns, np.array(diffs))
+    print(f"continuous vs discrete gradient: {diffs}, fitted order {order:.2f}")
+    assert order > 0.6
+    assert diffs[-1] < 0.06
+
+
+def test_duality_identity_discrete_exact_and_continuous_to_order():
+    """d/dt int lam phi = -int phi dL/dphi: exact for donor cell, O(h) for the PDE."""
+    errs = []
+    for n in (32, 64):
+        # refine Dt with dx: the identity holds to the order of both
+        p, u, phi0, _, *_ = contraction_problem(n, K=n // 4)
+        g = p.grid
+        track = TrackingTerm(g.gaussian((6.0, 4.0), 2.0))
+        J = ReducedFunctional(p, phi0, track)
+        phi = J.state(u)
+        _, dphi, _ = track.value_and_derivative(phi, u, p)
+        lam, _ = backward_sweep(p, phi, u, dphi)
+        lhs = [np.sum(lam[k] * phi[k]) - np.sum(lam[k + 1] * phi[k + 1])
+               for k in range(p.n_intervals)]
+        rhs = [np.sum(dphi[k] * phi[k]) for k in range(p.n_intervals)]
+        assert np.allclose(lhs, rhs, rtol=1e-12, atol=1e-15)
+        lam_c = continuous_costate(p, u, dphi)
+        total = np.sum(lam_c[0] * phi[0]) * g.cell_area - np.sum(lam_c[-1] * phi[-1]) * g.cell_area
+        errs.append(abs(total - np.sum(rhs)) / abs(np.sum(rhs)))
+    assert errs[1] < 0.7 * errs[0]
+
+
+def test_unknown_costate_form():
+    p, u, phi0, obj, *_ = contraction_problem(8)
+    with pytest.raises(ValidationError, match=r"unknown costate form 'paper'"):
+        continuous_costate(p, u, np.zeros((p.n_intervals + 1,) + p.grid.shape), form="paper")
+
+
+# ----------------------------------------------------------- closed forms
+
+
+def test_lq_closed_form_and_refinement():
+    """LQ: J* = beta (|m0 - x*|^2 + tr S0) / (2 (1 + beta T)), u = -p(t)(x - x*)."""
+    rel, uerr = [], []
+    for n in (16, 24):
+        J, u_exact, J_star = lq_problem(n)
+        res = lbfgsb(J, np.zeros(J.shape), maxiter=250, rtol=1e-7)
+        rel.append(abs(res.J - J_star) / J_star)
+        phi = J.state(res.u)[:-1, None]
+        uerr.append(np.sqrt(np.sum(phi * (res.u - u_exact) ** 2) / np.sum(phi * u_exact**2)))
+        print(f"LQ n={n}: J={res.J:.5f} J*={J_star:.5f} rel {rel[-1]:.4f}, u error {uerr[-1]:.3f}"
+              f" ({res.status}, {res.n_iter} it)")
+    assert rel[-1] < 0.05
+    assert rel[1] < rel[0]
+    assert uerr[1] < 0.5
+
+
+@pytest.mark.slow
+def test_dynamic_optimal_transport_between_gaussians():
+    """Kinetic cost + strong terminal penalty: J -> W2^2 / (2T), the gap falls with weight."""
+    import math
+
+    n, T = 20, 1.0
+    g = Grid(n, n, 10.0, 10.0)
+    m0, m1, s0, s1 = np.array([3.5, 4.0]), np.array([6.0, 5.5]), 0.9, 0.7
+    W2sq = float(np.sum((m0 - m1) ** 2) + 2 * (s0 - s1) ** 2)
+    disc = Discretization("muscl", "vanleer", "ssprk2")
+    umax = 6.0
+    K = math.ceil(T * umax * (1 / g.dx + 1 / g.dy) / (disc.cfl * disc.limit))
+    p = TransportProblem(g, T / K, K, umax, discretization=disc)
+    target = g.gaussian(m1, s1**2)
+    gaps = []
+    u = np.zeros(p.control_shape)
+    for w in (1e3, 1e4):
+        eff = ControlEffort(1.0)
+        J = ReducedFunctional(p, g.gaussian(m0, s0**2), eff + w * TerminalTrackingTerm(target))
+        res = lbfgsb(J, u, maxiter=300, rtol=1e-8)
+        u = res.u
+        kinetic = eff.value(J.state(u), u, p)
+        gaps.append(abs(kinetic - W2sq / (2 * T)) / (W2sq / (2 * T)))
+        print(f"OT weight {w}: kinetic {kinetic:.4f} vs W2^2/2T {W2sq / (2 * T):.4f}")
+    assert gaps[1] < 0.3 * gaps[0]
+    assert gaps[1] < 0.05
+
+
+# ------------------------------------------------------------------ solvers
+
+
+def _small_lq(n=12):
+    J, u_exact, J_star = lq_problem(n)
+    return J
+
+
+@pytest.mark.parametrize("solver", [lbfgsb, projected_gradient, fbsm])
+def test_solvers_decrease_and_report_honestly(solver):
+    J = _small_lq()
+    res = solver(J, np.zeros(J.shape), maxiter=25, rtol=1e-12)
+    hist = res.history["objective"]
+    assert hist[-1] < hist[0]
+    assert res.status in {"converged", "max_iterations", "line_search_failed"}
+    if res.status == "converged":
+        assert res.residual <= 1e-12 * res.history["residual"][0]
+    assert len(res.history["residual"]) == len(hist) == len(res.history["step"])
+    ds = res.to_dataset(J)
+    assert ds.objective.dims == ("iteration",) and "costate" in ds
+    assert ds.attrs["status"] == res.status
+
+
+def test_converged_optimum_satisfies_projected_condition():
+    """With an active speed bound, the converged point has a small projected residual."""
+    g = Grid(12, 12, 10.0, 10.0)
+    X, Y = g.mesh()
+    p = TransportProblem(g, 0.05, 10, 1.0)
+    J = ReducedFunctional(p, g.gaussian((3.0, 3.0), 0.5),
+                          0.1 * ControlEffort(1.0) + TerminalPotential((X - 8) ** 2 + (Y - 8) ** 2))
+    res = projected_gradient(J, np.zeros(J.shape), maxiter=400, rtol=1e-6)
+    assert res.status == "converged"
+    w = g.cell_area * p.interval
+    r = optimality_residual(J.gradient(res.u), res.u, p.speed_bound, "disk", weight=w)
+    assert r <= 1e-6 * res.history["residual"][0] * 1.0001
+    speed = np.hypot(res.u[:, 0], res.u[:, 1])
+    assert speed.max() <= p.speed_bound * (1 + 1e-12)
+    assert np.mean(speed[J.state(res.u)[:-1] > 1e-3] > 0.99 * p.speed_bound) > 0.5  # bound active
+
+
+def test_fbsm_needs_effort_and_unknown_method():
+    g = Grid(8, 8, 10.0, 10.0)
+    p = TransportProblem(g, 0.1, 2, 1.0)
+    J = ReducedFunctional(p, g.uniform(), TerminalTrackingTerm(g.uniform()))
+    with pytest.raises(ValidationError, match="FBSM needs a control-effort term"):
+        fbsm(J, np.zeros(J.shape))
+    with pytest.raises(ValidationError, match=r"unknown optimiser 'newton'"):
+        minimize(J, np.zeros(J.shape), method="newton")
