@@ -1,0 +1,208 @@
+"""The ``adjointdoc`` command line, each subcommand through a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
+        "kernel_supersample=2"]
+SUBCOMMANDS = ("run", "paper", "verify", "study", "plot", "evaluate")
+
+
+def cli(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, "-m", "adjointdoc.cli", *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout)
+
+
+def assert_clean_error(res: subprocess.CompletedProcess, command: str, match: str) -> None:
+    """Exit 2, one line on stderr naming the subcommand, no traceback."""
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"adjointdoc {command}: error:")
+    assert match in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def scenario_file(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("scenario") / "tiny.toml"
+    p.write_text("n_agents = 50\n")
+    return p
+
+
+@pytest.fixture(scope="module")
+def solution(tmp_path_factory, scenario_file) -> Path:
+    out = tmp_path_factory.mktemp("run")
+    res = cli("run", scenario_file, *TINY, "--out", out, "--maxiter", "2")
+    assert res.returncode == 0, res.stderr
+    assert "P_t =" in res.stdout
+    return out
+
+
+# --------------------------------------------------------------------- help
+def test_top_level_help():
+    res = cli("--help")
+    assert res.returncode == 0
+    for name in SUBCOMMANDS:
+        assert name in res.stdout
+
+
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_subcommand_help(name):
+    res = cli(name, "--help")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith(f"usage: adjointdoc {name}")
+
+
+def test_unknown_subcommand_is_a_usage_error():
+    res = cli("solve")
+    assert res.returncode == 2 and "invalid choice" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+# ---------------------------------------------------------- run / evaluate
+def test_run_writes_solution_and_summary(solution):
+    summary = json.loads((solution / "summary.json").read_text())
+    assert summary["iterations"] == 2 and 0 < summary["P_t"] < 1
+    assert summary["scenario"]["nx"] == 24
+    assert (solution / "solution.nc").is_file()
+
+
+def test_evaluate_reproduces_the_run(solution):
+    res = cli("evaluate", solution / "solution.nc", "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    summary = json.loads((solution / "summary.json").read_text())
+    assert out["P_t"] == pytest.approx(summary["P_t"], rel=1e-10)
+    assert out["form"] == "poisson" and (out["nx"], out["ny"]) == (24, 24)
+    res = cli("evaluate", solution / "solution.nc", "--form", "binomial")
+    assert res.returncode == 0 and "P_t_binomial" in res.stdout
+
+
+def test_plot_writes_png(solution, tmp_path):
+    png = tmp_path / "sol.png"
+    res = cli("plot", solution / "solution.nc", "-o", png)
+    assert res.returncode == 0, res.stderr
+    assert png.stat().st_size > 1000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_existing_output_needs_overwrite(solution, scenario_file):
+    res = cli("run", scenario_file, *TINY, "--out", solution, "--maxiter", "1")
+    assert_clean_error(res, "run", "--overwrite")
+
+
+# ------------------------------------------------------------------ errors
+def test_bad_scenario_file_unknown_key(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("n_agnets = 40\n")
+    res = cli("run", p, "--out", tmp_path / "o")
+    assert_clean_error(res, "run", "unknown scenario key 'n_agnets'")
+    assert "n_agents" in res.stderr
+    assert not (tmp_path / "o" / "solution.nc").exists()
+
+
+def test_bad_override(tmp_path, scenario_file):
+    res = cli("run", scenario_file, "n_agents=many", "--out", tmp_path / "o")
+    assert_clean_error(res, "run", "n_agents='many' cannot be parsed as int")
+
+
+@pytest.mark.xfail(strict=True, reason="cli.py reads the first key=value as the scenario path "
+                   "and Scenario.from_toml does not check that the file exists")
+@pytest.mark.parametrize("first", ["n_agents=40", "missing.toml"])
+def test_run_without_scenario_file(tmp_path, first):
+    res = cli("run", first, *TINY, "--out", tmp_path / "o", "--maxiter", "1", cwd=tmp_path)
+    assert "Traceback" not in res.stderr
+    if first == "missing.toml":
+        assert_clean_error(res, "run", "missing.toml")
+    else:
+        assert res.returncode == 0
+
+
+@pytest.mark.parametrize("command", ["evaluate", "plot"])
+def test_corrupt_netcdf_fails_cleanly(tmp_path, command):
+    bad = tmp_path / "broken.nc"
+    bad.write_bytes(b"CDF\x01 this is not a netCDF file" * 10)
+    res = cli(command, bad)
+    assert_clean_error(res, command, "is not a readable NetCDF-4 file")
+
+
+@pytest.mark.parametrize("command", ["evaluate", "plot"])
+def test_missing_file_fails_cleanly(tmp_path, command):
+    res = cli(command, tmp_path / "none.nc")
+    assert_clean_error(res, command, "does not exist")
+
+
+def test_evaluate_needs_a_solution_file(tmp_path):
+    import xarray as xr
+
+    p = tmp_path / "other.nc"
+    xr.Dataset({"a": ("t", [1.0, 2.0])}).to_netcdf(p)
+    res = cli("evaluate", p)
+    assert_clean_error(res, "evaluate", "lacks the variable(s)")
+
+
+# ------------------------------------------------------------------- study
+def test_study_runs_and_resumes(tmp_path):
+    p = tmp_path / "st.toml"
+    p.write_text(
+        'name = "cli"\nquick = true\nmethods = ["uniform", "random"]\n'
+        f'output = "{(tmp_path / "study").as_posix()}"\n'
+        "[scenario]\nnx = 24\nny = 24\nhorizon_hours = 2.0\nn_headings = 4\nn_speeds = 1\n"
+        "[sweep]\nn_agents = [20, 40]\n"
+    )
+    res = cli("study", p, "gamma=2", "--workers", "1")
+    assert res.returncode == 0, res.stderr
+    nc = tmp_path / "study" / "cli.nc"
+    assert f"wrote {nc}" in res.stdout
+    import xarray as xr
+
+    with xr.open_dataset(nc) as ds:
+        assert dict(ds.sizes) == {"n_agents": 2, "method": 2}
+        assert json.loads(ds.attrs["scenario"])["gamma"] == 2
+    # --out moves the output
+    res = cli("study", p, "--workers", "1", "--out", tmp_path / "elsewhere")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "elsewhere" / "cli.nc").is_file()
+
+
+def test_study_bad_file(tmp_path):
+    p = tmp_path / "st.toml"
+    p.write_text("[sweep]\nn_agents = [10, 10]\n")
+    res = cli("study", p)
+    assert_clean_error(res, "study", "repeats a value")
+    res = cli("study", tmp_path / "missing.toml")
+    assert_clean_error(res, "study", "does not exist")
+
+
+def test_study_scheduler_and_workers_exclusive(tmp_path):
+    res = cli("study", "x.toml", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2")
+    assert res.returncode == 2 and "not allowed with" in res.stderr
+
+
+# ------------------------------------------------------------------ verify
+@pytest.mark.slow
+def test_paper_quick(tmp_path):
+    res = cli("paper", "--quick", "--out", tmp_path, timeout=900)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "table1.md").is_file()
+
+
+def test_verify_quick_json():
+    # last: it runs the verification battery of another module
+    res = cli("verify", "--quick", "--json", timeout=600)
+    assert res.returncode in (0, 1), res.stderr
+    assert "Traceback" not in res.stderr
+    rows = json.loads(res.stdout)
+    assert isinstance(rows, list) and rows
+    for row in rows:
+        assert {"check", "value", "threshold", "passed"} <= set(row)
+        assert isinstance(row["passed"], bool)
+    assert res.returncode == (0 if all(r["passed"] for r in rows) else 1)
