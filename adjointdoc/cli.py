@@ -75,26 +75,62 @@ def cmd_verify(args) -> int:
 
 
 def _load_scenario(path: str, overrides: list[str]):
+    from adjointdoc.errors import ConfigError
     from adjointdoc.scenario import Scenario
 
+    if path and "=" in path and not Path(path).exists():
+        # argparse binds the first positional to the scenario file, so
+        # ``run n_agents=40`` means an override, not a file called "n_agents=40"
+        overrides = [path, *overrides]
+        path = ""
+    if path and not Path(path).is_file():
+        raise ConfigError(
+            f"scenario file {path!r} does not exist; give the path of a TOML file, or omit it "
+            f"to use the paper's Section VI scenario"
+        )
     sc = Scenario.from_toml(path) if path else Scenario()
     return sc.with_overrides(overrides) if overrides else sc
 
 
+CHECKPOINT = "checkpoint.npz"
+
+
 def cmd_run(args) -> int:
     from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import solve_adjoint_doc
+    from adjointdoc.doc import doc_functional
+    from adjointdoc.errors import OutputError, ValidationError
     from adjointdoc.io import atomic_write_text, write_netcdf
+    from adjointdoc.optimize import minimize
 
     sc = _load_scenario(args.scenario, args.overrides)
+    if args.checkpoint_every < 1:
+        raise ValidationError(
+            f"--checkpoint-every {args.checkpoint_every} must be >= 1 (iterations between "
+            f"checkpoints); use e.g. --checkpoint-every 5"
+        )
+    ckpt = Path(args.out) / CHECKPOINT
+    if args.resume and not ckpt.is_file():
+        raise ValidationError(
+            f"--resume: {str(ckpt)!r} does not exist; there is no interrupted run in "
+            f"{args.out!r} to continue, so run without --resume"
+        )
+    if ckpt.is_file() and not (args.resume or args.overwrite):
+        raise OutputError(
+            f"{args.out!r} holds {CHECKPOINT} from an interrupted run; pass --resume to "
+            f"continue it or --overwrite to start again"
+        )
     out = _out_dir(args.out, args.overwrite, "solution.nc")
     model = TargetModel.from_scenario(sc)
 
     def cb(it, u, J, r):
         print(f"iteration {it}: J = {J:.6g}, projected residual {r:.3g}", flush=True)
 
-    res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
-                               callback=cb)
+    # the same steps as doc.solve_adjoint_doc, plus the checkpoint of this output folder
+    J = doc_functional(sc, model=model)
+    res = minimize(J, J.problem.zero_control(), method=args.method, maxiter=args.maxiter,
+                   rtol=1e-4, callback=cb, checkpoint=ckpt,
+                   checkpoint_every=args.checkpoint_every,
+                   resume=ckpt if args.resume else None, scenario=sc.to_dict())
     phi = J.state(res.u)
     P = probability(phi[:-1], model, sc.grid)
     ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P)
@@ -105,6 +141,8 @@ def cmd_run(args) -> int:
                "projected_residual": res.residual, "seconds": res.seconds,
                "scenario": sc.to_dict()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    # solution.nc now holds everything the checkpoint did
+    ckpt.unlink(missing_ok=True)
     print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations); wrote {out}")
     return EXIT_OK
 
@@ -178,6 +216,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", default="lbfgsb", choices=["lbfgsb", "projected_gradient"])
     s.add_argument("--maxiter", type=int, default=60)
     s.add_argument("--overwrite", action="store_true", help="replace an existing solution")
+    s.add_argument("--resume", action="store_true",
+                   help=f"continue an interrupted run from OUT/{CHECKPOINT}")
+    s.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
+                   help=f"write OUT/{CHECKPOINT} every N iterations (default 5)")
     s.set_defaults(func=cmd_run)
 
     s = sub.add_parser("study", help="run a parameter study (on Dask)")
@@ -202,11 +244,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminate(signum, frame):
+    # SIGTERM (a batch scheduler, ``kill``) gets the same orderly exit as Ctrl-C
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     from adjointdoc.errors import AdjointdocError, NumericalError
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return args.func(args)
     except NumericalError as e:
@@ -216,9 +266,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"adjointdoc {args.command}: error: {e}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
-        print(f"adjointdoc {args.command}: interrupted; outputs already written are complete",
-              file=sys.stderr)
+        hint = ""
+        if args.command == "run":
+            hint = f"; continue with --resume from {str(Path(args.out) / CHECKPOINT)!r}"
+        print(f"adjointdoc {args.command}: interrupted; outputs already written are "
+              f"complete{hint}", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
