@@ -114,14 +114,12 @@ def test_bad_override(tmp_path, scenario_file):
     assert_clean_error(res, "run", "n_agents='many' cannot be parsed as int")
 
 
-@pytest.mark.xfail(strict=True, reason="cli.py reads the first key=value as the scenario path "
-                   "and Scenario.from_toml does not check that the file exists")
 @pytest.mark.parametrize("first", ["n_agents=40", "missing.toml"])
 def test_run_without_scenario_file(tmp_path, first):
     res = cli("run", first, *TINY, "--out", tmp_path / "o", "--maxiter", "1", cwd=tmp_path)
     assert "Traceback" not in res.stderr
     if first == "missing.toml":
-        assert_clean_error(res, "run", "missing.toml")
+        assert_clean_error(res, "run", "scenario file 'missing.toml' does not exist")
     else:
         assert res.returncode == 0
 

@@ -199,3 +199,33 @@ def load_study_text_base():
     from adjointdoc.scenario import Scenario
 
     return Scenario.quick(nx=24, ny=24, horizon_hours=2.0, n_headings=4, n_speeds=1).to_dict()
+
+
+# ----------------------------------------------------- classical comparison
+def test_classical_small_solve_and_crossover():
+    pytest.importorskip("casadi")
+    from adjointdoc.classical import crossover, solve_classical
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.quick(n_agents=5, horizon_hours=4.0)
+    r = solve_classical(sc, n_tracks=40, coarsen=6, maxiter=200, n_eval_tracks=2000)
+    assert r.positions.shape == (sc.n_intervals // 6 + 1, 5, 2)
+    assert r.max_speed <= sc.u_max_kmh * (1 + 1e-4)
+    assert r.P_t_surrogate >= r.P_t_surrogate_initial
+    np.testing.assert_allclose(r.positions[1:] - r.positions[:-1],
+                               r.controls * sc.interval_hours * 6, atol=1e-6)
+    with pytest.raises(ConfigError, match=r"coarsen=5 must be a positive divisor of the K=24"):
+        solve_classical(sc, coarsen=5)
+    assert crossover([5, 10, 20], [1.0, 4.0, 16.0], [2.0, 2.0, 2.0]) == pytest.approx(
+        np.sqrt(50), rel=1e-12)
+    assert np.isnan(crossover([5, 10], [1.0, 1.0], [2.0, 2.0]))
+
+
+def test_classical_without_casadi(monkeypatch):
+    import sys
+
+    from adjointdoc import classical
+
+    monkeypatch.setitem(sys.modules, "casadi", None)
+    with pytest.raises(ConfigError, match=r"pip install adjointdoc\[classical\]"):
+        classical._casadi()
