@@ -18,7 +18,7 @@ import numpy as np
 
 from adjointdoc.errors import NumericalError
 from adjointdoc.objectives import Objective
-from adjointdoc.transport import TransportProblem, cell_to_face_adjoint
+from adjointdoc.transport import TransportProblem
 
 __all__ = ["backward_sweep", "ReducedFunctional"]
 
@@ -50,7 +50,7 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     ``lam_K = dJ/dphi_K`` and ``lam_k = E_k^T lam_{k+1} + dJ/dphi_k``, where
     ``E_k`` is the Jacobian of the s substeps of interval k. The face-velocity
     cotangents accumulate over the substeps and map back to the cells with the
-    transpose of the cell-to-face average.
+    transpose of the cell-to-face average (``faces_from_cells_adjoint``).
     """
     from adjointdoc._kernels import transport as kt
 
@@ -59,24 +59,39 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     sch, lim, stp = problem.discretization.codes()
     if frozen is None:
         frozen = problem.discretization.frozen_limiter
-    ax, ay = problem.faces(u)
-    ax_bar = np.zeros_like(ax)
-    ay_bar = np.zeros_like(ay)
+    u_bar = np.empty(problem.control_shape)
     cx, cy = problem.dt / g.dx, problem.dt / g.dy
     lam = np.empty_like(phi)
     lam[K] = dJ_dphi[K]
-    store = np.empty((s,) + g.shape)
+    store = np.empty((s,) + g.shape) if s > 1 else None
     scratch = np.empty(g.shape)
     if problem.parallel:
         fwd, bwd = kt.advance_threaded, kt.advance_adjoint_threaded
     else:
         fwd, bwd = kt.advance, kt.advance_adjoint
+    ax, ay = np.empty((g.ny, g.nx + 1)), np.empty((g.ny + 1, g.nx))
+    ax_bar, ay_bar = np.empty_like(ax), np.empty_like(ay)
     for k in range(K - 1, -1, -1):
-        fwd(phi[k], ax[k], ay[k], cx, cy, s, sch, lim, stp, scratch, store)
-        bwd(store, ax[k], ay[k], lam[k + 1], cx, cy, sch, lim, stp, bool(frozen),
-            lam[k], ax_bar[k], ay_bar[k])
+        problem.faces_at(u, k, ax, ay)
+        ax_bar[:] = 0.0
+        ay_bar[:] = 0.0
+        if s == 1:
+            # the interval's only substep starts from the stored boundary state
+            sub = phi[k : k + 1]
+        else:
+            fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store)
+            sub = store
+        bwd(sub, ax, ay, lam[k + 1], cx, cy, sch, lim, stp, bool(frozen),
+            lam[k], ax_bar, ay_bar)
         lam[k] += dJ_dphi[k]
-    return lam, cell_to_face_adjoint(ax_bar, ay_bar)
+        kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])
+        # the sums are on data still in cache: a cheap NaN/inf check per interval
+        if not (np.isfinite(lam[k].sum()) and np.isfinite(u_bar[k].sum())):
+            raise NumericalError(
+                f"the backward sweep produced NaN or inf in interval {k} (t = "
+                f"{k * problem.interval:.4g} h); the objective's derivative is not finite there"
+            )
+    return lam, u_bar
 
 
 class ReducedFunctional:
@@ -108,20 +123,30 @@ class ReducedFunctional:
     def shape(self) -> tuple[int, int, int, int]:
         return self.problem.control_shape
 
-    def state(self, u: np.ndarray) -> np.ndarray:
-        """Densities ``phi(u)``, shape (K + 1, ny, nx) (cached)."""
+    def state(self, u: np.ndarray, *, cache: bool = True) -> np.ndarray:
+        """Densities ``phi(u)``, shape (K + 1, ny, nx).
+
+        With ``cache`` the result is kept for the next call at the same control
+        (this costs a copy of ``u``; the optimisers' combined value-and-derivative
+        calls skip it).
+        """
         u = np.asarray(u, dtype=float).reshape(self.shape)
         if self._cache_u is not None and np.array_equal(u, self._cache_u):
             return self._cache_phi
         phi = self.problem.forward(self.phi0, u, validate=False)
         self.n_forward += 1
-        if not np.all(np.isfinite(phi)):
+        # mass per interval: a cheap pass that also catches NaN and inf
+        mass = phi.sum(axis=(1, 2))
+        if not np.all(np.isfinite(mass)):
+            k = int(np.argmin(np.isfinite(mass)))
             raise NumericalError(
-                "the forward sweep produced NaN or inf; check the control and drift for "
-                "non-finite values and the CFL settings"
+                f"the forward sweep produced NaN or inf by interval {k - 1} (t = "
+                f"{(k - 1) * self.problem.interval:.4g} h); check the control and drift for "
+                f"non-finite values and the CFL settings"
             )
-        self._cache_u = u.copy()
-        self._cache_phi = phi
+        if cache:
+            self._cache_u = u.copy()
+            self._cache_phi = phi
         return phi
 
     def value(self, u: np.ndarray) -> float:
@@ -132,19 +157,18 @@ class ReducedFunctional:
     def value_and_derivative(self, u: np.ndarray) -> tuple[float, np.ndarray]:
         """``(J(u), dJ/du)``; the derivative has shape (K, 2, ny, nx)."""
         u = np.asarray(u, dtype=float).reshape(self.shape)
-        phi = self.state(u)
+        phi = self.state(u, cache=False)
         J, dphi, du_direct = self.objective.value_and_derivative(phi, u, self.problem)
         if dphi is None:
             dphi = np.zeros_like(phi)
         _, du = backward_sweep(self.problem, phi, u, dphi)
         self.n_backward += 1
         if du_direct is not None:
-            du = du + du_direct
-        if not np.all(np.isfinite(du)):
-            raise NumericalError(
-                "the backward sweep produced NaN or inf; the objective's derivative is "
-                "not finite at this control"
-            )
+            du += du_direct
+            if not np.isfinite(du.sum()):
+                raise NumericalError("the objective's derivative in u is not finite")
+        if not np.isfinite(J):
+            raise NumericalError(f"the objective value is {J} at this control")
         return float(J), du
 
     def derivative(self, u: np.ndarray) -> np.ndarray:

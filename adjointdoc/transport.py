@@ -39,6 +39,7 @@ LIMITERS = {"minmod": 0, "vanleer": 1}
 STEPPERS = {"euler": 0, "ssprk2": 1}
 #: largest CFL number (outflow rate times dt) that keeps phi >= 0
 POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
+_NO_DRIFT = np.empty((0, 0, 0))
 #: cells above which the threaded kernels pay (NUMBA_NOTES: 128^2 is faster serial)
 PARALLEL_MIN_CELLS = 200 * 200
 
@@ -305,6 +306,21 @@ class TransportProblem:
         ax, ay = cell_to_face(self.velocity(u))
         return np.ascontiguousarray(ax), np.ascontiguousarray(ay)
 
+    def faces_at(self, u: np.ndarray, k: int, ax: np.ndarray | None = None,
+                 ay: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Face velocities of ``u_k + w`` for interval k, (ny, nx+1) and (ny+1, nx).
+
+        ``ax``/``ay`` may be given to be overwritten (reused across intervals).
+        """
+        from adjointdoc._kernels.transport import faces_from_cells
+
+        ny, nx = self.grid.shape
+        ax = np.empty((ny, nx + 1)) if ax is None else ax
+        ay = np.empty((ny + 1, nx)) if ay is None else ay
+        w = self.drift_at(k)
+        faces_from_cells(np.ascontiguousarray(u[k]), _NO_DRIFT if w is None else w, ax, ay)
+        return ax, ay
+
     def zero_control(self) -> np.ndarray:
         return np.zeros(self.control_shape)
 
@@ -383,9 +399,6 @@ class TransportProblem:
         if validate:
             phi0 = self.check_density(phi0)
             u = self.check_control(u)
-        ax, ay = self.faces(u)
-        if validate:
-            self.check_cfl(ax, ay)
         g = self.grid
         sch, lim, stp = self.discretization.codes()
         phi = np.empty((self.n_intervals + 1,) + g.shape)
@@ -393,8 +406,13 @@ class TransportProblem:
         empty = np.empty((0,) + g.shape)
         cx, cy = self.dt / g.dx, self.dt / g.dy
         run = kt.advance_threaded if self.parallel else kt.advance
+        ax, ay = np.empty((g.ny, g.nx + 1)), np.empty((g.ny + 1, g.nx))
         for k in range(self.n_intervals):
-            run(phi[k], ax[k], ay[k], cx, cy, self.substeps, sch, lim, stp, phi[k + 1], empty)
+            # face velocities one interval at a time: O(grid) memory, not O(K grid)
+            self.faces_at(u, k, ax, ay)
+            if validate:
+                self.check_cfl(ax, ay)
+            run(phi[k], ax, ay, cx, cy, self.substeps, sch, lim, stp, phi[k + 1], empty)
         return phi
 
     def solve(self, phi0: np.ndarray, u: np.ndarray | None = None, **attrs):

@@ -232,6 +232,19 @@ def test_interval_driver_matches_numpy_twin(rng, stepper, threaded):
     assert np.max(np.abs(out - ref)) <= 1e-14 * np.max(np.abs(ref))
 
 
+def test_face_kernel_matches_cell_to_face(rng):
+    u = rng.standard_normal((2, 7, 9))
+    w = rng.standard_normal((2, 7, 9))
+    ax, ay = np.empty((7, 10)), np.empty((8, 9))
+    kt.faces_from_cells(u, w, ax, ay)
+    rx, ry = cell_to_face(u + w)
+    assert np.max(np.abs(ax - rx)) <= 1e-15 and np.max(np.abs(ay - ry)) <= 1e-15
+    bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
+    ub = np.empty_like(u)
+    kt.faces_from_cells_adjoint(bx, by, ub)
+    assert np.max(np.abs(ub - cell_to_face_adjoint(bx, by))) <= 1e-15
+
+
 def test_stream_kernel_matches_numpy(rng):
     a, b, c = (rng.random((9, 11)) for _ in range(3))
     out = np.empty_like(a)

@@ -25,6 +25,7 @@ COVERS = {
     "advance": ["advance/euler/donor", "advance/ssprk2/muscl"],
     "advance_threaded": ["advance_threaded/ssprk2/muscl", "advance_threaded/euler/donor"],
     "cell_to_face": ["cell_to_face"],
+    "faces_from_cells": ["faces_from_cells"],
 }
 
 CX, CY = 0.09, 0.07
@@ -133,3 +134,14 @@ def _cell_to_face_pair(rng):
     ax, ay = cell_to_face(u)
     bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
     return float(np.sum(ax * bx) + np.sum(ay * by)), float(np.sum(u * cell_to_face_adjoint(bx, by)))
+
+
+@register_pair("faces_from_cells")
+def _faces_kernel_pair(rng):
+    u = rng.standard_normal((2, 9, 11))
+    ax, ay = np.empty((9, 12)), np.empty((10, 11))
+    kt.faces_from_cells(u, np.empty((0, 0, 0)), ax, ay)
+    bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
+    ub = np.empty_like(u)
+    kt.faces_from_cells_adjoint(bx, by, ub)
+    return float(np.sum(ax * bx) + np.sum(ay * by)), float(np.sum(u * ub))

@@ -550,21 +550,23 @@ def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
     ----------
     phi0 : (ny, nx)
     out : (ny, nx)
-        Density after ``nsub`` substeps.
+        Density after ``nsub`` substeps; must not alias ``phi0``.
     store : (nsub, ny, nx) or (0, ny, nx)
         If non-empty, receives the density at the start of every substep
         (what the backward sweep needs).
     """
-    a = phi0.copy()
-    b = np.empty_like(phi0)
-    stage = np.empty_like(phi0)
+    ny, nx = phi0.shape
+    stage = np.empty((ny, nx)) if stepper == SSPRK2 else np.empty((1, 1))
+    tmp = np.empty((ny, nx)) if nsub > 1 else out
     keep = store.shape[0] > 0
+    src = phi0
     for s in range(nsub):
+        # ping-pong so that the last substep writes straight into ``out``
+        dst = out if (nsub - 1 - s) % 2 == 0 else tmp
         if keep:
-            store[s] = a
-        substep(a, ax, ay, cx, cy, scheme, limiter, stepper, b, stage)
-        a, b = b, a
-    out[:] = a
+            store[s] = src
+        substep(src, ax, ay, cx, cy, scheme, limiter, stepper, dst, stage)
+        src = dst
 
 
 @njit(cache=True)
@@ -671,3 +673,48 @@ def stream_3in_1out_parallel(a, b, c, out):
     for j in prange(ny):
         for i in range(nx):
             out[j, i] = a[j, i] + b[j, i] + c[j, i]
+
+
+@njit(cache=True)
+def faces_from_cells(u, w, ax, ay):
+    """Face-normal velocities of the cell field ``u + w`` (twin: ``transport.cell_to_face``).
+
+    ``u`` and ``w`` are (2, ny, nx); pass ``w`` of shape (0, 0, 0) for no drift.
+    ``ax`` (ny, nx + 1) and ``ay`` (ny + 1, nx) are overwritten, walls zero.
+    """
+    ny, nx = u.shape[1], u.shape[2]
+    for j in range(ny):
+        ax[j, 0] = 0.0
+        ax[j, nx] = 0.0
+        for i in range(1, nx):
+            ax[j, i] = 0.5 * (u[0, j, i - 1] + u[0, j, i])
+    for i in range(nx):
+        ay[0, i] = 0.0
+        ay[ny, i] = 0.0
+    for j in range(1, ny):
+        for i in range(nx):
+            ay[j, i] = 0.5 * (u[1, j - 1, i] + u[1, j, i])
+    if w.shape[0] > 0:
+        for j in range(ny):
+            for i in range(1, nx):
+                ax[j, i] += 0.5 * (w[0, j, i - 1] + w[0, j, i])
+        for j in range(1, ny):
+            for i in range(nx):
+                ay[j, i] += 0.5 * (w[1, j - 1, i] + w[1, j, i])
+
+
+@njit(cache=True)
+def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar):
+    """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten."""
+    ny, nx = u_bar.shape[1], u_bar.shape[2]
+    for j in range(ny):
+        u_bar[0, j, 0] = 0.5 * ax_bar[j, 1]
+        for i in range(1, nx - 1):
+            u_bar[0, j, i] = 0.5 * (ax_bar[j, i] + ax_bar[j, i + 1])
+        u_bar[0, j, nx - 1] = 0.5 * ax_bar[j, nx - 1]
+    for i in range(nx):
+        u_bar[1, 0, i] = 0.5 * ay_bar[1, i]
+        u_bar[1, ny - 1, i] = 0.5 * ay_bar[ny - 1, i]
+    for j in range(1, ny - 1):
+        for i in range(nx):
+            u_bar[1, j, i] = 0.5 * (ay_bar[j, i] + ay_bar[j + 1, i])
