@@ -460,6 +460,15 @@ def _initial_positions(initial, n, phi0, grid: Grid, rng, obstacles) -> np.ndarr
             pos[todo, 0] = px
             pos[todo, 1] = py
             todo = todo[_inside_any(px, py, obstacles)]
+            if _attempt == 0 and todo.size:
+                import warnings
+
+                warnings.warn(
+                    f"{todo.size} of {n} initial agent positions drawn ({initial!r}) fell "
+                    "inside an obstacle and were redrawn outside it (the deployment is the "
+                    "initial density restricted to the free space)",
+                    UserWarning, stacklevel=3,
+                )
             if todo.size == 0:
                 return pos
         raise ValidationError(
@@ -584,6 +593,15 @@ def simulate_agents(
         )
     obstacles = tuple(obstacles)
     obs, vstart, pvx, pvy = _pack_obstacles(obstacles)
+    for o in range(len(obstacles)):
+        # an obstacle with no part in the region is almost surely a unit or sign slip
+        cx, cy, rad = obs[o, kern.O_BCX], obs[o, kern.O_BCY], obs[o, kern.O_BRAD]
+        if cx + rad <= 0 or cx - rad >= grid.Lx or cy + rad <= 0 or cy - rad >= grid.Ly:
+            raise ValidationError(
+                f"obstacles[{o}] (centre ({cx:.4g}, {cy:.4g}) km, extent {rad:.4g} km) lies "
+                f"outside the region [0, {grid.Lx:g}] x [0, {grid.Ly:g}] km; obstacle "
+                "coordinates are km in the region's frame, so move it inside or drop it"
+            )
     w = _drift_frames(drift, times, grid)
 
     # control interval of every step; the tiny shift puts a step that starts

@@ -153,6 +153,10 @@ class _Run:
         if it > 0 and it % self.every == 0:
             self.save("periodic")
 
+    def history(self) -> dict:
+        """History up to the last good iterate (an interrupted callback may have added one)."""
+        return {k: list(v[: self.it + 1]) for k, v in self.rec.history.items()}
+
     def save(self, reason: str) -> None:
         if self.path is None or self.u is None:
             return
@@ -160,7 +164,7 @@ class _Run:
 
         save_checkpoint(self.path, Checkpoint(
             control=self.u, iteration=self.it, method=self.method, J=self.J,
-            history=copy.deepcopy(self.rec.history), scenario=self.scenario,
+            history=self.history(), scenario=self.scenario,
             rng_state=rng_state(self.rng), state=dict(self.state), reason=reason,
         ))
 
@@ -178,7 +182,7 @@ class _Run:
         new.iteration = it
         new.last_good = None if self.u is None else {
             "u": self.u.copy(), "iteration": self.it, "J": self.J,
-            "history": copy.deepcopy(self.rec.history),
+            "history": self.history(),
         }
         return new
 
