@@ -1,0 +1,237 @@
+"""Hypothesis properties over random grids, velocity fields and densities.
+
+* mass conservation and positivity of every scheme x limiter x stepper;
+* the transpose identity ``<J dx, y> = <dx, J^T y>`` of every kernel pair, with
+  the NumPy tangent maps of :mod:`adjointdoc._kernels.reference` against the
+  Numba adjoints, on drawn shapes;
+* invariance of the Monte Carlo detection probability under relabelling agents;
+* lossless NetCDF round trip of solution datasets.
+
+Examples are few (the kernels are compiled once per shape-independent
+signature, so each example costs milliseconds) and deadlines are off, because
+the first example of a kernel pays its JIT compilation.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from adjointdoc._kernels import reference as R
+from adjointdoc._kernels import transport as kt
+from adjointdoc.grid import Grid
+from adjointdoc.io import read_netcdf, write_netcdf
+from adjointdoc.montecarlo import detect_tracks
+from adjointdoc.transport import Discretization, TransportProblem
+
+PROPS = settings(max_examples=15, deadline=None,
+                 suppress_health_check=[HealthCheck.too_slow])
+
+DISCRETISATIONS = [(s, lim, stp) for s in ("donor", "muscl") for lim in ("minmod", "vanleer")
+                   for stp in ("euler", "ssprk2") if not (s == "donor" and lim == "vanleer")]
+
+
+@st.composite
+def problems(draw, scheme="donor", limiter="minmod", stepper="euler"):
+    """A random transport problem, initial density and admissible control."""
+    nx = draw(st.integers(2, 12))
+    ny = draw(st.integers(2, 12))
+    Lx = draw(st.floats(0.5, 50.0))
+    Ly = draw(st.floats(0.5, 50.0))
+    K = draw(st.integers(1, 3))
+    u_max = draw(st.floats(0.1, 10.0))
+    interval = draw(st.floats(0.01, 1.0))
+    cfl = draw(st.floats(0.1, 1.0))
+    with_drift = draw(st.booleans())
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    g = Grid(nx, ny, Lx, Ly)
+    drift = rng.uniform(-1, 1, (2, ny, nx)) * u_max if with_drift else None
+    p = TransportProblem(g, interval, K, u_max, drift=drift,
+                         discretization=Discretization(scheme, limiter, stepper, cfl))
+    phi = rng.random(g.shape) * (rng.random(g.shape) < 0.7)  # zeros test positivity hardest
+    phi[0, 0] += 1.0
+    phi0 = g.normalize(phi)
+    # disk-bounded control, so that |u_x|, |u_y| <= u_max
+    u = rng.uniform(-1, 1, p.control_shape) * u_max / np.sqrt(2)
+    return p, phi0, u
+
+
+@pytest.mark.parametrize(("scheme", "limiter", "stepper"), DISCRETISATIONS)
+def test_mass_conservation_and_positivity(scheme, limiter, stepper):
+    @PROPS
+    @given(problems(scheme, limiter, stepper))
+    def check(case):
+        p, phi0, u = case
+        phi = p.forward(phi0, u)
+        mass = p.grid.integrate(phi)
+        np.testing.assert_allclose(mass, 1.0, rtol=0, atol=1e-12)
+        # positivity to round-off: the CFL substeps keep every update a convex combination
+        assert phi.min() >= -1e-14 * phi.max()
+
+    check()
+
+
+# ------------------------------------------------------------ transpose
+PAIRS = ["donor", "donor_parallel", "muscl/minmod", "muscl/vanleer", "muscl/vanleer/frozen",
+         "muscl_parallel/vanleer", "substep/ssprk2/donor", "substep/ssprk2/muscl",
+         "advance/euler/donor", "advance/ssprk2/muscl", "advance_threaded/ssprk2/muscl"]
+
+
+def _draw_inputs(rng, ny, nx, scale):
+    phi = rng.random((ny, nx)) + 0.1
+    ax = rng.standard_normal((ny, nx + 1)) * scale
+    ay = rng.standard_normal((ny + 1, nx)) * scale
+    dax = rng.standard_normal(ax.shape)
+    day = rng.standard_normal(ay.shape)
+    for a in (ax, dax):
+        a[:, [0, -1]] = 0.0
+    for a in (ay, day):
+        a[[0, -1], :] = 0.0
+    return phi, ax, ay, rng.standard_normal((ny, nx)), dax, day, rng.standard_normal((ny, nx))
+
+
+def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
+    """``(<J dx, lam>, <dx, J^T lam>)`` for the kernel pair ``name``."""
+    phi, ax, ay, dphi, dax, day, lam = _draw_inputs(rng, ny, nx, scale)
+    pb = np.empty_like(phi)
+    axb = np.zeros_like(ax)
+    ayb = np.zeros_like(ay)
+    parts = name.split("/")
+    kind = parts[0]
+    if kind.startswith("donor"):
+        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.DONOR, kt.MINMOD, False)
+        f = kt.donor_step_adjoint_parallel if kind.endswith("parallel") else kt.donor_step_adjoint
+        f(phi, ax, ay, lam, cx, cy, pb, axb, ayb)
+    elif kind.startswith("muscl"):
+        lim = kt.MINMOD if parts[1] == "minmod" else kt.VANLEER
+        frozen = parts[-1] == "frozen"
+        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.MUSCL, lim, frozen)
+        f = kt.muscl_step_adjoint_parallel if kind.endswith("parallel") else kt.muscl_step_adjoint
+        f(phi, ax, ay, lam, cx, cy, lim, frozen, pb, axb, ayb, np.empty((2,) + phi.shape))
+    elif kind == "substep":
+        sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
+        tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, cx, cy, sch, kt.VANLEER, kt.SSPRK2)
+        kt.substep_adjoint(phi, ax, ay, lam, cx, cy, sch, kt.VANLEER, kt.SSPRK2, False,
+                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
+                           np.empty_like(phi), np.empty((2,) + phi.shape))
+    else:
+        stp = kt.EULER if parts[1] == "euler" else kt.SSPRK2
+        sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
+        p, tl = phi, dphi
+        for _ in range(nsub):
+            tl = R.substep_tlm(p, ax, ay, tl, dax, day, cx, cy, sch, kt.VANLEER, stp)
+            p = R.substep(p, ax, ay, cx, cy, sch, kt.VANLEER, stp)
+        store = np.empty((nsub,) + phi.shape)
+        threaded = kind == "advance_threaded"
+        fwd = kt.advance_threaded if threaded else kt.advance
+        bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
+        fwd(phi, ax, ay, cx, cy, nsub, sch, kt.VANLEER, stp, np.empty_like(phi), store)
+        bwd(store, ax, ay, lam, cx, cy, sch, kt.VANLEER, stp, False, pb, axb, ayb)
+    lhs = float(np.sum(tl * lam))
+    rhs = float(np.sum(dphi * pb) + np.sum(dax * axb) + np.sum(day * ayb))
+    return lhs, rhs
+
+
+@pytest.mark.parametrize("name", PAIRS)
+def test_transpose_identity(name):
+    @PROPS
+    @given(ny=st.integers(2, 11), nx=st.integers(2, 11), scale=st.floats(0.05, 2.0),
+           cx=st.floats(0.01, 0.2), cy=st.floats(0.01, 0.2), nsub=st.integers(1, 4),
+           seed=st.integers(0, 2**32 - 1))
+    def check(ny, nx, scale, cx, cy, nsub, seed):
+        lhs, rhs = _pair(name, np.random.default_rng(seed), ny, nx, scale, cx, cy, nsub)
+        assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs), abs(rhs)), (lhs, rhs)
+
+    check()
+
+
+#: forward kernel of pairs.COVERS -> the property test that draws its shapes
+PROPERTY_OF = {"donor_step": "donor", "donor_step_parallel": "donor_parallel",
+               "muscl_step": "muscl", "muscl_step_parallel": "muscl_parallel",
+               "substep": "substep", "advance": "advance", "advance_threaded": "advance_threaded",
+               "cell_to_face": "test_cell_to_face_transpose",
+               "faces_from_cells": "test_faces_from_cells_transpose"}
+
+
+def test_every_registered_kernel_family_is_covered():
+    """A forward kernel registered for the dot test also needs a property here."""
+    from adjointdoc._kernels.pairs import COVERS
+
+    covered = {p.split("/")[0] for p in PAIRS} | {k for k in PROPERTY_OF.values()
+                                                   if k.startswith("test_")}
+    missing = [k for k in COVERS if PROPERTY_OF.get(k) not in covered]
+    assert missing == [], f"add a hypothesis transpose property for {missing}"
+
+
+@PROPS
+@given(ny=st.integers(2, 9), nx=st.integers(2, 9), drift=st.booleans(),
+       seed=st.integers(0, 2**32 - 1))
+def test_faces_from_cells_transpose(ny, nx, drift, seed):
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal((2, ny, nx))
+    w = rng.standard_normal((2, ny, nx)) if drift else np.empty((0, 0, 0))
+    ax, ay = np.empty((ny, nx + 1)), np.empty((ny + 1, nx))
+    kt.faces_from_cells(u, w, ax, ay)
+    # affine in u: the linear part is the map with the drift's faces removed
+    if drift:
+        wx, wy = np.empty_like(ax), np.empty_like(ay)
+        kt.faces_from_cells(w, np.empty((0, 0, 0)), wx, wy)
+        ax, ay = ax - wx, ay - wy
+    bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
+    ub = np.empty_like(u)
+    kt.faces_from_cells_adjoint(bx, by, ub)
+    lhs = float(np.sum(ax * bx) + np.sum(ay * by))
+    assert abs(lhs - float(np.sum(u * ub))) <= 1e-12 * max(1.0, abs(lhs))
+
+
+@PROPS
+@given(lead=st.integers(1, 3), ny=st.integers(2, 9), nx=st.integers(2, 9),
+       seed=st.integers(0, 2**32 - 1))
+def test_cell_to_face_transpose(lead, ny, nx, seed):
+    from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
+
+    rng = np.random.default_rng(seed)
+    u = rng.standard_normal((lead, 2, ny, nx))
+    ax, ay = cell_to_face(u)
+    bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
+    lhs = float(np.sum(ax * bx) + np.sum(ay * by))
+    rhs = float(np.sum(u * cell_to_face_adjoint(bx, by)))
+    assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
+
+
+# ------------------------------------------------- relabelling the agents
+@PROPS
+@given(T=st.integers(2, 6), N=st.integers(1, 9), n=st.integers(1, 12), gamma=st.integers(1, 3),
+       r=st.floats(0.5, 6.0), seed=st.integers(0, 2**32 - 1))
+def test_detection_is_invariant_under_relabelling(T, N, n, gamma, r, seed):
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.uniform(0.1, 1.0, T))
+    ax = rng.uniform(0, 20, (T, N))
+    ay = rng.uniform(0, 20, (T, N))
+    targets = {"t_start": rng.uniform(times[0] - 1, times[-1], n),
+               "x0": rng.uniform(0, 20, (n, 2)), "theta": rng.uniform(0, 2 * np.pi, n),
+               "speed": rng.uniform(1, 30, n)}
+    p, se, counts = detect_tracks(ax, ay, times, targets, 1.0, r, gamma)
+    perm = rng.permutation(N)
+    p2, se2, counts2 = detect_tracks(ax[:, perm], ay[:, perm], times, targets, 1.0, r, gamma)
+    assert p == p2 and se == se2
+    np.testing.assert_array_equal(counts, counts2)
+
+
+# ------------------------------------------------------ NetCDF round trip
+@PROPS
+@given(problems("muscl", "vanleer", "ssprk2"), st.booleans())
+def test_netcdf_round_trip_is_identical(case, with_attrs):
+    p, phi0, u = case
+    attrs = {"scenario": {"nx": p.grid.nx, "name": "ü/∂ unicode"}, "seed": 7} if with_attrs else {}
+    ds = p.solve(phi0, u, **attrs)
+    with tempfile.TemporaryDirectory() as d:
+        path = write_netcdf(ds, Path(d) / "sol.nc")
+        back = read_netcdf(path)
+    assert back.identical(ds)
