@@ -234,17 +234,15 @@ def _slope_row_y(phi, j, limiter, s):
 def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out):
     ny, nx = phi.shape
     sx = np.empty(nx)
-    sm = np.empty(nx)  # y slopes of row j - 1
-    s0 = np.empty(nx)  # row j
-    sp = np.empty(nx)  # row j + 1
+    sy = np.empty((3, nx))  # y slopes of rows j-1, j, j+1 in a ring indexed by row % 3
     fx = np.empty(nx + 1)
     fy0 = np.empty(nx)
     fy1 = np.empty(nx)
     fx[0] = 0.0
     fx[nx] = 0.0
     if j0 > 0:
-        _slope_row_y(phi, j0 - 1, limiter, sm)
-    _slope_row_y(phi, j0, limiter, s0)
+        _slope_row_y(phi, j0 - 1, limiter, sy[(j0 - 1) % 3])
+    _slope_row_y(phi, j0, limiter, sy[j0 % 3])
     for j in range(j0, j1):
         _slope_row_x(phi, j, limiter, sx)
         for i in range(1, nx):
@@ -253,31 +251,30 @@ def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out):
                 max(a, 0.0) * (phi[j, i - 1] + 0.5 * sx[i - 1])
                 + min(a, 0.0) * (phi[j, i] - 0.5 * sx[i])
             )
+        s0 = sy[j % 3]
         if j < ny - 1:
+            sp = sy[(j + 1) % 3]
             _slope_row_y(phi, j + 1, limiter, sp)
-        if j == 0:
-            fy0[:] = 0.0
-        else:
-            for i in range(nx):
-                a = ay[j, i]
-                fy0[i] = (
-                    max(a, 0.0) * (phi[j - 1, i] + 0.5 * sm[i])
-                    + min(a, 0.0) * (phi[j, i] - 0.5 * s0[i])
-                )
-        if j == ny - 1:
-            fy1[:] = 0.0
-        else:
             for i in range(nx):
                 a = ay[j + 1, i]
                 fy1[i] = (
                     max(a, 0.0) * (phi[j, i] + 0.5 * s0[i])
                     + min(a, 0.0) * (phi[j + 1, i] - 0.5 * sp[i])
                 )
+        else:
+            fy1[:] = 0.0
+        if j == 0:
+            fy0[:] = 0.0
+        else:
+            sm = sy[(j - 1) % 3]
+            for i in range(nx):
+                a = ay[j, i]
+                fy0[i] = (
+                    max(a, 0.0) * (phi[j - 1, i] + 0.5 * sm[i])
+                    + min(a, 0.0) * (phi[j, i] - 0.5 * s0[i])
+                )
         for i in range(nx):
             out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
-        # roll the y-slope rows by copying (swapping buffers is slower, NUMBA_NOTES 4)
-        sm[:] = s0
-        s0[:] = sp
 
 
 @njit(cache=True)
