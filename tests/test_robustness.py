@@ -666,3 +666,23 @@ def test_run_writes_only_inside_out(tmp_path):
     assert res.returncode == 0, res.stderr
     written = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
     assert written == ["a/c/solution.nc", "a/c/summary.json"]
+
+
+def test_study_case_files_are_hash_named_inside_the_output():
+    """Case files are ``OUT/cases/<hex key>.json``: no user string reaches the path."""
+    from adjointdoc.studies import case_key
+
+    sc = Scenario.quick().to_dict()
+    key = case_key({**sc, "seed": 1}, "../../evil", 3, True)
+    assert re.fullmatch(r"[0-9a-f]+", key), key
+
+
+@pytest.mark.xfail(strict=True, raises=pytest.fail.Exception,
+                   reason="adjointdoc/studies.py (another developer's file) "
+                   "writes OUT/<name>.nc without rejecting a study name with '/' or '..'")
+def test_study_name_cannot_escape_the_output_folder():
+    from adjointdoc.studies import Study
+
+    with pytest.raises(ConfigError, match="name"):
+        Study.from_dict({"name": "../../escape", "sweep": {"n_agents": [10]},
+                         "methods": ["uniform"]}, default_name="s")
