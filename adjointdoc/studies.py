@@ -37,6 +37,7 @@ import json
 import logging
 import math
 import os
+import re
 import time
 import tomllib
 from dataclasses import dataclass, field
@@ -117,6 +118,12 @@ class Study:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"study key name={self.name!r} must be a non-empty string")
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name) or ".." in self.name:
+            # the name becomes OUT/<name>.nc: it must not leave the output folder
+            raise ConfigError(
+                f"study key name={self.name!r} must be a plain file name (letters, digits, "
+                f"'_', '-', '.', no '/' or '..'); use e.g. name = \"pt_vs_n\""
+            )
         if not isinstance(self.base, Scenario):
             raise ConfigError(f"study base must be a Scenario, got {type(self.base).__name__}")
         methods = _check_methods(self.methods)

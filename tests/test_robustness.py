@@ -677,9 +677,6 @@ def test_study_case_files_are_hash_named_inside_the_output():
     assert re.fullmatch(r"[0-9a-f]+", key), key
 
 
-@pytest.mark.xfail(strict=True, raises=pytest.fail.Exception,
-                   reason="adjointdoc/studies.py (another developer's file) "
-                   "writes OUT/<name>.nc without rejecting a study name with '/' or '..'")
 def test_study_name_cannot_escape_the_output_folder():
     from adjointdoc.studies import Study
 
