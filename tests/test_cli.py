@@ -186,7 +186,7 @@ def test_study_scheduler_and_workers_exclusive(tmp_path):
 
 
 # ------------------------------------------------------------------ verify
-@pytest.mark.slow
+@pytest.mark.slow  # tests/test_paper.py runs the same pipeline in-process
 def test_paper_quick(tmp_path):
     res = cli("paper", "--quick", "--out", tmp_path, timeout=900)
     assert res.returncode == 0, res.stderr
@@ -196,7 +196,7 @@ def test_paper_quick(tmp_path):
 def test_verify_quick_json():
     # last: it runs the verification battery of another module
     res = cli("verify", "--quick", "--json", timeout=600)
-    assert res.returncode in (0, 1), res.stderr
+    assert res.returncode == 0, res.stdout + res.stderr  # every check of the battery passes
     assert "Traceback" not in res.stderr
     rows = json.loads(res.stdout)
     assert isinstance(rows, list) and rows

@@ -1,0 +1,83 @@
+"""The paper pipeline: a --quick end-to-end run, Table I, optimality of the DOC optimum."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from adjointdoc.doc import solve_adjoint_doc
+from adjointdoc.io import read_netcdf
+from adjointdoc.paper import CASES, run_paper
+from adjointdoc.scenario import Scenario
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    summary = run_paper(out, quick=True, echo=False)
+    return out, summary
+
+
+def test_quick_run_writes_every_output(quick_run):
+    out, summary = quick_run
+    for name in ("table1.csv", "table1.md", "fig1.png", "fig3.png", "summary.json", "fig1.nc"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    for case in CASES:
+        ds = read_netcdf(out / f"solution_{case}.nc", require=("density", "heading_pdf"))
+        assert ds.density.dims == ("time", "y", "x")
+        assert abs(float(ds.attrs["mass_error"])) < 1e-12
+        assert {"adjointdoc_version", "scenario", "seed"} <= set(ds.attrs)
+        ag = read_netcdf(out / f"agents_{case}.nc", require=("x", "y", "vx", "vy"))
+        assert ag.x.dims == ("time", "agent") and ag.sizes["agent"] == 50
+    s = json.loads((out / "summary.json").read_text())
+    assert set(s["rows"]) == set(CASES)
+    assert set(s["stage_seconds"]) >= {"baselines", "DOC, adjoint method", "static optimum"}
+
+
+def test_table1_columns_and_order(quick_run):
+    out, _ = quick_run
+    with open(out / "table1.csv") as f:
+        rows = {r["case"]: r for r in csv.DictReader(f)}
+    assert list(next(iter(rows.values()))) == ["case", "P_t", "P_t_monte_carlo",
+                                               "P_t_monte_carlo_stderr", "paper_P_t", "seconds"]
+    assert set(rows) == set(CASES)
+    p = {c: float(r["P_t"]) for c, r in rows.items()}
+    assert p["doc_adjoint"] > p["uniform"] > p["random"]
+    assert p["doc_mixture"] > p["uniform"]
+    assert float(rows["uniform"]["paper_P_t"]) == 0.2978
+
+
+def test_agents_achieve_what_the_density_promised(quick_run):
+    """Monte Carlo on the real agent trajectories within 10 % of the density's P_t (DOC rows)."""
+    _, summary = quick_run
+    for case in ("doc_adjoint", "doc_mixture"):
+        r = summary["rows"][case]
+        assert abs(r["P_t_monte_carlo"] - r["P_t"]) <= 0.10 * r["P_t"], r
+
+
+def test_mixture_row_satisfies_its_constraints(quick_run):
+    _, summary = quick_run
+    d = summary["details"]["doc_mixture"]
+    assert d["weight_sum_error"] <= 1e-10 and d["min_weight"] >= -1e-12
+    assert d["displacement_ratio"] <= 1 + 1e-8
+    assert d["transport_residual_l1_max"] <= 1e-6
+
+
+def test_doc_optimum_satisfies_projected_condition():
+    """The adjoint-DOC optimum of a small scenario: projected residual <= 2 % of its start.
+
+    The reduced J is only piecewise smooth (upwinding, limiters), so the projected
+    gradient does not fall to round-off; 2 % of the initial residual is the stated
+    tolerance (measured: 1.9 % after 39 L-BFGS-B iterations, 1.7 % after 300).
+    """
+    sc = Scenario.quick(nx=24, ny=22, horizon_hours=4.0, window_hours=1.0, n_headings=8,
+                        n_speeds=2)
+    res, J = solve_adjoint_doc(sc, method="lbfgsb", maxiter=200, rtol=2e-2, eps=0.0)
+    assert res.status == "converged"
+    assert res.residual <= 2e-2 * res.history["residual"][0]
+    assert res.history["objective"][-1] < res.history["objective"][0]
+    # the control respects the AUV speed bound (box) everywhere
+    assert np.max(np.abs(res.u)) <= sc.u_max_kmh * (1 + 1e-12)
