@@ -195,7 +195,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             if it % 5 == 0:
                 log(f"  iteration {it}: P_t = {-J:.4f}, projected residual {r:.3g}")
 
-        res, J = solve_adjoint_doc(scenario, model=model, maxiter=iters, eps=0.0, callback=cb)
+        res, J = solve_adjoint_doc(scenario, model=model, maxiter=iters, callback=cb)
         series["doc_adjoint"] = J.state(res.u)
         controls["doc_adjoint"] = res.u
         seconds["doc_adjoint"] = time.perf_counter() - t
@@ -203,7 +203,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                                 "projected_residual": res.residual,
                                 "initial_residual": res.history["residual"][0],
                                 "objective_history": res.history["objective"],
-                                "control_effort_weight": 0.0}
+                                "control_effort_weight": scenario.control_effort}
 
     with log.stage("DOC, Gaussian-mixture NLP"):
         t = time.perf_counter()
@@ -232,6 +232,9 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         controls["static_optimum"] = problem.zero_control()
         seconds["static_optimum"] = time.perf_counter() - t
         extra["static_optimum"] = {"status": st.status, "iterations": len(st.history)}
+
+    with log.stage("control-effort sensitivity and FBSM (reduced scenario)"):
+        summary["effort_sensitivity"] = effort_sensitivity(quick, log)
 
     rows = []
     agents_all = {}
@@ -282,6 +285,34 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
     log(f"wrote {out}/table1.csv, table1.md, fig1.png, fig3.png, summary.json and NetCDF files")
     return summary
+
+
+def effort_sensitivity(quick: bool, log=print) -> dict:
+    """P_t of the adjoint DOC against the effort weight eps, and the FBSM sweep.
+
+    Run on ``Scenario.quick()`` (the reduced grid) so that it costs seconds: it
+    shows that the small effort term does not decide P_t, and that the sweep (17),
+    which needs eps > 0, reaches a comparable P_t.
+    """
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import doc_functional, solve_adjoint_doc
+    from adjointdoc.optimize import fbsm
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.quick()
+    model = TargetModel.from_scenario(sc)
+    its = 8 if quick else 30
+    out: dict = {"scenario": "Scenario.quick()", "iterations": its, "lbfgsb": {}, "fbsm": {}}
+    for eps in (0.0, 1e-5, 1e-4):
+        res, J = solve_adjoint_doc(sc, maxiter=its, eps=eps, model=model)
+        out["lbfgsb"][f"{eps:g}"] = probability(J.state(res.u)[:-1], model, sc.grid)
+        log(f"  L-BFGS-B, eps = {eps:g}: P_t = {out['lbfgsb'][f'{eps:g}']:.4f}")
+    J = doc_functional(sc, eps=1e-4, model=model)
+    res = fbsm(J, J.problem.zero_control(), maxiter=its, rtol=1e-4)
+    out["fbsm"] = {"eps": 1e-4, "P_t": probability(J.state(res.u)[:-1], model, sc.grid),
+                   "status": res.status, "iterations": res.n_iter}
+    log(f"  FBSM, eps = 1e-4: P_t = {out['fbsm']['P_t']:.4f} ({res.status})")
+    return out
 
 
 def _ratios(rows) -> dict:

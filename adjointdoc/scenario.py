@@ -142,7 +142,7 @@ class Scenario:
     limiter: str = "vanleer"
     stepper: str = "ssprk2"
     detection_form: str = "poisson"
-    control_effort: float = 1e-3
+    control_effort: float = 1e-5
 
     # ---------------------------------------------------------------- checks
     def __post_init__(self) -> None:
