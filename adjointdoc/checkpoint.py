@@ -23,30 +23,18 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from adjointdoc._version import __version__
 from adjointdoc.errors import OutputError, ValidationError
+from adjointdoc.io import jsonable
 
 __all__ = ["FORMAT", "Checkpoint", "save_checkpoint", "load_checkpoint", "rng_state",
            "restore_rng"]
 
 #: format tag stored in every checkpoint; bump on an incompatible change
 FORMAT = "adjointdoc-checkpoint-1"
-
-
-def _jsonable(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if hasattr(o, "to_dict"):
-        return o.to_dict()
-    raise TypeError(f"cannot store {type(o).__name__} in a checkpoint")
 
 
 @dataclass
@@ -120,7 +108,7 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
         "reason": ckpt.reason,
     }
     arrays = {"control": np.ascontiguousarray(ckpt.control, dtype=np.float64),
-              "meta": np.array(json.dumps(meta, sort_keys=True, default=_jsonable))}
+              "meta": np.array(json.dumps(meta, sort_keys=True, default=jsonable))}
     for k, v in ckpt.arrays.items():
         arrays[f"state_{k}"] = np.asarray(v)
     try:
@@ -186,7 +174,7 @@ def rng_state(rng: np.random.Generator | None) -> dict | None:
     """JSON-safe state of a NumPy generator (None passes through)."""
     if rng is None:
         return None
-    return json.loads(json.dumps(rng.bit_generator.state, default=_jsonable))
+    return json.loads(json.dumps(rng.bit_generator.state, default=jsonable))
 
 
 def restore_rng(rng: np.random.Generator | None, state: dict | None) -> None:

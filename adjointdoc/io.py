@@ -8,6 +8,7 @@ JSON strings, because netCDF rejects dict attributes.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
@@ -23,27 +24,30 @@ __all__ = [
     "write_netcdf",
     "read_netcdf",
     "atomic_write_text",
+    "atomic_path",
     "json_attr",
+    "jsonable",
 ]
 
 ENGINE = "netcdf4"
 
 
+def jsonable(o):
+    """``json.dumps`` default for numpy scalars, arrays and objects with ``to_dict``."""
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if hasattr(o, "to_dict"):
+        return o.to_dict()
+    raise TypeError(f"cannot store {type(o).__name__} as JSON metadata")
+
+
 def json_attr(value) -> str:
     """Serialise metadata for a netCDF attribute (sorted keys, numpy-safe)."""
-
-    def default(o):
-        if isinstance(o, np.integer):
-            return int(o)
-        if isinstance(o, np.floating):
-            return float(o)
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        if hasattr(o, "to_dict"):
-            return o.to_dict()
-        raise TypeError(f"cannot store {type(o).__name__} in a dataset attribute")
-
-    return json.dumps(value, sort_keys=True, default=default)
+    return json.dumps(value, sort_keys=True, default=jsonable)
 
 
 def _clean_attrs(attrs: dict) -> dict:
@@ -138,39 +142,40 @@ def _check_target(path: Path, overwrite: bool) -> None:
         )
 
 
-def write_netcdf(ds, path, *, overwrite: bool = True) -> Path:
-    """Write ``ds`` to ``path`` atomically (temporary file in the same folder, then rename).
+@contextlib.contextmanager
+def atomic_path(path, *, overwrite: bool = True):
+    """Yield a temporary path in the target's folder; rename it over ``path`` on success.
 
-    An interrupted write never leaves a half-written file at ``path``.
+    On any exception, KeyboardInterrupt included, the temporary file is removed
+    and ``path`` is left as it was: a reader sees the old file or the new one.
     """
     path = Path(path)
     _check_target(path, overwrite)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        ds.to_netcdf(tmp, engine=ENGINE)
+        yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
-    return path
+
+
+def write_netcdf(ds, path, *, overwrite: bool = True) -> Path:
+    """Write ``ds`` to ``path`` atomically (temporary file in the same folder, then rename).
+
+    An interrupted write never leaves a half-written file at ``path``.
+    """
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        ds.to_netcdf(tmp, engine=ENGINE)
+    return Path(path)
 
 
 def atomic_write_text(path, text: str, *, overwrite: bool = True) -> Path:
     """Write a text file atomically."""
-    path = Path(path)
-    _check_target(path, overwrite)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    with atomic_path(path, overwrite=overwrite) as tmp, open(tmp, "w") as f:
+        f.write(text)
+    return Path(path)
 
 
 def read_netcdf(path, *, require: tuple[str, ...] = ()):
