@@ -84,7 +84,7 @@ def _vanleer_frozen(a, b):
 
 
 @njit(cache=True, inline="always")
-def _donor_rows(phi, ax, ay, cx, cy, j0, j1, out):
+def _donor_rows(phi, ax, ay, cx, cy, j0, j1, out, base, blend):
     ny, nx = phi.shape
     fx = np.empty(nx + 1)
     fy0 = np.empty(nx)
@@ -107,8 +107,13 @@ def _donor_rows(phi, ax, ay, cx, cy, j0, j1, out):
             for i in range(nx):
                 a = ay[j + 1, i]
                 fy1[i] = max(a, 0.0) * phi[j, i] + min(a, 0.0) * phi[j + 1, i]
-        for i in range(nx):
-            out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+        if blend:  # the SSP-RK2 average fused into its second stage
+            for i in range(nx):
+                out[j, i] = 0.5 * (base[j, i] + phi[j, i] - cx * (fx[i + 1] - fx[i])
+                                   - cy * (fy1[i] - fy0[i]))
+        else:
+            for i in range(nx):
+                out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
 
 
 @njit(cache=True)
@@ -120,7 +125,7 @@ def donor_step(phi, ax, ay, cx, cy, out):
     ``out = phi - cx (F_{i+1/2} - F_{i-1/2}) - cy (G_{j+1/2} - G_{j-1/2})`` with
     the upwind flux ``F = max(a, 0) phi_L + min(a, 0) phi_R`` and zero wall flux.
     """
-    _donor_rows(phi, ax, ay, cx, cy, 0, phi.shape[0], out)
+    _donor_rows(phi, ax, ay, cx, cy, 0, phi.shape[0], out, phi, False)
 
 
 @njit(cache=True, parallel=True)
@@ -129,7 +134,8 @@ def donor_step_parallel(phi, ax, ay, cx, cy, out):
     ny = phi.shape[0]
     nchunk = min(ny, 32)
     for c in prange(nchunk):
-        _donor_rows(phi, ax, ay, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk, out)
+        _donor_rows(phi, ax, ay, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk, out,
+                    phi, False)
 
 
 @njit(cache=True, inline="always")
@@ -231,7 +237,7 @@ def _slope_row_y(phi, j, limiter, s):
 
 
 @njit(cache=True, inline="always")
-def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out):
+def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out, base, blend):
     ny, nx = phi.shape
     sx = np.empty(nx)
     sy = np.empty((3, nx))  # y slopes of rows j-1, j, j+1 in a ring indexed by row % 3
@@ -273,8 +279,13 @@ def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out):
                     max(a, 0.0) * (phi[j - 1, i] + 0.5 * sm[i])
                     + min(a, 0.0) * (phi[j, i] - 0.5 * s0[i])
                 )
-        for i in range(nx):
-            out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+        if blend:  # the SSP-RK2 average fused into its second stage
+            for i in range(nx):
+                out[j, i] = 0.5 * (base[j, i] + phi[j, i] - cx * (fx[i + 1] - fx[i])
+                                   - cy * (fy1[i] - fy0[i]))
+        else:
+            for i in range(nx):
+                out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
 
 
 @njit(cache=True)
@@ -288,7 +299,7 @@ def muscl_step(phi, ax, ay, cx, cy, limiter, out):
     ``phi_R = phi_{i+1} - s_{i+1}/2``; upwind flux as in :func:`donor_step`.
     ``limiter`` is 0 (minmod) or 1 (van Leer).
     """
-    _muscl_rows(phi, ax, ay, cx, cy, limiter, 0, phi.shape[0], out)
+    _muscl_rows(phi, ax, ay, cx, cy, limiter, 0, phi.shape[0], out, phi, False)
 
 
 @njit(cache=True, parallel=True)
@@ -297,7 +308,8 @@ def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out):
     ny = phi.shape[0]
     nchunk = min(ny, 32)
     for c in prange(nchunk):
-        _muscl_rows(phi, ax, ay, cx, cy, limiter, c * ny // nchunk, (c + 1) * ny // nchunk, out)
+        _muscl_rows(phi, ax, ay, cx, cy, limiter, c * ny // nchunk, (c + 1) * ny // nchunk, out,
+                    phi, False)
 
 
 @njit(cache=True, inline="always")
@@ -479,15 +491,6 @@ def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
                            phi_bar, ax_bar, ay_bar, work)
 
 
-@njit(cache=True)
-def _average(a, b, out):
-    # out may alias b
-    ny, nx = out.shape
-    for j in range(ny):
-        for i in range(nx):
-            out[j, i] = 0.5 * (a[j, i] + b[j, i])
-
-
 @njit(cache=True, parallel=True)
 def _average_parallel(a, b, out):
     ny, nx = out.shape
@@ -506,8 +509,11 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
         _euler(phi, ax, ay, cx, cy, scheme, limiter, out)
     else:
         _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
-        _euler(stage, ax, ay, cx, cy, scheme, limiter, out)
-        _average(phi, out, out)
+        ny = phi.shape[0]
+        if scheme == DONOR:
+            _donor_rows(stage, ax, ay, cx, cy, 0, ny, out, phi, True)
+        else:
+            _muscl_rows(stage, ax, ay, cx, cy, limiter, 0, ny, out, phi, True)
 
 
 @njit(cache=True)
