@@ -24,7 +24,8 @@ __all__ = ["backward_sweep", "ReducedFunctional"]
 
 
 def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
-                   dJ_dphi: np.ndarray, *, frozen: bool | None = None):
+                   dJ_dphi: np.ndarray, *, frozen: bool | None = None,
+                   keep_costate: bool = True):
     """Discrete costate and the transport part of dJ/du.
 
     Parameters
@@ -37,10 +38,13 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         Partial derivative of J with respect to every ``phi_k`` (the adjoint source).
     frozen : bool, optional
         Freeze the limiter in the adjoint (default: the discretisation's setting).
+    keep_costate : bool
+        If false, only two costate levels are kept (the derivative alone is wanted)
+        and ``lam`` is returned as None.
 
     Returns
     -------
-    lam : ndarray, shape (K + 1, ny, nx)
+    lam : ndarray, shape (K + 1, ny, nx), or None
         Discrete costate: ``lam_k`` is the total derivative dJ/dphi_k.
     du : ndarray, shape (K, 2, ny, nx)
         ``sum_k (d phi_{k+1} / d u_k)^T lam_{k+1}``, the transport part of dJ/du.
@@ -61,8 +65,10 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         frozen = problem.discretization.frozen_limiter
     u_bar = np.empty(problem.control_shape)
     cx, cy = problem.dt / g.dx, problem.dt / g.dy
-    lam = np.empty_like(phi)
-    lam[K] = dJ_dphi[K]
+    # without keep_costate, levels k and k+1 alternate in a two-level ring
+    lam = np.empty_like(phi) if keep_costate else np.empty((2,) + g.shape)
+    depth = K + 1 if keep_costate else 2
+    lam[K % depth] = dJ_dphi[K]
     store = np.empty((s,) + g.shape) if s > 1 else None
     scratch = np.empty(g.shape)
     if problem.parallel:
@@ -81,17 +87,18 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         else:
             fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store)
             sub = store
-        bwd(sub, ax, ay, lam[k + 1], cx, cy, sch, lim, stp, bool(frozen),
-            lam[k], ax_bar, ay_bar)
-        lam[k] += dJ_dphi[k]
+        lk = lam[k % depth]
+        bwd(sub, ax, ay, lam[(k + 1) % depth], cx, cy, sch, lim, stp, bool(frozen),
+            lk, ax_bar, ay_bar)
+        lk += dJ_dphi[k]
         kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])
         # the sums are on data still in cache: a cheap NaN/inf check per interval
-        if not (np.isfinite(lam[k].sum()) and np.isfinite(u_bar[k].sum())):
+        if not (np.isfinite(lk.sum()) and np.isfinite(u_bar[k].sum())):
             raise NumericalError(
                 f"the backward sweep produced NaN or inf in interval {k} (t = "
                 f"{k * problem.interval:.4g} h); the objective's derivative is not finite there"
             )
-    return lam, u_bar
+    return (lam if keep_costate else None), u_bar
 
 
 class ReducedFunctional:
@@ -161,7 +168,7 @@ class ReducedFunctional:
         J, dphi, du_direct = self.objective.value_and_derivative(phi, u, self.problem)
         if dphi is None:
             dphi = np.zeros_like(phi)
-        _, du = backward_sweep(self.problem, phi, u, dphi)
+        _, du = backward_sweep(self.problem, phi, u, dphi, keep_costate=False)
         self.n_backward += 1
         if du_direct is not None:
             du += du_direct

@@ -52,30 +52,28 @@ def _vanleer(a, b):
 
 @njit(cache=True, inline="always")
 def _minmod_partials(a, b):
-    # derivative where smooth: the selected argument has derivative 1
-    if a * b <= 0.0:
-        return 0.0, 0.0
-    if abs(a) < abs(b):
-        return 1.0, 0.0
-    return 0.0, 1.0
+    # derivative where smooth: the selected argument has derivative 1 (selects,
+    # not branches, so the loops around it vectorise)
+    pos = a * b > 0.0
+    small = abs(a) < abs(b)
+    return (1.0 if (pos and small) else 0.0), (1.0 if (pos and not small) else 0.0)
 
 
 @njit(cache=True, inline="always")
 def _vanleer_partials(a, b):
     # s = 2ab/(a+b) for ab > 0: ds/da = 2 b^2/(a+b)^2, ds/db = 2 a^2/(a+b)^2
-    if a * b <= 0.0:
-        return 0.0, 0.0
+    pos = a * b > 0.0
     s = a + b
-    return 2.0 * b * b / (s * s), 2.0 * a * a / (s * s)
+    inv = 2.0 / (s * s if pos else 1.0)
+    return (b * b * inv if pos else 0.0), (a * a * inv if pos else 0.0)
 
 
 @njit(cache=True, inline="always")
 def _vanleer_frozen(a, b):
     # s = a |b|/(|a|+|b|) + b |a|/(|a|+|b|): weights frozen at the reference state
-    if a * b <= 0.0:
-        return 0.0, 0.0
-    d = abs(a) + abs(b)
-    return abs(b) / d, abs(a) / d
+    pos = a * b > 0.0
+    inv = 1.0 / ((abs(a) + abs(b)) if pos else 1.0)
+    return (abs(b) * inv if pos else 0.0), (abs(a) * inv if pos else 0.0)
 
 
 # ----------------------------------------------------------------------------
@@ -355,13 +353,10 @@ def _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax
             p, q = _partials(phi[j, i] - phi[j, i - 1], phi[j, i + 1] - phi[j, i], limiter, frozen)
             dm[i] = sb[i] * p
             dp[i] = sb[i] * q
-        for i in range(nx):
-            acc = dm[i] - dp[i]
-            if i > 0:
-                acc += dp[i - 1]
-            if i < nx - 1:
-                acc -= dm[i + 1]
-            phi_bar[j, i] += acc
+        phi_bar[j, 0] += dm[0] - dp[0] - dm[1]
+        for i in range(1, nx - 1):
+            phi_bar[j, i] += dm[i] - dp[i] + dp[i - 1] - dm[i + 1]
+        phi_bar[j, nx - 1] += dm[nx - 1] - dp[nx - 1] + dp[nx - 2]
 
 
 @njit(cache=True, inline="always")
@@ -371,36 +366,33 @@ def _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, a
     ny, nx = phi.shape
     sl = np.empty(nx)
     s0 = np.empty(nx)
-    gl = np.empty(nx)
-    gh = np.empty(nx)
+    lb = np.empty(nx)
+    rb = np.empty(nx)
     for j in range(j0, j1):
         _slope_row_y(phi, j, limiter, s0)
         if j > 0:
             _slope_row_y(phi, j - 1, limiter, sl)
             for i in range(nx):
                 gi = cy * (lam[j, i] - lam[j - 1, i])
-                gl[i] = gi
                 a = ay[j, i]
-                if a >= 0.0:
-                    ay_bar[j, i] += gi * (phi[j - 1, i] + 0.5 * sl[i])
-                else:
-                    ay_bar[j, i] += gi * (phi[j, i] - 0.5 * s0[i])
+                ay_bar[j, i] += gi * ((phi[j - 1, i] + 0.5 * sl[i]) if a >= 0.0
+                                      else (phi[j, i] - 0.5 * s0[i]))
+                rb[i] = min(a, 0.0) * gi
         else:
-            gl[:] = 0.0
+            rb[:] = 0.0
         if j < ny - 1:
             for i in range(nx):
-                gh[i] = cy * (lam[j + 1, i] - lam[j, i])
+                lb[i] = max(ay[j + 1, i], 0.0) * cy * (lam[j + 1, i] - lam[j, i])
         else:
-            gh[:] = 0.0
+            lb[:] = 0.0
         for i in range(nx):
-            lb = (max(ay[j + 1, i], 0.0) * gh[i]) if j < ny - 1 else 0.0
-            rb = (min(ay[j, i], 0.0) * gl[i]) if j > 0 else 0.0
-            phi_bar[j, i] += lb + rb
-            sbi = 0.5 * (lb - rb)
-            if j == 0 or j == ny - 1:
-                dm[j, i] = 0.0
-                dp[j, i] = 0.0
-            else:
+            phi_bar[j, i] += lb[i] + rb[i]
+        if j == 0 or j == ny - 1:
+            dm[j, :] = 0.0
+            dp[j, :] = 0.0
+        else:
+            for i in range(nx):
+                sbi = 0.5 * (lb[i] - rb[i])
                 p, q = _partials(
                     phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i], limiter, frozen
                 )
@@ -412,13 +404,17 @@ def _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, a
 def _muscl_adjoint_y_pass2(j0, j1, phi_bar, dm, dp):
     ny, nx = phi_bar.shape
     for j in range(j0, j1):
-        for i in range(nx):
-            acc = dm[j, i] - dp[j, i]
-            if j > 0:
-                acc += dp[j - 1, i]
-            if j < ny - 1:
-                acc -= dm[j + 1, i]
-            phi_bar[j, i] += acc
+        if 0 < j < ny - 1:
+            for i in range(nx):
+                phi_bar[j, i] += dm[j, i] - dp[j, i] + dp[j - 1, i] - dm[j + 1, i]
+        else:
+            for i in range(nx):
+                acc = dm[j, i] - dp[j, i]
+                if j > 0:
+                    acc += dp[j - 1, i]
+                if j < ny - 1:
+                    acc -= dm[j + 1, i]
+                phi_bar[j, i] += acc
 
 
 @njit(cache=True)
