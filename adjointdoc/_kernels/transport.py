@@ -574,21 +574,24 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
     """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
 
     ``store`` holds the substep start states written by :func:`advance`.
-    ``lam_start`` is overwritten; ``ax_bar``/``ay_bar`` are accumulated.
+    ``lam_start`` is overwritten (it must not alias ``lam_end``);
+    ``ax_bar``/``ay_bar`` are accumulated.
     """
     nsub = store.shape[0]
     ny, nx = lam_end.shape
-    lam = lam_end.copy()
-    nxt = np.empty_like(lam)
-    stage = np.empty_like(lam)
-    stage_bar = np.empty_like(lam)
-    half = np.empty_like(lam)
-    work = np.empty((2, ny, nx))
+    rk2 = stepper == SSPRK2
+    stage = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
+    stage_bar = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
+    half = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
+    work = np.empty((2, ny, nx)) if scheme == MUSCL else np.empty((2, 1, 1))
+    tmp = np.empty((ny, nx)) if nsub > 1 else lam_start
+    src = lam_end
     for s in range(nsub - 1, -1, -1):
-        substep_adjoint(store[s], ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
-                        nxt, ax_bar, ay_bar, stage, stage_bar, half, work)
-        lam, nxt = nxt, lam
-    lam_start[:] = lam
+        # ping-pong so that the last pull-back (s = 0) writes into ``lam_start``
+        dst = lam_start if s % 2 == 0 else tmp
+        substep_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, stepper, frozen,
+                        dst, ax_bar, ay_bar, stage, stage_bar, half, work)
+        src = dst
 
 
 # Threaded drivers. They loop in Python on purpose: a cached serial @njit
