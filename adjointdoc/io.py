@@ -194,7 +194,7 @@ def read_netcdf(path, *, require: tuple[str, ...] = ()):
     try:
         with xr.open_dataset(path, engine=ENGINE) as ds:
             ds = ds.load()
-    except Exception as e:  # h5py/xarray raise many types for a foreign file
+    except Exception as e:  # netCDF4/xarray raise many types for a foreign file
         raise ValidationError(
             f"{str(path)!r} is not a readable NetCDF-4 file ({type(e).__name__}: {e}); "
             f"give a file written by adjointdoc"

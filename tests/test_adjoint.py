@@ -101,7 +101,7 @@ def test_taylor_rate_two(disc, name):
     J = ReducedFunctional(p, phi0, _objectives(g)[name])
     r = taylor_test(J, u, h0=0.1, n=10, seed=int(rng.integers(1 << 30)))
     assert r.used.sum() >= 6
-    assert 1.9 <= r.rate <= 2.1, (r.rate, r.remainders)
+    assert 2.1 >= r.rate >= 1.9, (r.rate, r.remainders)
 
 
 def test_taylor_weighted_sum_and_threaded_path():
@@ -112,7 +112,7 @@ def test_taylor_weighted_sum_and_threaded_path():
     obj = objs["tracking"] + 0.3 * objs["control_effort"] + 2.0 * objs["terminal_potential"]
     rng = np.random.default_rng(5)
     J = ReducedFunctional(p, g.gaussian((40, 45), 150.0), obj)
-    assert 1.9 <= taylor_test(J, smooth_control(p, rng), h0=0.5).rate <= 2.1
+    assert 2.1 >= taylor_test(J, smooth_control(p, rng), h0=0.5).rate >= 1.9
 
 
 def test_first_order_remainder_of_a_wrong_derivative_is_caught():

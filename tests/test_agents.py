@@ -277,8 +277,8 @@ def test_dataset_round_trip(tmp_path):
     assert json.loads(ds.attrs["controller"])["kde_bandwidth_km"] == 2.0
     assert json.loads(ds.attrs["vehicle"])["u_max_kmh"] == 5.4
     path = tmp_path / "agents.nc"
-    ds.to_netcdf(path, engine="h5netcdf")
-    back = xr.load_dataset(path, engine="h5netcdf")
+    ds.to_netcdf(path, engine="netcdf4")
+    back = xr.load_dataset(path, engine="netcdf4")
     xr.testing.assert_identical(ds, back)
 
 

@@ -266,7 +266,7 @@ def test_taylor_remainder_is_second_order(small, form):
 
     P, dP = probability_and_derivative(phi, model, grid, form=form)
     rate, rem = _taylor_rate(J, -dP, phi, d)
-    assert 1.9 < rate < 2.1, (rate, rem)
+    assert 2.1 > rate > 1.9, (rate, rem)
     assert rem[-1] > 1e-12  # well above round-off, so the rate is meaningful
 
 
@@ -386,8 +386,8 @@ def test_dataset_round_trip_and_cli(small, tmp_path, capsys):
         assert name in ds.attrs
     assert ds["heading_pdf"].dims == ("window_start", "heading")
     path = tmp_path / "solution.nc"
-    ds.to_netcdf(path, engine="h5netcdf")
-    with xr.open_dataset(path, engine="h5netcdf") as back:
+    ds.to_netcdf(path, engine="netcdf4")
+    with xr.open_dataset(path, engine="netcdf4") as back:
         res = evaluate_dataset(back.load())
     assert res["P_t"] == pytest.approx(probability(phi[:K], model, grid), rel=1e-12)
     assert res["P_t_binomial"] == pytest.approx(
@@ -452,4 +452,4 @@ def test_taylor_through_transport_with_respect_to_u(small):
     d = rng.random(u.shape) - 0.5
     J0, dJ = rf.value_and_derivative(u)
     rate, rem = _taylor_rate(rf.value, dJ, u, d, h0=0.5)
-    assert 1.9 < rate < 2.1, (rate, rem)
+    assert 2.1 > rate > 1.9, (rate, rem)

@@ -95,7 +95,7 @@ def test_taylor_rate_of_P_t_in_the_knot_variables(small):
     x[prob.n_mu :] = np.abs(x[prob.n_mu :]) + 0.1
     d = rng.uniform(-1, 1, x.size)
     res = taylor_test(prob, x, d, h0=0.05, n=6)
-    assert 1.9 <= res.rate <= 2.1, (res.rate, res.remainders)
+    assert 2.1 >= res.rate >= 1.9, (res.rate, res.remainders)
 
 
 def test_knot_matrix_interpolates_and_bounds_steps():

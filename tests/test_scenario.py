@@ -23,7 +23,7 @@ def test_defaults_are_the_paper_values():
     assert sc.n_intervals == 72 and sc.nx >= 128 and sc.ny >= 128
     assert sc.window_intervals * sc.interval_hours == pytest.approx(sc.window_hours)
     # an AUV cruises at 1.5-2 m/s
-    assert 1.5 * 3.6 <= sc.u_max_kmh <= 2.0 * 3.6
+    assert 2.0 * 3.6 >= sc.u_max_kmh >= 1.5 * 3.6
     g = sc.grid
     assert isinstance(g, Grid) and g.shape == (sc.ny, sc.nx) and g.Lx == sc.Lx
 
