@@ -377,3 +377,22 @@ def test_drift_adds_to_transport_and_substeps():
     u = np.zeros(p.control_shape)
     u[:, 0] = -1.0
     assert np.allclose(p.forward(phi0, u)[-1], phi0, atol=1e-14)
+
+
+@pytest.mark.parametrize("limiter", [0, 1])
+@pytest.mark.parametrize("frozen", [False, True])
+def test_limiters_finite_in_denormal_tails(limiter, frozen):
+    """Differences of ~1e-320 must not give 0/0 or 1/denormal in the limiter derivatives."""
+    n = 12
+    phi = 1e-300 * np.exp(-40.0 * np.arange(n))[None, :] * np.ones((n, 1))  # down to denormals
+    phi[6, 6] = 1.0
+    rng = np.random.default_rng(1)
+    ax, ay = rng.standard_normal((n, n + 1)), rng.standard_normal((n + 1, n))
+    lam = rng.standard_normal((n, n))
+    pb, axb, ayb = np.empty_like(phi), np.zeros_like(ax), np.zeros_like(ay)
+    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb,
+                          np.empty((2, n, n)))
+    assert np.isfinite(pb).all() and np.isfinite(axb).all() and np.isfinite(ayb).all()
+    with np.errstate(invalid="raise", divide="raise", over="raise"):
+        rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, limiter, frozen)
+    assert np.max(np.abs(pb - rpb)) <= 1e-14 * np.max(np.abs(rpb))

@@ -18,24 +18,29 @@ from adjointdoc._kernels.transport import DONOR, EULER, MINMOD
 # ------------------------------------------------------------------ limiters
 
 
+def _same_sign(a, b):
+    # comparisons, not a*b: products of ~1e-200 differences underflow to 0
+    return ((a > 0) & (b > 0)) | ((a < 0) & (b < 0))
+
+
 def limiter_value(a, b, limiter):
     if limiter == MINMOD:
         return 0.5 * (np.sign(a) + np.sign(b)) * np.minimum(np.abs(a), np.abs(b))
-    d = np.abs(a) + np.abs(b)
-    return np.where(d > 0, (a * np.abs(b) + np.abs(a) * b) / np.where(d > 0, d, 1.0), 0.0)
+    pos = _same_sign(a, b)
+    return np.where(pos, 2.0 * a * (b / np.where(pos, a + b, 1.0)), 0.0)
 
 
 def limiter_partials(a, b, limiter, frozen=False):
-    """``(ds/da, ds/db)`` where smooth (or the frozen weights); zero where ab <= 0."""
-    pos = a * b > 0
+    """``(ds/da, ds/db)`` where smooth (or the frozen weights); zero unless a, b share a sign."""
+    pos = _same_sign(a, b)
     if limiter == MINMOD:
         small = np.abs(a) < np.abs(b)
         return (pos & small).astype(float), (pos & ~small).astype(float)
     if frozen:
         d = np.where(pos, np.abs(a) + np.abs(b), 1.0)
         return np.where(pos, np.abs(b) / d, 0.0), np.where(pos, np.abs(a) / d, 0.0)
-    s = np.where(pos, a + b, 1.0)
-    return np.where(pos, 2 * b * b / (s * s), 0.0), np.where(pos, 2 * a * a / (s * s), 0.0)
+    d = np.where(pos, a + b, 1.0)  # divide: 1/denormal overflows
+    return np.where(pos, 2 * (b / d) ** 2, 0.0), np.where(pos, 2 * (a / d) ** 2, 0.0)
 
 
 # ------------------------------------------------- one direction, last axis

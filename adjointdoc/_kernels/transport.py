@@ -37,6 +37,17 @@ VANLEER = 1
 # ----------------------------------------------------------------------------
 
 
+# The limiters test "same sign" by comparisons, not by the product a*b, and
+# form ratios by division: in the far tails of a density the differences are
+# ~1e-300 or denormal, where a*b or (a+b)^2 underflow to 0 (0/0 = NaN) and
+# 1/(a+b) overflows to inf.
+
+
+@njit(cache=True, inline="always")
+def _same_sign(a, b):
+    return (a > 0.0 and b > 0.0) or (a < 0.0 and b < 0.0)
+
+
 @njit(cache=True, inline="always")
 def _minmod(a, b):
     # 0.5 (sign a + sign b) min(|a|, |b|), branch-free so loops vectorise
@@ -45,35 +56,37 @@ def _minmod(a, b):
 
 @njit(cache=True, inline="always")
 def _vanleer(a, b):
-    d = abs(a) + abs(b)
-    ds = d if d > 0.0 else 1.0
-    return (a * abs(b) + abs(a) * b) / ds
+    # 2ab / (a + b) where a, b have one sign, else 0
+    pos = _same_sign(a, b)
+    return 2.0 * a * (b / ((a + b) if pos else 1.0)) if pos else 0.0
 
 
 @njit(cache=True, inline="always")
 def _minmod_partials(a, b):
     # derivative where smooth: the selected argument has derivative 1 (selects,
     # not branches, so the loops around it vectorise)
-    pos = a * b > 0.0
+    pos = _same_sign(a, b)
     small = abs(a) < abs(b)
     return (1.0 if (pos and small) else 0.0), (1.0 if (pos and not small) else 0.0)
 
 
 @njit(cache=True, inline="always")
 def _vanleer_partials(a, b):
-    # s = 2ab/(a+b) for ab > 0: ds/da = 2 b^2/(a+b)^2, ds/db = 2 a^2/(a+b)^2
-    pos = a * b > 0.0
-    s = a + b
-    inv = 2.0 / (s * s if pos else 1.0)
-    return (b * b * inv if pos else 0.0), (a * a * inv if pos else 0.0)
+    # s = 2ab/(a+b): ds/da = 2 (b/(a+b))^2, ds/db = 2 (a/(a+b))^2
+    # divide, never multiply by 1/(a+b): 1/denormal overflows to inf
+    pos = _same_sign(a, b)
+    d = (a + b) if pos else 1.0
+    rb = b / d
+    ra = a / d
+    return (2.0 * rb * rb if pos else 0.0), (2.0 * ra * ra if pos else 0.0)
 
 
 @njit(cache=True, inline="always")
 def _vanleer_frozen(a, b):
     # s = a |b|/(|a|+|b|) + b |a|/(|a|+|b|): weights frozen at the reference state
-    pos = a * b > 0.0
-    inv = 1.0 / ((abs(a) + abs(b)) if pos else 1.0)
-    return (abs(b) * inv if pos else 0.0), (abs(a) * inv if pos else 0.0)
+    pos = _same_sign(a, b)
+    d = (abs(a) + abs(b)) if pos else 1.0
+    return (abs(b) / d if pos else 0.0), (abs(a) / d if pos else 0.0)
 
 
 # ----------------------------------------------------------------------------
