@@ -552,10 +552,12 @@ def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n
                 ) from None
         else:
             n = min(workers or _machine_workers(), len(todo))
-            # One thread per worker process: the kernels are single-threaded
-            # (NUMBA_NUM_THREADS=1) and processes sidestep the GIL.
+            # One thread per worker process, and single-threaded kernels inside it
+            # (NUMBA_NUM_THREADS=1 in the workers' environment): the cases are the
+            # parallelism, and processes sidestep the GIL.
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
+                                   dashboard_address=None, silence_logs=logging.ERROR,
+                                   env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
             client = Client(cluster)
     failures: dict[str, str] = {}
     try:

@@ -3,17 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest
 
-os.environ["NUMBA_NUM_THREADS"] = "1"
-
-from adjointdoc import studies  # noqa: E402
-from adjointdoc.errors import ConfigError  # noqa: E402
-from adjointdoc.io import read_netcdf  # noqa: E402
-from adjointdoc.studies import Study, StudyError, load_study, run_study  # noqa: E402
+from adjointdoc import studies
+from adjointdoc.errors import ConfigError
+from adjointdoc.io import read_netcdf
+from adjointdoc.studies import Study, StudyError, load_study, run_study
 
 TINY = """
 name = "tiny"
