@@ -68,6 +68,8 @@ _STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "methods", "maxiter
 
 # Retries of a case whose task raised or whose worker died; the scheduler also
 # reschedules the tasks of a lost worker on its own (distributed's allowed-failures).
+#: studies with at least this many cases also get a Zarr copy of the merged result
+ZARR_MIN_CASES = 1000
 _RETRIES = 2
 
 
@@ -523,6 +525,10 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
 
     path = write_netcdf(ds, out / f"{study.name}.nc")
     ds.attrs["path"] = str(path)
+    if len(cases) >= ZARR_MIN_CASES:
+        zpath = _write_zarr(ds, out / f"{study.name}.zarr")
+        if zpath is not None:
+            ds.attrs["zarr_path"] = str(zpath)
     if failures:
         lines = "; ".join(f"{k}: {v}" for k, v in list(failures.items())[:3])
         raise StudyError(
@@ -530,6 +536,43 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             f"({lines}); the others are saved in {cdir}, rerun the study to retry the failed ones"
         )
     return ds
+
+
+def _write_zarr(ds, path: Path) -> Path | None:
+    """Write a Zarr copy of a large study, atomically (a temporary store, then rename).
+
+    Returns None, with a warning, when the optional ``zarr`` package is missing
+    (``pip install adjointdoc[zarr]``): the NetCDF file is always written.
+    """
+    import shutil
+    import tempfile
+    import warnings
+
+    try:
+        import zarr  # noqa: F401
+    except ImportError:
+        warnings.warn(f"the study has >= {ZARR_MIN_CASES} cases but zarr is not installed; "
+                      f"wrote NetCDF only (pip install adjointdoc[zarr] for a Zarr copy)",
+                      stacklevel=3)
+        return None
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        store = tmp / "store.zarr"
+        ds.drop_attrs().assign_attrs(
+            {k: v for k, v in ds.attrs.items() if k not in ("path", "zarr_path")}
+        ).to_zarr(store, mode="w", zarr_format=2, consolidated=True)  # v2: portable strings
+        old = None
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(path, old)
+        os.replace(store, path)
+        if old is not None:
+            shutil.rmtree(old)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return path
 
 
 def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n_total,

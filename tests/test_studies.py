@@ -153,6 +153,25 @@ def test_two_by_two_on_local_cluster_and_resume(tiny_file, tmp_path):
     assert third.attrs["n_computed"] == 0
 
 
+def test_large_study_gets_a_zarr_copy(tiny_file, tmp_path, monkeypatch):
+    """At ZARR_MIN_CASES cases or more the merged result is also a Zarr store."""
+    import xarray as xr
+    from distributed import Client, LocalCluster
+
+    monkeypatch.setattr(studies, "ZARR_MIN_CASES", 8)
+    st = load_study(tiny_file)
+    out = tmp_path / "out"
+    with Client(LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                             dashboard_address=None)) as client:
+        ds = run_study(st, client=client, out=out, progress=False)
+        ds2 = run_study(st, client=client, out=out, progress=False)  # rewrites the store
+    assert (out / "tiny.zarr").is_dir() and ds2.attrs["zarr_path"] == str(out / "tiny.zarr")
+    z = xr.open_zarr(out / "tiny.zarr").load()
+    for v in ("P_t", "iterations", "seconds"):
+        np.testing.assert_array_equal(z[v].values, ds[v].values)
+    assert not [p for p in out.iterdir() if p.name.startswith(".tiny.zarr")]
+
+
 def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
     """A case that raises is reported, not stored, and is the only one rerun."""
     from distributed import Client, LocalCluster
