@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -202,6 +203,45 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
             ds = run_study(st, client=client, out=out, progress=False)
     assert ds.attrs["n_computed"] == 1
     assert np.all(np.isfinite(ds.P_t))
+
+
+def test_killed_worker_case_is_retried(tmp_path):
+    """Kill a worker process while it solves a case: the study still completes."""
+    import threading
+    import time
+
+    import psutil
+    from distributed import Client, LocalCluster
+
+    st = Study.from_dict({
+        "name": "kill", "quick": True, "methods": ["doc_adjoint"], "maxiter": 6,
+        "scenario": {"nx": 24, "ny": 22, "horizon_hours": 4.0, "window_hours": 1.0},
+        "sweep": {"n_agents": [20, 30, 40, 50]},
+    }, default_name="kill")
+    out = tmp_path / "out"
+    killed = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                      env={"NUMBA_NUM_THREADS": "1"}) as cluster, Client(cluster) as client:
+        client.run(lambda: None)  # workers up
+
+        def killer():
+            # wait until a case is running, then kill that worker's process
+            for _ in range(400):
+                busy = [w for w, tasks in client.processing().items() if tasks]
+                if busy:
+                    pid = client.run(os.getpid, workers=[busy[0]])[busy[0]]
+                    psutil.Process(pid).kill()
+                    killed.append(pid)
+                    return
+                time.sleep(0.05)
+
+        t = threading.Thread(target=killer)
+        t.start()
+        ds = run_study(st, client=client, out=out, progress=False)
+        t.join()
+    assert killed, "no worker was killed"
+    assert np.all(np.isfinite(ds.P_t)) and ds.attrs["n_failed"] == 0
+    assert len(list((out / "cases").glob("*.json"))) == 4
 
 
 def test_run_case_doc_adjoint_two_iterations():
