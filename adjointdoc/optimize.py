@@ -466,7 +466,9 @@ def costate_gradient(lam: np.ndarray, grid) -> np.ndarray:
 
 def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
          u_max: float | None = None, omega: float = 0.5, maxiter: int = 100,
-         rtol: float = 1e-6, atol: float = 0.0, callback=None) -> OptimizeResult:
+         rtol: float = 1e-6, atol: float = 0.0, callback=None, checkpoint=None,
+         checkpoint_every: int = 5, resume=None, scenario: dict | None = None,
+         rng: np.random.Generator | None = None) -> OptimizeResult:
     """Forward–backward sweep with the pointwise Hamiltonian update.
 
     Parameters
@@ -477,6 +479,9 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     omega : float
         Initial relaxation in (0, 1]; it adapts (halved on a rise of J,
         grown by 1.5 after a success, capped at 1).
+    checkpoint, checkpoint_every, resume, scenario, rng
+        As for :func:`projected_gradient`; the checkpoint also holds omega, so a
+        resumed sweep takes exactly the iterates of an uninterrupted one.
 
     Notes
     -----
@@ -497,18 +502,27 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     u_max = J.problem.speed_bound if u_max is None else u_max
     g = J.problem.grid
     rec = _Recorder(J, u_max, "disk", callback)
-    run = _Run("fbsm", rec, None, 1, None, None)
+    run = _Run("fbsm", rec, checkpoint, checkpoint_every, scenario, rng)
+    start = 1
     try:
-        u = project(np.asarray(u0, dtype=float).copy(), u_max)
-        Jv, d = _evaluate(J, u)
-        r0 = rec(u, Jv, d, 0.0)
-        run.good(0, u, Jv)
-        tol = atol + rtol * r0
+        if resume is not None:
+            ck = run.resume(resume, J)
+            u = np.array(ck.control, dtype=float)
+            Jv, d = _evaluate(J, u)
+            _check_resumed(ck, Jv)
+            omega = float(ck.state["omega"])
+            start = ck.iteration + 1
+        else:
+            u = project(np.asarray(u0, dtype=float).copy(), u_max)
+            Jv, d = _evaluate(J, u)
+            rec(u, Jv, d, 0.0)
+        tol = atol + rtol * rec.history["residual"][0]
+        run.good(start - 1, u, Jv, omega=omega)
         w = _weight(J)
-        for it in range(1, maxiter + 1):
+        for it in range(start, maxiter + 1):
             if rec.history["residual"][-1] <= tol:
-                return rec.result(u, Jv, CONVERGED, f"projected residual below {tol:.3g}",
-                                  "fbsm")
+                return run.finish(rec.result(u, Jv, CONVERGED,
+                                             f"projected residual below {tol:.3g}", "fbsm"))
             phi = J.state(u)
             _, dphi, _ = J.objective.value_and_derivative(phi, u, J.problem)
             lam, _ = backward_sweep(J.problem, phi, u, dphi)
@@ -526,19 +540,22 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                     break
                 omega *= 0.5
             if not accepted:
-                return rec.result(u, Jv, LINE_SEARCH,
-                                  f"iteration {it}: no relaxation of the sweep update "
-                                  f"decreased J", "fbsm")
+                return run.finish(rec.result(u, Jv, LINE_SEARCH,
+                                             f"iteration {it}: no relaxation of the sweep "
+                                             f"update decreased J", "fbsm"))
             step = float(np.sqrt(w * np.sum((un - u) ** 2)))
             u = un
             Jv, d = _evaluate(J, u)
             rec(u, Jv, d, step)
-            run.good(it, u, Jv)
             omega = min(1.0, 1.5 * omega)
+            run.good(it, u, Jv, omega=omega)
     except NumericalError as e:
         raise run.fault(e) from e
+    except KeyboardInterrupt:
+        run.interrupted()
+        raise
     status = CONVERGED if rec.history["residual"][-1] <= tol else MAXITER
-    return rec.result(u, Jv, status, f"stopped after {maxiter} iterations", "fbsm")
+    return run.finish(rec.result(u, Jv, status, f"stopped after {maxiter} iterations", "fbsm"))
 
 
 def minimize(J: ReducedFunctional, u0: np.ndarray, method: str = "lbfgsb", **kwargs):

@@ -467,6 +467,28 @@ def test_projected_gradient_resume_is_exact(tmp_path, interrupt_at):
     assert res.history == full.history and res.status == full.status
 
 
+def test_fbsm_resume_is_exact(tmp_path):
+    from adjointdoc.optimize import fbsm
+
+    J, _, _ = lq_problem(12)
+    full = fbsm(J, np.zeros(J.shape), maxiter=8, rtol=1e-12)
+    ck = tmp_path / "ck.npz"
+
+    def stop(it, u, Jv, r):
+        if it == 2:
+            raise KeyboardInterrupt
+
+    J2, _, _ = lq_problem(12)
+    with pytest.raises(KeyboardInterrupt):
+        fbsm(J2, np.zeros(J2.shape), maxiter=8, rtol=1e-12, callback=stop, checkpoint=ck)
+    saved = load_checkpoint(ck)
+    assert saved.reason == "interrupted" and saved.iteration == 1 and saved.method == "fbsm"
+    J3, _, _ = lq_problem(12)
+    res = fbsm(J3, None, maxiter=8, rtol=1e-12, resume=ck)
+    np.testing.assert_array_equal(res.u, full.u)
+    assert res.history == full.history and res.status == full.status
+
+
 def test_lbfgsb_resume_reaches_the_same_optimum(tmp_path):
     """Restarting loses the curvature pairs: J agrees within tolerance, not the iterates."""
     J, _, _ = lq_problem(12)
