@@ -26,8 +26,8 @@ def _same_sign(a, b):
 def limiter_value(a, b, limiter):
     if limiter == MINMOD:
         return 0.5 * (np.sign(a) + np.sign(b)) * np.minimum(np.abs(a), np.abs(b))
-    pos = _same_sign(a, b)
-    return np.where(pos, 2.0 * a * (b / np.where(pos, a + b, 1.0)), 0.0)
+    d = np.abs(a) + np.abs(b)
+    return np.where(d > 0, (a * np.abs(b) + np.abs(a) * b) / np.where(d > 0, d, 1.0), 0.0)
 
 
 def limiter_partials(a, b, limiter, frozen=False):

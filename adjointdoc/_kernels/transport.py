@@ -45,7 +45,9 @@ VANLEER = 1
 
 @njit(cache=True, inline="always")
 def _same_sign(a, b):
-    return (a > 0.0 and b > 0.0) or (a < 0.0 and b < 0.0)
+    # bitwise, not and/or: short-circuit operators become branches and stop LLVM
+    # from vectorising the loops
+    return ((a > 0.0) & (b > 0.0)) | ((a < 0.0) & (b < 0.0))
 
 
 @njit(cache=True, inline="always")
@@ -56,9 +58,10 @@ def _minmod(a, b):
 
 @njit(cache=True, inline="always")
 def _vanleer(a, b):
-    # 2ab / (a + b) where a, b have one sign, else 0
-    pos = _same_sign(a, b)
-    return 2.0 * a * (b / ((a + b) if pos else 1.0)) if pos else 0.0
+    # (a|b| + |a|b) / (|a| + |b|) = 2ab/(a+b) for one sign, else 0; branch-free, and
+    # an underflow in the numerator only gives 0 (the denominator is not a product)
+    d = abs(a) + abs(b)
+    return (a * abs(b) + abs(a) * b) / (d if d > 0.0 else 1.0)
 
 
 @njit(cache=True, inline="always")
@@ -67,7 +70,7 @@ def _minmod_partials(a, b):
     # not branches, so the loops around it vectorise)
     pos = _same_sign(a, b)
     small = abs(a) < abs(b)
-    return (1.0 if (pos and small) else 0.0), (1.0 if (pos and not small) else 0.0)
+    return (1.0 if (pos & small) else 0.0), (1.0 if (pos & (not small)) else 0.0)
 
 
 @njit(cache=True, inline="always")
@@ -75,9 +78,8 @@ def _vanleer_partials(a, b):
     # s = 2ab/(a+b): ds/da = 2 (b/(a+b))^2, ds/db = 2 (a/(a+b))^2
     # divide, never multiply by 1/(a+b): 1/denormal overflows to inf
     pos = _same_sign(a, b)
-    d = (a + b) if pos else 1.0
-    rb = b / d
-    ra = a / d
+    rb = b / ((a + b) if pos else 1.0)
+    ra = 1.0 - rb  # = a / (a + b): one division per cell
     return (2.0 * rb * rb if pos else 0.0), (2.0 * ra * ra if pos else 0.0)
 
 
@@ -85,8 +87,8 @@ def _vanleer_partials(a, b):
 def _vanleer_frozen(a, b):
     # s = a |b|/(|a|+|b|) + b |a|/(|a|+|b|): weights frozen at the reference state
     pos = _same_sign(a, b)
-    d = (abs(a) + abs(b)) if pos else 1.0
-    return (abs(b) / d if pos else 0.0), (abs(a) / d if pos else 0.0)
+    wa = abs(b) / ((abs(a) + abs(b)) if pos else 1.0)
+    return (wa if pos else 0.0), ((1.0 - wa) if pos else 0.0)
 
 
 # ----------------------------------------------------------------------------
