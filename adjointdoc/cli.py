@@ -213,7 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario TOML file (default: the paper's Section VI)")
     s.add_argument("overrides", nargs="*", metavar="key=value", help="scenario overrides")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--method", default="lbfgsb", choices=["lbfgsb", "projected_gradient"])
+    s.add_argument("--method", default="lbfgsb", choices=["lbfgsb", "projected_gradient", "fbsm"],
+                   help="optimiser (fbsm needs control_effort > 0)")
     s.add_argument("--maxiter", type=int, default=60)
     s.add_argument("--overwrite", action="store_true", help="replace an existing solution")
     s.add_argument("--resume", action="store_true",
