@@ -15,7 +15,22 @@ __all__ = [
     "ConfigError",
     "NumericalError",
     "OutputError",
+    "did_you_mean",
 ]
+
+
+def did_you_mean(value, allowed, *, sentence: bool = False) -> str:
+    """The closest allowed spelling as a message fragment, or ``""``.
+
+    ``"; did you mean 'x'?"`` to end a clause, or ``" Did you mean 'x'?"`` as a
+    sentence of its own.
+    """
+    import difflib
+
+    close = difflib.get_close_matches(str(value), [str(a) for a in allowed], n=1)
+    if not close:
+        return ""
+    return f" Did you mean {close[0]!r}?" if sentence else f"; did you mean {close[0]!r}?"
 
 
 class AdjointdocError(Exception):

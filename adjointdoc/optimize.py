@@ -31,7 +31,6 @@ __all__ = ["OptimizeResult", "fbsm", "lbfgsb", "projected_gradient", "minimize"]
 CONVERGED = "converged"
 MAXITER = "max_iterations"
 LINE_SEARCH = "line_search_failed"
-NUMERICAL = "numerical_error"
 
 
 @dataclass
@@ -221,6 +220,15 @@ class _Run:
         return ck
 
 
+def _restart(run: _Run, resume, J: ReducedFunctional):
+    """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
+    ck = run.resume(resume, J)
+    u = np.array(ck.control, dtype=float)
+    Jv, d = _evaluate(J, u)
+    _check_resumed(ck, Jv)
+    return ck, u, Jv, d
+
+
 def _evaluate(J: ReducedFunctional, u: np.ndarray, derivative: bool = True):
     """``J(u)`` (and dJ/du); a NaN or inf objective value is a fault, like a NaN sweep."""
     if derivative:
@@ -296,10 +304,7 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     start = 1
     try:
         if resume is not None:
-            ck = run.resume(resume, J)
-            u = np.array(ck.control, dtype=float)
-            Jv, d = _evaluate(J, u)
-            _check_resumed(ck, Jv)
+            ck, u, Jv, d = _restart(run, resume, J)
             alpha = float(ck.state["alpha"])
             tol = atol + rtol * rec.history["residual"][0]
             start = ck.iteration + 1
@@ -385,10 +390,7 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
 
     try:
         if resume is not None:
-            ck = run.resume(resume, J)
-            u0 = np.array(ck.control, dtype=float)
-            J0, d0 = _evaluate(J, u0)
-            _check_resumed(ck, J0)
+            ck, u0, J0, d0 = _restart(run, resume, J)
             done = ck.iteration
             tol = atol + rtol * rec.history["residual"][0]
             r_now = rec.history["residual"][-1]
@@ -506,10 +508,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     start = 1
     try:
         if resume is not None:
-            ck = run.resume(resume, J)
-            u = np.array(ck.control, dtype=float)
-            Jv, d = _evaluate(J, u)
-            _check_resumed(ck, Jv)
+            ck, u, Jv, d = _restart(run, resume, J)
             omega = float(ck.state["omega"])
             start = ck.iteration + 1
         else:

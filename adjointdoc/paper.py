@@ -16,6 +16,7 @@ Compute writes datasets; the figures are drawn from them.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -94,20 +95,14 @@ class _Log:
         if self.echo:
             print(f"[{time.perf_counter() - self.t0:7.1f} s] {msg}", flush=True)
 
+    @contextlib.contextmanager
     def stage(self, name):
-        log = self
-
-        class _Stage:
-            def __enter__(self):
-                self.t = time.perf_counter()
-                log(f"{name} ...")
-
-            def __exit__(self, *exc):
-                log.stages[name] = time.perf_counter() - self.t
-                if exc[0] is None:
-                    log(f"{name} done in {log.stages[name]:.1f} s")
-
-        return _Stage()
+        """Time a stage into ``self.stages`` and log its start and end."""
+        t = time.perf_counter()
+        self(f"{name} ...")
+        yield
+        self.stages[name] = time.perf_counter() - t
+        self(f"{name} done in {self.stages[name]:.1f} s")
 
 
 def _series_dataset(problem, phi, u, model, scenario, method, P_t, **attrs):

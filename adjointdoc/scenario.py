@@ -14,7 +14,6 @@ point) and :func:`uniform_mixture_density` (20 equal components on a 5 x 4 grid)
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -22,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from adjointdoc.errors import ConfigError, ValidationError
+from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
 
 __all__ = [
@@ -248,8 +247,7 @@ class Scenario:
         for name, allowed in _CHOICES.items():
             v = getattr(self, name)
             if v not in allowed:
-                hint = difflib.get_close_matches(v, allowed, n=1)
-                extra = f"; did you mean {hint[0]!r}?" if hint else ""
+                extra = did_you_mean(v, allowed)
                 raise ConfigError(f"{name}={v!r} is not one of {list(allowed)}{extra}")
 
     # ------------------------------------------------------------ properties
@@ -376,8 +374,7 @@ def _check_keys(d: dict[str, Any]) -> None:
     allowed = [f.name for f in fields(Scenario)]
     for key in d:
         if key not in allowed:
-            hint = difflib.get_close_matches(str(key), allowed, n=1)
-            extra = f" Did you mean {hint[0]!r}?" if hint else ""
+            extra = did_you_mean(key, allowed, sentence=True)
             raise ConfigError(
                 f"unknown scenario key {key!r}.{extra} Allowed keys: {', '.join(allowed)}"
             )

@@ -30,7 +30,6 @@ where it stopped, and a changed base scenario never reuses a stale case.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import itertools
 import json
@@ -47,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from adjointdoc._version import __version__
-from adjointdoc.errors import AdjointdocError, ConfigError, ValidationError
+from adjointdoc.errors import AdjointdocError, ConfigError, ValidationError, did_you_mean
 from adjointdoc.scenario import Scenario
 
 __all__ = [
@@ -210,8 +209,7 @@ class Study:
             raise ConfigError(f"a study must be a TOML table, got {type(d).__name__}")
         for key in d:
             if key not in _STUDY_KEYS:
-                hint = difflib.get_close_matches(str(key), _STUDY_KEYS, n=1)
-                extra = f" Did you mean {hint[0]!r}?" if hint else ""
+                extra = did_you_mean(key, _STUDY_KEYS, sentence=True)
                 raise ConfigError(
                     f"unknown study key {key!r}.{extra} Allowed keys: {', '.join(_STUDY_KEYS)}"
                 )
@@ -302,8 +300,7 @@ def _check_methods(methods: Any) -> tuple[str, ...]:
         )
     for m in methods:
         if m not in METHODS:
-            hint = difflib.get_close_matches(str(m), METHODS, n=1)
-            extra = f"; did you mean {hint[0]!r}?" if hint else ""
+            extra = did_you_mean(m, METHODS)
             raise ConfigError(f"study key methods: {m!r} is not one of {list(METHODS)}{extra}")
     if len(set(methods)) != len(methods):
         raise ConfigError(f"study key methods={list(methods)!r} lists a method twice")
@@ -317,8 +314,7 @@ def _check_sweep(sweep: Any, base: Scenario) -> dict[str, tuple]:
     out: dict[str, tuple] = {}
     for key, values in sweep.items():
         if key not in allowed:
-            hint = difflib.get_close_matches(str(key), allowed, n=1)
-            extra = f" Did you mean {hint[0]!r}?" if hint else ""
+            extra = did_you_mean(key, allowed, sentence=True)
             raise ConfigError(
                 f"sweep key {key!r} is not a scenario key.{extra} Allowed keys: "
                 f"{', '.join(allowed)}"

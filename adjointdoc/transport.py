@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adjointdoc.errors import CFLError, ShapeError, ValidationError
+from adjointdoc.errors import CFLError, ShapeError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
 
 __all__ = [
@@ -46,10 +46,7 @@ PARALLEL_MIN_CELLS = 200 * 200
 
 def _choice(kind: str, value: str, allowed: dict) -> str:
     if value not in allowed:
-        import difflib
-
-        close = difflib.get_close_matches(str(value), list(allowed), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
+        hint = did_you_mean(value, allowed)
         raise ValidationError(
             f"unknown {kind} {value!r}: allowed values are {sorted(allowed)}{hint}"
         )

@@ -6,7 +6,7 @@ import zlib
 
 import numpy as np
 import pytest
-from conftest import fitted_order
+from conftest import DISC_IDS, DISCS, fitted_order
 
 from adjointdoc._kernels import pairs
 from adjointdoc._kernels import transport as kt
@@ -69,16 +69,6 @@ def test_tangent_twin_matches_finite_differences(rng):
 
 # ----------------------------------------------------------------- Taylor tests
 
-DISCS = [
-    Discretization("donor", stepper="euler"),
-    Discretization("donor", stepper="ssprk2"),
-    Discretization("muscl", "minmod", "euler"),
-    Discretization("muscl", "minmod", "ssprk2"),
-    Discretization("muscl", "vanleer", "euler"),
-    Discretization("muscl", "vanleer", "ssprk2"),
-]
-
-
 def _objectives(g):
     X, Y = g.mesh()
     return {
@@ -89,7 +79,7 @@ def _objectives(g):
     }
 
 
-@pytest.mark.parametrize("disc", DISCS, ids=lambda d: f"{d.scheme}-{d.limiter}-{d.stepper}")
+@pytest.mark.parametrize("disc", DISCS, ids=DISC_IDS)
 @pytest.mark.parametrize("name", ["tracking", "terminal_tracking", "control_effort",
                                   "terminal_potential"])
 def test_taylor_rate_two(disc, name):

@@ -3,32 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import assert_clean_error, cli
 
 TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
         "kernel_supersample=2"]
 SUBCOMMANDS = ("run", "paper", "verify", "study", "plot", "evaluate")
-
-
-def cli(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
-    return subprocess.run([sys.executable, "-m", "adjointdoc.cli", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout)
-
-
-def assert_clean_error(res: subprocess.CompletedProcess, command: str, match: str) -> None:
-    """Exit 2, one line on stderr naming the subcommand, no traceback."""
-    assert res.returncode == 2, res.stderr
-    assert "Traceback" not in res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith(f"adjointdoc {command}: error:")
-    assert match in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_clean_error, cli
 
 from adjointdoc.agents import ConvexPolygon, Disc, simulate_agents
 from adjointdoc.battery import lq_problem
@@ -251,12 +252,6 @@ def test_sampled_agents_inside_obstacle_are_redrawn_with_a_warning(tmp_path):
     assert np.all(d > 3.0)
 
 
-def cli(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
-    return subprocess.run([sys.executable, "-m", "adjointdoc.cli", *map(str, args)],
-                          capture_output=True, text=True, cwd=cwd, env=env, timeout=timeout)
-
-
 def _cli_args(case: str, tmp: Path) -> list:
     out = tmp / "out"
     if case == "corrupt":
@@ -294,12 +289,7 @@ def _cli_args(case: str, tmp: Path) -> list:
                          [pytest.param(*r[1:], id=r[0]) for r in CLI_ROWS])
 def test_bad_input_cli(tmp_path, command, case, match):
     res = cli(command, *_cli_args(case, tmp_path), cwd=tmp_path)
-    assert res.returncode == 2, res.stderr
-    assert "Traceback" not in res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
-    assert lines[0].startswith(f"adjointdoc {command}: error:")
-    assert match in lines[0], lines[0]
+    assert_clean_error(res, command, match)
     assert not (tmp_path / "out" / "solution.nc").exists() or case == "existing"
 
 
@@ -443,26 +433,35 @@ def test_checkpoint_roundtrip_without_pickle(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["c.npz"]  # no temporary left
 
 
-@pytest.mark.parametrize("interrupt_at", [3, 7])
-def test_projected_gradient_resume_is_exact(tmp_path, interrupt_at):
-    J, _, _ = lq_problem(12)
-    full = projected_gradient(J, np.zeros(J.shape), maxiter=15, rtol=1e-12)
+def _interrupt_and_resume(optimiser, tmp_path, interrupt_at, **kw):
+    """Run uninterrupted; run again, Ctrl-C at ``interrupt_at``; resume from the checkpoint.
+
+    Each run gets a fresh LQ functional. Returns ``(full, saved checkpoint, resumed)``.
+    """
+    J = lq_problem(12)[0]
+    full = optimiser(J, np.zeros(J.shape), **kw)
     ck = tmp_path / "ck.npz"
 
     def stop(it, u, Jv, r):
         if it == interrupt_at:
             raise KeyboardInterrupt
 
-    J2, _, _ = lq_problem(12)
+    J2 = lq_problem(12)[0]
     with pytest.raises(KeyboardInterrupt):
-        projected_gradient(J2, np.zeros(J2.shape), maxiter=15, rtol=1e-12, callback=stop,
-                           checkpoint=ck, checkpoint_every=2)
+        optimiser(J2, np.zeros(J2.shape), callback=stop, checkpoint=ck,
+                  checkpoint_every=2, **kw)
     saved = load_checkpoint(ck)
     # the callback of iteration k interrupts before k is accepted: k - 1 is the last good one
     assert saved.reason == "interrupted" and saved.iteration == interrupt_at - 1
     assert len(saved.history["objective"]) == interrupt_at
-    J3, _, _ = lq_problem(12)
-    res = projected_gradient(J3, None, maxiter=15, rtol=1e-12, resume=ck, checkpoint=ck)
+    resumed = optimiser(lq_problem(12)[0], None, resume=ck, checkpoint=ck, **kw)
+    return full, saved, resumed
+
+
+@pytest.mark.parametrize("interrupt_at", [3, 7])
+def test_projected_gradient_resume_is_exact(tmp_path, interrupt_at):
+    full, saved, res = _interrupt_and_resume(projected_gradient, tmp_path, interrupt_at,
+                                             maxiter=15, rtol=1e-12)
     np.testing.assert_array_equal(res.u, full.u)
     assert res.history == full.history and res.status == full.status
 
@@ -470,40 +469,15 @@ def test_projected_gradient_resume_is_exact(tmp_path, interrupt_at):
 def test_fbsm_resume_is_exact(tmp_path):
     from adjointdoc.optimize import fbsm
 
-    J, _, _ = lq_problem(12)
-    full = fbsm(J, np.zeros(J.shape), maxiter=8, rtol=1e-12)
-    ck = tmp_path / "ck.npz"
-
-    def stop(it, u, Jv, r):
-        if it == 2:
-            raise KeyboardInterrupt
-
-    J2, _, _ = lq_problem(12)
-    with pytest.raises(KeyboardInterrupt):
-        fbsm(J2, np.zeros(J2.shape), maxiter=8, rtol=1e-12, callback=stop, checkpoint=ck)
-    saved = load_checkpoint(ck)
-    assert saved.reason == "interrupted" and saved.iteration == 1 and saved.method == "fbsm"
-    J3, _, _ = lq_problem(12)
-    res = fbsm(J3, None, maxiter=8, rtol=1e-12, resume=ck)
+    full, saved, res = _interrupt_and_resume(fbsm, tmp_path, 2, maxiter=8, rtol=1e-12)
+    assert saved.method == "fbsm"
     np.testing.assert_array_equal(res.u, full.u)
     assert res.history == full.history and res.status == full.status
 
 
 def test_lbfgsb_resume_reaches_the_same_optimum(tmp_path):
     """Restarting loses the curvature pairs: J agrees within tolerance, not the iterates."""
-    J, _, _ = lq_problem(12)
-    full = lbfgsb(J, np.zeros(J.shape), maxiter=60, rtol=1e-5)
-    ck = tmp_path / "ck.npz"
-
-    def stop(it, u, Jv, r):
-        if it == 5:
-            raise KeyboardInterrupt
-
-    J2, _, _ = lq_problem(12)
-    with pytest.raises(KeyboardInterrupt):
-        lbfgsb(J2, np.zeros(J2.shape), maxiter=60, rtol=1e-5, callback=stop, checkpoint=ck)
-    J3, _, _ = lq_problem(12)
-    res = lbfgsb(J3, None, maxiter=60, rtol=1e-5, resume=ck)
+    full, saved, res = _interrupt_and_resume(lbfgsb, tmp_path, 5, maxiter=60, rtol=1e-5)
     assert res.status == full.status and res.n_iter == full.n_iter == 60
     assert res.history["objective"][:5] == full.history["objective"][:5]
     print(f"L-BFGS-B LQ: J uninterrupted {full.J!r}, resumed {res.J!r}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import fitted_order
+from conftest import DISC_IDS, DISCS, fitted_order
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,15 +20,7 @@ from adjointdoc.transport import (
     cfl_number,
 )
 
-DISCS = [
-    Discretization("donor", stepper="euler"),
-    Discretization("donor", stepper="ssprk2"),
-    Discretization("muscl", "minmod", "euler"),
-    Discretization("muscl", "minmod", "ssprk2"),
-    Discretization("muscl", "vanleer", "euler"),
-    Discretization("muscl", "vanleer", "ssprk2"),
-]
-IDS = [f"{d.scheme}-{d.limiter}-{d.stepper}" for d in DISCS]
+IDS = DISC_IDS
 
 
 def constant_field(problem, vx, vy):

@@ -97,6 +97,21 @@ def _vanleer_frozen(a, b):
 
 
 @njit(cache=True, inline="always")
+def _write_row(phi, cx, cy, fx, fy0, fy1, j, out, base, blend):
+    # row j of phi - div(F) from its face fluxes; with ``blend`` the SSP-RK2
+    # average (base + E(phi)) / 2 is fused into the write of its second stage
+    nx = phi.shape[1]
+    if blend:
+        for i in range(nx):
+            out[j, i] = 0.5 * (base[j, i] + phi[j, i] - cx * (fx[i + 1] - fx[i])
+                               - cy * (fy1[i] - fy0[i]))
+    else:
+        for i in range(nx):
+            out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+
+
+
+@njit(cache=True, inline="always")
 def _donor_rows(phi, ax, ay, cx, cy, j0, j1, out, base, blend):
     ny, nx = phi.shape
     fx = np.empty(nx + 1)
@@ -120,13 +135,7 @@ def _donor_rows(phi, ax, ay, cx, cy, j0, j1, out, base, blend):
             for i in range(nx):
                 a = ay[j + 1, i]
                 fy1[i] = max(a, 0.0) * phi[j, i] + min(a, 0.0) * phi[j + 1, i]
-        if blend:  # the SSP-RK2 average fused into its second stage
-            for i in range(nx):
-                out[j, i] = 0.5 * (base[j, i] + phi[j, i] - cx * (fx[i + 1] - fx[i])
-                                   - cy * (fy1[i] - fy0[i]))
-        else:
-            for i in range(nx):
-                out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+        _write_row(phi, cx, cy, fx, fy0, fy1, j, out, base, blend)
 
 
 @njit(cache=True)
@@ -292,13 +301,7 @@ def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out, base, blend):
                     max(a, 0.0) * (phi[j - 1, i] + 0.5 * sm[i])
                     + min(a, 0.0) * (phi[j, i] - 0.5 * s0[i])
                 )
-        if blend:  # the SSP-RK2 average fused into its second stage
-            for i in range(nx):
-                out[j, i] = 0.5 * (base[j, i] + phi[j, i] - cx * (fx[i + 1] - fx[i])
-                                   - cy * (fy1[i] - fy0[i]))
-        else:
-            for i in range(nx):
-                out[j, i] = phi[j, i] - cx * (fx[i + 1] - fx[i]) - cy * (fy1[i] - fy0[i])
+        _write_row(phi, cx, cy, fx, fy0, fy1, j, out, base, blend)
 
 
 @njit(cache=True)
