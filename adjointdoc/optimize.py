@@ -14,6 +14,7 @@ stopped. ``result.to_dataset()`` writes the history into the solution Dataset.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import time
 from dataclasses import dataclass, field
@@ -188,6 +189,17 @@ class _Run:
     def interrupted(self) -> None:
         self.save("interrupted")
 
+    @contextlib.contextmanager
+    def guard(self):
+        """Around an optimiser's loop: name the iteration of a fault, checkpoint on Ctrl-C."""
+        try:
+            yield
+        except NumericalError as e:
+            raise self.fault(e) from e
+        except KeyboardInterrupt:
+            self.interrupted()
+            raise
+
     def finish(self, result: OptimizeResult) -> OptimizeResult:
         self.save("final")
         return result
@@ -302,7 +314,7 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     rec = _Recorder(J, u_max, kind, callback)
     run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
     start = 1
-    try:
+    with run.guard():
         if resume is not None:
             ck, u, Jv, d = _restart(run, resume, J)
             alpha = float(ck.state["alpha"])
@@ -342,11 +354,6 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step)
             run.good(it, u, Jv, alpha=alpha)
-    except NumericalError as e:
-        raise run.fault(e) from e
-    except KeyboardInterrupt:
-        run.interrupted()
-        raise
     status = CONVERGED if rec.history["residual"][-1] <= tol else MAXITER
     return run.finish(rec.result(u, Jv, status, f"stopped after {maxiter} iterations", method))
 
@@ -388,7 +395,7 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
     class _Stop(Exception):
         pass
 
-    try:
+    with run.guard():
         if resume is not None:
             ck, u0, J0, d0 = _restart(run, resume, J)
             done = ck.iteration
@@ -443,11 +450,6 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
                 status = CONVERGED if rec.history["residual"][-1] <= tol else LINE_SEARCH
         except _Stop:
             status, message = CONVERGED, f"projected residual below {tol:.3g}"
-    except NumericalError as e:
-        raise run.fault(e) from e
-    except KeyboardInterrupt:
-        run.interrupted()
-        raise
     return run.finish(rec.result(state["u"], state["J"], status, message, method))
 
 
@@ -506,7 +508,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     rec = _Recorder(J, u_max, "disk", callback)
     run = _Run("fbsm", rec, checkpoint, checkpoint_every, scenario, rng)
     start = 1
-    try:
+    with run.guard():
         if resume is not None:
             ck, u, Jv, d = _restart(run, resume, J)
             omega = float(ck.state["omega"])
@@ -548,11 +550,6 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
             rec(u, Jv, d, step)
             omega = min(1.0, 1.5 * omega)
             run.good(it, u, Jv, omega=omega)
-    except NumericalError as e:
-        raise run.fault(e) from e
-    except KeyboardInterrupt:
-        run.interrupted()
-        raise
     status = CONVERGED if rec.history["residual"][-1] <= tol else MAXITER
     return run.finish(rec.result(u, Jv, status, f"stopped after {maxiter} iterations", "fbsm"))
 
