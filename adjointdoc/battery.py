@@ -21,7 +21,8 @@ from adjointdoc.objectives import (
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.verification import dot_test, fit_order, taylor_test
 
-__all__ = ["run_battery", "smooth_control", "contraction_problem", "lq_problem"]
+__all__ = ["run_battery", "smooth_control", "generic_point", "generic_taylor_rows",
+           "contraction_problem", "lq_problem"]
 
 
 def _row(check, value, threshold, passed):
@@ -61,6 +62,111 @@ def taylor_point(problem: TransportProblem, rng, phi0: np.ndarray):
     u = np.ones(problem.control_shape)
     u *= rng.uniform(0.2, 0.6, (problem.n_intervals, 2, 1, 1)) * problem.speed_bound
     return ramp, u
+
+
+def _smooth_field(grid: Grid, rng, lead: tuple, modes: int = 4) -> np.ndarray:
+    """Sum of ``modes`` random separable cosines per leading index, shape lead + (ny, nx)."""
+    X, Y = grid.mesh()
+    out = np.zeros(lead + grid.shape)
+    for idx in np.ndindex(*lead):
+        for _ in range(modes):
+            kx, ky = rng.uniform(0.5, 3.0, 2) * 2 * np.pi / np.array([grid.Lx, grid.Ly])
+            px, py = rng.uniform(0.0, 2 * np.pi, 2)
+            out[idx] += rng.normal() * np.cos(kx * X + px) * np.cos(ky * Y + py)
+    return out
+
+
+def generic_point(problem: TransportProblem, rng) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A generic Taylor-test point ``(phi0, u, direction)``, not chosen to avoid kinks.
+
+    Returns
+    -------
+    phi0 : ndarray, shape (ny, nx)
+        A mixture of 2-5 Gaussians with random centres, widths and weights, plus
+        one per cent of the uniform density.
+    u : ndarray, shape (K, 2, ny, nx)
+        A random smooth field (a few random cosine modes per interval and
+        component) that changes sign in space, scaled to at most 0.6 u_max per
+        component and inside the speed disk.
+    direction : ndarray, shape (K, 2, ny, nx)
+        Another random smooth field plus white noise.
+
+    Notes
+    -----
+    Unlike :func:`taylor_point`, nothing keeps the path away from upwind
+    switches or limiter branches; :func:`~adjointdoc.verification.taylor_test`
+    has to find the asymptotic regime below the nearest kink.
+    """
+    g = problem.grid
+    phi = np.zeros(g.shape)
+    for _ in range(int(rng.integers(2, 6))):
+        m = rng.uniform([0.15 * g.Lx, 0.15 * g.Ly], [0.85 * g.Lx, 0.85 * g.Ly])
+        phi += rng.uniform(0.2, 1.0) * g.gaussian((m[0], m[1]), rng.uniform(0.004, 0.02) * g.area)
+    lead = (problem.n_intervals, 2)
+    u = _smooth_field(g, rng, lead)
+    u *= 0.6 * problem.speed_bound / np.max(np.abs(u))
+    speed = np.hypot(u[:, 0], u[:, 1])
+    u *= np.minimum(1.0, 0.9 * problem.speed_bound / np.maximum(speed, 1e-300))[:, None]
+    d = _smooth_field(g, rng, lead) + 0.3 * rng.uniform(-1.0, 1.0, u.shape)
+    # Gaussian cell averages are exactly zero where the tails underflow; two equal
+    # neighbours put the point *on* a limiter kink, so add a one per cent floor
+    phi = g.normalize(phi) + 0.01 / g.area
+    return g.normalize(phi), u, d
+
+
+#: every scheme x limiter x stepper of the transport solver
+ALL_DISCRETIZATIONS = (
+    Discretization("donor", stepper="euler"), Discretization("donor", stepper="ssprk2"),
+    Discretization("muscl", "minmod", "euler"), Discretization("muscl", "minmod", "ssprk2"),
+    Discretization("muscl", "vanleer", "euler"), Discretization("muscl", "vanleer", "ssprk2"),
+)
+
+
+def _disc_name(disc: Discretization) -> str:
+    return disc.scheme + (f"/{disc.limiter}" if disc.scheme == "muscl" else "") + \
+        f"/{disc.stepper}"
+
+
+def generic_taylor_rows(points: int = 20, seed: int = 0,
+                        discretizations=ALL_DISCRETIZATIONS) -> list[dict]:
+    """Taylor tests at ``points`` generic random points per objective x discretisation.
+
+    The objectives are the four transport objectives of :mod:`adjointdoc.objectives`
+    and ``-P_t`` of the track-detection objective. One row per pair; it passes
+    when every point does (rate 2 in the asymptotic regime, kinks crossed by
+    the larger steps allowed).
+    """
+    from adjointdoc.doc import doc_functional
+    from adjointdoc.scenario import Scenario
+
+    # a small problem: each face and limiter switch is a kink of J, and the fewer
+    # there are, the farther the nearest one lies from a random point
+    g = Grid(16, 14, 90.0, 82.51)
+    X, Y = g.mesh()
+    rng = np.random.default_rng(seed)
+    objs = [TrackingTerm(g.gaussian((50, 30), 100.0)), ControlEffort(0.1),
+            TerminalPotential(((X - 60) ** 2 + (Y - 40) ** 2) / 1000),
+            TerminalTrackingTerm(g.uniform())]
+    rows = []
+    for disc in discretizations:
+        p = TransportProblem(g, 1 / 6, 4, 6.0, discretization=disc)
+        sc = Scenario.quick(nx=g.nx, ny=g.ny, horizon_hours=2 / 3, window_hours=2 / 3,
+                            n_headings=4, n_speeds=1, scheme=disc.scheme, limiter=disc.limiter,
+                            stepper=disc.stepper, control_effort=0.0)
+        cases = [(obj.name, lambda phi0, obj=obj, p=p: ReducedFunctional(p, phi0, obj))
+                 for obj in objs]
+        cases.append(("-P_t", lambda phi0, sc=sc: doc_functional(sc, phi0=phi0)))
+        for name, make in cases:
+            ok, kinks = 0, 0
+            for _ in range(points):
+                J = make(g.uniform())
+                phi0, u, d = generic_point(J.problem, rng)
+                r = taylor_test(make(phi0), u, d)
+                ok += r.passed()
+                kinks += r.diagnosis == "kink crossed"
+            rows.append(_row(f"taylor {name} {_disc_name(disc)}: generic points passed "
+                             f">= {points} (kinks crossed at {kinks})", ok, points, ok == points))
+    return rows
 
 
 def taylor_rows(quick: bool = False, seed: int = 0) -> list[dict]:
@@ -195,6 +301,7 @@ def run_battery(quick: bool = False) -> list[dict]:
     for name, err in dot_test().items():
         rows.append(_row(f"dot test {name}", err, 1e-12, err <= 1e-12))
     rows += taylor_rows(quick)
+    rows += generic_taylor_rows(points=3 if quick else 20)
     rows += costate_rows(quick)
     rows += _detection_rows()
     if not quick:
