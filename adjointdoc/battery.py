@@ -259,7 +259,7 @@ def costate_rows(quick: bool = False) -> list[dict]:
 
 def lq_problem(n: int, scheme: str = "muscl", beta: float = 1.0, T: float = 1.0,
                umax: float = 8.0):
-    """Closed-form linear-quadratic problem (DESIGN/issue): returns (J, u_exact, J_star).
+    """Closed-form linear-quadratic problem: returns (J, u_exact, J_star).
 
     f = u, L = phi |u|^2 / 2, Phi = int phi_T beta |x - x*|^2 / 2, Gaussian phi0 on
     [0, 10]^2. The optimum is ``u = -p(t)(x - x*)``, ``p = beta / (1 + beta (T - t))``
@@ -284,12 +284,12 @@ def lq_problem(n: int, scheme: str = "muscl", beta: float = 1.0, T: float = 1.0,
 
 
 def lq_rows(quick: bool = False) -> list[dict]:
-    from adjointdoc.optimize import lbfgsb
+    from adjointdoc.optimize import projected_lbfgs
 
     rows = []
     for n in (24,) if quick else (24, 40):
         J, u_exact, J_star = lq_problem(n)
-        res = lbfgsb(J, u_exact * 0.0, maxiter=150 if quick else 300, rtol=1e-6)
+        res = projected_lbfgs(J, u_exact * 0.0, maxiter=150 if quick else 300, rtol=1e-6)
         err = abs(res.J - J_star) / J_star
         rows.append(_row(f"LQ closed form: |J - J*|/J*, n={n}", err, 0.05, err <= 0.05))
     return rows

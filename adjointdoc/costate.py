@@ -116,7 +116,7 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
     interpolated linearly in time between ``lam_k`` and ``lam_{k+1}``.
     """
     from adjointdoc._kernels import transport as kt
-    from adjointdoc.optimize import costate_gradient
+    from adjointdoc.controls import costate_gradient
 
     g = problem.grid
     K, s = problem.n_intervals, problem.substeps

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from adjointdoc.controls import project
+
 __all__ = [
     "TaylorResult",
     "taylor_test",
@@ -291,15 +293,6 @@ def _load_builtin_pairs() -> None:
 
 
 # ------------------------------------------------------------------ residual
-
-
-def project(u: np.ndarray, u_max: float, kind: str = "disk") -> np.ndarray:
-    """Project a control (K, 2, ny, nx) onto ``|u| <= u_max`` (disk) or the box."""
-    if kind == "box":
-        return np.clip(u, -u_max, u_max)
-    speed = np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2)
-    scale = np.minimum(1.0, u_max / np.maximum(speed, 1e-300))
-    return u * scale[:, None]
 
 
 def optimality_residual(gradient: np.ndarray, u: np.ndarray, u_max: float | None,

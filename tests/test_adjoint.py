@@ -21,7 +21,7 @@ from adjointdoc.objectives import (
     TerminalTrackingTerm,
     TrackingTerm,
 )
-from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient
+from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient, projected_lbfgs
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.verification import PAIRS, dot_test, optimality_residual, taylor_test
 
@@ -219,7 +219,7 @@ def test_lq_closed_form_and_refinement():
     rel, uerr = [], []
     for n in (16, 24):
         J, u_exact, J_star = lq_problem(n)
-        res = lbfgsb(J, np.zeros(J.shape), maxiter=250, rtol=1e-7)
+        res = projected_lbfgs(J, np.zeros(J.shape), maxiter=250, rtol=1e-7)
         rel.append(abs(res.J - J_star) / J_star)
         phi = J.state(res.u)[:-1, None]
         uerr.append(np.sqrt(np.sum(phi * (res.u - u_exact) ** 2) / np.sum(phi * u_exact**2)))
@@ -249,7 +249,7 @@ def test_dynamic_optimal_transport_between_gaussians():
     for w in (1e3, 1e4):
         eff = ControlEffort(1.0)
         J = ReducedFunctional(p, g.gaussian(m0, s0**2), eff + w * TerminalTrackingTerm(target))
-        res = lbfgsb(J, u, maxiter=300, rtol=1e-8)
+        res = projected_lbfgs(J, u, maxiter=300, rtol=1e-8)
         u = res.u
         kinetic = eff.value(J.state(u), u, p)
         gaps.append(abs(kinetic - W2sq / (2 * T)) / (W2sq / (2 * T)))
@@ -266,7 +266,8 @@ def _small_lq(n=12):
     return J
 
 
-@pytest.mark.parametrize("solver", [lbfgsb, projected_gradient, fbsm])
+@pytest.mark.parametrize("solver", [projected_lbfgs, lbfgsb, projected_gradient, fbsm])
+@pytest.mark.filterwarnings("ignore:lbfgsb bounds each component")
 def test_solvers_decrease_and_report_honestly(solver):
     J = _small_lq()
     res = solver(J, np.zeros(J.shape), maxiter=25, rtol=1e-12)
@@ -306,3 +307,5 @@ def test_fbsm_needs_effort_and_unknown_method():
         fbsm(J, np.zeros(J.shape))
     with pytest.raises(ValidationError, match=r"unknown optimiser 'newton'"):
         minimize(J, np.zeros(J.shape), method="newton")
+    with pytest.raises(ValidationError, match=r"unknown optimiser 'L-BFGS'.*did you mean"):
+        minimize(J, np.zeros(J.shape), method="L-BFGS")

@@ -8,6 +8,7 @@ subprocess); ``test_table_matches_docs`` keeps the two lists in step.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -36,9 +37,12 @@ from adjointdoc.grid import Grid
 from adjointdoc.io import read_netcdf, write_netcdf
 from adjointdoc.montecarlo import detect_tracks
 from adjointdoc.objectives import Objective
-from adjointdoc.optimize import lbfgsb, minimize, projected_gradient
+from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient, projected_lbfgs
 from adjointdoc.scenario import Scenario
 from adjointdoc.transport import Discretization, TransportProblem
+
+# the box optimiser is exercised on purpose here
+pytestmark = pytest.mark.filterwarnings("ignore:lbfgsb bounds each component")
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "robustness.md"
@@ -47,6 +51,9 @@ TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
 
 G = Grid(8, 8, 10.0, 10.0)
 P = TransportProblem(G, 0.1, 2, 1.0)
+
+# the box optimiser is exercised on purpose here
+pytestmark = pytest.mark.filterwarnings("ignore:lbfgsb bounds each component")
 
 
 def _phi(**change) -> np.ndarray:
@@ -339,7 +346,9 @@ def _faulty(n: int, where: str = "value"):
     return ReducedFunctional(J.problem, J.phi0, FaultAfter(J.objective, n, where))
 
 
-@pytest.mark.parametrize("solver", [projected_gradient, lbfgsb])
+# the wrapper hides the LQ effort term (eps = 1) from fbsm, so it is passed on
+@pytest.mark.parametrize("solver", [projected_lbfgs, projected_gradient,
+                                    functools.partial(fbsm, eps=1.0), lbfgsb])
 @pytest.mark.parametrize("where", ["value", "backward"])
 def test_nan_fault_names_iteration_and_keeps_last_good(tmp_path, solver, where):
     J = _faulty(6, where)
@@ -398,7 +407,7 @@ def _wrong_sign():
     return WrongSign(J.problem, J.phi0, J.objective)
 
 
-@pytest.mark.parametrize("solver", [projected_gradient, lbfgsb])
+@pytest.mark.parametrize("solver", [projected_lbfgs, projected_gradient, fbsm, lbfgsb])
 def test_line_search_failure_is_reported_honestly(solver):
     J = _wrong_sign()
     res = solver(J, np.zeros(J.shape), maxiter=20, rtol=1e-12)
@@ -463,16 +472,27 @@ def test_projected_gradient_resume_is_exact(tmp_path, interrupt_at):
     full, saved, res = _interrupt_and_resume(projected_gradient, tmp_path, interrupt_at,
                                              maxiter=15, rtol=1e-12)
     np.testing.assert_array_equal(res.u, full.u)
-    assert res.history == full.history and res.status == full.status
+    assert _no_clock(res.history) == _no_clock(full.history) and res.status == full.status
+
+
+def _no_clock(history: dict) -> dict:
+    # wall times cannot repeat; everything else must, bit for bit
+    return {k: v for k, v in history.items() if k != "seconds"}
 
 
 def test_fbsm_resume_is_exact(tmp_path):
-    from adjointdoc.optimize import fbsm
-
     full, saved, res = _interrupt_and_resume(fbsm, tmp_path, 2, maxiter=8, rtol=1e-12)
     assert saved.method == "fbsm"
     np.testing.assert_array_equal(res.u, full.u)
-    assert res.history == full.history and res.status == full.status
+    assert _no_clock(res.history) == _no_clock(full.history) and res.status == full.status
+
+
+def test_projected_lbfgs_resume_is_exact(tmp_path):
+    full, saved, res = _interrupt_and_resume(projected_lbfgs, tmp_path, 6, maxiter=12,
+                                             rtol=1e-12)
+    assert saved.method == "projected_lbfgs" and saved.state["pairs"] == 5
+    np.testing.assert_array_equal(res.u, full.u)
+    assert _no_clock(res.history) == _no_clock(full.history) and res.status == full.status
 
 
 def test_lbfgsb_resume_reaches_the_same_optimum(tmp_path):
@@ -599,7 +619,7 @@ def test_adjoint_doc_is_bitwise_reproducible():
     b, Jb = solve_adjoint_doc(sc, maxiter=2)
     np.testing.assert_array_equal(a.u, b.u)
     np.testing.assert_array_equal(Ja.state(a.u), Jb.state(b.u))
-    assert a.history == b.history
+    assert _no_clock(a.history) == _no_clock(b.history)
 
 
 def test_agents_are_bitwise_reproducible():

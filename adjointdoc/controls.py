@@ -1,0 +1,171 @@
+"""The admissible controls: the speed disk, projections onto it, and maps between grids.
+
+The control of every agent is a velocity through the water ``u(x, t)``, shared
+by the density and by the vehicles, and the vehicle obeys ``|u| <= u_max`` (its
+top speed). The admissible set is therefore the *disk* in every cell and
+interval. A per-component box ``|u_x|, |u_y| <= u_max`` contains the disk and
+lets mass move at ``sqrt(2) u_max``; it is kept only as an explicit opt-in.
+
+Conventions: a control has shape (K, 2, ny, nx), component 0 is x, 1 is y, km/h,
+cell-centred and constant on each control interval.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc.errors import ValidationError
+from adjointdoc.grid import Grid
+
+__all__ = ["KINDS", "speed", "project", "check_kind", "admissibility", "costate_gradient",
+           "prolong", "restrict"]
+
+#: admissible sets: the speed disk (physical) and the component box (opt-in)
+KINDS = ("disk", "box")
+
+
+def check_kind(kind: str) -> str:
+    """Validate the name of an admissible set."""
+    if kind not in KINDS:
+        raise ValidationError(
+            f"unknown admissible set {kind!r}: allowed values are {list(KINDS)} ('disk' is "
+            f"|u| <= u_max, what the vehicle obeys)"
+        )
+    return kind
+
+
+def speed(u: np.ndarray) -> np.ndarray:
+    """``|u|`` per interval and cell, shape (K, ny, nx) for a control (K, 2, ny, nx)."""
+    return np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2)
+
+
+def project(u: np.ndarray, u_max: float, kind: str = "disk") -> np.ndarray:
+    """Euclidean projection of a control (K, 2, ny, nx) onto the disk (or the box).
+
+    Notes
+    -----
+    The disk projection scales each cell's vector by ``min(1, u_max / |u|)``;
+    it is exact, separable per cell and commutes with any positive scalar
+    weighting of the cells, so ``u = P(u - a g)`` for one ``a > 0`` per cell is
+    the first-order optimality condition whatever the ``a``.
+    """
+    if kind == "box":
+        return np.clip(u, -u_max, u_max)
+    check_kind(kind)
+    s = speed(u)
+    scale = np.minimum(1.0, u_max / np.maximum(s, 1e-300))
+    return u * scale[:, None]
+
+
+def admissibility(u: np.ndarray, u_max: float, density: np.ndarray | None = None,
+                  grid: Grid | None = None) -> dict[str, float]:
+    """How a control sits in the speed disk.
+
+    Parameters
+    ----------
+    u : ndarray, shape (K, 2, ny, nx)
+    u_max : float
+    density : ndarray, shape (K + 1, ny, nx) or (K, ny, nx), optional
+        The density the control moves; with ``grid``, the mass fractions moving
+        faster than the bound are reported too (density of interval k is
+        ``density[k]``).
+    grid : Grid, optional
+
+    Returns
+    -------
+    dict
+        ``max_speed_kmh``, ``max_speed_over_bound`` (``max |u| / u_max``) and,
+        with a density, ``fast_mass_fraction_mean`` and ``fast_mass_fraction_max``
+        (the mass moving faster than ``u_max (1 + 1e-9)``, averaged over the
+        intervals and in the worst interval).
+    """
+    s = speed(u)
+    out = {"max_speed_kmh": float(s.max()) if s.size else 0.0}
+    out["max_speed_over_bound"] = out["max_speed_kmh"] / u_max
+    if density is not None and grid is not None:
+        K = u.shape[0]
+        mass = np.asarray(density)[:K] * grid.cell_area
+        fast = np.sum(mass * (s > u_max * (1 + 1e-9)), axis=(1, 2)) / np.sum(mass, axis=(1, 2))
+        out["fast_mass_fraction_mean"] = float(fast.mean())
+        out["fast_mass_fraction_max"] = float(fast.max())
+    return out
+
+
+def costate_gradient(lam: np.ndarray, grid: Grid) -> np.ndarray:
+    """Central-difference gradient of a costate field, (..., ny, nx) -> (..., 2, ny, nx).
+
+    One-sided at the walls. This is the ``grad(lambda)`` of the continuous
+    control condition ``dH/du = dL/du + phi grad(lambda)``.
+    """
+    gy, gx = np.gradient(lam, grid.dy, grid.dx, axis=(-2, -1))
+    return np.stack([gx, gy], axis=-3)
+
+
+def _axis_weights(n_from: int, n_to: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation of cell-centred values from n_from to n_to cells on one axis.
+
+    Cell centres sit at ``(i + 1/2) L / n``; outside the outermost centres the
+    value is held constant (no extrapolation).
+    """
+    pos = (np.arange(n_to) + 0.5) * n_from / n_to - 0.5
+    pos = np.clip(pos, 0.0, n_from - 1.0)
+    i0 = np.minimum(np.floor(pos).astype(np.int64), max(n_from - 2, 0))
+    t = pos - i0
+    i1 = np.minimum(i0 + 1, n_from - 1)
+    return i0, i1, t
+
+
+def prolong(field: np.ndarray, coarse: Grid, fine: Grid) -> np.ndarray:
+    """Bilinear interpolation of a cell-centred field (..., ny_c, nx_c) to ``fine``.
+
+    Parameters
+    ----------
+    field : ndarray, shape (..., coarse.ny, coarse.nx)
+    coarse, fine : Grid
+        Grids of the same region.
+
+    Returns
+    -------
+    ndarray, shape (..., fine.ny, fine.nx)
+
+    Notes
+    -----
+    Used by coarse-to-fine continuation: a control solved on a coarse grid is
+    interpolated to the next grid as its starting point. Bilinear interpolation
+    of a control inside the disk stays inside the disk (the disk is convex), up
+    to round-off that :func:`project` removes.
+    """
+    if abs(coarse.Lx - fine.Lx) > 1e-9 * fine.Lx or abs(coarse.Ly - fine.Ly) > 1e-9 * fine.Ly:
+        raise ValidationError(
+            f"prolong: the grids cover different regions ({coarse.Lx} x {coarse.Ly} km and "
+            f"{fine.Lx} x {fine.Ly} km); both must cover the same region"
+        )
+    field = np.asarray(field, dtype=float)
+    if field.shape[-2:] != coarse.shape:
+        raise ValidationError(
+            f"prolong: field has shape {field.shape}; its last two axes must be the coarse "
+            f"grid's (ny, nx) = {coarse.shape}"
+        )
+    jy0, jy1, ty = _axis_weights(coarse.ny, fine.ny)
+    ix0, ix1, tx = _axis_weights(coarse.nx, fine.nx)
+    rows = field[..., jy0, :] * (1 - ty)[:, None] + field[..., jy1, :] * ty[:, None]
+    return rows[..., ix0] * (1 - tx) + rows[..., ix1] * tx
+
+
+def restrict(field: np.ndarray, fine: Grid, coarse: Grid) -> np.ndarray:
+    """Cell averages of a fine cell-centred field on a coarse grid (integer ratios only).
+
+    Returns
+    -------
+    ndarray, shape (..., coarse.ny, coarse.nx)
+        The mean over each block of ``(fine.ny / coarse.ny) x (fine.nx / coarse.nx)``
+        cells: mass-conserving for densities.
+    """
+    ry, rx = fine.ny // coarse.ny, fine.nx // coarse.nx
+    if ry * coarse.ny != fine.ny or rx * coarse.nx != fine.nx:
+        raise ValidationError(
+            f"restrict needs integer ratios: {fine.shape} is not a multiple of {coarse.shape}"
+        )
+    f = np.asarray(field, dtype=float)
+    lead = f.shape[:-2]
+    return f.reshape(lead + (coarse.ny, ry, coarse.nx, rx)).mean(axis=(-3, -1))
