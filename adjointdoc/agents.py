@@ -43,6 +43,8 @@ __all__ = [
 
 #: default sensor update step of the paper, 10 s, in hours
 SENSOR_STEP_HOURS = 10.0 / 3600.0
+#: the controllers: fly the optimal feedback law (+ correction), or the potential field alone
+MODES = ("feedforward", "potential")
 
 
 def _positive(owner: str, name: str, val: float, example: float) -> None:
@@ -94,6 +96,16 @@ class ControllerParams:
         from ~10^4 agents on idle cores. On a shared machine, set
         ``OMP_WAIT_POLICY=PASSIVE`` before numba loads: busy-waiting OpenMP threads
         made a 10^3-agent step ~50x slower here.
+    mode : {"feedforward", "potential"} or None
+        ``"feedforward"``: every agent flies the optimal feedback law u*(x, t)
+        (the control the density was optimised with), and the potential field
+        adds a correction that pulls the swarm back towards phi*; ``"potential"``:
+        the paper's controller, thrust from the potential field alone. ``None``
+        (default) picks feed-forward when a control is given, potential otherwise.
+    correction_fraction : float
+        Feed-forward mode: the largest potential-field correction, as a fraction
+        of u_max (the sum is saturated at u_max). Default 0.5 (see docs/agents.md
+        for the measurement behind it).
     """
 
     kde_bandwidth_km: float = 4.0
@@ -108,8 +120,22 @@ class ControllerParams:
     likelihood_floor: float = 1e-3
     kde_truncate: float = 3.0
     parallel: bool = False
+    mode: str | None = None
+    correction_fraction: float = 0.5
 
     def __post_init__(self) -> None:
+        if self.mode not in (None, *MODES):
+            raise ValidationError(
+                f"ControllerParams mode={self.mode!r} is not a controller; allowed: "
+                f"{list(MODES)} or None (feed-forward when a control is given)"
+            )
+        c = self.correction_fraction
+        if isinstance(c, bool) or not isinstance(c, int | float) or not (np.isfinite(c)
+                                                                         and 0 <= c <= 1):
+            raise ValidationError(
+                f"ControllerParams correction_fraction={c!r} must lie in [0, 1] (a fraction "
+                f"of u_max); e.g. correction_fraction=0.5"
+            )
         defaults = ControllerParams.__dataclass_fields__
         for name in (
             "kde_bandwidth_km",
@@ -388,11 +414,16 @@ def _density_frames(density_series, times, grid: Grid) -> tuple[np.ndarray, np.n
         phi = grid.check_field("density_series", d)[None]
     else:
         phi = grid.check_field("density_series", d, lead=(times.size,))
-    if not np.all(np.isfinite(phi)) or np.any(phi < 0):
+    if not np.all(np.isfinite(phi)):
+        raise ValidationError("density_series must be finite; it has NaN or inf values")
+    low = float(phi.min())
+    if low < -1e-12 * max(float(phi.max()), 0.0):
         raise ValidationError(
-            "density_series must be finite and non-negative; clip negative round-off "
-            "with np.maximum(phi, 0)"
+            f"density_series must be non-negative (min {low:.3g}); negative round-off below "
+            f"1e-12 of the maximum is clipped, larger negatives are an error"
         )
+    # a transported density carries round-off negatives (~1e-95) in its far tails
+    phi = np.maximum(phi, 0.0)
     mass = grid.integrate(phi)
     if np.any(mass <= 0):
         k = int(np.argmin(mass))
@@ -428,6 +459,29 @@ def _drift_frames(drift, times: np.ndarray, grid: Grid) -> np.ndarray | None:
     if not np.all(np.isfinite(w)):
         raise ValidationError("drift contains NaN or inf")
     return np.ascontiguousarray(w)
+
+
+def _control_frames(control, times: np.ndarray, grid: Grid, vehicle: VehicleParams):
+    """Validate the feed-forward law: (K, 2, ny, nx), finite, within the top speed."""
+    if control is None:
+        return None
+    u = np.asarray(control, dtype=float)
+    K = times.size - 1
+    if u.shape != (K, 2) + grid.shape:
+        raise ShapeError(
+            f"control has shape {u.shape}; expected (K, 2, ny, nx) = {(K, 2) + grid.shape}, "
+            f"one frame per control interval of times"
+        )
+    if not np.all(np.isfinite(u)):
+        raise ValidationError("control contains NaN or inf; every value must be finite (km/h)")
+    top = float(np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2).max()) if u.size else 0.0
+    if top > vehicle.u_max_kmh * (1 + 1e-9):
+        raise ValidationError(
+            f"the control asks for {top:.6g} km/h, above the vehicle's top speed "
+            f"{vehicle.u_max_kmh:.6g} km/h; one vehicle has one speed: build the vehicle with "
+            f"VehicleParams(u_max_kmh=<the speed bound the control was optimised with>)"
+        )
+    return np.ascontiguousarray(u)
 
 
 def _inside_any(x, y, obstacles) -> np.ndarray:
@@ -500,6 +554,7 @@ def simulate_agents(
     drift: np.ndarray | Callable | None = None,
     obstacles: Sequence[Obstacle] = (),
     record_every: int = 1,
+    control: np.ndarray | None = None,
 ):
     """Drive ``n_agents`` vehicles to follow ``density_series`` and record them.
 
@@ -531,6 +586,13 @@ def simulate_agents(
     obstacles : sequence of Disc or ConvexPolygon
     record_every : int
         Record every this many steps (the initial state is always recorded).
+    control : ndarray, shape (K, 2, ny, nx), optional
+        The optimal feedback law u*(x, t) through the water, km/h, piecewise
+        constant on the control intervals: the control the density was
+        optimised with. It must respect the vehicle's top speed,
+        ``|u*| <= vehicle.u_max_kmh`` (one vehicle, one speed). With it, the
+        default controller flies u* and corrects with the potential field (see
+        :class:`ControllerParams` ``mode``).
 
     Returns
     -------
@@ -555,7 +617,13 @@ def simulate_agents(
 
     where phi^ and rho^ are phi*_k and the agents' cloud-in-cell histogram, both
     blurred by the same Gaussian of width h (so ``rho = phi*`` is the steady
-    state, wall losses cancel), and grad W is interpolated bilinearly.
+    state, wall losses cancel), and grad W is interpolated bilinearly. That is
+    the potential mode. In feed-forward mode the vehicle is commanded to the
+    water velocity ``v* = sat(u*(x, t) + beta u_max sat(-l_g grad U))``
+    (bilinear u*, inward part removed near known obstacles, ``beta =
+    correction_fraction``) with the thrust that reaches it in one step, saturated
+    at ``f_max``; at equilibrium (agents distributed as phi*) grad W vanishes and
+    each agent flies the characteristics of the continuity equation.
     """
     import xarray as xr
 
@@ -603,6 +671,13 @@ def simulate_agents(
                 "coordinates are km in the region's frame, so move it inside or drop it"
             )
     w = _drift_frames(drift, times, grid)
+    u_ff = _control_frames(control, times, grid, vehicle)
+    mode = controller.mode or ("feedforward" if u_ff is not None else "potential")
+    if mode == "feedforward" and u_ff is None:
+        raise ValidationError(
+            "ControllerParams mode='feedforward' needs the optimal feedback law: pass "
+            "control=u (K, 2, ny, nx), or use mode='potential' for the potential field alone"
+        )
 
     # control interval of every step; the tiny shift puts a step that starts
     # exactly on t_k into interval k
@@ -654,6 +729,10 @@ def simulate_agents(
     par[kern.P_OBS_CUT] = c.obstacle_cutoff * c.obstacle_length_km
     par[kern.P_A1], par[kern.P_A2], par[kern.P_FMAX] = a1, a2, f_max
     par[kern.P_UMAX] = vehicle.u_max_kmh
+    par[kern.P_FF] = 1.0 if mode == "feedforward" else 0.0
+    par[kern.P_BETA] = c.correction_fraction
+    ctrl = u_ff if mode == "feedforward" else np.zeros((1, 2, 1, 1))
+    step_u = interval if mode == "feedforward" else np.zeros(n_steps, np.int64)
 
     n_rec = n_steps // record_every + 1
     rec = np.empty((n_rec, 4, n))
@@ -665,8 +744,9 @@ def simulate_agents(
     numba.set_num_threads(threads if c.parallel else 1)
     try:
         kern.run_agents(
-            st, step_k, step_w, phihat, w_arr, has_drift, t0, taps_x, taps_y, kde_every, eps,
-            ncx, ncy, par, obs, vstart, pvx, pvy, record_every, rec, min_nn, smax, nguard,
+            st, step_k, step_w, step_u, phihat, w_arr, has_drift, ctrl, t0, taps_x, taps_y,
+            kde_every, eps, ncx, ncy, par, obs, vstart, pvx, pvy, record_every, rec, min_nn,
+            smax, nguard,
         )  # fmt: skip
     finally:
         numba.set_num_threads(threads)
@@ -696,6 +776,7 @@ def simulate_agents(
             "record_every": int(record_every),
             "target_interpolation": "piecewise constant on [t_k, t_k+1)",
             "likelihood": "L = 1/(phi^ + rho^ + eps); control descends -log(phi^ L)",
+            "controller_mode": mode,
             "drift": "none" if w is None else "gridded",
             "max_water_speed_kmh": float(smax.max()),
             "min_neighbour_distance_km": float(min_nn[0]),

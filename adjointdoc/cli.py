@@ -97,10 +97,9 @@ CHECKPOINT = "checkpoint.npz"
 
 def cmd_run(args) -> int:
     from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import doc_functional
+    from adjointdoc.doc import solve_adjoint_doc
     from adjointdoc.errors import OutputError, ValidationError
     from adjointdoc.io import atomic_write_text, write_netcdf
-    from adjointdoc.optimize import minimize
 
     sc = _load_scenario(args.scenario, args.overrides)
     if args.checkpoint_every < 1:
@@ -123,23 +122,23 @@ def cmd_run(args) -> int:
     model = TargetModel.from_scenario(sc)
 
     def cb(it, u, J, r):
-        print(f"iteration {it}: J = {J:.6g}, projected residual {r:.3g}", flush=True)
+        print(f"{u.shape[-1]} x {u.shape[-2]} grid, iteration {it}: J = {J:.6g}, projected "
+              f"residual {r:.3g}", flush=True)
 
-    # the same steps as doc.solve_adjoint_doc, plus the checkpoint of this output folder
-    J = doc_functional(sc, model=model)
-    res = minimize(J, J.problem.zero_control(), method=args.method, maxiter=args.maxiter,
-                   rtol=1e-4, callback=cb, checkpoint=ckpt,
-                   checkpoint_every=args.checkpoint_every,
-                   resume=ckpt if args.resume else None, scenario=sc.to_dict())
+    res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
+                               levels=args.levels, callback=cb, checkpoint=ckpt,
+                               checkpoint_every=args.checkpoint_every,
+                               resume=ckpt if args.resume else None)
     phi = J.state(res.u)
     P = probability(phi[:-1], model, sc.grid)
     ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P)
     ds = ds.assign(model.to_dataset_vars())
     ds.attrs.update(model.to_attrs())
     write_netcdf(ds, out / "solution.nc")
-    summary = {"P_t": P, "J": res.J, "status": res.status, "iterations": res.n_iter,
-               "projected_residual": res.residual, "seconds": res.seconds,
-               "scenario": sc.to_dict()}
+    summary = {"P_t": P, "J": res.J, "status": res.status, "message": res.message,
+               "iterations": res.n_iter, "projected_residual": res.residual,
+               "relative_residual": res.relative_residual, "seconds": res.seconds,
+               "levels": [vars(lv) for lv in res.levels], "scenario": sc.to_dict()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     # solution.nc now holds everything the checkpoint did
     ckpt.unlink(missing_ok=True)
@@ -213,9 +212,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario TOML file (default: the paper's Section VI)")
     s.add_argument("overrides", nargs="*", metavar="key=value", help="scenario overrides")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--method", default="lbfgsb", choices=["lbfgsb", "projected_gradient", "fbsm"],
-                   help="optimiser (fbsm needs control_effort > 0)")
-    s.add_argument("--maxiter", type=int, default=60)
+    s.add_argument("--method", default="projected_lbfgs",
+                   choices=["projected_lbfgs", "fbsm", "projected_gradient", "lbfgsb"],
+                   help="optimiser (default projected_lbfgs on the speed disk; fbsm needs "
+                        "control_effort > 0; lbfgsb is the non-admissible box)")
+    s.add_argument("--maxiter", type=int, default=200,
+                   help="iteration limit per grid level (default 200; the solve stops on "
+                        "its tolerance first)")
+    s.add_argument("--levels", type=int, default=None,
+                   help="coarse-to-fine grid levels (default: down to 10 cells a side; 1 "
+                        "solves on the scenario grid only)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing solution")
     s.add_argument("--resume", action="store_true",
                    help=f"continue an interrupted run from OUT/{CHECKPOINT}")

@@ -2,9 +2,10 @@
 
 :func:`solve_adjoint_doc` maximises the track-detection probability P_t over
 the 12 h horizon: the density starts from the random initial mixture and moves
-under the shared control ``u`` with ``|u_x|, |u_y| <= u_max`` (the AUV speed),
+under the shared control ``u`` with ``|u| <= u_max`` (the AUV's top speed),
 subject to the continuity equation. The reduced gradient comes from the exact
-discrete adjoint, and the optimiser is one of :mod:`adjointdoc.optimize`.
+discrete adjoint, the optimiser is one of :mod:`adjointdoc.optimize`, and the
+solve runs coarse to fine: each grid's optimum, interpolated, starts the next.
 
 :func:`solve_static_optimum` finds the best *stationary* density for the same
 target model, optimised without dynamics: the reference that tells how much the
@@ -14,20 +15,29 @@ time-varying control adds.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.controls import project, prolong
 from adjointdoc.detection import TargetModel, TrackDetectionObjective, probability_and_derivative
+from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort
-from adjointdoc.optimize import OptimizeResult, minimize
-from adjointdoc.scenario import Scenario, random_mixture_density
+from adjointdoc.optimize import OptimizeResult, method_name, minimize
+from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
 from adjointdoc.transport import Discretization, TransportProblem
 
-__all__ = ["transport_problem", "doc_functional", "solve_adjoint_doc", "StaticResult",
-           "solve_static_optimum"]
+__all__ = ["DOC_TOLERANCE", "transport_problem", "doc_functional", "continuation_grids",
+           "solve_adjoint_doc", "StaticResult", "solve_static_optimum"]
+
+#: The documented tolerance of a converged DOC solve (see ``docs/optimisation.md``):
+#: the best J improved by at most ``ftol`` (relative) over the last ``window``
+#: iterations, or the projected residual fell to ``rtol`` of the coarsest grid's start.
+DOC_TOLERANCE = {"ftol": 1e-4, "window": 10, "rtol": 1e-3}
+#: the coarsest continuation grid has at least this many cells on its shorter side
+MIN_CELLS = 10
 
 
 def transport_problem(scenario: Scenario, grid: Grid | None = None) -> TransportProblem:
@@ -59,23 +69,132 @@ def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
     return ReducedFunctional(problem, phi0, objective)
 
 
-def solve_adjoint_doc(scenario: Scenario, *, method: str = "lbfgsb", maxiter: int = 60,
-                      rtol: float = 1e-4, eps: float | None = None,
+def continuation_grids(scenario: Scenario, levels: int | None = None,
+                       min_cells: int = MIN_CELLS) -> list[tuple[int, int]]:
+    """The (nx, ny) of the coarse-to-fine levels, coarsest first, ending at the scenario grid.
+
+    Each level halves the next one's cells per side (rounding up). By default
+    the levels go down until the shorter side would fall below ``min_cells``.
+    """
+    if levels is not None and (isinstance(levels, bool) or not isinstance(levels, int)
+                               or levels < 1):
+        raise ValidationError(f"levels={levels!r} must be an integer >= 1 (1: no continuation)")
+    grids = [(scenario.nx, scenario.ny)]
+    while levels is None or len(grids) < levels:
+        nx, ny = grids[0]
+        cx, cy = -(-nx // 2), -(-ny // 2)
+        if min(cx, cy) < (min_cells if levels is None else 2):
+            break
+        grids.insert(0, (cx, cy))
+    return grids
+
+
+@dataclass
+class LevelRecord:
+    """One level of a coarse-to-fine solve."""
+
+    nx: int
+    ny: int
+    J: float
+    iterations: int
+    status: str
+    message: str
+    seconds: float
+    residual: float
+
+
+def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
+                      maxiter: int = 200, levels: int | None = None,
+                      rtol: float | None = None, ftol: float | None = None,
+                      window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
-                      workers: int = 1, callback=None) -> tuple[OptimizeResult, ReducedFunctional]:
-    """Maximise P_t by the adjoint method.
+                      workers: int = 1, callback=None, checkpoint=None,
+                      checkpoint_every: int = 5, resume=None,
+                      **options) -> tuple[OptimizeResult, ReducedFunctional]:
+    """Maximise P_t by the adjoint method, coarse to fine.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    method : str
+        Optimiser (:data:`adjointdoc.optimize.METHODS`); default the projected
+        L-BFGS on the speed disk.
+    maxiter : int
+        Iteration limit per level.
+    levels : int, optional
+        Number of grids (1: the scenario grid only); default down to
+        :data:`MIN_CELLS` cells (see :func:`continuation_grids`).
+    rtol, ftol, window : optional
+        Stopping tests (default :data:`DOC_TOLERANCE`); ``rtol`` refers to the
+        projected residual at the start of the coarsest level, so every level
+        meets the same mesh-independent tolerance.
+    eps : float, optional
+        Effort weight; default ``scenario.control_effort``.
+    u0 : ndarray, optional
+        Start on the *coarsest* grid (default zero).
+    callback : callable, optional
+        ``callback(iteration, u, J, residual)``; ``u.shape`` tells the level.
+    checkpoint, checkpoint_every, resume
+        A checkpoint file for the level in progress; on resume the levels before
+        the checkpoint's grid are skipped.
+    **options
+        Passed to the optimiser (e.g. ``m`` for the L-BFGS memory).
 
     Returns
     -------
     result : OptimizeResult
-        ``result.J`` is ``-P_t + effort``; the history holds J per iteration.
+        Of the finest level; ``result.J`` is ``-P_t + effort``.
+        ``result.levels`` lists a :class:`LevelRecord` per level.
     functional : ReducedFunctional
-        For the density path (``functional.state(result.u)``) and the dataset.
+        Of the scenario grid, for the density path and the dataset.
     """
-    J = doc_functional(scenario, model=model, eps=eps, workers=workers)
-    u0 = J.problem.zero_control() if u0 is None else u0
-    result = minimize(J, u0, method=method, maxiter=maxiter, rtol=rtol, callback=callback)
-    return result, J
+    tol = dict(DOC_TOLERANCE)
+    for k, v in (("rtol", rtol), ("ftol", ftol), ("window", window)):
+        if v is not None:
+            tol[k] = v
+    method = method_name(method)
+    model = TargetModel.from_scenario(scenario) if model is None else model
+    grids = continuation_grids(scenario, levels)
+    first = 0
+    ck = None
+    if resume is not None:
+        from adjointdoc.checkpoint import Checkpoint, load_checkpoint
+
+        ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
+        shape = tuple(ck.control.shape[-2:])
+        match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
+        if not match:
+            raise ValidationError(
+                f"the checkpoint's control is on a {shape[1]} x {shape[0]} grid, which is none "
+                f"of this solve's levels {grids}; resume with the scenario it was written for"
+            )
+        first = match[0]
+    records: list[LevelRecord] = []
+    reference = None if ck is None else ck.state.get("reference")
+    u, prev, res, J = u0, None, None, None
+    for i, (nx, ny) in enumerate(grids):
+        if i < first:
+            continue
+        sc = scenario.replace(nx=nx, ny=ny)
+        J = doc_functional(sc, model=model, eps=eps, workers=workers)
+        g = J.problem.grid
+        if i == first:
+            start = J.problem.zero_control() if u is None else np.asarray(u, dtype=float)
+        else:
+            start = project(prolong(res.u, prev, g), sc.u_max_kmh)
+        t = time.perf_counter()
+        res = minimize(J, start, method=method, maxiter=maxiter, rtol=tol["rtol"],
+                       ftol=tol["ftol"], window=tol["window"], reference_residual=reference,
+                       callback=callback, checkpoint=checkpoint,
+                       checkpoint_every=checkpoint_every,
+                       resume=ck if i == first else None, scenario=sc.to_dict(), **options)
+        reference = res.reference_residual
+        records.append(LevelRecord(nx=nx, ny=ny, J=res.J, iterations=res.n_iter,
+                                   status=res.status, message=res.message,
+                                   seconds=time.perf_counter() - t, residual=res.residual))
+        prev = g
+    res.levels = records
+    return res, J
 
 
 @dataclass
@@ -87,9 +206,14 @@ class StaticResult:
     density : ndarray, shape (ny, nx)
     P_t : float
     history : list of float
-        P_t per L-BFGS iteration.
+        P_t per L-BFGS iteration (of the finest level).
     status, message : str
+        ``"converged"`` only when a stopping test passed.
     seconds : float
+    levels : list of dict
+        ``nx``, ``ny``, ``P_t``, ``iterations``, ``status``, ``seconds`` per level.
+    evaluations : int
+        Evaluations of P_t and its derivative, all levels.
     """
 
     density: np.ndarray
@@ -98,30 +222,19 @@ class StaticResult:
     status: str
     message: str
     seconds: float
+    levels: list = field(default_factory=list)
+    evaluations: int = 0
 
 
-def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None,
-                         start: np.ndarray | None = None, maxiter: int = 150,
-                         workers: int = 1) -> StaticResult:
-    """Maximise P_t over stationary densities (no dynamics).
-
-    Notes
-    -----
-    The density is the softmax ``phi = e^theta / (dA sum e^theta)`` of free
-    logits, so it stays positive with unit mass, and
-    ``dP/dtheta = phi (g - <g, phi> dA)`` with ``g = dP/dphi``. L-BFGS works on
-    theta. The start (default: the uniform mixture) only sets the basin.
-    """
+def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: int, ftol: float,
+                  window: int, workers: int) -> tuple[np.ndarray, float, list, str, str, int]:
+    """Maximise P_t over softmax densities on one grid (see :func:`solve_static_optimum`)."""
     from scipy.optimize import minimize as sp_minimize
 
-    from adjointdoc.scenario import uniform_mixture_density
-
-    grid = scenario.grid
-    model = TargetModel.from_scenario(scenario) if model is None else model
-    start = uniform_mixture_density(scenario, grid) if start is None else start
     theta0 = np.log(np.maximum(start, 1e-300 + 1e-12 * start.max())).ravel()
     dA = grid.cell_area
     hist: list[float] = []
+    last: dict = {}
 
     def phi_of(theta):
         e = np.exp(theta - theta.max())
@@ -131,14 +244,83 @@ def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None
         phi = phi_of(theta)
         P, g = probability_and_derivative(phi, model, grid, workers=workers)
         gt = phi * (g - np.sum(g * phi) * dA)
+        last["theta"], last["P"] = theta.copy(), P
+        last["n"] = last.get("n", 0) + 1
         return -P, -gt.ravel()
 
+    class _Flat(Exception):
+        pass
+
+    def cb(theta):
+        # the accepted point is the last one evaluated: no re-evaluation
+        P = last["P"] if np.array_equal(theta, last["theta"]) else -fun(theta)[0]
+        hist.append(P)
+        if len(hist) > window and max(hist) - max(hist[:-window]) <= ftol * abs(hist[-1]):
+            raise _Flat
+
+    try:
+        res = sp_minimize(fun, theta0, jac=True, method="L-BFGS-B", callback=cb,
+                          options={"maxiter": maxiter, "ftol": 0.0, "gtol": 1e-12})
+        theta, msg = res.x, str(res.message)
+        status = "converged" if res.success else ("max_iterations" if res.nit >= maxiter
+                                                  else "line_search_failed")
+    except _Flat:
+        theta = last["theta"]
+        msg = (f"P_t improved by at most ftol {ftol:g} (relative) over the last {window} "
+               f"iterations")
+        status = "converged"
+    phi = phi_of(theta)
+    P = probability_and_derivative(phi, model, grid, workers=workers)[0]
+    return phi, P, hist, status, msg, last.get("n", 0)
+
+
+def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None,
+                         start: np.ndarray | None = None, maxiter: int = 300,
+                         levels: int | None = None, ftol: float | None = None,
+                         window: int | None = None, workers: int = 1) -> StaticResult:
+    """Maximise P_t over stationary densities (no dynamics), coarse to fine.
+
+    Parameters
+    ----------
+    maxiter : int
+        L-BFGS iterations per level.
+    levels : int, optional
+        Continuation grids, as for :func:`solve_adjoint_doc`.
+    ftol, window : optional
+        Converged when P_t improved by at most ``ftol`` (relative) over the last
+        ``window`` iterations (default :data:`DOC_TOLERANCE`).
+
+    Notes
+    -----
+    The density is the softmax ``phi = e^theta / (dA sum e^theta)`` of free
+    logits, so it stays positive with unit mass, and
+    ``dP/dtheta = phi (g - <g, phi> dA)`` with ``g = dP/dphi``. L-BFGS works on
+    theta. The start (default: the uniform mixture) only sets the basin. Each
+    coarse level's density, interpolated and renormalised, starts the next.
+    """
+    model = TargetModel.from_scenario(scenario) if model is None else model
+    ftol = DOC_TOLERANCE["ftol"] if ftol is None else ftol
+    window = DOC_TOLERANCE["window"] if window is None else window
+    grids = continuation_grids(scenario, levels)
     t0 = time.perf_counter()
-    res = sp_minimize(fun, theta0, jac=True, method="L-BFGS-B",
-                      callback=lambda th: hist.append(-fun(th)[0]),
-                      options={"maxiter": maxiter, "ftol": 1e-10, "gtol": 1e-9})
-    phi = phi_of(res.x)
-    status = "converged" if res.success else ("max_iterations" if res.nit >= maxiter
-                                              else "line_search_failed")
-    return StaticResult(density=phi, P_t=float(-res.fun), history=hist, status=status,
-                        message=str(res.message), seconds=time.perf_counter() - t0)
+    phi, prev, records, evals = None, None, [], 0
+    for i, (nx, ny) in enumerate(grids):
+        grid = scenario.replace(nx=nx, ny=ny).grid
+        if i == 0:
+            s = uniform_mixture_density(scenario, grid) if start is None else start
+            if start is not None and start.shape != grid.shape:
+                raise ValidationError(
+                    f"start has shape {start.shape}; it must be on the coarsest grid "
+                    f"(ny, nx) = {grid.shape} (or pass levels=1)"
+                )
+        else:
+            s = grid.normalize(np.maximum(prolong(phi, prev, grid), 0.0))
+        t = time.perf_counter()
+        phi, P, hist, status, msg, n = _static_level(grid, model, s, maxiter, ftol, window,
+                                                     workers)
+        evals += n
+        records.append({"nx": nx, "ny": ny, "P_t": P, "iterations": len(hist),
+                        "status": status, "seconds": time.perf_counter() - t})
+        prev = grid
+    return StaticResult(density=phi, P_t=P, history=hist, status=status, message=msg,
+                        seconds=time.perf_counter() - t0, levels=records, evaluations=evals)

@@ -68,6 +68,8 @@ class OptimizeResult:
     reference_residual : float
         The residual the relative tolerance refers to (the start's, unless
         given, e.g. by a coarse-to-fine continuation).
+    levels : list
+        Per-level records of a coarse-to-fine solve (empty for a single grid).
     """
 
     u: np.ndarray
@@ -80,6 +82,7 @@ class OptimizeResult:
     n_backward: int = 0
     seconds: float = 0.0
     reference_residual: float = float("nan")
+    levels: list = field(default_factory=list)
 
     @property
     def success(self) -> bool:

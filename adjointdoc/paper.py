@@ -4,11 +4,15 @@ Stages, each timed and logged:
 
 1. Fig. 1 — a PDF moved in a circle about the centre at constant speed (a spiral).
 2. Baselines — the random and uniform constant mixtures of Section VI.
-3. DOC by the adjoint method (the main method) from the random mixture.
+3. DOC by the adjoint method from the random mixture, on the speed disk and
+   coarse to fine: by projected L-BFGS (the main method) and by the
+   forward–backward sweep of the control condition (17).
 4. DOC by the Section IV Gaussian-mixture NLP (19)–(21).
 5. The static optimum — the best stationary density, placed at t = 0.
-6. Agents — N AUVs driven by potential fields follow each density; a Monte Carlo
-   over their real trajectories measures P_t.
+6. Agents — N AUVs (the scenario's top speed) fly each row's control as
+   feed-forward with the potential-field correction (22); the mixture row's
+   recovered velocity is not flyable, so its agents use the potential field
+   alone. A Monte Carlo over their real trajectories measures P_t.
 7. Table I (CSV and Markdown), Fig. 3, the NetCDF datasets and ``summary.json``.
 
 Compute writes datasets; the figures are drawn from them.
@@ -35,14 +39,17 @@ __all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
 
 #: Table I of the paper; its DOC row was computed with the mixture NLP
 PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
-CASES = ["random", "uniform", "doc_mixture", "doc_adjoint", "static_optimum"]
+CASES = ["random", "uniform", "doc_mixture", "doc_adjoint", "doc_fbsm", "static_optimum"]
 LABELS = {
     "random": "Random distribution",
     "uniform": "Uniform distribution",
     "doc_mixture": "DOC (Gaussian-mixture NLP, Sec. IV)",
-    "doc_adjoint": "DOC (adjoint method)",
+    "doc_adjoint": "DOC (adjoint method, projected L-BFGS)",
+    "doc_fbsm": "DOC (adjoint method, forward-backward sweep)",
     "static_optimum": "Static optimum (beyond the paper)",
 }
+#: Monte Carlo target tracks per Table I row (standard error <= 0.002)
+MC_TARGETS = 60_000
 
 
 # ---------------------------------------------------------------------- Fig. 1
@@ -128,22 +135,32 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     out : path
         Output folder (created if missing).
     quick : bool
-        Reduced grid, quadrature and iteration counts (a smoke run, < 2 min).
+        Reduced grid, quadrature and Monte Carlo (a smoke run, a few minutes).
     overwrite : bool
         Replace existing outputs; otherwise an existing ``table1.csv`` is an error.
+    maxiter : int, optional
+        Iteration limit per continuation level of the DOC solves (default 200:
+        they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count).
 
     Returns
     -------
     dict
         The summary also written to ``summary.json``.
     """
-    from adjointdoc.agents import simulate_agents
+    from adjointdoc.agents import ControllerParams, simulate_agents
+    from adjointdoc.controls import admissibility
     from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import solve_adjoint_doc, solve_static_optimum, transport_problem
+    from adjointdoc.doc import (
+        DOC_TOLERANCE,
+        solve_adjoint_doc,
+        solve_static_optimum,
+        transport_problem,
+    )
     from adjointdoc.mixture import solve_mixture
     from adjointdoc.montecarlo import monte_carlo_probability
     from adjointdoc.plotting import plot_density_panels, plot_sensors_over_density
     from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
+    from adjointdoc.vehicle import VehicleParams
 
     out = Path(out)
     if (out / "table1.csv").exists() and not overwrite:
@@ -152,10 +169,10 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     log = _Log(echo)
     scenario = Scenario.quick() if quick else Scenario()
     grid = scenario.grid
-    n_targets = 4000 if quick else 20000
-    iters = maxiter if maxiter is not None else (8 if quick else 60)
+    n_targets = 12_000 if quick else MC_TARGETS
+    iters = maxiter if maxiter is not None else 200
     summary: dict = {"adjointdoc_version": __version__, "quick": quick,
-                     "scenario": scenario.to_dict(), "rows": {}}
+                     "scenario": scenario.to_dict(), "tolerance": DOC_TOLERANCE, "rows": {}}
 
     with log.stage("Fig. 1 (transport demo)"):
         ds1 = fig1_dataset(n=96 if quick else 192)
@@ -168,10 +185,14 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     problem = transport_problem(scenario)
     model = TargetModel.from_scenario(scenario)
     K = problem.n_intervals
+    u_max = scenario.u_max_kmh
+    disk = f"|u| <= {u_max:g} km/h (disk)"
     series: dict[str, np.ndarray] = {}
     controls: dict[str, np.ndarray] = {}
     seconds: dict[str, float] = {}
     extra: dict[str, dict] = {}
+    bound: dict[str, str] = {}
+    status: dict[str, str] = {}
 
     with log.stage("baselines"):
         for case, phi in (("random", random_mixture_density(scenario, grid)),
@@ -181,24 +202,37 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             controls[case] = problem.zero_control()
             p = probability(series[case][:K], model, grid)
             seconds[case] = time.perf_counter() - t
+            bound[case], status[case] = "static", "n/a"
             log(f"  {case}: P_t = {p:.4f}")
 
-    with log.stage("DOC, adjoint method"):
-        t = time.perf_counter()
+    for case, method in (("doc_adjoint", "projected_lbfgs"), ("doc_fbsm", "fbsm")):
+        with log.stage(f"DOC, adjoint method ({method})"):
+            t = time.perf_counter()
 
-        def cb(it, u, J, r):
-            if it % 5 == 0:
-                log(f"  iteration {it}: P_t = {-J:.4f}, projected residual {r:.3g}")
+            def cb(it, u, J, r, method=method):
+                if it % 10 == 0:
+                    log(f"  {u.shape[-1]} x {u.shape[-2]}, iteration {it}: J = {J:.5f}, "
+                        f"projected residual {r:.3g}")
 
-        res, J = solve_adjoint_doc(scenario, model=model, maxiter=iters, callback=cb)
-        series["doc_adjoint"] = J.state(res.u)
-        controls["doc_adjoint"] = res.u
-        seconds["doc_adjoint"] = time.perf_counter() - t
-        extra["doc_adjoint"] = {"status": res.status, "iterations": res.n_iter,
-                                "projected_residual": res.residual,
-                                "initial_residual": res.history["residual"][0],
-                                "objective_history": res.history["objective"],
-                                "control_effort_weight": scenario.control_effort}
+            res, J = solve_adjoint_doc(scenario, method=method, model=model, maxiter=iters,
+                                       callback=cb)
+            series[case] = J.state(res.u)
+            controls[case] = res.u
+            seconds[case] = time.perf_counter() - t
+            bound[case], status[case] = disk, res.status
+            for lv in res.levels:
+                log(f"  level {lv.nx} x {lv.ny}: J = {lv.J:.5f} after {lv.iterations} "
+                    f"iterations, {lv.status} ({lv.seconds:.1f} s)")
+            log(f"  final: {res.status}, {res.message}")
+            extra[case] = {
+                "status": res.status, "message": res.message, "iterations": res.n_iter,
+                "projected_residual": res.residual,
+                "relative_residual": res.relative_residual,
+                "objective_history": res.history["objective"],
+                "control_effort_weight": scenario.control_effort,
+                "levels": [vars(lv) for lv in res.levels],
+                **admissibility(res.u, u_max, series[case], grid),
+            }
 
     with log.stage("DOC, Gaussian-mixture NLP"):
         t = time.perf_counter()
@@ -208,6 +242,10 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         series["doc_mixture"] = mres.density
         controls["doc_mixture"] = mres.velocity
         seconds["doc_mixture"] = time.perf_counter() - t
+        bound["doc_mixture"] = (f"means <= {u_max:g} km/h x Dt; recovered velocity up to "
+                                f"{mres.max_speed:.0f} km/h")
+        status["doc_mixture"] = "converged" if mres.success else "max_iterations"
+        log(f"  final: SLSQP {mres.message} after {mres.iterations} iterations")
         extra["doc_mixture"] = {
             "status": mres.message, "success": bool(mres.success),
             "iterations": int(mres.iterations),
@@ -222,26 +260,38 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
 
     with log.stage("static optimum"):
         t = time.perf_counter()
-        st = solve_static_optimum(scenario, model=model, maxiter=15 if quick else 60)
+        st = solve_static_optimum(scenario, model=model)
         series["static_optimum"] = _constant_series(st.density, K)
         controls["static_optimum"] = problem.zero_control()
         seconds["static_optimum"] = time.perf_counter() - t
-        extra["static_optimum"] = {"status": st.status, "iterations": len(st.history)}
+        bound["static_optimum"], status["static_optimum"] = "static", st.status
+        log(f"  final: P_t = {st.P_t:.4f}, {st.status} ({st.message}); levels "
+            + ", ".join(f"{lv['nx']} x {lv['ny']}: {lv['P_t']:.4f} in {lv['iterations']} it"
+                        for lv in st.levels))
+        extra["static_optimum"] = {"status": st.status, "message": st.message,
+                                   "iterations": len(st.history), "levels": st.levels,
+                                   "evaluations": st.evaluations}
 
-    with log.stage("control-effort sensitivity and FBSM (reduced scenario)"):
+    with log.stage("control-effort sensitivity (reduced scenario)"):
         summary["effort_sensitivity"] = effort_sensitivity(quick, log)
 
     rows = []
     agents_all = {}
+    vehicle = VehicleParams.for_scenario(scenario)
     with log.stage("agents and Monte Carlo"):
         times = problem.times
         for i, case in enumerate(CASES):
             t = time.perf_counter()
             P = probability(series[case][:K], model, grid)
-            agents = simulate_agents(series[case], times, grid, scenario.n_agents,
-                                     initial="sample", seed=scenario.seed + i,
-                                     sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
-                                     record_every=6)
+            # every row flies its control as feed-forward, except the mixture NLP, whose
+            # recovered velocity is not flyable: its agents use the paper's potential field
+            flyable = case != "doc_mixture"
+            agents = simulate_agents(
+                series[case], times, grid, scenario.n_agents, vehicle=vehicle,
+                controller=ControllerParams(mode="feedforward" if flyable else "potential"),
+                control=controls[case] if flyable else None, initial="sample",
+                seed=scenario.seed + i, sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
+                record_every=6)
             agents_all[case] = agents
             mc = monte_carlo_probability(agents, model, n_targets, seed=scenario.seed + 100 + i)
             seconds[case] += time.perf_counter() - t
@@ -249,30 +299,33 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                 "case": case, "label": LABELS[case], "P_t": P,
                 "P_t_monte_carlo": float(mc["p_hat"]),
                 "P_t_monte_carlo_stderr": float(mc["stderr"]),
+                "agents_over_density": float(mc["p_hat"]) / P,
+                "agents_controller": agents.attrs["controller_mode"],
+                "speed_bound": bound[case], "status": status[case],
                 "paper_P_t": PAPER_TABLE.get(case, float("nan")),
                 "seconds": seconds[case],
             })
-            log(f"  {case}: P_t = {P:.4f}, Monte Carlo {mc['p_hat']:.4f} "
-                f"+- {mc['stderr']:.4f}")
+            log(f"  {case}: P_t = {P:.4f}, agents' Monte Carlo {mc['p_hat']:.4f} "
+                f"+- {mc['stderr']:.4f} ({agents.attrs['controller_mode']})")
 
     with log.stage("outputs"):
+        by_case = {r["case"]: r for r in rows}
         for case in CASES:
-            P = next(r["P_t"] for r in rows if r["case"] == case)
             ds = _series_dataset(problem, series[case], controls[case], model, scenario,
-                                 LABELS[case], P, case=case, **{
+                                 LABELS[case], by_case[case]["P_t"], case=case, **{
                                      k: v for k, v in extra.get(case, {}).items()
-                                     if not isinstance(v, list)})
+                                     if not isinstance(v, list | dict)})
             write_netcdf(ds, out / f"solution_{case}.nc")
             ag = agents_all[case]
             ag.attrs.update({"adjointdoc_version": __version__, "case": case,
                              "scenario": json_attr(scenario.to_dict()), "seed": scenario.seed})
             write_netcdf(ag, out / f"agents_{case}.nc")
         doc = _series_dataset(problem, series["doc_adjoint"], controls["doc_adjoint"], model,
-                              scenario, LABELS["doc_adjoint"], rows[3]["P_t"])
+                              scenario, LABELS["doc_adjoint"], by_case["doc_adjoint"]["P_t"])
         plot_sensors_over_density(doc, agents_all["doc_adjoint"], [0, 6, 12], out / "fig3.png",
                                   title="Sensors over the optimal PDF (DOC, adjoint)")
         _write_table(out, rows)
-        summary["rows"] = {r["case"]: r for r in rows}
+        summary["rows"] = by_case
         summary["details"] = extra
         summary["ratios"] = _ratios(rows)
         summary["stage_seconds"] = log.stages
@@ -283,57 +336,58 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
 
 
 def effort_sensitivity(quick: bool, log=print) -> dict:
-    """P_t of the adjoint DOC against the effort weight eps, and the FBSM sweep.
+    """P_t of the adjoint DOC against the effort weight eps, on the reduced scenario.
 
-    Run on ``Scenario.quick()`` (the reduced grid) so that it costs seconds: it
-    shows that the small effort term does not decide P_t, and that the sweep (17),
-    which needs eps > 0, reaches a comparable P_t.
+    Run on ``Scenario.quick()`` (the reduced grid; 24 x 22 in a quick run) so
+    that it stays cheap: it shows that the small effort term does not decide P_t.
     """
     from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import doc_functional, solve_adjoint_doc
-    from adjointdoc.optimize import fbsm
+    from adjointdoc.doc import solve_adjoint_doc
     from adjointdoc.scenario import Scenario
 
-    sc = Scenario.quick()
+    sc = Scenario.quick(nx=24, ny=22) if quick else Scenario.quick()
     model = TargetModel.from_scenario(sc)
-    its = 8 if quick else 30
-    out: dict = {"scenario": "Scenario.quick()", "iterations": its, "lbfgsb": {}, "fbsm": {}}
-    for eps in (0.0, 1e-5, 1e-4):
-        res, J = solve_adjoint_doc(sc, maxiter=its, eps=eps, model=model)
-        out["lbfgsb"][f"{eps:g}"] = probability(J.state(res.u)[:-1], model, sc.grid)
-        log(f"  L-BFGS-B, eps = {eps:g}: P_t = {out['lbfgsb'][f'{eps:g}']:.4f}")
-    J = doc_functional(sc, eps=1e-4, model=model)
-    res = fbsm(J, J.problem.zero_control(), maxiter=its, rtol=1e-4)
-    out["fbsm"] = {"eps": 1e-4, "P_t": probability(J.state(res.u)[:-1], model, sc.grid),
-                   "status": res.status, "iterations": res.n_iter}
-    log(f"  FBSM, eps = 1e-4: P_t = {out['fbsm']['P_t']:.4f} ({res.status})")
+    out: dict = {"scenario": f"Scenario.quick(nx={sc.nx}, ny={sc.ny})", "projected_lbfgs": {}}
+    for eps in (0.0, 1e-4) if quick else (0.0, 1e-5, 1e-4, 1e-3):
+        res, J = solve_adjoint_doc(sc, eps=eps, model=model)
+        out["projected_lbfgs"][f"{eps:g}"] = {
+            "P_t": probability(J.state(res.u)[:-1], model, sc.grid), "status": res.status}
+        log(f"  eps = {eps:g}: P_t = {out['projected_lbfgs'][f'{eps:g}']['P_t']:.4f} "
+            f"({res.status})")
     return out
 
 
 def _ratios(rows) -> dict:
     p = {r["case"]: r["P_t"] for r in rows}
-    return {
-        "doc_adjoint/uniform": p["doc_adjoint"] / p["uniform"],
-        "doc_adjoint/random": p["doc_adjoint"] / p["random"],
-        "doc_mixture/uniform": p["doc_mixture"] / p["uniform"],
-        "doc_mixture/random": p["doc_mixture"] / p["random"],
-        "paper doc/uniform": PAPER_TABLE["doc_mixture"] / PAPER_TABLE["uniform"],
-        "paper doc/random": PAPER_TABLE["doc_mixture"] / PAPER_TABLE["random"],
-    }
+    out = {f"{c}/{base}": p[c] / p[base] for c in ("doc_adjoint", "doc_fbsm", "doc_mixture",
+                                                     "static_optimum")
+           for base in ("uniform", "random")}
+    out["doc_fbsm/doc_adjoint"] = p["doc_fbsm"] / p["doc_adjoint"]
+    out["paper doc/uniform"] = PAPER_TABLE["doc_mixture"] / PAPER_TABLE["uniform"]
+    out["paper doc/random"] = PAPER_TABLE["doc_mixture"] / PAPER_TABLE["random"]
+    return out
+
+
+#: the columns of table1.csv
+TABLE_COLUMNS = ["case", "P_t", "P_t_monte_carlo", "P_t_monte_carlo_stderr",
+                 "agents_over_density", "agents_controller", "speed_bound", "status",
+                 "paper_P_t", "seconds"]
 
 
 def _write_table(out: Path, rows) -> None:
-    cols = ["case", "P_t", "P_t_monte_carlo", "P_t_monte_carlo_stderr", "paper_P_t", "seconds"]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=TABLE_COLUMNS, extrasaction="ignore",
+                       lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in cols})
+        w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k])
+                    for k in TABLE_COLUMNS})
     atomic_write_text(out / "table1.csv", buf.getvalue())
-    lines = ["| Case | P_t (density) | P_t (agents, Monte Carlo) | Paper | Time (s) |",
-             "|---|---|---|---|---|"]
+    lines = ["| Case | P_t (density) | P_t (agents, Monte Carlo) | Speed bound | Status | Paper "
+             "| Time (s) |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = "" if np.isnan(r["paper_P_t"]) else f"{r['paper_P_t']:.4f}"
         lines.append(f"| {r['label']} | {r['P_t']:.4f} | {r['P_t_monte_carlo']:.4f} ± "
-                     f"{r['P_t_monte_carlo_stderr']:.4f} | {paper} | {r['seconds']:.1f} |")
+                     f"{r['P_t_monte_carlo_stderr']:.4f} ({r['agents_controller']}) | "
+                     f"{r['speed_bound']} | {r['status']} | {paper} | {r['seconds']:.1f} |")
     atomic_write_text(out / "table1.md", "\n".join(lines) + "\n")

@@ -87,6 +87,16 @@ class VehicleParams:
                 "speed never saturates at u_max; give at least one positive drag coefficient"
             )
 
+    @classmethod
+    def for_scenario(cls, scenario, **overrides) -> VehicleParams:
+        """The vehicle of a scenario: its top speed is the scenario's ``u_max_kmh``.
+
+        The scenario is the single source of the speed bound, for the density
+        (the speed disk of the control) and for the agents (the terminal speed
+        through water at full thrust); the drift adds to it.
+        """
+        return cls(**{"u_max_kmh": float(scenario.u_max_kmh), **overrides})
+
     @property
     def total_mass_kg(self) -> float:
         """Mass plus added mass, kg (the isotropic M of (23) in this reduction)."""

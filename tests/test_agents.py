@@ -302,3 +302,79 @@ def test_simulation_validation_messages():
         ControllerParams(kde_bandwidth_km=0.0)
     with pytest.raises(ValidationError, match="non-negative"):
         simulate_agents(-PHI, t, GRID, 5)
+
+
+# ---------------------------------------------------------- feed-forward law
+def _rotation_case(hours=4.0, speed=3.0):
+    """A blob carried around the centre of GRID by a rigid rotation at ``speed`` km/h."""
+    from adjointdoc.transport import Discretization, TransportProblem
+
+    K = int(hours * 6)
+    p = TransportProblem(GRID, hours / K, K, speed,
+                         discretization=Discretization("muscl", "vanleer", "ssprk2"))
+    X, Y = GRID.mesh()
+    cx, cy = GRID.centre
+    omega = speed / 15.0  # rad/h: |u| = speed at 15 km from the centre
+    u = np.zeros(p.control_shape)
+    u[:, 0] = -omega * (Y - cy)
+    u[:, 1] = omega * (X - cx)
+    u *= np.minimum(1.0, speed / np.maximum(np.hypot(u[:, 0], u[:, 1]), 1e-300))[:, None]
+    phi0 = GRID.gaussian((cx + 10.0, cy), 6.0)
+    return p, u, p.forward(phi0, u), omega
+
+
+def test_feedforward_agents_fly_the_flow_of_the_density():
+    p, u, phi, omega = _rotation_case()
+    vehicle = VehicleParams(u_max_kmh=p.speed_bound)
+    runs = {}
+    for mode in ("feedforward", "potential"):
+        ctrl = ControllerParams(repulsion_length_km=0.15, kde_bandwidth_km=2.0, mode=mode)
+        runs[mode] = simulate_agents(phi, p.times, GRID, 400, ctrl, vehicle, seed=3,
+                                     record_every=90, control=u)
+    ff = runs["feedforward"]
+    assert ff.attrs["controller_mode"] == "feedforward"
+    # the swarm's mean angle about the centre advances at the rotation rate omega
+    cx, cy = GRID.centre
+    ang = np.unwrap(np.arctan2(ff.y.mean("agent") - cy, ff.x.mean("agent") - cx))
+    rate = np.polyfit(ff.time.values, ang, 1)[0]
+    assert rate == pytest.approx(omega, rel=0.05)
+    # and the agents stay distributed as the transported density at every hour
+    errs = {m: [l1_tracking_error(r.x.sel(time=t, method="nearest").values,
+                                  r.y.sel(time=t, method="nearest").values,
+                                  phi[int(round(t * 6))], GRID, 5) for t in (1.0, 2.0, 3.0, 4.0)]
+            for m, r in runs.items()}
+    # 400 iid samples from the blob give ~0.25 here
+    assert max(errs["feedforward"]) < 0.35, errs
+    assert np.mean(errs["feedforward"]) < 0.7 * np.mean(errs["potential"]), errs
+    assert float(ff.attrs["max_water_speed_kmh"]) <= p.speed_bound * (1 + 1e-12)
+
+
+def test_feedforward_respects_obstacles_and_the_vehicle_speed():
+    p, u, phi, _ = _rotation_case(hours=2.0)
+    cx, cy = GRID.centre
+    # a rock on the blob's path, known from the start
+    rock = Disc((cx, cy + 10.0), 3.0)
+    ctrl = ControllerParams(repulsion_length_km=0.15, kde_bandwidth_km=2.0)
+    ds = simulate_agents(phi, p.times, GRID, 200, ctrl, VehicleParams(u_max_kmh=p.speed_bound),
+                         seed=1, record_every=1, control=u, obstacles=[rock])
+    d = obstacle_distance(ds.x.values.ravel(), ds.y.values.ravel(), [rock])
+    assert d.min() >= 0.0
+    # one vehicle, one speed: a control faster than the vehicle is refused
+    with pytest.raises(ValidationError, match="above the vehicle's top speed"):
+        simulate_agents(phi, p.times, GRID, 10, ctrl, VehicleParams(u_max_kmh=2.0), control=u)
+    with pytest.raises(ShapeError, match="control has shape"):
+        simulate_agents(phi, p.times, GRID, 10, ctrl, control=u[:-1])
+    with pytest.raises(ValidationError, match="mode='feedforward' needs the optimal feedback law"):
+        simulate_agents(phi, p.times, GRID, 10, ControllerParams(mode="feedforward"))
+    with pytest.raises(ValidationError, match="mode='fly' is not a controller"):
+        ControllerParams(mode="fly")
+    with pytest.raises(ValidationError, match=r"correction_fraction=2 must lie in \[0, 1\]"):
+        ControllerParams(correction_fraction=2)
+
+
+def test_vehicle_for_scenario_takes_the_scenario_speed():
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.quick(u_max_kmh=6.5)
+    vp = VehicleParams.for_scenario(sc)
+    assert vp.u_max_kmh == 6.5 and terminal_speed(vp) == pytest.approx(6.5, rel=1e-12)

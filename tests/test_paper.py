@@ -10,7 +10,7 @@ import pytest
 
 from adjointdoc.doc import solve_adjoint_doc
 from adjointdoc.io import read_netcdf
-from adjointdoc.paper import CASES, run_paper
+from adjointdoc.paper import CASES, TABLE_COLUMNS, run_paper
 from adjointdoc.scenario import Scenario
 
 
@@ -34,16 +34,20 @@ def test_quick_run_writes_every_output(quick_run):
         assert ag.x.dims == ("time", "agent") and ag.sizes["agent"] == 50
     s = json.loads((out / "summary.json").read_text())
     assert set(s["rows"]) == set(CASES)
-    assert set(s["stage_seconds"]) >= {"baselines", "DOC, adjoint method", "static optimum"}
+    assert set(s["stage_seconds"]) >= {"baselines", "DOC, adjoint method (projected_lbfgs)",
+                                       "DOC, adjoint method (fbsm)", "static optimum"}
 
 
 def test_table1_columns_and_order(quick_run):
     out, _ = quick_run
     with open(out / "table1.csv") as f:
         rows = {r["case"]: r for r in csv.DictReader(f)}
-    assert list(next(iter(rows.values()))) == ["case", "P_t", "P_t_monte_carlo",
-                                               "P_t_monte_carlo_stderr", "paper_P_t", "seconds"]
+    assert list(next(iter(rows.values()))) == TABLE_COLUMNS
     assert set(rows) == set(CASES)
+    # every adjoint row is a converged solve on the speed disk
+    for case in ("doc_adjoint", "doc_fbsm"):
+        assert rows[case]["status"] == "converged", rows[case]
+        assert rows[case]["speed_bound"].endswith("(disk)")
     p = {c: float(r["P_t"]) for c, r in rows.items()}
     assert p["doc_adjoint"] > p["uniform"] > p["random"]
     assert p["doc_mixture"] > p["uniform"]
@@ -51,11 +55,29 @@ def test_table1_columns_and_order(quick_run):
 
 
 def test_agents_achieve_what_the_density_promised(quick_run):
-    """Monte Carlo on the real agent trajectories within 10 % of the density's P_t (DOC rows)."""
+    """The agents flying the DOC feedback law achieve the density's P_t.
+
+    Monte Carlo on the real trajectories (12,000 targets in the quick run, standard
+    error ~0.004): at least 0.98 of the density's P_t less two standard errors.
+    """
     _, summary = quick_run
-    for case in ("doc_adjoint", "doc_mixture"):
+    for case in ("doc_adjoint", "doc_fbsm"):
         r = summary["rows"][case]
-        assert abs(r["P_t_monte_carlo"] - r["P_t"]) <= 0.10 * r["P_t"], r
+        assert r["agents_controller"] == "feedforward"
+        assert r["P_t_monte_carlo"] >= 0.98 * r["P_t"] - 2 * r["P_t_monte_carlo_stderr"], r
+    r = summary["rows"]["doc_mixture"]
+    assert abs(r["P_t_monte_carlo"] - r["P_t"]) <= 0.10 * r["P_t"], r
+
+
+def test_doc_controls_stay_in_the_disk_and_fbsm_matches_lbfgs(quick_run):
+    _, summary = quick_run
+    for case in ("doc_adjoint", "doc_fbsm"):
+        d = summary["details"][case]
+        assert d["max_speed_over_bound"] <= 1 + 1e-9, d
+        assert d["fast_mass_fraction_max"] == 0.0
+    p = {c: r["P_t"] for c, r in summary["rows"].items()}
+    # the sweep converges to the quasi-Newton optimum: P_t within 0.5 %
+    assert p["doc_fbsm"] >= 0.995 * p["doc_adjoint"], p
 
 
 def test_mixture_row_satisfies_its_constraints(quick_run):
@@ -67,17 +89,17 @@ def test_mixture_row_satisfies_its_constraints(quick_run):
 
 
 def test_doc_optimum_satisfies_projected_condition():
-    """The adjoint-DOC optimum of a small scenario: projected residual <= 2 % of its start.
+    """The adjoint-DOC optimum of a small scenario: projected residual <= 5 % of its start.
 
     The reduced J is only piecewise smooth (upwinding, limiters), so the projected
-    gradient does not fall to round-off; 2 % of the initial residual is the stated
-    tolerance (measured: 1.9 % after 39 L-BFGS-B iterations, 1.7 % after 300).
+    gradient does not fall to round-off; here the residual test alone (no J-change
+    test) must pass at 5 % of the start residual, on the speed disk.
     """
     sc = Scenario.quick(nx=24, ny=22, horizon_hours=4.0, window_hours=1.0, n_headings=8,
                         n_speeds=2)
-    res, J = solve_adjoint_doc(sc, method="lbfgsb", maxiter=200, rtol=2e-2, eps=0.0)
-    assert res.status == "converged"
-    assert res.residual <= 2e-2 * res.history["residual"][0]
+    res, J = solve_adjoint_doc(sc, maxiter=300, levels=1, rtol=5e-2, ftol=0.0, eps=0.0)
+    assert res.status == "converged" and "projected residual" in res.message
+    assert res.residual <= 5e-2 * res.history["residual"][0]
     assert res.history["objective"][-1] < res.history["objective"][0]
-    # the control respects the AUV speed bound (box) everywhere
-    assert np.max(np.abs(res.u)) <= sc.u_max_kmh * (1 + 1e-12)
+    # the control respects the AUV speed disk everywhere
+    assert np.hypot(res.u[:, 0], res.u[:, 1]).max() <= sc.u_max_kmh * (1 + 1e-12)

@@ -382,7 +382,9 @@ P_A1 = 13  # linear drag per mass, 1/h
 P_A2 = 14  # quadratic drag per mass, 1/km
 P_FMAX = 15  # thrust bound per mass, km/h^2
 P_UMAX = 16  # terminal speed, km/h
-N_PAR = 17
+P_FF = 17  # 1: fly the feed-forward law u*(x, t) plus the correction, 0: potential only
+P_BETA = 18  # largest potential-field correction, in units of u_max (feed-forward mode)
+N_PAR = 19
 
 
 # The whole per-agent step is written out inside the prange body: calling a
@@ -390,19 +392,29 @@ N_PAR = 17
 # every agent (~170 ns per agent-step measured), even with inline="always".
 @njit(cache=True, parallel=True)
 def agents_pass(
-    t, st, start, ncx, ncy, gx, gy, wgrid, has_drift, par, obs, vstart, pvx, pvy,
+    t, st, start, ncx, ncy, gx, gy, wgrid, has_drift, uff, par, obs, vstart, pvx, pvy,
     new, nn, smax, nguard,
 ):  # fmt: skip
     """Advance every agent by one sensor step; reads ``st``, writes ``new`` (4, N).
 
     ``st`` is in cell order: the agents of cell ``c`` are the columns
-    ``start[c]:start[c+1]``. Rows of the state are x, y, vx, vy. The command is
-    ``f = f_max sat(-l_g grad U)`` with
-    ``U = -W + sum_j A exp(-d_ij / l) + sum_o A_o exp(-d_io / l_o)``, followed by
-    the backward-Euler vehicle step of :func:`adjointdoc.vehicle.step_velocity`,
-    ``x += dt (v + w(x))``, the wall clamp and the hard obstacle guard. Each
-    agent writes only its own column, so the loop is race-free; with one thread
-    it is the serial pass.
+    ``start[c]:start[c+1]``. Rows of the state are x, y, vx, vy. With
+    ``c = sat(-l_g grad U)``,
+    ``U = -W + sum_j A exp(-d_ij / l) + sum_o A_o exp(-d_io / l_o)``, the command is
+
+    * potential mode (``par[P_FF] == 0``, the paper's controller): the thrust
+      ``f = f_max c``;
+    * feed-forward mode: the desired water velocity
+      ``v* = sat_umax(u*(x) + beta u_max c)``, with ``u*`` the control frame ``uff``
+      (2, ny, nx) interpolated bilinearly, its inward normal part removed near
+      known obstacles (weight ``exp(-d / l_o)``), and the thrust that reaches
+      ``v*`` in one backward-Euler step, ``f = (v* (1 + dt a1 + dt a2 |v*|) - v) / dt``,
+      saturated at ``f_max``;
+
+    followed by the backward-Euler vehicle step of
+    :func:`adjointdoc.vehicle.step_velocity`, ``x += dt (v + w(x))``, the wall
+    clamp and the hard obstacle guard. Each agent writes only its own column,
+    so the loop is race-free; with one thread it is the serial pass.
     """
     xs = st[0]
     ys = st[1]
@@ -447,10 +459,44 @@ def agents_pass(
         if g > 1.0:
             gux /= g
             guy /= g
-        # backward Euler on v' = f - (a1 + a2 |v|) v, solved in closed form
         f_max = par[P_FMAX]
-        bx = st[2, i] + dt * f_max * gux
-        by = st[3, i] + dt * f_max * guy
+        if par[P_FF] > 0.0:
+            # the optimal feedback law, plus the pull back towards phi*
+            vdx = bilinear(uff[0], px, py, dx, dy) + par[P_BETA] * u_max * gux
+            vdy = bilinear(uff[1], px, py, dx, dy) + par[P_BETA] * u_max * guy
+            for o in range(obs.shape[0]):
+                if obs[o, O_KNOWN] > t:
+                    continue
+                bdx = px - obs[o, O_BCX]
+                bdy = py - obs[o, O_BCY]
+                if np.sqrt(bdx * bdx + bdy * bdy) - obs[o, O_BRAD] > obs_cut:
+                    continue
+                d, _, _, onx, ony = obstacle_signed_distance(px, py, o, obs, vstart, pvx, pvy)
+                vn = vdx * onx + vdy * ony
+                if d < obs_cut and vn < 0.0:
+                    # the density flows around the obstacle; the agent must not fly into it
+                    keep = 1.0 - np.exp(-max(d, 0.0) / par[P_OBS_LEN])
+                    vdx -= (1.0 - keep) * vn * onx
+                    vdy -= (1.0 - keep) * vn * ony
+            vd = np.sqrt(vdx * vdx + vdy * vdy)
+            if vd > u_max:
+                vdx *= u_max / vd
+                vdy *= u_max / vd
+                vd = u_max
+            # thrust that lands the backward-Euler step on v*, within the thrust bound
+            lift = 1.0 + dt * par[P_A1] + dt * par[P_A2] * vd
+            fx = (vdx * lift - st[2, i]) / dt
+            fy = (vdy * lift - st[3, i]) / dt
+            fn = np.sqrt(fx * fx + fy * fy)
+            if fn > f_max:
+                fx *= f_max / fn
+                fy *= f_max / fn
+        else:
+            fx = f_max * gux
+            fy = f_max * guy
+        # backward Euler on v' = f - (a1 + a2 |v|) v, solved in closed form
+        bx = st[2, i] + dt * fx
+        by = st[3, i] + dt * fy
         bn = np.sqrt(bx * bx + by * by)
         c = 1.0 + dt * par[P_A1]
         if bn > 0.0:
@@ -517,8 +563,9 @@ def agents_pass(
 # ----------------------------------------------------------------- the driver
 @njit(cache=True)
 def run_agents(
-    st, step_k, step_w, phihat, drift, has_drift, t0, taps_x, taps_y, kde_every, eps,
-    ncx, ncy, par, obs, vstart, pvx, pvy, record_every, rec, min_nn, smax, nguard,
+    st, step_k, step_w, step_u, phihat, drift, has_drift, control, t0, taps_x, taps_y,
+    kde_every, eps, ncx, ncy, par, obs, vstart, pvx, pvy, record_every, rec, min_nn, smax,
+    nguard,
 ):  # fmt: skip
     """Integrate all agents over ``len(step_k)`` sensor steps.
 
@@ -528,8 +575,11 @@ def run_agents(
 
     st : (4, N) float64
         Initial x, y, vx, vy; overwritten with the final state.
-    step_k, step_w : (n_steps,) int64
-        Target-density frame and drift frame in force during each step.
+    step_k, step_w, step_u : (n_steps,) int64
+        Target-density frame, drift frame and control frame in force during
+        each step.
+    control : (K, 2, ny, nx)
+        The feed-forward law per control interval (read when ``par[P_FF]`` is 1).
     phihat : (K + 1, ny, nx)
         Targets already blurred with the KDE kernel.
     par : (N_PAR,)
@@ -609,8 +659,8 @@ def run_agents(
         ng, ng2 = ng2, ng
         wg = drift[step_w[s]]
         agents_pass(
-            t, cur, start, ncx, ncy, gx, gy, wg, has_drift, par, obs, vstart, pvx, pvy,
-            nxt, nn, sm, ng,
+            t, cur, start, ncx, ncy, gx, gy, wg, has_drift, control[step_u[s]], par, obs,
+            vstart, pvx, pvy, nxt, nn, sm, ng,
         )  # fmt: skip
         cur, nxt = nxt, cur
         min_nn[0] = min(min_nn[0], nn.min())
