@@ -15,6 +15,7 @@ __all__ = [
     "ConfigError",
     "NumericalError",
     "OutputError",
+    "ResourceError",
     "did_you_mean",
 ]
 
@@ -59,3 +60,11 @@ class NumericalError(AdjointdocError, FloatingPointError):
 
 class OutputError(AdjointdocError, OSError):
     """An output location cannot be written, or would be overwritten."""
+
+
+class ResourceError(ValidationError):
+    """An input would need more memory or work than the limits allow.
+
+    Raised before anything is allocated; the message names the key that drives
+    the cost, the estimate, the limit and the option that raises it.
+    """

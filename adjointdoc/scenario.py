@@ -14,6 +14,7 @@ point) and :func:`uniform_mixture_density` (20 equal components on a 5 x 4 grid)
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -30,6 +31,9 @@ __all__ = [
     "LIMITERS",
     "STEPPERS",
     "DETECTION_FORMS",
+    "BOUNDS",
+    "INT64_MAX",
+    "read_toml",
     "gaussian_mixture",
     "random_mixture_density",
     "uniform_mixture_density",
@@ -45,6 +49,58 @@ _CHOICES = {
     "limiter": LIMITERS,
     "stepper": STEPPERS,
     "detection_form": DETECTION_FORMS,
+}
+
+#: largest integer that NumPy's int64 and a NetCDF attribute hold
+INT64_MAX = 2**63 - 1
+#: sanity bound of lengths (km), speeds (km/h), drift rates and the effort weight: far
+#: beyond any sensing problem, and small enough that every derived area, cell size and
+#: step count stays a finite double
+LARGE = 1e6
+#: largest gamma: the Poisson detection form divides by (gamma - 1)!, which is finite
+#: in double precision only up to 170!
+GAMMA_MAX = 171
+#: bound of (gamma - 1) ln(n_agents): (N c)^(gamma - 1) with coverage c <= 1 stays finite
+_POISSON_LOG_MAX = 700.0
+#: bound of kappa (1 - cos(pi / n_headings)): a von Mises peak midway between two heading
+#: nodes keeps a value above e^-600 at them, so the tabulated heading PDF has mass
+_KAPPA_EXPONENT_MAX = 600.0
+
+#: The range of every numeric key on its own: ``(low, low included, high, unit)``.
+#: Bounds that tie two keys together (``gamma <= n_agents``, ``window_hours <=
+#: horizon_hours``, ...) are checked after these.
+BOUNDS: dict[str, tuple[float, bool, float, str]] = {
+    "n_agents": (1, True, INT64_MAX, ""),
+    "sensor_range_km": (0.0, False, LARGE, " km"),
+    "gamma": (1, True, GAMMA_MAX, ""),
+    "Lx": (1e-6, True, LARGE, " km"),
+    "Ly": (1e-6, True, LARGE, " km"),
+    "horizon_hours": (0.0, False, math.inf, " h"),
+    "interval_minutes": (0.0, False, math.inf, " min"),
+    "sensor_step_seconds": (0.0, False, math.inf, " s"),
+    "n_components": (1, True, INT64_MAX, ""),
+    "component_sigma_km": (1e-6, True, LARGE, " km"),
+    "u_max_kmh": (0.0, False, LARGE, " km/h"),
+    "nx": (2, True, INT64_MAX, ""),
+    "ny": (2, True, INT64_MAX, ""),
+    "speed_min_kmh": (0.0, False, LARGE, " km/h"),
+    "speed_max_kmh": (0.0, False, LARGE, " km/h"),
+    "window_hours": (0.0, False, math.inf, " h"),
+    "window_stride_intervals": (0, True, INT64_MAX, ""),
+    "heading_modes": (1, True, INT64_MAX, ""),
+    "heading_kappa": (0.0, True, math.inf, ""),
+    "heading_drift_rad_per_sqrt_hour": (0.0, True, LARGE, " rad/sqrt(h)"),
+    "n_headings": (2, True, INT64_MAX, ""),
+    "n_speeds": (1, True, INT64_MAX, ""),
+    "kernel_supersample": (1, True, INT64_MAX, ""),
+    "seed": (0, True, INT64_MAX, ""),
+    "control_effort": (0.0, True, LARGE, ""),
+}
+
+_HINTS = {
+    "heading_kappa": " (0 = uniform headings)",
+    "seed": " (NumPy seeds are non-negative integers)",
+    "window_stride_intervals": " (0 tiles the horizon with windows)",
 }
 
 
@@ -150,100 +206,8 @@ class Scenario:
             v = getattr(self, f.name)
             want = types[f.name]
             object.__setattr__(self, f.name, _coerce(f.name, v, want, ValidationError))
-
-        def need(cond: bool, msg: str) -> None:
-            if not cond:
-                raise ValidationError(msg)
-
-        need(self.n_agents >= 1, f"n_agents={self.n_agents} must be >= 1 (allowed: 1 <= n_agents)")
-        need(
-            1 <= self.gamma <= self.n_agents,
-            f"gamma={self.gamma} must lie in 1 <= gamma <= n_agents={self.n_agents}; "
-            f"a track needs gamma distinct sensors, so lower gamma or raise n_agents",
-        )
-        for name in (
-            "sensor_range_km",
-            "Lx",
-            "Ly",
-            "horizon_hours",
-            "interval_minutes",
-            "sensor_step_seconds",
-            "component_sigma_km",
-            "u_max_kmh",
-            "window_hours",
-        ):
-            v = getattr(self, name)
-            need(
-                np.isfinite(v) and v > 0,
-                f"{name}={v!r} must be positive and finite (allowed: 0 < {name} < inf)",
-            )
-        need(
-            self.sensor_step_seconds <= 60.0 * self.interval_minutes,
-            f"sensor_step_seconds={self.sensor_step_seconds} exceeds the control interval "
-            f"({60 * self.interval_minutes:g} s); use sensor_step_seconds <= "
-            f"{60 * self.interval_minutes:g}",
-        )
-        for name in ("nx", "ny"):
-            need(getattr(self, name) >= 2, f"{name}={getattr(self, name)} must be >= 2")
-        n_int = self.horizon_hours / self.interval_hours
-        need(
-            abs(n_int - round(n_int)) < 1e-9 * max(1.0, n_int),
-            f"horizon_hours={self.horizon_hours} is not a whole number of intervals of "
-            f"{self.interval_minutes} min; choose horizon_hours as a multiple of "
-            f"{self.interval_hours:g} h",
-        )
-        need(
-            self.window_hours <= self.horizon_hours + 1e-12,
-            f"window_hours={self.window_hours} is longer than the horizon "
-            f"horizon_hours={self.horizon_hours}; use window_hours <= {self.horizon_hours}",
-        )
-        m = self.window_hours / self.interval_hours
-        need(
-            abs(m - round(m)) < 1e-9 * max(1.0, m),
-            f"window_hours={self.window_hours} is not a whole number of control intervals "
-            f"({self.interval_hours:g} h); the detection pieces follow the intervals, so use "
-            f"e.g. window_hours={max(1, round(m)) * self.interval_hours:g}",
-        )
-        need(
-            self.window_stride_intervals >= 0,
-            f"window_stride_intervals={self.window_stride_intervals} must be >= 0 "
-            f"(0 tiles the horizon with windows)",
-        )
-        need(
-            np.isfinite(self.speed_min_kmh) and self.speed_min_kmh > 0,
-            f"speed_min_kmh={self.speed_min_kmh} must be positive (allowed: 0 < Vmin <= Vmax)",
-        )
-        need(
-            np.isfinite(self.speed_max_kmh) and self.speed_max_kmh >= self.speed_min_kmh,
-            f"speed_max_kmh={self.speed_max_kmh} must be >= speed_min_kmh="
-            f"{self.speed_min_kmh} (allowed: Vmin <= Vmax < inf)",
-        )
-        need(self.n_components >= 1, f"n_components={self.n_components} must be >= 1")
-        need(self.heading_modes >= 1, f"heading_modes={self.heading_modes} must be >= 1")
-        need(
-            np.isfinite(self.heading_kappa) and self.heading_kappa >= 0,
-            f"heading_kappa={self.heading_kappa} must be >= 0 and finite (0 = uniform headings)",
-        )
-        need(
-            np.isfinite(self.heading_drift_rad_per_sqrt_hour)
-            and self.heading_drift_rad_per_sqrt_hour >= 0,
-            f"heading_drift_rad_per_sqrt_hour={self.heading_drift_rad_per_sqrt_hour} "
-            f"must be >= 0 and finite",
-        )
-        need(
-            self.n_headings >= 2 and self.n_headings % 2 == 0,
-            f"n_headings={self.n_headings} must be even and >= 2 (the kernels of opposite "
-            f"headings are reflections of each other); use e.g. n_headings=16",
-        )
-        need(self.n_speeds >= 1, f"n_speeds={self.n_speeds} must be >= 1")
-        need(
-            self.kernel_supersample >= 1,
-            f"kernel_supersample={self.kernel_supersample} must be >= 1",
-        )
-        need(
-            np.isfinite(self.control_effort) and self.control_effort >= 0,
-            f"control_effort={self.control_effort} must be >= 0 and finite",
-        )
+        _check_bounds(self)
+        _check_combinations(self)
         for name, allowed in _CHOICES.items():
             v = getattr(self, name)
             if v not in allowed:
@@ -351,20 +315,42 @@ class Scenario:
         """Write all fields to a TOML file (a flat table)."""
         import tomli_w
 
-        Path(path).write_text(tomli_w.dumps(self.to_dict()))
+        from adjointdoc.io import atomic_write_text
+
+        atomic_write_text(path, tomli_w.dumps(self.to_dict()))
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
         """Read a TOML file written by :meth:`to_toml` (or a hand-written subset)."""
-        p = Path(path)
-        try:
-            d = tomllib.loads(p.read_text())
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"scenario file {p} is not valid TOML: {exc}") from None
-        return cls.from_dict(d)
+        return cls.from_dict(read_toml(path, "scenario file"))
 
 
 # ------------------------------------------------------------------ helpers
+def read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """Parse a TOML file, turning every way it can be unreadable into a :class:`ConfigError`.
+
+    ``what`` names the file in the messages (``"scenario file"``, ``"study file"``).
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(f"{what} {str(p)!r} is a folder; give the path of a TOML file")
+    if not p.is_file():
+        raise ConfigError(f"{what} {str(p)!r} does not exist; give the path of a TOML file")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            f"{what} {p} is not UTF-8 text (byte {e.start} is 0x{e.object[e.start]:02x}); "
+            f"TOML files are UTF-8, so save it with that encoding"
+        ) from None
+    except OSError as e:
+        raise ConfigError(f"cannot read {what} {str(p)!r}: {e.strerror}") from None
+    try:
+        return tomllib.loads(text)
+    except ValueError as exc:  # TOMLDecodeError, or an integer of more than 4300 digits
+        raise ConfigError(f"{what} {p} is not valid TOML: {exc}") from None
+
+
 def _field_types() -> dict[str, type]:
     # The defaults fix the type of each field; annotations are strings here.
     return {f.name: type(f.default) for f in fields(Scenario)}
@@ -380,20 +366,169 @@ def _check_keys(d: dict[str, Any]) -> None:
             )
 
 
+def _show(v: Any) -> str:
+    """A value for a message; an integer of hundreds of digits is abbreviated."""
+    if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**24:
+        text = str(v)
+        return f"{text[:8]}...({len(text.lstrip('-'))} digits)"
+    text = repr(v)
+    return text if len(text) <= 60 else f"{text[:40]}...({len(text)} characters)"
+
+
+def _range_text(name: str, lo: float, lo_in: bool, hi: float, unit: str) -> str:
+    top = "< inf" if math.isinf(hi) else f"<= {hi:g}{unit}"
+    if hi == INT64_MAX:
+        top = "<= 2**63 - 1"
+    return f"{lo:g} {'<=' if lo_in else '<'} {name} {top}"
+
+
+def _check_bounds(sc: Scenario) -> None:
+    """Every numeric key inside its own range (:data:`BOUNDS`), finite."""
+    for name, (lo, lo_in, hi, unit) in BOUNDS.items():
+        v = getattr(sc, name)
+        if lo < v <= hi or (v == lo and lo_in):
+            continue
+        allowed = f"(allowed: {_range_text(name, lo, lo_in, hi, unit)})"
+        if v == math.inf and math.isinf(hi):
+            raise ValidationError(f"{name}={v!r} must be finite {allowed}")
+        if v != v or v < lo or (v == lo and not lo_in):  # v != v: NaN
+            if lo == 0 and not lo_in:
+                what = "positive and finite"
+            else:
+                what = f">= {lo:g}" + (" and finite" if isinstance(v, float) else "")
+            raise ValidationError(f"{name}={_show(v)} must be {what} {allowed}"
+                                  f"{_HINTS.get(name, '')}")
+        if v > hi:
+            if hi == INT64_MAX:
+                why = "the largest integer NumPy's int64 and a NetCDF attribute hold"
+            elif name == "gamma":
+                why = ("the Poisson detection form divides by (gamma - 1)!, which overflows "
+                       "double precision above 170!")
+            else:
+                why = "far beyond any sensing problem; larger values overflow derived sizes"
+            raise ValidationError(f"{name}={_show(v)} is above the largest allowed value "
+                                  f"{allowed}: {why}; use a smaller {name}")
+
+
+def _check_combinations(sc: Scenario) -> None:
+    """Bounds that tie keys together, each naming the keys involved and the fix."""
+
+    def need(cond: bool, msg: str) -> None:
+        if not cond:
+            raise ValidationError(msg)
+
+    need(
+        sc.gamma <= sc.n_agents,
+        f"gamma={sc.gamma} must lie in 1 <= gamma <= n_agents={sc.n_agents}; "
+        f"a track needs gamma distinct sensors, so lower gamma or raise n_agents",
+    )
+    if sc.n_agents > 1:
+        g_max = 1 + int(_POISSON_LOG_MAX / math.log(sc.n_agents))
+        need(
+            sc.gamma <= g_max,
+            f"gamma={sc.gamma} with n_agents={sc.n_agents} is beyond the double-precision "
+            f"range of the Poisson detection probability ((N c)^(gamma - 1) overflows for "
+            f"(gamma - 1) ln(n_agents) > {_POISSON_LOG_MAX:g}); use gamma <= {g_max} or "
+            f"fewer agents",
+        )
+    n_int = sc.horizon_hours / sc.interval_hours
+    need(
+        math.isfinite(n_int) and n_int <= 2**53,
+        f"horizon_hours={sc.horizon_hours} with interval_minutes={sc.interval_minutes} gives "
+        f"{n_int:.3g} control intervals, more than the 2**53 a double counts exactly; "
+        f"raise interval_minutes or shorten horizon_hours",
+    )
+    need(
+        round(n_int) >= 1,
+        f"horizon_hours={sc.horizon_hours} is shorter than one control interval "
+        f"(interval_minutes={sc.interval_minutes}); use horizon_hours >= "
+        f"{sc.interval_hours:g} or a shorter interval",
+    )
+    need(
+        abs(n_int - round(n_int)) < 1e-9 * max(1.0, n_int),
+        f"horizon_hours={sc.horizon_hours} is not a whole number of intervals of "
+        f"{sc.interval_minutes} min; choose horizon_hours as a multiple of "
+        f"{sc.interval_hours:g} h",
+    )
+    need(
+        sc.sensor_step_seconds <= 60.0 * sc.interval_minutes,
+        f"sensor_step_seconds={sc.sensor_step_seconds} exceeds the control interval "
+        f"({60 * sc.interval_minutes:g} s); use sensor_step_seconds <= "
+        f"{60 * sc.interval_minutes:g}",
+    )
+    need(
+        sc.window_hours <= sc.horizon_hours + 1e-12,
+        f"window_hours={sc.window_hours} is longer than the horizon "
+        f"horizon_hours={sc.horizon_hours}; use window_hours <= {sc.horizon_hours}",
+    )
+    m = sc.window_hours / sc.interval_hours
+    need(
+        abs(m - round(m)) < 1e-9 * max(1.0, m) and round(m) >= 1,
+        f"window_hours={sc.window_hours} is not a whole number of control intervals "
+        f"({sc.interval_hours:g} h); the detection pieces follow the intervals, so use "
+        f"e.g. window_hours={max(1, round(m)) * sc.interval_hours:g}",
+    )
+    K, M = sc.n_intervals, sc.window_intervals
+    # with a stride past the last window start only the window at t = 0 is scored
+    last = K - M if K > M else K
+    need(
+        sc.window_stride_intervals <= last,
+        f"window_stride_intervals={_show(sc.window_stride_intervals)} is beyond the last "
+        f"window start ({last} intervals: horizon_hours={sc.horizon_hours} less "
+        f"window_hours={sc.window_hours}), so only the window at t = 0 would be scored; use "
+        f"window_stride_intervals <= {last}, or 0 to tile the horizon with windows",
+    )
+    need(
+        sc.speed_max_kmh >= sc.speed_min_kmh,
+        f"speed_max_kmh={sc.speed_max_kmh} must be >= speed_min_kmh="
+        f"{sc.speed_min_kmh} (allowed: Vmin <= Vmax <= {LARGE:g})",
+    )
+    need(
+        sc.n_components <= sc.nx * sc.ny,
+        f"n_components={_show(sc.n_components)} exceeds the {sc.nx * sc.ny} cells of the "
+        f"{sc.nx} x {sc.ny} grid; a grid cannot resolve more mixture components than it has "
+        f"cells, so use n_components <= {sc.nx * sc.ny} or a finer grid (nx, ny)",
+    )
+    need(
+        sc.n_headings % 2 == 0,
+        f"n_headings={sc.n_headings} must be even and >= 2 (the kernels of opposite "
+        f"headings are reflections of each other); use e.g. n_headings=16",
+    )
+    gap = 1.0 - math.cos(math.pi / sc.n_headings)
+    kappa_max = _KAPPA_EXPONENT_MAX / gap
+    need(
+        sc.heading_kappa <= kappa_max,
+        f"heading_kappa={sc.heading_kappa:g} is too concentrated for n_headings="
+        f"{sc.n_headings}: a von Mises peak between two heading nodes would be below "
+        f"e^-{_KAPPA_EXPONENT_MAX:g} at both, so the heading PDF could not be tabulated; use "
+        f"heading_kappa <= {kappa_max:.4g} or more heading nodes (n_headings)",
+    )
+
+
 def _coerce(name: str, v: Any, want: type, err: type[Exception]) -> Any:
     """Return ``v`` as ``want`` or raise ``err`` naming key, value and type."""
-    bad = err(f"scenario key {name}={v!r} has type {type(v).__name__}; expected {want.__name__}")
+    if type(v) is want:  # the common case, checked first: Scenario() runs this per field
+        return v
+
+    def bad() -> Exception:
+        return err(f"scenario key {name}={_show(v)} has type {type(v).__name__}; "
+                   f"expected {want.__name__}")
+
     if want is int:
         if isinstance(v, bool) or not isinstance(v, int | np.integer):
-            raise bad
+            raise bad()
         return int(v)
     if want is float:
         if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
-            raise bad
-        return float(v)
+            raise bad()
+        try:
+            return float(v)
+        except OverflowError:
+            raise err(f"scenario key {name}={_show(v)} is too large for a double-precision "
+                      f"float (at most about 1.8e308); use a smaller {name}") from None
     if want is str:
         if not isinstance(v, str):
-            raise bad
+            raise bad()
         return v
     return v
 

@@ -142,7 +142,7 @@ ROWS = [
     ("u_max-zero", lambda t: TransportProblem(G, 0.1, 2, 0.0), ValidationError,
      r"speed bound u_max=0.0 km/h must be positive and finite"),
     ("u_max-negative-scenario", lambda t: Scenario(u_max_kmh=-1.0), ValidationError,
-     r"u_max_kmh=-1.0 must be positive and finite \(allowed: 0 < u_max_kmh < inf\)"),
+     r"u_max_kmh=-1.0 must be positive and finite \(allowed: 0 < u_max_kmh <= 1e\+06 km/h\)"),
     ("gamma-above-N", lambda t: Scenario(gamma=60), ValidationError,
      r"gamma=60 must lie in 1 <= gamma <= n_agents=50.*lower gamma or raise n_agents"),
     ("range-zero", lambda t: Scenario(sensor_range_km=0.0), ValidationError,
