@@ -28,7 +28,7 @@ import numpy as np
 
 from adjointdoc._version import __version__
 from adjointdoc.errors import OutputError, ValidationError
-from adjointdoc.io import jsonable
+from adjointdoc.io import jsonable, publish_mode
 
 __all__ = ["FORMAT", "Checkpoint", "save_checkpoint", "load_checkpoint", "rng_state",
            "restore_rng"]
@@ -123,6 +123,7 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
+        publish_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         # a KeyboardInterrupt mid-write must not leave the temporary file behind

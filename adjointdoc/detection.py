@@ -39,6 +39,7 @@ from scipy import special
 
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.io import validate_solution
 from adjointdoc.objectives import Objective
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -992,6 +993,7 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int = 1) 
     dict
         ``P_t``, ``form``, ``P_t_poisson``, ``P_t_binomial`` and the sizes used.
     """
+    validate_solution(ds)
     if "density" not in ds.variables:
         raise ConfigError("dataset has no 'density' variable on (time, y, x)")
     model = TargetModel.from_dataset(ds)
