@@ -3,7 +3,10 @@
 Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``evaluate``.
 Every error adjointdoc raises on purpose is printed as one line without a
 traceback, with exit code 2 (bad input) or 3 (numerical failure); a failed
-verification exits with 1.
+verification exits with 1. Any other exception is a bug: it is printed as one
+line naming the command and the file holding the full traceback, with exit
+code 4. Arguments, paths and the resources a command needs are checked before
+any work starts.
 """
 
 from __future__ import annotations
@@ -13,45 +16,77 @@ import json
 import sys
 from pathlib import Path
 
-__all__ = ["main"]
+__all__ = ["main", "EXIT_OK", "EXIT_FAIL", "EXIT_INPUT", "EXIT_NUMERIC", "EXIT_INTERNAL",
+           "EXIT_INTERRUPTED"]
 
 EXIT_OK, EXIT_FAIL, EXIT_INPUT, EXIT_NUMERIC = 0, 1, 2, 3
+#: an unexpected exception (a bug): one line, the traceback in a file
+EXIT_INTERNAL = 4
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (exit 2), like every other adjointdoc error."""
+
+    def error(self, message: str):
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
 def _out_dir(path: str, overwrite: bool, marker: str) -> Path:
+    """Prepare the folder ``path`` and refuse it if it holds ``marker`` (unless ``overwrite``)."""
+    from adjointdoc.locking import prepare_folder
+
+    out = prepare_folder(path)
+    _refuse_existing(out, path, marker, overwrite)
+    return out
+
+
+def _refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None:
     from adjointdoc.errors import OutputError
 
-    out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"--out {path!r} is a file; give a folder")
     if (out / marker).exists() and not overwrite:
         raise OutputError(
             f"{path!r} already holds {marker}; pass --overwrite to replace it or choose "
             f"another --out folder"
         )
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot create the output folder {path!r}: {e.strerror}") from e
-    probe = out / ".adjointdoc-write-test"
-    try:
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        raise OutputError(
-            f"the output folder {path!r} is not writable ({e.strerror}); choose another --out"
-        ) from e
-    return out
+
+
+def _lock(out: Path, command: str):
+    """The output-folder lock, with a stale-lock warning printed as one line."""
+    from adjointdoc.locking import OutputLock
+
+    def warn(msg: str) -> None:
+        print(f"adjointdoc {command}: warning: {msg}", file=sys.stderr)
+
+    return OutputLock(out, command, warn=warn)
+
+
+def _limits(args):
+    from adjointdoc.resources import Limits
+
+    return Limits.default(args.max_memory_gb, args.max_work)
+
+
+def _at_least(option: str, value: int, low: int, what: str) -> None:
+    from adjointdoc.errors import ValidationError
+
+    if value < low:
+        raise ValidationError(f"{option} {value} must be >= {low} ({what}); use e.g. "
+                              f"{option} {max(low, 5)}")
 
 
 # ----------------------------------------------------------------- commands
 
 
 def cmd_paper(args) -> int:
+    from adjointdoc.locking import check_owner, prepare_folder
     from adjointdoc.paper import run_paper
 
-    out = _out_dir(args.out, True, "summary.json")
-    s = run_paper(out, quick=args.quick, overwrite=True)
+    out = prepare_folder(args.out)
+    with _lock(out, "paper"):
+        # paper replaces its own earlier outputs, never another command's
+        check_owner(out, "paper", args.overwrite)
+        s = run_paper(out, quick=args.quick, overwrite=True)
     print(f"Table I ({out / 'table1.md'}):")
     print((out / "table1.md").read_text())
     print(f"total {s['total_seconds']:.1f} s")
@@ -83,7 +118,7 @@ def _load_scenario(path: str, overrides: list[str]):
         # ``run n_agents=40`` means an override, not a file called "n_agents=40"
         overrides = [path, *overrides]
         path = ""
-    if path and not Path(path).is_file():
+    if path and not Path(path).exists():
         raise ConfigError(
             f"scenario file {path!r} does not exist; give the path of a TOML file, or omit it "
             f"to use the paper's Section VI scenario"
@@ -95,31 +130,62 @@ def _load_scenario(path: str, overrides: list[str]):
 CHECKPOINT = "checkpoint.npz"
 
 
+def _check_run(args, sc) -> None:
+    """Every argument of ``run``, and the run's memory and work, before anything is written."""
+    from adjointdoc import resources
+    from adjointdoc.errors import ValidationError
+
+    _at_least("--maxiter", args.maxiter, 1, "optimiser iterations")
+    _at_least("--checkpoint-every", args.checkpoint_every, 1, "iterations between checkpoints")
+    if args.method == "fbsm" and sc.control_effort == 0:
+        raise ValidationError(
+            "--method fbsm needs a positive effort weight, but the scenario has "
+            "control_effort=0; set e.g. control_effort=1e-5 (FBSM solves dH/du = 0, which "
+            "has no pointwise solution without the effort term) or use --method lbfgsb"
+        )
+    est = resources.estimate_run(sc, args.method, args.maxiter)
+
+    def again(d, opts):
+        return resources.estimate_run(d, args.method, (opts or {}).get("maxiter", args.maxiter))
+
+    resources.check(est, _limits(args), scenario=sc, estimate_of=again,
+                    options={"maxiter": (args.maxiter, 60)})
+
+
+CHECKPOINT = "checkpoint.npz"
+
+
 def cmd_run(args) -> int:
-    from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import doc_functional
     from adjointdoc.errors import OutputError, ValidationError
-    from adjointdoc.io import atomic_write_text, write_netcdf
-    from adjointdoc.optimize import minimize
+    from adjointdoc.locking import check_owner, prepare_folder
 
     sc = _load_scenario(args.scenario, args.overrides)
-    if args.checkpoint_every < 1:
-        raise ValidationError(
-            f"--checkpoint-every {args.checkpoint_every} must be >= 1 (iterations between "
-            f"checkpoints); use e.g. --checkpoint-every 5"
-        )
+    _check_run(args, sc)
     ckpt = Path(args.out) / CHECKPOINT
     if args.resume and not ckpt.is_file():
         raise ValidationError(
             f"--resume: {str(ckpt)!r} does not exist; there is no interrupted run in "
             f"{args.out!r} to continue, so run without --resume"
         )
-    if ckpt.is_file() and not (args.resume or args.overwrite):
-        raise OutputError(
-            f"{args.out!r} holds {CHECKPOINT} from an interrupted run; pass --resume to "
-            f"continue it or --overwrite to start again"
-        )
-    out = _out_dir(args.out, args.overwrite, "solution.nc")
+    out = prepare_folder(args.out)
+    with _lock(out, "run"):
+        # checked under the lock: another run may have finished meanwhile
+        check_owner(out, "run", args.overwrite)
+        _refuse_existing(out, args.out, "solution.nc", args.overwrite)
+        if ckpt.is_file() and not (args.resume or args.overwrite):
+            raise OutputError(
+                f"{args.out!r} holds {CHECKPOINT} from an interrupted run; pass --resume to "
+                f"continue it or --overwrite to start again"
+            )
+        return _solve(args, sc, out, ckpt)
+
+
+def _solve(args, sc, out: Path, ckpt: Path) -> int:
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import doc_functional
+    from adjointdoc.io import atomic_write_text, write_netcdf
+    from adjointdoc.optimize import minimize
+
     model = TargetModel.from_scenario(sc)
 
     def cb(it, u, J, r):
@@ -148,10 +214,13 @@ def cmd_run(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from adjointdoc import resources
     from adjointdoc.detection import evaluate_dataset
-    from adjointdoc.io import read_netcdf
+    from adjointdoc.io import read_netcdf, validate_solution
 
     ds = read_netcdf(args.file, require=("density", "heading_pdf"))
+    sizes = validate_solution(ds, args.file)
+    resources.check(resources.estimate_evaluation(sizes), _limits(args))
     result = evaluate_dataset(ds, form=args.form)
     if args.json:
         print(json.dumps(result, indent=1, default=float))
@@ -161,10 +230,45 @@ def cmd_evaluate(args) -> int:
     return EXIT_OK
 
 
+def _plot_target(output: str | None, source: str) -> Path:
+    """The figure path: a known image extension, in a folder that can be written."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from adjointdoc.errors import OutputError, ValidationError
+
+    option = "-o" if output else "the default output (FILE with .png)"
+    out = Path(output) if output else Path(source).with_suffix(".png")
+    formats = sorted(FigureCanvasBase.get_supported_filetypes())
+    if out.is_dir():
+        raise OutputError(f"{option} {str(out)!r} is a folder; give a file name such as "
+                          f"{str(out / 'figure.png')!r}")
+    ext = out.suffix.lower().lstrip(".")
+    if not ext:
+        raise ValidationError(f"{option} {str(out)!r} has no file extension, which picks the "
+                              f"image format; add one of {formats} (e.g. "
+                              f"{str(out.with_suffix('.png'))!r})")
+    if ext not in formats:
+        raise ValidationError(f"{option} {str(out)!r}: '.{ext}' is not an image format "
+                              f"matplotlib writes; use one of {formats}")
+    parent = out.parent
+    while not parent.exists():  # save_figure creates the missing folders
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"cannot create the folder of {option} {str(out)!r}: "
+                          f"{str(parent)!r} is a file")
+    import os
+
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write {option} {str(out)!r}: the folder {str(parent)!r} is "
+                          f"not writable; choose another path")
+    return out
+
+
 def cmd_plot(args) -> int:
     from adjointdoc.io import read_netcdf
     from adjointdoc.plotting import plot_dataset
 
+    _plot_target(args.output, args.file)  # before reading: a bad path fails at once
     ds = read_netcdf(args.file)
     if "density" not in ds.variables and "x" not in ds.data_vars:
         from adjointdoc.errors import ValidationError
@@ -173,7 +277,7 @@ def cmd_plot(args) -> int:
             f"{args.file!r} holds neither a density (solution file) nor agent tracks; "
             f"give a file written by adjointdoc"
         )
-    out = Path(args.output) if args.output else Path(args.file).with_suffix(".png")
+    out = _plot_target(args.output, args.file)
     plot_dataset(ds, out)
     print(f"wrote {out}")
     return EXIT_OK
@@ -183,7 +287,8 @@ def cmd_study(args) -> int:
     from adjointdoc.studies import run_study_file
 
     out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
-                         out=args.out, overrides=args.overrides)
+                         out=args.out, overrides=args.overrides, limits=_limits(args),
+                         plan=lambda line: print(line, flush=True))
     print(f"wrote {out}")
     return EXIT_OK
 
@@ -192,7 +297,7 @@ def cmd_study(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="adjointdoc",
         description="Distributed optimal control of agent densities by the adjoint method.",
     )
@@ -201,6 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("paper", help="regenerate Fig. 1, Fig. 3 and Table I")
     s.add_argument("--out", default="paper_output", help="output folder (default paper_output)")
     s.add_argument("--quick", action="store_true", help="reduced run for smoke tests (< 2 min)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="write into a folder that holds another command's outputs")
     s.set_defaults(func=cmd_paper)
 
     s = sub.add_parser("verify", help="run the verification battery (dot, Taylor, LQ, ...)")
@@ -221,6 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"continue an interrupted run from OUT/{CHECKPOINT}")
     s.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
                    help=f"write OUT/{CHECKPOINT} every N iterations (default 5)")
+    _limit_options(s)
     s.set_defaults(func=cmd_run)
 
     s = sub.add_parser("study", help="run a parameter study (on Dask)")
@@ -230,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scheduler", help="address of an existing Dask scheduler")
     g.add_argument("--workers", type=int, help="workers of the embedded LocalCluster")
     s.add_argument("--out", help="output folder (default: from the study file)")
+    _limit_options(s)
     s.set_defaults(func=cmd_study)
 
     s = sub.add_parser("plot", help="plot a solution or agents NetCDF file")
@@ -241,13 +350,63 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.add_argument("--form", choices=["poisson", "binomial"], default=None)
     s.add_argument("--json", action="store_true")
+    _limit_options(s)
     s.set_defaults(func=cmd_evaluate)
     return p
+
+
+def _limit_options(s: argparse.ArgumentParser) -> None:
+    from adjointdoc.resources import DEFAULT_MAX_WORK, MEMORY_FRACTION
+
+    s.add_argument("--max-memory-gb", type=float, default=None, metavar="GB",
+                   help=f"largest planned peak memory (default: {MEMORY_FRACTION:g} of the "
+                        f"machine's memory)")
+    s.add_argument("--max-work", type=float, default=None, metavar="OPS",
+                   help=f"largest planned work in operations of ~1 ns (default "
+                        f"{DEFAULT_MAX_WORK:.0e})")
 
 
 def _terminate(signum, frame):
     # SIGTERM (a batch scheduler, ``kill``) gets the same orderly exit as Ctrl-C
     raise KeyboardInterrupt
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _internal_error(command: str, exc: BaseException) -> str:
+    """Write the traceback of an unexpected exception to a file; the one-line report."""
+    import os
+    import tempfile
+    import traceback
+
+    from adjointdoc._version import __version__
+
+    what = f"{type(exc).__name__}: {_one_line(exc)}"[:300]
+    try:
+        fd, path = tempfile.mkstemp(prefix=f"adjointdoc-{command}-", suffix=".log")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"adjointdoc {__version__}, argv {sys.argv!r}\n")
+            f.write("".join(traceback.format_exception(exc)))
+        where = f"the full traceback is in {path}"
+    except OSError as e:
+        where = f"the traceback could not be written ({e.strerror})"
+    return (f"adjointdoc {command}: internal error (a bug, exit {EXIT_INTERNAL}): {what}; "
+            f"{where}; please report it")
+
+
+def _interrupted(args) -> str:
+    hint = ""
+    if args.command == "run":
+        ckpt = Path(args.out) / CHECKPOINT
+        if ckpt.is_file():
+            hint = f"; continue with --resume from {str(ckpt)!r}"
+        else:
+            hint = (f"; no checkpoint was written yet (the first comes after "
+                    f"{args.checkpoint_every} iterations), so start the run again")
+    return (f"adjointdoc {args.command}: interrupted; outputs already written are "
+            f"complete{hint}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -267,12 +426,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"adjointdoc {args.command}: error: {e}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
-        hint = ""
-        if args.command == "run":
-            hint = f"; continue with --resume from {str(Path(args.out) / CHECKPOINT)!r}"
-        print(f"adjointdoc {args.command}: interrupted; outputs already written are "
-              f"complete{hint}", file=sys.stderr)
-        return 130
+        print(_interrupted(args), file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as e:  # the last resort: a bug must still end in one line
+        print(_internal_error(args.command, e), file=sys.stderr)
+        return EXIT_INTERNAL
     finally:
         signal.signal(signal.SIGTERM, previous)
 

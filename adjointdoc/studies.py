@@ -38,7 +38,6 @@ import math
 import os
 import re
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,7 +46,7 @@ import numpy as np
 
 from adjointdoc._version import __version__
 from adjointdoc.errors import AdjointdocError, ConfigError, ValidationError, did_you_mean
-from adjointdoc.scenario import Scenario
+from adjointdoc.scenario import Scenario, read_toml
 
 __all__ = [
     "METHODS",
@@ -58,6 +57,8 @@ __all__ = [
     "run_case",
     "run_study",
     "run_study_file",
+    "check_study",
+    "check_scheduler_address",
 ]
 
 METHODS = ("doc_adjoint", "uniform", "random", "doc_mixture", "static_optimum")
@@ -69,6 +70,9 @@ _STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "methods", "maxiter
 # reschedules the tasks of a lost worker on its own (distributed's allowed-failures).
 #: studies with at least this many cases also get a Zarr copy of the merged result
 ZARR_MIN_CASES = 1000
+#: sweeps of at most this many points are checked point by point when loaded; larger
+#: ones after the resource check, so that an oversized study is refused at once
+VALIDATE_AT_LOAD = 100_000
 _RETRIES = 2
 
 
@@ -100,12 +104,20 @@ class Study:
     quick : bool
         Whether ``base`` was built from :meth:`Scenario.quick` (also passed to
         :func:`adjointdoc.mixture.solve_mixture`).
+    limits : adjointdoc.resources.Limits, optional
+        Memory and work bounds (default: the machine's); the number of cases is
+        checked against them before the sweep's points are built.
 
     Raises
     ------
     ConfigError
         On an unknown method or scenario key, a wrong type, an empty or
-        repeated sweep list, or a sweep point that makes an invalid scenario.
+        repeated sweep list, or a sweep point that makes an invalid scenario
+        (sweeps of more than :data:`VALIDATE_AT_LOAD` points are checked point by
+        point in :func:`run_study`, after the resource check).
+    ResourceError
+        If the study has more cases than its records or their scheduling can
+        afford under ``limits``.
     """
 
     name: str
@@ -115,6 +127,7 @@ class Study:
     maxiter: int = 30
     output: str = "study_output/study"
     quick: bool = False
+    limits: Any = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -141,7 +154,13 @@ class Study:
             )
         if not isinstance(self.quick, bool):
             raise ConfigError(f"study key quick={self.quick!r} must be true or false")
-        object.__setattr__(self, "sweep", _check_sweep(self.sweep, self.base))
+        sweep = _check_values(self.sweep, self.base)
+        object.__setattr__(self, "sweep", sweep)
+        _check_size(self)
+        checked = math.prod(len(v) for v in sweep.values()) <= VALIDATE_AT_LOAD
+        if checked:
+            _check_points(sweep, self.base)
+        object.__setattr__(self, "_points_checked", checked)
 
     # --------------------------------------------------------------- cases
     @property
@@ -165,14 +184,28 @@ class Study:
         return [(idx, {k: self.sweep[k][i] for k, i in zip(keys, idx, strict=True)})
                 for idx in itertools.product(*ranges)]
 
+    def validate_points(self) -> None:
+        """Check every sweep point (done at load time for sweeps up to VALIDATE_AT_LOAD)."""
+        if not self._points_checked:
+            _check_points(self.sweep, self.base)
+            object.__setattr__(self, "_points_checked", True)
+
+    def sweep_text(self) -> str:
+        """The sweep for messages: ``"n_agents (3 values) x gamma (2 values) x 2 methods"``."""
+        parts = [f"{k} ({len(v)} values)" for k, v in self.sweep.items()]
+        return " x ".join([*parts, f"{len(self.methods)} methods"])
+
     def cases(self) -> list[dict[str, Any]]:
         """Every case as plain data: ``index``, ``point``, ``scenario`` (dict), ``method``, ``key``.
 
         ``index`` runs over the swept dimensions and then ``method``.
         """
+        self.validate_points()
+        base = self.base.to_dict()
         out = []
         for idx, point in self.points():
-            sc = self.base.replace(**point).to_dict()
+            # the swept values are coerced and the points validated: a merge is the replace
+            sc = {**base, **point}
             for m_i, method in enumerate(self.methods):
                 out.append({"index": (*idx, m_i), "point": point, "scenario": sc,
                             "method": method, "key": case_key(sc, method, self.maxiter,
@@ -190,7 +223,7 @@ class Study:
     @classmethod
     def from_dict(cls, d: dict[str, Any], *, root: str | Path = ".",
                   default_name: str = "study",
-                  overrides: list[str] | tuple[str, ...] = ()) -> Study:
+                  overrides: list[str] | tuple[str, ...] = (), limits: Any = None) -> Study:
         """Validate a parsed study file.
 
         Parameters
@@ -204,6 +237,7 @@ class Study:
         overrides : list of str
             ``key=value`` scenario overrides applied to the base scenario (the
             sweep still sets the swept keys).
+        limits : adjointdoc.resources.Limits, optional
         """
         if not isinstance(d, dict):
             raise ConfigError(f"a study must be a TOML table, got {type(d).__name__}")
@@ -225,15 +259,12 @@ class Study:
                     f"the study file)"
                 )
             p = Path(sfile) if Path(sfile).is_absolute() else Path(root) / sfile
-            if not p.is_file():
+            if not p.exists():
                 raise ConfigError(
                     f"study key scenario_file={sfile!r}: {str(p)!r} does not exist; give a "
                     f"path relative to the study file"
                 )
-            try:
-                table.update(tomllib.loads(p.read_text()))
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError(f"scenario file {p} is not valid TOML: {exc}") from None
+            table.update(read_toml(p, "scenario file"))
         inline = d.get("scenario", {})
         if not isinstance(inline, dict):
             raise ConfigError(
@@ -252,7 +283,7 @@ class Study:
         return cls(name=d.get("name", default_name), base=base, sweep=sweep,
                    methods=d.get("methods", cls.methods), maxiter=d.get("maxiter", cls.maxiter),
                    output=d.get("output", f"study_output/{d.get('name', default_name)}"),
-                   quick=quick)
+                   quick=quick, limits=limits)
 
     @classmethod
     def from_toml(cls, path: str | Path,
@@ -261,7 +292,8 @@ class Study:
         return load_study(path, overrides)
 
 
-def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Study:
+def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = (),
+               limits: Any = None) -> Study:
     """Read a study TOML file.
 
     Raises
@@ -270,15 +302,11 @@ def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         If the file is missing, is not TOML, or fails validation.
     """
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise ConfigError(f"study file {str(p)!r} does not exist; give the path of a .toml file")
-    try:
-        d = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"study file {p} is not valid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"study file {p} is not a text (TOML) file") from None
-    return Study.from_dict(d, root=p.parent, default_name=p.stem, overrides=overrides)
+    d = read_toml(p, "study file")
+    return Study.from_dict(d, root=p.parent, default_name=p.stem, overrides=overrides,
+                           limits=limits)
 
 
 def _base_scenario(table: dict[str, Any], quick: bool) -> Scenario:
@@ -307,7 +335,8 @@ def _check_methods(methods: Any) -> tuple[str, ...]:
     return tuple(methods)
 
 
-def _check_sweep(sweep: Any, base: Scenario) -> dict[str, tuple]:
+def _check_values(sweep: Any, base: Scenario) -> dict[str, tuple]:
+    """Each swept key and value on its own, coerced to the key's type."""
     if not isinstance(sweep, dict):
         raise ConfigError(f"study key sweep={sweep!r} must map scenario keys to lists")
     allowed = list(base.to_dict())
@@ -343,14 +372,40 @@ def _check_sweep(sweep: Any, base: Scenario) -> dict[str, tuple]:
                 f"coordinate of the study Dataset, so list it once"
             )
         out[key] = tuple(clean)
-    keys = list(out)
-    for combo in itertools.product(*out.values()):
+    return out
+
+
+def _check_points(sweep: dict[str, tuple], base: Scenario) -> None:
+    """Every sweep point makes a valid scenario (the combined bounds of the keys)."""
+    keys = list(sweep)
+    for combo in itertools.product(*sweep.values()):
         point = dict(zip(keys, combo, strict=True))
         try:
             base.replace(**point)
         except ValidationError as e:
             raise ConfigError(f"sweep point {point} gives an invalid scenario: {e}") from None
-    return out
+
+
+def _check_size(study: Study) -> None:
+    """The study's records and their scheduling fit the limits (before any point is built)."""
+    from adjointdoc import resources
+    from adjointdoc.errors import ResourceError
+
+    limits = study.limits or resources.Limits.default()
+    n = study.n_cases
+    memory = n * resources.BYTES_PER_CASE
+    work = n * resources.NS_TASK
+    if memory > limits.memory_bytes or work > limits.work:
+        what = (f"records of about {memory / resources.GB:.3g} GB, above the memory limit of "
+                f"{limits.memory_bytes / resources.GB:.3g} GB ({limits.memory_source})"
+                if memory > limits.memory_bytes else
+                f"a scheduling overhead of about {work:.3g} operations alone, above the work "
+                f"limit of {limits.work:.3g}")
+        option = "--max-memory-gb" if memory > limits.memory_bytes else "--max-work"
+        raise ResourceError(
+            f"the study has {n} cases (sweep: {study.sweep_text()}), with {what}; shorten "
+            f"the sweep or split it into several studies, or raise the limit with {option}"
+        )
 
 
 # ==================================================================== cases
@@ -454,7 +509,7 @@ def _load_case(path: Path) -> dict[str, Any] | None:
 
 def run_study(study: Study, scheduler: str | None = None, workers: int | None = None,
               out: str | Path | None = None, *, progress: bool = True,
-              client: Any = None) -> Any:
+              client: Any = None, limits: Any = None, plan: Any = None) -> Any:
     """Run every case of a study on Dask and merge the results.
 
     Parameters
@@ -472,6 +527,11 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
         Show a tqdm bar over the cases (on stderr).
     client : distributed.Client, optional
         Use this client instead (tests, notebooks); it is not closed.
+    limits : adjointdoc.resources.Limits, optional
+        Memory and work bounds; default ``study.limits`` or the machine's.
+    plan : callable, optional
+        ``plan(line)`` receives the plan (cases, estimated time and memory) before
+        any case starts; the command line prints it.
 
     Returns
     -------
@@ -484,18 +544,33 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
 
     Raises
     ------
+    ResourceError
+        Before anything runs, if the study needs more memory or work than
+        ``limits`` (see :func:`check_study`).
     StudyError
         After writing the Dataset (failed cases as NaN), if some case failed on
         every retry; rerunning retries those cases only.
     """
+    from adjointdoc import resources
     from adjointdoc.io import atomic_write_text
+    from adjointdoc.locking import check_owner, prepare_folder
 
     if scheduler is not None and workers is not None:
         raise ConfigError("give either scheduler (an existing cluster) or workers, not both")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 1):
         raise ConfigError(f"workers={workers!r} must be an integer >= 1")
-    out = Path(study.output if out is None else out)
+    if scheduler is not None:
+        check_scheduler_address(scheduler)
+    limits = limits or study.limits or resources.Limits.default()
+    local = scheduler is None and client is None
+    n_workers = (workers or _machine_workers()) if local else 1
+    # every case, grouped by what it costs: fast however long the sweep
+    check_study(study, _cost_groups(study), n_workers, limits, local=local)
+    study.validate_points()
+    out = prepare_folder(study.output if out is None else out,
+                         "--out" if out is not None else "study key output")
+    check_owner(out, "study", overwrite=False)
     cdir = _case_dir(out)
     cases = study.cases()
     results: dict[str, dict[str, Any]] = {}
@@ -510,6 +585,8 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
         else:
             results[c["key"]] = rec
     todo_keys = {c["key"]: c for c in todo}
+    if plan is not None:
+        plan(_plan_line(study, todo_keys.values(), len(cases), n_workers, local, cdir))
     failures: dict[str, str] = {}
     if todo_keys:
         failures = _compute(list(todo_keys.values()), results, cdir, study, scheduler,
@@ -532,6 +609,107 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             f"({lines}); the others are saved in {cdir}, rerun the study to retry the failed ones"
         )
     return ds
+
+
+def check_scheduler_address(address: Any) -> str:
+    """A Dask scheduler address ``[PROTOCOL://]HOST[:PORT]``, or a :class:`ConfigError`."""
+    m = re.fullmatch(r"(?:(tcp|tls|ucx|inproc|ws|wss)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)"
+                     r"(?::(\d{1,5}))?", address) if isinstance(address, str) else None
+    if isinstance(address, str) and re.fullmatch(r"inproc://\S+", address):
+        return address  # an in-process cluster (tests, notebooks)
+    if m is None or (m.group(3) is not None and not 1 <= int(m.group(3)) <= 65535):
+        raise ConfigError(
+            f"--scheduler {address!r} is not a Dask scheduler address; give it as "
+            f"tcp://HOST:PORT (e.g. tcp://10.0.0.5:8786, printed by 'dask scheduler')"
+        )
+    return address
+
+
+def _cost_groups(study: Study):
+    """``(scenario, method, count, point)`` over the sweep points that differ in cost.
+
+    Swept keys outside :data:`adjointdoc.resources.COST_KEYS` do not change what a
+    case costs, so the product runs over the costly keys only and each group
+    stands for the cases that share them.
+    """
+    from adjointdoc.resources import COST_KEYS
+
+    costly = [k for k in study.sweep if k in COST_KEYS]
+    count = math.prod(len(v) for k, v in study.sweep.items() if k not in COST_KEYS)
+    base = study.base.to_dict()
+    for combo in itertools.product(*(study.sweep[k] for k in costly)):
+        point = dict(zip(costly, combo, strict=True))
+        for method in study.methods:
+            yield {**base, **point}, method, count, point
+
+
+def check_study(study: Study, groups, workers: int, limits: Any, *, local: bool = True):
+    """Refuse a study whose cases or bookkeeping exceed ``limits``; return its estimate.
+
+    Raises
+    ------
+    ResourceError
+        Naming the case (and its key) that is too large alone, or the sweep and the
+        option (``--workers``, ``--max-memory-gb``, ``--max-work``) otherwise.
+    """
+    from adjointdoc import resources
+    from adjointdoc.errors import ResourceError
+
+    est = resources.estimate_study(groups, study.n_cases, study.maxiter, workers, local=local,
+                                   sweep_text=study.sweep_text())
+    for worst in (est.worst_memory, est.worst_work):
+        if not worst:
+            continue
+        e, sc = worst
+        point = sc["point"]
+        sc = {k: v for k, v in sc.items() if k != "point"}
+        try:  # a case too large on its own: name it and its key
+            resources.check(e, limits, scenario=sc,
+                            estimate_of=lambda d, o, m=point["method"]:
+                            resources.estimate_case(d, m, (o or {}).get("maxiter",
+                                                                        study.maxiter)),
+                            options={"maxiter": (study.maxiter, 30)})
+        except ResourceError as err:
+            raise ResourceError(f"study case {point}: {err}") from None
+    G = resources.GB
+    mem, limit = est.estimate.memory_bytes, limits.memory_bytes
+    if mem > limit:
+        per = est.worst_memory[0].memory_bytes + resources.WORKER_BYTES
+        fit = int(max(0.0, limit - study.n_cases * resources.BYTES_PER_CASE) // per)
+        raise ResourceError(
+            f"the study would need about {mem / G:.3g} GB of memory ({est.workers} workers at "
+            f"once, each up to {per / G:.3g} GB, and the records of {study.n_cases} cases), "
+            f"above the limit of {limit / G:.3g} GB ({limits.memory_source}); use --workers "
+            f"{max(1, fit)}, shorten the sweep, or raise the limit with --max-memory-gb "
+            f"{mem / G * 1.1:.3g}"
+        )
+    ops = est.estimate.operations
+    if ops > limits.work:
+        raise ResourceError(
+            f"the study's {est.n_todo} cases (sweep: {study.sweep_text()}; maxiter="
+            f"{study.maxiter}) would take about {ops:.3g} operations "
+            f"({resources.describe_seconds(est.seconds)} on {est.workers} workers), above the "
+            f"work limit of {limits.work:.3g}; shorten the sweep or lower maxiter, or raise "
+            f"the limit with --max-work {ops * 1.1:.2g}"
+        )
+    return est
+
+
+def _plan_line(study: Study, todo, n_cases: int, workers: int, local: bool,
+               cdir: Path) -> str:
+    from adjointdoc import resources
+
+    todo = list(todo)
+    groups = ((c["scenario"], c["method"], 1, c["point"]) for c in todo)
+    est = resources.estimate_study(groups, n_cases, study.maxiter, workers, local=local)
+    where = f"on {est.workers} local workers" if local else "on the cluster (time for one core)"
+    secs = est.seconds if local else est.estimate.seconds
+    peak = (f"; peak memory about {est.worst_memory[0].memory_bytes / resources.GB:.3g} GB "
+            f"per case" if est.worst_memory else "")
+    return (f"study {study.name}: {n_cases} cases ({study.sweep_text()}), "
+            f"{n_cases - len(todo)} already in {cdir}, {len(todo)} to compute {where}: about "
+            f"{est.estimate.operations:.3g} operations, {resources.describe_seconds(secs)}"
+            f"{peak}")
 
 
 def _write_zarr(ds, path: Path) -> Path | None:
@@ -667,13 +845,16 @@ def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[st
 
 def run_study_file(path: str | Path, scheduler: str | None = None, workers: int | None = None,
                    out: str | Path | None = None,
-                   overrides: list[str] | tuple[str, ...] = ()) -> Path:
+                   overrides: list[str] | tuple[str, ...] = (), *, limits: Any = None,
+                   plan: Any = None) -> Path:
     """Load a study file, run it (:func:`run_study`) and return the NetCDF path.
 
     ``overrides`` are ``key=value`` strings applied to the base scenario, as on
-    the command line (``adjointdoc study FILE n_agents=100``).
+    the command line (``adjointdoc study FILE n_agents=100``); ``limits`` and
+    ``plan`` are passed to :func:`run_study`.
     """
-    study = load_study(path, overrides or ())
-    ds = run_study(study, scheduler=scheduler, workers=workers, out=out)
+    study = load_study(path, overrides or (), limits=limits)
+    ds = run_study(study, scheduler=scheduler, workers=workers, out=out, limits=limits,
+                   plan=plan)
     return Path(ds.attrs["path"])
 
