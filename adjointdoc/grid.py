@@ -158,7 +158,11 @@ class Grid:
             cov = np.eye(2) * cov
         if cov.shape != (2, 2) or not np.all(np.linalg.eigvalsh(cov) > 0):
             raise ValidationError(f"covariance {cov.tolist()} must be a positive-definite 2x2")
-        mx, my = mean
+        m = np.asarray(mean, dtype=float)
+        if m.shape != (2,) or not np.all(np.isfinite(m)):
+            raise ValidationError(f"mean {np.asarray(mean).tolist()} must be two finite "
+                                  f"coordinates (x, y) in km")
+        mx, my = m
         if abs(cov[0, 1]) == 0.0:
             sx, sy = np.sqrt(cov[0, 0]), np.sqrt(cov[1, 1])
             cx = 0.5 * np.diff(erf((self.x_edges - mx) / (np.sqrt(2) * sx)))
@@ -170,6 +174,16 @@ class Grid:
             icov = np.linalg.inv(cov)
             q = np.einsum("...i,ij,...j->...", d, icov, d)
             phi = np.exp(-0.5 * q)
+        if not self.integrate(phi) > 1e-300:
+            # the truncated Gaussian is renormalised on the region: it needs some mass there
+            out = float(np.hypot(max(0.0, -mx, mx - self.Lx), max(0.0, -my, my - self.Ly)))
+            sd = float(np.sqrt(np.max(np.linalg.eigvalsh(cov))))
+            raise ValidationError(
+                f"the Gaussian with mean ({mx:g}, {my:g}) km and covariance {cov.tolist()} "
+                f"km^2 has no mass on the region [0, {self.Lx:g}] x [0, {self.Ly:g}] km: its "
+                f"mean lies {out:.4g} km ({out / sd:.3g} standard deviations) outside; move "
+                f"the mean inside the region or widen the covariance"
+            )
         return self.normalize(phi)
 
     def uniform(self) -> np.ndarray:

@@ -29,7 +29,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from adjointdoc.errors import ValidationError
+from adjointdoc.errors import ShapeError, ValidationError
 
 __all__ = [
     "Objective",
@@ -112,6 +112,38 @@ class WeightedSum(Objective):
         return {"name": "sum", "terms": [{"weight": w, **t.describe()} for w, t in self.terms]}
 
 
+def _target(target, allowed: tuple[str, ...]) -> np.ndarray:
+    """A reference density as a finite float array of ``len(shape)`` in ``allowed`` dims."""
+    arr = np.asarray(target)
+    if arr.dtype.kind not in "fiu" or arr.dtype == bool:
+        raise ShapeError(
+            f"target has dtype {arr.dtype}; it must be a real float array of shape "
+            f"{' or '.join(allowed)} (convert with np.asarray(target, dtype=float))"
+        )
+    if arr.ndim not in {a.count(",") + 1 for a in allowed}:
+        raise ShapeError(f"target has shape {arr.shape}; expected {' or '.join(allowed)}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.sum(~np.isfinite(arr)))
+        raise ValidationError(
+            f"target has {bad} NaN or inf values; a reference density must be finite "
+            f"everywhere (J would be NaN)"
+        )
+    return arr
+
+
+def _target_on(target: np.ndarray, problem, per_interval: bool) -> np.ndarray:
+    """``target``, checked against the problem's grid (and K, if ``per_interval``)."""
+    g = problem.grid
+    ok = [g.shape] + ([(problem.n_intervals, *g.shape)] if per_interval else [])
+    if target.shape not in ok:
+        want = f"(ny, nx) = {g.shape}"
+        if per_interval:
+            want += f" or (K, ny, nx) = {(problem.n_intervals, *g.shape)}"
+        raise ShapeError(f"target has shape {target.shape}, expected {want}")
+    return target
+
+
 class TrackingTerm(Objective):
     """Running quadratic tracking ``(1/2) int_0^T int (phi - phi_ref)^2 dx dt``.
 
@@ -128,20 +160,20 @@ class TrackingTerm(Objective):
     name = "tracking"
 
     def __init__(self, target: np.ndarray):
-        self.target = np.asarray(target, dtype=float)
+        self.target = _target(target, ("(ny, nx)", "(K, ny, nx)"))
 
-    def _diff(self, phi):
+    def _diff(self, phi, problem):
         K = phi.shape[0] - 1
-        r = self.target if self.target.ndim == 3 else self.target[None]
-        return phi[:K] - r
+        r = _target_on(self.target, problem, per_interval=True)
+        return phi[:K] - (r if r.ndim == 3 else r[None])
 
     def value(self, phi, u, problem):
-        d = self._diff(phi)
+        d = self._diff(phi, problem)
         return 0.5 * problem.interval * problem.grid.cell_area * float(np.sum(d * d))
 
     def derivative(self, phi, u, problem):
         g = np.zeros_like(phi)
-        g[:-1] = problem.interval * problem.grid.cell_area * self._diff(phi)
+        g[:-1] = problem.interval * problem.grid.cell_area * self._diff(phi, problem)
         return g, None
 
 
@@ -151,15 +183,15 @@ class TerminalTrackingTerm(Objective):
     name = "terminal_tracking"
 
     def __init__(self, target: np.ndarray):
-        self.target = np.asarray(target, dtype=float)
+        self.target = _target(target, ("(ny, nx)",))
 
     def value(self, phi, u, problem):
-        d = phi[-1] - self.target
+        d = phi[-1] - _target_on(self.target, problem, per_interval=False)
         return 0.5 * problem.grid.cell_area * float(np.sum(d * d))
 
     def derivative(self, phi, u, problem):
         g = np.zeros_like(phi)
-        g[-1] = problem.grid.cell_area * (phi[-1] - self.target)
+        g[-1] = problem.grid.cell_area * (phi[-1] - _target_on(self.target, problem, False))
         return g, None
 
 
