@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -59,6 +60,39 @@ def _lock(out: Path, command: str):
         print(f"adjointdoc {command}: warning: {msg}", file=sys.stderr)
 
     return OutputLock(out, command, warn=warn)
+
+
+def _exists(path: str | Path) -> bool:
+    try:
+        return Path(path).exists()
+    except (OSError, ValueError):  # a name too long for the file system, a NUL byte
+        return False
+
+
+def _checked_path(option: str, path: str | Path) -> str:
+    """``path`` if the file system can look it up (it need not exist); else a clear error."""
+    from adjointdoc.errors import ValidationError
+
+    try:
+        os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    except (OSError, ValueError) as e:
+        why = getattr(e, "strerror", None) or str(e)
+        shown = str(path) if len(str(path)) <= 80 else f"{str(path)[:60]}...({len(str(path))} " \
+                                                          f"characters)"
+        raise ValidationError(f"{option} {shown!r} cannot be used as a path ({why}); give a "
+                              f"shorter or valid path") from None
+    return str(path)
+
+
+def _check_paths(args) -> None:
+    """Every path argument of the command can be looked up (before any work)."""
+    for option, attr in (("--out", "out"), ("-o", "output"), ("FILE", "file"),
+                         ("STUDY", "study")):
+        value = getattr(args, attr, None)
+        if value:
+            _checked_path(option, value)
 
 
 def _limits(args):
@@ -113,12 +147,12 @@ def _load_scenario(path: str, overrides: list[str]):
     from adjointdoc.errors import ConfigError
     from adjointdoc.scenario import Scenario
 
-    if path and "=" in path and not Path(path).exists():
+    if path and "=" in path and not _exists(path):
         # argparse binds the first positional to the scenario file, so
         # ``run n_agents=40`` means an override, not a file called "n_agents=40"
         overrides = [path, *overrides]
         path = ""
-    if path and not Path(path).exists():
+    if path and not _exists(_checked_path("scenario file", path)):
         raise ConfigError(
             f"scenario file {path!r} does not exist; give the path of a TOML file, or omit it "
             f"to use the paper's Section VI scenario"
@@ -418,6 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
+        _check_paths(args)
         return args.func(args)
     except NumericalError as e:
         print(f"adjointdoc {args.command}: numerical failure: {e}", file=sys.stderr)

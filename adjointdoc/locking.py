@@ -55,10 +55,12 @@ def prepare_folder(path: str | Path, option: str = "--out") -> Path:
         names ``option``.
     """
     out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{option} {str(path)!r} is a file; give a folder")
     try:
+        if out.exists() and not out.is_dir():
+            raise OutputError(f"{option} {str(path)!r} is a file; give a folder")
         out.mkdir(parents=True, exist_ok=True)
+    except OutputError:
+        raise
     except OSError as e:
         raise OutputError(
             f"cannot create the output folder {str(path)!r}: {e.strerror}; choose another "

@@ -59,10 +59,13 @@ DEFAULT_MAX_WORK = 1e14
 LIBRARY_ADDRESS_SPACE = 1.0e9
 #: L-BFGS curvature pairs kept by the default optimiser
 LBFGS_MEMORY = 10
-#: Control-sized float64 vectors the optimiser keeps alive: the L-BFGS pairs (s, y) plus
-#: the iterate, the derivative, the trial point, the projection and two work vectors.
-#: This is the one constant to change when the optimiser's storage changes.
-OPTIMISER_CONTROL_VECTORS = 2 * LBFGS_MEMORY + 6
+#: Control-sized float64 vectors the optimiser keeps alive. This is the one constant to
+#: change when the optimiser's storage changes. Today's default, scipy's L-BFGS-B, holds
+#: its work array (2 m + 5 vectors), the box bounds as Python lists (a 64-byte tuple and
+#: two 32-byte floats per control value: 16 vectors' worth) and about 6 copies of the
+#: iterate and the derivative (measured with tracemalloc). A projected L-BFGS on the speed
+#: disk keeps about 2 m + 6.
+OPTIMISER_CONTROL_VECTORS = 2 * LBFGS_MEMORY + 5 + 16 + 6
 #: Evaluations of J and dJ/du per optimiser iteration (line searches included); FBSM
 #: adds a costate sweep and trial evaluations to every iteration.
 EVALUATIONS_PER_ITERATION = {"lbfgsb": 1.5, "projected_gradient": 1.5, "fbsm": 3.0}
@@ -227,8 +230,9 @@ class Limits:
         for name, v in (("--max-memory-gb", max_memory_gb), ("--max-work", max_work)):
             if v is not None and not (isinstance(v, int | float) and not isinstance(v, bool)
                                       and math.isfinite(v) and v > 0):
+                example = "16" if name == "--max-memory-gb" else f"{DEFAULT_MAX_WORK:.0e}"
                 raise ValidationError(
-                    f"{name} {v!r} must be a positive finite number (e.g. {name} 16)"
+                    f"{name} {v!r} must be a positive finite number (e.g. {name} {example})"
                 )
         work = DEFAULT_MAX_WORK if max_work is None else float(max_work)
         if max_memory_gb is not None:
@@ -371,6 +375,8 @@ def _optimisation_items(z: _Sizes, method: str, maxiter: float
         Item(f"optimiser ({OPTIMISER_CONTROL_VECTORS} control vectors of {z.K:.4g} x 2 x "
              f"{z.ny:.4g} x {z.nx:.4g})", OPTIMISER_CONTROL_VECTORS * 2 * _F8 * KC,
              ("horizon_hours", "nx", "ny")),
+        Item(f"evaluation temporaries (4 control-sized NumPy intermediates of {2 * KC:.4g})",
+             4 * 2 * _F8 * KC, ("horizon_hours", "nx", "ny")),
         Item("solution dataset (density, costate, control, velocity)",
              2 * _F8 * (2 * (z.K + 1) * z.C + 4 * KC), ("horizon_hours", "nx", "ny")),
     ]

@@ -60,7 +60,7 @@ LARGE = 1e6
 #: largest gamma: the Poisson detection form divides by (gamma - 1)!, which is finite
 #: in double precision only up to 170!
 GAMMA_MAX = 171
-#: bound of (gamma - 1) ln(n_agents): (N c)^(gamma - 1) with coverage c <= 1 stays finite
+#: bound of (gamma - 1) ln(N M): (N c)^(gamma - 1) with coverage c <= M stays finite
 _POISSON_LOG_MAX = 700.0
 #: bound of kappa (1 - cos(pi / n_headings)): a von Mises peak midway between two heading
 #: nodes keeps a value above e^-600 at them, so the tabulated heading PDF has mass
@@ -212,7 +212,7 @@ class Scenario:
             v = getattr(self, name)
             if v not in allowed:
                 extra = did_you_mean(v, allowed)
-                raise ConfigError(f"{name}={v!r} is not one of {list(allowed)}{extra}")
+                raise ConfigError(f"{name}={_show(v)} is not one of {list(allowed)}{extra}")
 
     # ------------------------------------------------------------ properties
     @property
@@ -332,10 +332,6 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
     ``what`` names the file in the messages (``"scenario file"``, ``"study file"``).
     """
     p = Path(path)
-    if p.is_dir():
-        raise ConfigError(f"{what} {str(p)!r} is a folder; give the path of a TOML file")
-    if not p.is_file():
-        raise ConfigError(f"{what} {str(p)!r} does not exist; give the path of a TOML file")
     try:
         text = p.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
@@ -343,6 +339,12 @@ def read_toml(path: str | Path, what: str) -> dict[str, Any]:
             f"{what} {p} is not UTF-8 text (byte {e.start} is 0x{e.object[e.start]:02x}); "
             f"TOML files are UTF-8, so save it with that encoding"
         ) from None
+    except IsADirectoryError:
+        raise ConfigError(f"{what} {str(p)!r} is a folder; give the path of a TOML file") \
+            from None
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {str(p)!r} does not exist; give the path of a TOML file") \
+            from None
     except OSError as e:
         raise ConfigError(f"cannot read {what} {str(p)!r}: {e.strerror}") from None
     try:
@@ -422,15 +424,6 @@ def _check_combinations(sc: Scenario) -> None:
         f"gamma={sc.gamma} must lie in 1 <= gamma <= n_agents={sc.n_agents}; "
         f"a track needs gamma distinct sensors, so lower gamma or raise n_agents",
     )
-    if sc.n_agents > 1:
-        g_max = 1 + int(_POISSON_LOG_MAX / math.log(sc.n_agents))
-        need(
-            sc.gamma <= g_max,
-            f"gamma={sc.gamma} with n_agents={sc.n_agents} is beyond the double-precision "
-            f"range of the Poisson detection probability ((N c)^(gamma - 1) overflows for "
-            f"(gamma - 1) ln(n_agents) > {_POISSON_LOG_MAX:g}); use gamma <= {g_max} or "
-            f"fewer agents",
-        )
     n_int = sc.horizon_hours / sc.interval_hours
     need(
         math.isfinite(n_int) and n_int <= 2**53,
@@ -447,8 +440,8 @@ def _check_combinations(sc: Scenario) -> None:
     need(
         abs(n_int - round(n_int)) < 1e-9 * max(1.0, n_int),
         f"horizon_hours={sc.horizon_hours} is not a whole number of intervals of "
-        f"{sc.interval_minutes} min; choose horizon_hours as a multiple of "
-        f"{sc.interval_hours:g} h",
+        f"interval_minutes={sc.interval_minutes} min; choose horizon_hours as a multiple of "
+        f"{sc.interval_hours:g} h or an interval_minutes that divides it",
     )
     need(
         sc.sensor_step_seconds <= 60.0 * sc.interval_minutes,
@@ -465,8 +458,9 @@ def _check_combinations(sc: Scenario) -> None:
     need(
         abs(m - round(m)) < 1e-9 * max(1.0, m) and round(m) >= 1,
         f"window_hours={sc.window_hours} is not a whole number of control intervals "
-        f"({sc.interval_hours:g} h); the detection pieces follow the intervals, so use "
-        f"e.g. window_hours={max(1, round(m)) * sc.interval_hours:g}",
+        f"({sc.interval_hours:g} h, interval_minutes={sc.interval_minutes}); the detection "
+        f"pieces follow the intervals, so use e.g. "
+        f"window_hours={max(1, round(m)) * sc.interval_hours:g}",
     )
     K, M = sc.n_intervals, sc.window_intervals
     # with a stride past the last window start only the window at t = 0 is scored
@@ -477,6 +471,16 @@ def _check_combinations(sc: Scenario) -> None:
         f"window start ({last} intervals: horizon_hours={sc.horizon_hours} less "
         f"window_hours={sc.window_hours}), so only the window at t = 0 would be scored; use "
         f"window_stride_intervals <= {last}, or 0 to tile the horizon with windows",
+    )
+    # the coverage factor c of a density that follows a target reaches the M intervals of
+    # a window, so N c <= N M; (N c)^(gamma - 1) must stay a finite double
+    g_max = 1 + int(_POISSON_LOG_MAX / math.log(sc.n_agents * M))
+    need(
+        sc.gamma <= g_max,
+        f"gamma={sc.gamma} with n_agents={sc.n_agents} and windows of {M} intervals is beyond "
+        f"the double-precision range of the Poisson detection probability ((N c)^(gamma - 1), "
+        f"with coverage c up to {M}, overflows for (gamma - 1) ln({M} N) > "
+        f"{_POISSON_LOG_MAX:g}); use gamma <= {g_max}, fewer agents or shorter windows",
     )
     need(
         sc.speed_max_kmh >= sc.speed_min_kmh,
@@ -494,7 +498,7 @@ def _check_combinations(sc: Scenario) -> None:
         f"n_headings={sc.n_headings} must be even and >= 2 (the kernels of opposite "
         f"headings are reflections of each other); use e.g. n_headings=16",
     )
-    gap = 1.0 - math.cos(math.pi / sc.n_headings)
+    gap = 2.0 * math.sin(0.5 * math.pi / sc.n_headings) ** 2  # 1 - cos(pi / n), no cancellation
     kappa_max = _KAPPA_EXPONENT_MAX / gap
     need(
         sc.heading_kappa <= kappa_max,

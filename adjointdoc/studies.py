@@ -193,7 +193,8 @@ class Study:
     def sweep_text(self) -> str:
         """The sweep for messages: ``"n_agents (3 values) x gamma (2 values) x 2 methods"``."""
         parts = [f"{k} ({len(v)} values)" for k, v in self.sweep.items()]
-        return " x ".join([*parts, f"{len(self.methods)} methods"])
+        n = len(self.methods)
+        return " x ".join([*parts, f"{n} method{'s' if n > 1 else ''}"])
 
     def cases(self) -> list[dict[str, Any]]:
         """Every case as plain data: ``index``, ``point``, ``scenario`` (dict), ``method``, ``key``.
@@ -302,7 +303,11 @@ def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = (),
         If the file is missing, is not TOML, or fails validation.
     """
     p = Path(path)
-    if not p.exists():
+    try:
+        missing = not p.exists()
+    except OSError:  # e.g. a name too long: read_toml says so
+        missing = False
+    if missing:
         raise ConfigError(f"study file {str(p)!r} does not exist; give the path of a .toml file")
     d = read_toml(p, "study file")
     return Study.from_dict(d, root=p.parent, default_name=p.stem, overrides=overrides,
