@@ -707,7 +707,9 @@ def _plan_line(study: Study, todo, n_cases: int, workers: int, local: bool,
     todo = list(todo)
     groups = ((c["scenario"], c["method"], 1, c["point"]) for c in todo)
     est = resources.estimate_study(groups, n_cases, study.maxiter, workers, local=local)
-    where = f"on {est.workers} local workers" if local else "on the cluster (time for one core)"
+    w = est.workers
+    where = f"on {w} local worker{'s' if w > 1 else ''}" if local \
+        else "on the cluster (time for one core)"
     secs = est.seconds if local else est.estimate.seconds
     peak = (f"; peak memory about {est.worst_memory[0].memory_bytes / resources.GB:.3g} GB "
             f"per case" if est.worst_memory else "")

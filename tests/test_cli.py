@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -142,6 +143,10 @@ def test_study_runs_and_resumes(tmp_path):
     assert res.returncode == 0, res.stderr
     nc = tmp_path / "study" / "cli.nc"
     assert f"wrote {nc}" in res.stdout
+    # the plan comes first: the cases and the estimated time
+    assert re.match(r"study cli: 4 cases \(n_agents \(2 values\) x 2 methods\), 0 already in "
+                    r".*, 4 to compute on 1 local worker: about \S+ operations, about ",
+                    res.stdout)
     import xarray as xr
 
     with xr.open_dataset(nc) as ds:

@@ -294,10 +294,13 @@ def test_bad_input_cli(tmp_path, command, case, match):
 
 
 def test_table_matches_docs():
-    """Every test row is a row of the docs table, and the other way round."""
+    """Every test row is a row of the docs tables, and the other way round."""
+    import test_hostile
+
     text = DOC.read_text()
     documented = set(re.findall(r"^\| `([a-z][A-Za-z0-9_.-]*)` \|", text, flags=re.M))
     tested = {r[0] for r in ROWS} | {r[0] for r in CLI_ROWS} | {"agents-sampled-in-obstacle"}
+    tested |= {r[0] for r in test_hostile.ROWS} | {r[0] for r in test_hostile.MAIN_ROWS}
     assert documented == tested, (documented ^ tested)
     assert len(tested) >= 25
 
