@@ -161,9 +161,6 @@ def _load_scenario(path: str, overrides: list[str]):
     return sc.with_overrides(overrides) if overrides else sc
 
 
-CHECKPOINT = "checkpoint.npz"
-
-
 def _check_run(args, sc) -> None:
     """Every argument of ``run``, and the run's memory and work, before anything is written."""
     from adjointdoc import resources

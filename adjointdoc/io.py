@@ -243,6 +243,11 @@ _MODEL_ATTRS = ("n_agents", "sensor_range_km", "gamma", "window_hours", "speed_m
 _MODEL_VARS = ("heading_pdf", "speed_weight", "heading", "speed", "window_start")
 
 
+def _plain(v):
+    """A NumPy scalar as the Python value it holds, for messages."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
 def _attr_types(attrs: dict, where: str) -> None:
     from adjointdoc.errors import ConfigError
 
@@ -251,8 +256,8 @@ def _attr_types(attrs: dict, where: str) -> None:
         if v is not None and (isinstance(v, bool | np.bool_)
                               or not isinstance(v, int | np.integer) or v < 0):
             raise ConfigError(
-                f"{where}: attribute {name}={v!r} has type {type(v).__name__}; expected a "
-                f"non-negative integer (the file was not written by adjointdoc, or was edited)"
+                f"{where}: attribute {name}={_plain(v)!r} has type {type(v).__name__}; expected "
+                f"a non-negative integer (the file was not written by adjointdoc, or was edited)"
             )
     for name in _FLOAT_ATTRS:
         v = attrs.get(name)
@@ -260,8 +265,8 @@ def _attr_types(attrs: dict, where: str) -> None:
                               or not isinstance(v, int | float | np.integer | np.floating)
                               or not np.isfinite(v)):
             raise ConfigError(
-                f"{where}: attribute {name}={v!r} has type {type(v).__name__}; expected a "
-                f"finite number (the file was not written by adjointdoc, or was edited)"
+                f"{where}: attribute {name}={_plain(v)!r} has type {type(v).__name__}; expected "
+                f"a finite number (the file was not written by adjointdoc, or was edited)"
             )
     form = attrs.get("detection_form")
     if form is not None and not isinstance(form, str):
@@ -311,7 +316,7 @@ def _file_grid(ds, where: str) -> tuple[int, int, float, float]:
                                     "n_intervals"):
             if name in ds.attrs and ds.attrs[name] != getattr(sc, name):
                 raise ConfigError(
-                    f"{where}: attribute {name}={ds.attrs[name]!r} disagrees with its "
+                    f"{where}: attribute {name}={_plain(ds.attrs[name])!r} disagrees with its "
                     f"scenario ({name}={getattr(sc, name)!r}); the file was edited or mixed "
                     f"from two runs"
                 )
