@@ -52,9 +52,6 @@ TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
 G = Grid(8, 8, 10.0, 10.0)
 P = TransportProblem(G, 0.1, 2, 1.0)
 
-# the box optimiser is exercised on purpose here
-pytestmark = pytest.mark.filterwarnings("ignore:lbfgsb bounds each component")
-
 
 def _phi(**change) -> np.ndarray:
     phi = G.uniform().copy()
@@ -149,7 +146,7 @@ ROWS = [
     ("u_max-zero", lambda t: TransportProblem(G, 0.1, 2, 0.0), ValidationError,
      r"speed bound u_max=0.0 km/h must be positive and finite"),
     ("u_max-negative-scenario", lambda t: Scenario(u_max_kmh=-1.0), ValidationError,
-     r"u_max_kmh=-1.0 must be positive and finite \(allowed: 0 < u_max_kmh < inf\)"),
+     r"u_max_kmh=-1.0 must be positive and finite \(allowed: 0 < u_max_kmh <= 1e\+06 km/h\)"),
     ("gamma-above-N", lambda t: Scenario(gamma=60), ValidationError,
      r"gamma=60 must lie in 1 <= gamma <= n_agents=50.*lower gamma or raise n_agents"),
     ("range-zero", lambda t: Scenario(sensor_range_km=0.0), ValidationError,
@@ -301,10 +298,13 @@ def test_bad_input_cli(tmp_path, command, case, match):
 
 
 def test_table_matches_docs():
-    """Every test row is a row of the docs table, and the other way round."""
+    """Every test row is a row of the docs tables, and the other way round."""
+    import test_hostile
+
     text = DOC.read_text()
     documented = set(re.findall(r"^\| `([a-z][A-Za-z0-9_.-]*)` \|", text, flags=re.M))
     tested = {r[0] for r in ROWS} | {r[0] for r in CLI_ROWS} | {"agents-sampled-in-obstacle"}
+    tested |= {r[0] for r in test_hostile.ROWS} | {r[0] for r in test_hostile.MAIN_ROWS}
     assert documented == tested, (documented ^ tested)
     assert len(tested) >= 25
 
