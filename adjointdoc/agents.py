@@ -677,12 +677,12 @@ def simulate_agents(
         {
             "x": (dims, rec[:, 0], {"units": "km", "long_name": "easting"}),
             "y": (dims, rec[:, 1], {"units": "km", "long_name": "northing"}),
-            "vx": (dims, rec[:, 2], {"units": "km/h", "long_name": "x velocity through water"}),
-            "vy": (dims, rec[:, 3], {"units": "km/h", "long_name": "y velocity through water"}),
+            "vx": (dims, rec[:, 2], {"units": "km h-1", "long_name": "x velocity through water"}),
+            "vy": (dims, rec[:, 3], {"units": "km h-1", "long_name": "y velocity through water"}),
         },
         coords={
-            "time": ("time", t_rec, {"units": "hours", "long_name": "time"}),
-            "agent": ("agent", np.arange(n), {"long_name": "agent index"}),
+            "time": ("time", t_rec, {"units": "h", "long_name": "time", "standard_name": "time"}),
+            "agent": ("agent", np.arange(n), {"units": "1", "long_name": "agent index"}),
         },
         attrs={
             "adjointdoc_version": __version__,

@@ -1,16 +1,32 @@
 """xarray datasets of solutions and their lossless, atomic NetCDF storage.
 
-Schema (DESIGN section 7): dims ``(time, y, x)`` for fields at the interval
-boundaries and ``(interval, y, x)`` for the piecewise-constant control. The
-coordinates carry ``units`` and ``long_name``. Dict-valued metadata is stored as
-JSON strings, because netCDF rejects dict attributes.
+Schema: dims ``(time, y, x)`` for fields at the interval boundaries and
+``(interval, y, x)`` for the piecewise-constant control; ``iteration`` for the
+optimiser history. Every dimension has a coordinate, and every variable
+``units`` and ``long_name``. Dict-valued metadata is stored as JSON strings,
+because netCDF rejects dict attributes.
+
+Every file :func:`write_netcdf` writes follows the CF conventions (CF-1.10):
+
+* global attributes ``Conventions``, ``title``, ``history`` (the time and the
+  command line that wrote it, newest first) and ``source`` (package and
+  version);
+* one UDUNITS spelling per quantity, ``km``, ``h``, ``km h-1``, ``km-2``,
+  ``rad-1`` (older spellings such as ``hours`` and ``km/h`` are rewritten on
+  writing, see :data:`UNIT_SPELLINGS`), and ``1`` for dimensionless numbers;
+* ``standard_name`` and ``axis`` on the coordinates CF names (x, y, time);
+* no ``_FillValue`` on coordinates (they are never missing);
+* numeric data variables compressed losslessly (zlib, level 4).
 """
 
 from __future__ import annotations
 
 import contextlib
+import datetime
 import json
 import os
+import shlex
+import sys
 import tempfile
 from pathlib import Path
 
@@ -21,6 +37,7 @@ from adjointdoc.errors import OutputError, ValidationError
 
 __all__ = [
     "solution_dataset",
+    "cf_dataset",
     "write_netcdf",
     "read_netcdf",
     "atomic_write_text",
@@ -30,6 +47,19 @@ __all__ = [
 ]
 
 ENGINE = "netcdf4"
+
+#: the CF version the files follow
+CONVENTIONS = "CF-1.10"
+#: older unit spellings and the one UDUNITS spelling every file uses instead
+UNIT_SPELLINGS = {
+    "hours": "h", "hour": "h", "hr": "h",
+    "seconds": "s", "second": "s", "sec": "s",
+    "km/h": "km h-1", "km h^-1": "km h-1", "kmh": "km h-1",
+    "1/km^2": "km-2", "km^-2": "km-2",
+    "1/rad": "rad-1", "rad^-1": "rad-1",
+}
+#: lossless compression of every numeric data variable
+COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
 
 
 def jsonable(o):
@@ -66,8 +96,25 @@ def _clean_attrs(attrs: dict) -> dict:
     return out
 
 
+#: units and descriptions of the optimiser history on dim ``iteration``
+HISTORY_ATTRS = {
+    "objective": {"units": "1", "long_name": "objective J per optimiser iteration"},
+    "residual": {
+        "units": "1", "long_name": "projected optimality residual per optimiser iteration",
+        "comment": "L2(A x [0, T]) norm of P(u - g) - u, a velocity field: its dimension "
+                   "is km2 h-1/2, which UDUNITS cannot spell (half power), so the value is "
+                   "stored in the solver's units (km, h); compare it with iteration 0",
+    },
+    "step": {
+        "units": "1", "long_name": "control change per optimiser iteration",
+        "comment": "L2(A x [0, T]) norm of u_k - u_(k-1) in the solver's units (km, h), "
+                   "dimension km2 h-1/2 as for residual; 0 at iteration 0",
+    },
+}
+
+
 def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.ndarray | None = None,
-                     history: dict | None = None, **attrs):
+                     history: dict | None = None, title: str | None = None, **attrs):
     """Wrap a macroscopic solution as an xarray Dataset.
 
     Parameters
@@ -76,25 +123,37 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
     phi : ndarray, shape (K + 1, ny, nx)
         Density at the interval boundaries.
     u : ndarray, shape (K, 2, ny, nx)
-        Control per interval (km/h).
+        Control per interval (km h-1).
     costate : ndarray, shape (K + 1, ny, nx), optional
     history : dict of 1-D arrays, optional
         Per-iteration records (``objective``, ``residual``, ``step``) on dim ``iteration``.
+    title : str, optional
+        The CF ``title``: what was solved. Default ``"adjointdoc solution (METHOD)"``
+        from the ``method`` attribute.
     **attrs
         Extra global attributes; dicts are stored as JSON.
 
     Returns
     -------
     xarray.Dataset
+        Dims ``time`` (K + 1), ``interval`` (K), ``y``, ``x`` and, with a
+        history, ``iteration``; each has a coordinate (``interval`` and
+        ``iteration`` are 0-based indices).
     """
     import xarray as xr
 
     g = problem.grid
     t = problem.times
     coords = dict(g.coords())
-    coords["time"] = xr.Variable("time", t, {"units": "hours", "long_name": "time"})
+    for name, axis in (("x", "X"), ("y", "Y")):
+        coords[name].attrs.update(standard_name=f"projection_{name}_coordinate", axis=axis)
+    coords["time"] = xr.Variable("time", t, {"units": "h", "long_name": "time",
+                                             "standard_name": "time", "axis": "T"})
+    coords["interval"] = xr.Variable("interval", np.arange(len(t) - 1),
+                                     {"units": "1", "long_name": "control interval index"})
     coords["interval_start"] = xr.Variable(
-        "interval", t[:-1], {"units": "hours", "long_name": "start of control interval"}
+        "interval", t[:-1], {"units": "h", "long_name": "start of control interval",
+                             "standard_name": "time"}
     )
     v = problem.velocity(u)
     data = {
@@ -113,16 +172,95 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
         data["costate"] = (("time", "y", "x"), costate,
                            {"units": "1", "long_name": "costate (discrete adjoint) lambda"})
     if history:
+        n = None
         for name, values in history.items():
-            data[name] = (("iteration",), np.asarray(values, dtype=float),
-                          {"long_name": f"{name} per optimiser iteration"})
+            values = np.asarray(values, dtype=float)
+            n = len(values)
+            data[name] = (("iteration",), values, dict(HISTORY_ATTRS.get(
+                name, {"units": "1", "long_name": f"{name} per optimiser iteration"})))
+        coords["iteration"] = xr.Variable("iteration", np.arange(n),
+                                          {"units": "1", "long_name": "optimiser iteration"})
+    method = attrs.get("method")
     base = {
+        "title": title or ("adjointdoc solution" + (f" ({method})" if method else "")),
         "adjointdoc_version": __version__,
         "problem": problem.describe(),
         "mass_error": float(np.max(np.abs(g.integrate(phi) - 1.0))),
     }
     base.update(attrs)
     return xr.Dataset(data, coords=coords, attrs=_clean_attrs(base))
+
+
+def _command_line() -> str:
+    """The command line of this process, as a shell would take it back."""
+    argv = list(sys.argv) or [""]
+    prog = Path(argv[0])
+    # ``python -m adjointdoc.cli`` and the console script are the same command
+    name = "adjointdoc" if prog.parent.name == "adjointdoc" else (prog.name or "python")
+    return shlex.join([name, *argv[1:]])
+
+
+def _default_title(ds, path: Path) -> str:
+    if {"x", "y"} <= set(ds.data_vars) and "agent" in ds.dims:
+        return f"adjointdoc agent trajectories ({ds.sizes['agent']} agents)"
+    return f"adjointdoc output {path.stem}"
+
+
+def cf_dataset(ds, path=None, *, title: str | None = None, history: str | None = None):
+    """A copy of ``ds`` with the CF-1.10 attributes adjointdoc files carry.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Left unchanged.
+    path : path, optional
+        Target file; names the default title.
+    title : str, optional
+        Overrides ``ds.attrs["title"]``; default a title from the content.
+    history : str, optional
+        What made this version; default the command line of this process. It
+        is put, with the UTC time, on top of any history ``ds`` already has.
+
+    Returns
+    -------
+    xarray.Dataset
+        With ``Conventions``, ``title``, ``history`` and ``source``, the unit
+        spellings of :data:`UNIT_SPELLINGS` replaced, and ``units = "1"`` on
+        numeric variables that had no units (CF reads those as dimensionless).
+    """
+    out = ds.copy(deep=False)  # new Variable objects: their attrs can be replaced
+    for var in out.variables.values():
+        units = var.attrs.get("units")
+        if isinstance(units, str) and units.strip() in UNIT_SPELLINGS:
+            var.attrs = {**var.attrs, "units": UNIT_SPELLINGS[units.strip()]}
+        elif units is None and var.dtype.kind in "fiub":
+            # CF requires units of every dimensional quantity, so a number
+            # without them is dimensionless: say so explicitly
+            var.attrs = {**var.attrs, "units": "1"}
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    line = f"{stamp} {history or _command_line()}"
+    old = out.attrs.get("history")
+    p = Path(path) if path is not None else Path("dataset")
+    out.attrs = {
+        "Conventions": CONVENTIONS,
+        "title": title or out.attrs.get("title") or _default_title(ds, p),
+        "source": f"adjointdoc {__version__}",
+        **{k: v for k, v in out.attrs.items()
+           if k not in ("Conventions", "title", "source", "history")},
+        "history": f"{line}\n{old}" if old else line,
+    }
+    return out
+
+
+def _encoding(ds) -> dict:
+    """Compression for numeric data variables, no ``_FillValue`` on coordinates."""
+    enc = {}
+    for name, var in ds.variables.items():
+        if name in ds.coords:
+            enc[name] = {"_FillValue": None}
+        elif var.ndim > 0 and var.dtype.kind in "fiub":
+            enc[name] = dict(COMPRESSION)
+    return enc
 
 
 def _check_target(path: Path, overwrite: bool) -> None:
@@ -161,13 +299,18 @@ def atomic_path(path, *, overwrite: bool = True):
             os.unlink(tmp)
 
 
-def write_netcdf(ds, path, *, overwrite: bool = True) -> Path:
+def write_netcdf(ds, path, *, overwrite: bool = True, title: str | None = None,
+                 history: str | None = None) -> Path:
     """Write ``ds`` to ``path`` atomically (temporary file in the same folder, then rename).
 
-    An interrupted write never leaves a half-written file at ``path``.
+    The file gets the CF attributes of :func:`cf_dataset` (``title`` and
+    ``history`` are passed on) and zlib level-4 compression of its numeric data
+    variables; ``ds`` itself is not changed. An interrupted write never leaves a
+    half-written file at ``path``.
     """
+    out = cf_dataset(ds, path, title=title, history=history)
     with atomic_path(path, overwrite=overwrite) as tmp:
-        ds.to_netcdf(tmp, engine=ENGINE)
+        out.to_netcdf(tmp, engine=ENGINE, encoding=_encoding(out))
     return Path(path)
 
 

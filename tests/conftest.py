@@ -52,3 +52,55 @@ def assert_clean_error(res: subprocess.CompletedProcess, command: str, match: st
     assert len(lines) == 1, res.stderr
     assert lines[0].startswith(f"adjointdoc {command}: error:")
     assert match in lines[0], lines[0]
+
+
+#: the one UDUNITS spelling per quantity that adjointdoc files use
+UNIT_SPELLINGS = {"km", "h", "s", "km h-1", "km-2", "rad", "rad-1", "1"}
+#: canonical units of the CF standard names adjointdoc uses (CF standard name table)
+CF_CANONICAL = {"projection_x_coordinate": "m", "projection_y_coordinate": "m", "time": "s"}
+
+
+def assert_cf_file(path) -> dict:
+    """Check a NetCDF file against the CF attributes adjointdoc promises; return its globals.
+
+    Independent of the writer: the file is read with netCDF4 itself, and every
+    ``units`` string is parsed by pyudunits2 (a UDUNITS-2 grammar and database)
+    and compared with the canonical units of its ``standard_name``.
+    """
+    import netCDF4
+    import pyudunits2
+
+    system = pyudunits2.UnitSystem.from_udunits2_xml()
+    with netCDF4.Dataset(path) as nc:
+        g = {k: nc.getncattr(k) for k in nc.ncattrs()}
+        assert g["Conventions"] == "CF-1.10"
+        assert g["title"].strip(), "empty title"
+        assert g["source"].startswith("adjointdoc ")
+        newest = g["history"].splitlines()[0]
+        stamp, command = newest.split(" ", 1)
+        import datetime
+
+        datetime.datetime.strptime(stamp, "%Y-%m-%dT%H:%M:%SZ")
+        assert command.strip()
+        for dim in nc.dimensions:
+            assert dim in nc.variables, f"dimension {dim!r} has no coordinate variable"
+        aux = {c for v in nc.variables.values() if "coordinates" in v.ncattrs()
+               for c in v.coordinates.split()}
+        for name, var in nc.variables.items():
+            attrs = set(var.ncattrs())
+            is_coord = name in nc.dimensions or name in aux
+            if is_coord:
+                assert "_FillValue" not in attrs, f"coordinate {name!r} has a _FillValue"
+            if var.dtype == str or getattr(var.dtype, "kind", "") in "SUO":
+                continue  # labels and status strings carry no units
+            assert "units" in attrs, f"{name!r} has no units"
+            assert "long_name" in attrs, f"{name!r} has no long_name"
+            assert var.units in UNIT_SPELLINGS, f"{name!r}: units {var.units!r}"
+            unit = system.unit(var.units)
+            if "standard_name" in attrs:
+                canon = system.unit(CF_CANONICAL[var.standard_name])
+                assert unit.is_convertible_to(canon), (name, var.units, var.standard_name)
+            if not is_coord and var.ndim > 0:
+                f = var.filters()
+                assert f["zlib"] and f["complevel"] == 4, f"{name!r} is not compressed"
+    return g

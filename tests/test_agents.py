@@ -273,7 +273,7 @@ def test_dataset_round_trip(tmp_path):
     ds = simulate_agents(PHI, np.array([0.0, 0.25]), GRID, 20, CTRL, seed=0, record_every=9)
     assert ds.x.dims == ("time", "agent")
     assert ds.sizes["time"] == 11
-    assert ds.time.attrs["units"] == "hours"
+    assert ds.time.attrs["units"] == "h"
     assert json.loads(ds.attrs["controller"])["kde_bandwidth_km"] == 2.0
     assert json.loads(ds.attrs["vehicle"])["u_max_kmh"] == 5.4
     path = tmp_path / "agents.nc"
