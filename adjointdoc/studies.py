@@ -4,7 +4,10 @@ A study is a base :class:`~adjointdoc.scenario.Scenario`, a sweep (the full
 product of lists of values of some scenario keys) and a list of methods. Every
 (sweep point, method) pair is one *case*, solved by :func:`run_case` as one
 ``dask.distributed`` task. The results merge into an xarray Dataset with one
-dimension per swept key plus ``method``, written atomically as NetCDF.
+dimension per swept key plus ``case`` (the method of each case, as in the rows
+of Table I), written atomically as NetCDF. The last dimension is not called
+``method`` because ``ds.sel(method=...)`` is xarray's own option of ``sel``;
+``ds.sel(case="uniform")`` selects the uniform cases.
 
 Study file (TOML)::
 
@@ -146,7 +149,7 @@ class Study:
     # --------------------------------------------------------------- cases
     @property
     def dims(self) -> tuple[str, ...]:
-        """Swept keys, in file order (the Dataset dimensions before ``method``)."""
+        """Swept keys, in file order (the Dataset dimensions before ``case``)."""
         return tuple(self.sweep)
 
     @property
@@ -168,7 +171,7 @@ class Study:
     def cases(self) -> list[dict[str, Any]]:
         """Every case as plain data: ``index``, ``point``, ``scenario`` (dict), ``method``, ``key``.
 
-        ``index`` runs over the swept dimensions and then ``method``.
+        ``index`` runs over the swept dimensions and then ``case`` (the methods).
         """
         out = []
         for idx, point in self.points():
@@ -478,7 +481,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     xarray.Dataset
         Variables ``P_t`` (float), ``iterations`` (int, -1 if the case failed),
         ``seconds`` (float) and ``status`` (str), each on ``(*study.dims,
-        "method")``; coordinates the swept values and the methods. Written to
+        "case")``; coordinates the swept values and, on ``case``, the methods. Written to
         ``OUT/<name>.nc``; ``attrs["n_computed"]`` counts the cases solved in
         this call (the others came from ``OUT/cases``).
 
@@ -632,6 +635,28 @@ def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n
     return failures
 
 
+#: UDUNITS units of scenario keys, by the unit their name ends with
+_SUFFIX_UNITS = (("_kmh", "km h-1"), ("_km", "km"), ("_hours", "h"), ("_minutes", "min"),
+                 ("_seconds", "s"))
+_KEY_UNITS = {"Lx": "km", "Ly": "km",
+              # eps weighs (eps/2) int phi |u|^2 dt against the dimensionless P_t
+              "control_effort": "h km-2"}
+
+
+def _key_units(key: str, values) -> dict[str, str]:
+    """CF unit attributes of a swept scenario key's coordinate (none for strings)."""
+    if np.asarray(values).dtype.kind not in "fiub":
+        return {}
+    if key in _KEY_UNITS:
+        return {"units": _KEY_UNITS[key]}
+    for suffix, units in _SUFFIX_UNITS:
+        if key.endswith(suffix):
+            return {"units": units}
+    if key == "heading_drift_rad_per_sqrt_hour":
+        return {"units": "1", "comment": "rad h-1/2, which UDUNITS cannot spell (half power)"}
+    return {"units": "1"}  # counts (n_agents, gamma, nx, ...) and pure numbers
+
+
 def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[str, Any]]):
     import xarray as xr
 
@@ -648,18 +673,21 @@ def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[st
             idx = c["index"]
             P[idx], it[idx], sec[idx] = rec["P_t"], rec["iterations"], rec["seconds"]
             status[idx] = rec["status"]
-    dims = (*study.dims, "method")
-    coords: dict[str, Any] = {k: (k, np.asarray(v), {"long_name": f"swept scenario key {k}"})
+    dims = (*study.dims, "case")
+    coords: dict[str, Any] = {k: (k, np.asarray(v), {"long_name": f"swept scenario key {k}",
+                                                     **_key_units(k, v)})
                               for k, v in study.sweep.items()}
-    coords["method"] = ("method", np.asarray(study.methods, dtype=object),
-                        {"long_name": "solution method"})
+    coords["case"] = ("case", np.asarray(study.methods, dtype=object),
+                      {"long_name": "method of the case (study key methods)"})
     data = {
         "P_t": (dims, P, {"units": "1", "long_name": "track-detection probability"}),
-        "iterations": (dims, it, {"long_name": "optimiser iterations (-1: failed)"}),
+        "iterations": (dims, it, {"units": "1",
+                                  "long_name": "optimiser iterations (-1: failed)"}),
         "seconds": (dims, sec, {"units": "s", "long_name": "wall time of the case"}),
         "status": (dims, status.astype(str), {"long_name": "solver status"}),
     }
-    attrs = {"adjointdoc_version": __version__, "study": json_attr(study.to_dict()),
+    attrs = {"title": f"adjointdoc parameter study {study.name}",
+             "adjointdoc_version": __version__, "study": json_attr(study.to_dict()),
              "scenario": json_attr(study.base.to_dict()), "name": study.name,
              "n_cases": len(cases)}
     return xr.Dataset(data, coords=coords, attrs=attrs)

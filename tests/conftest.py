@@ -55,7 +55,7 @@ def assert_clean_error(res: subprocess.CompletedProcess, command: str, match: st
 
 
 #: the one UDUNITS spelling per quantity that adjointdoc files use
-UNIT_SPELLINGS = {"km", "h", "s", "km h-1", "km-2", "rad", "rad-1", "1"}
+UNIT_SPELLINGS = {"km", "h", "min", "s", "km h-1", "km-2", "h km-2", "rad", "rad-1", "1"}
 #: canonical units of the CF standard names adjointdoc uses (CF standard name table)
 CF_CANONICAL = {"projection_x_coordinate": "m", "projection_y_coordinate": "m", "time": "s"}
 

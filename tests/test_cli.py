@@ -145,7 +145,7 @@ def test_study_runs_and_resumes(tmp_path):
     import xarray as xr
 
     with xr.open_dataset(nc) as ds:
-        assert dict(ds.sizes) == {"n_agents": 2, "method": 2}
+        assert dict(ds.sizes) == {"n_agents": 2, "case": 2}
         assert json.loads(ds.attrs["scenario"])["gamma"] == 2
     # --out moves the output
     res = cli("study", p, "--workers", "1", "--out", tmp_path / "elsewhere")

@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from conftest import assert_cf_file
 
 from adjointdoc import studies
 from adjointdoc.errors import ConfigError
@@ -127,9 +128,15 @@ def test_two_by_two_on_local_cluster_and_resume(tiny_file, tmp_path):
     st = load_study(tiny_file)
     out = tmp_path / "out"
     ds = run_study(st, workers=2, out=out, progress=False)
-    assert ds.P_t.dims == ("n_agents", "sensor_range_km", "method")
+    assert ds.P_t.dims == ("n_agents", "sensor_range_km", "case")
     assert ds.P_t.shape == (2, 2, 2)
-    assert list(ds.method.values) == ["uniform", "random"]
+    assert list(ds.case.values) == ["uniform", "random"]
+    # keyword selection works on every dimension (a dim named "method" would be
+    # taken by sel() as its own nearest-neighbour option and select nothing)
+    uniform = ds.P_t.sel(case="uniform")
+    assert uniform.dims == ("n_agents", "sensor_range_km")
+    np.testing.assert_array_equal(uniform.values, ds.P_t.values[..., 0])
+    assert (ds.n_agents.units, ds.sensor_range_km.units) == ("1", "km")
     np.testing.assert_array_equal(ds.n_agents.values, [20, 50])
     assert ds.attrs["n_computed"] == 8
     assert np.all(np.isfinite(ds.P_t)) and np.all((ds.P_t > 0) & (ds.P_t < 1))
@@ -138,6 +145,7 @@ def test_two_by_two_on_local_cluster_and_resume(tiny_file, tmp_path):
     assert np.all(ds.P_t.sel(sensor_range_km=4.0) > ds.P_t.sel(sensor_range_km=3.0))
     assert set(np.unique(ds.status.values)) == {"evaluated"}
 
+    assert assert_cf_file(out / "tiny.nc")["title"] == "adjointdoc parameter study tiny"
     stored = read_netcdf(out / "tiny.nc")
     np.testing.assert_array_equal(stored.P_t.values, ds.P_t.values)
     assert json.loads(stored.attrs["study"])["sweep"]["n_agents"] == [20, 50]
@@ -193,8 +201,7 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
         with pytest.raises(StudyError, match=r"1 of 8 cases failed.*FloatingPointError: boom"):
             run_study(st, scheduler=cluster.scheduler_address, out=out, progress=False)
         partial = read_netcdf(out / "tiny.nc")
-        # a dict: sel(method=...) is the nearest-neighbour option of sel, not the dimension
-        bad = partial.sel({"n_agents": 50, "sensor_range_km": 4.0, "method": "random"})
+        bad = partial.sel(n_agents=50, sensor_range_km=4.0, case="random")
         assert np.isnan(bad.P_t) and str(bad.status.values) == "failed"
         assert int(np.isfinite(partial.P_t).sum()) == 7
         assert len(list((out / "cases").glob("*.json"))) == 7
@@ -285,3 +292,31 @@ def test_classical_without_casadi(monkeypatch):
     monkeypatch.setitem(sys.modules, "casadi", None)
     with pytest.raises(ConfigError, match=r"pip install adjointdoc\[classical\]"):
         classical._casadi()
+
+
+# --------------------------------------------------------------- plot script
+def test_plot_script_ticks_integer_keys_at_their_values(tmp_path):
+    """studies/plot_study.py: an integer key gets ticks at its swept values only."""
+    import importlib.util
+    from pathlib import Path
+
+    import xarray as xr
+
+    path = Path(__file__).parents[1] / "studies" / "plot_study.py"
+    spec = importlib.util.spec_from_file_location("plot_study", path)
+    plot_study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(plot_study)
+    n = np.array([10, 20, 50, 100, 200])
+    ds = xr.Dataset({"P_t": (("n_agents", "case"), np.linspace(0.1, 0.9, 10).reshape(5, 2))},
+                    coords={"n_agents": n, "case": ["uniform", "random"]})
+    ax = plot_study.figure(ds).axes[0]
+    np.testing.assert_array_equal(ax.get_xticks(), n)
+    ax.figure.canvas.draw()
+    assert [t.get_text() for t in ax.get_xticklabels()] == [str(v) for v in n]
+    assert ax.get_xscale() == "log" and not len(ax.xaxis.get_minorticklocs())
+    lines = {line.get_label(): line.get_ydata() for line in ax.get_lines()}
+    np.testing.assert_array_equal(lines["random"], ds.P_t.sel(case="random").values)
+    # a float key keeps matplotlib's own ticks
+    r = ds.rename(n_agents="sensor_range_km").assign_coords(sensor_range_km=n / 40.0)
+    ax = plot_study.figure(r).axes[0]
+    assert not np.array_equal(ax.get_xticks(), n / 40.0)
