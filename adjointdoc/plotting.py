@@ -2,16 +2,37 @@
 
 * :func:`plot_density_panels` — Fig. 1 style: density at chosen times.
 * :func:`plot_sensors_over_density` — Fig. 3 style: agent positions over the PDF.
-* :func:`plot_dataset` — a quick look at any adjointdoc NetCDF file.
+* :func:`plot_agent_tracks` — the tracks of an agents file.
+* :func:`plot_dataset` — a quick look at any adjointdoc NetCDF file: the
+  density panels of a solution, or the tracks of an agents file.
+
+Each ``plot_*`` writes a PNG atomically; the ``*_figure`` function behind it
+returns the matplotlib figure instead.
+
+Every map draws the region's outline, labels its axes in km and has a colour
+bar with units. The animation of a solution with its agents is
+:mod:`adjointdoc.animation`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_dataset", "save_figure"]
+__all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_agent_tracks",
+           "plot_dataset", "density_panels_figure", "sensors_over_density_figure",
+           "agent_tracks_figure", "solution_title", "save_figure", "atomic_output",
+           "draw_region", "region_of"]
+
+#: the colour scale of a density map ends at this percentile of the values shown:
+#: optimal densities concentrate into narrow ridges whose few peak cells would
+#: otherwise wash out the rest of the map (the colour bar marks the clipping)
+CLIP_PERCENTILE = 99.5
+DENSITY_LABEL = "density (km$^{-2}$)"
 
 
 def _mpl():
@@ -23,73 +44,238 @@ def _mpl():
     return plt
 
 
-def save_figure(fig, path) -> Path:
-    """Save atomically (temporary file, then rename) and close the figure."""
-    import os
-    import tempfile
+@contextlib.contextmanager
+def atomic_output(path):
+    """Yield a temporary path with ``path``'s suffix; it replaces ``path`` on success.
+
+    Writers that pick the format from the file name (matplotlib, Pillow,
+    ffmpeg) need the real suffix; :func:`adjointdoc.io.atomic_path` supplies
+    the temporary file in the target's folder and the rename.
+    """
+    from adjointdoc.io import atomic_path
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
+    with atomic_path(path) as tmp:
+        named = f"{tmp}{path.suffix}"
+        try:
+            yield named
+            os.replace(named, tmp)
+        finally:
+            if os.path.exists(named):
+                os.unlink(named)
+
+
+def save_figure(fig, path) -> Path:
+    """Save atomically (temporary file, then rename) and close the figure."""
     try:
-        fig.savefig(tmp, dpi=130, bbox_inches="tight")
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=130, bbox_inches="tight")
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         _mpl().close(fig)
-    return path
+    return Path(path)
 
 
 def _nearest(ds, t):
     return int(np.argmin(np.abs(ds.time.values - t)))
 
 
-def plot_density_panels(ds, times, path, title: str | None = None) -> Path:
-    """Density of ``ds`` at the given times (hours), one panel each."""
+def _edges(c: np.ndarray) -> tuple[float, float]:
+    """Region bounds along one axis from its cell centres."""
+    h = float(c[1] - c[0]) if len(c) > 1 else 1.0
+    return float(c[0] - 0.5 * h), float(c[-1] + 0.5 * h)
+
+
+def region_of(ds) -> tuple[float, float, float, float]:
+    """``(x0, x1, y0, y1)`` in km: from a grid's cell centres, or an agents file's ``grid``."""
+    if "grid" in ds.attrs:
+        g = json.loads(ds.attrs["grid"])
+        return 0.0, float(g["Lx"]), 0.0, float(g["Ly"])
+    return (*_edges(ds.x.values), *_edges(ds.y.values))
+
+
+def draw_region(ax, region, *, margin: float = 0.02) -> None:
+    """The region's outline (the zero-flux walls), with a small margin around it."""
+    from matplotlib.patches import Rectangle
+
+    x0, x1, y0, y1 = region
+    ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor="0.15",
+                           lw=1.2, zorder=5, label="region boundary"))
+    mx, my = margin * (x1 - x0), margin * (y1 - y0)
+    ax.set_xlim(x0 - mx, x1 + mx)
+    ax.set_ylim(y0 - my, y1 + my)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (km)")
+
+
+def _colorbar(fig, mappable, ax, label, extend="neither", ticks=None):
+    """A colour bar beside ``ax`` (an axes or a list), ticks in powers-of-ten notation."""
+    from matplotlib.ticker import ScalarFormatter
+
+    cb = fig.colorbar(mappable, ax=ax, shrink=0.8, pad=0.02, extend=extend, label=label,
+                      ticks=ticks)
+    fmt = ScalarFormatter(useMathText=True)
+    fmt.set_powerlimits((-2, 3))  # 0.0015 -> 1.5 with "x 10^-3" on top of the bar
+    cb.ax.yaxis.set_major_formatter(fmt)
+    return cb
+
+
+def _sqrt_ticks(vmax: float, n: int = 5) -> np.ndarray:
+    """Round ticks evenly spaced on a square-root colour scale from 0 to ``vmax``."""
+    raw = np.linspace(0.0, np.sqrt(vmax), n) ** 2
+    digits = -int(np.floor(np.log10(vmax))) + 1
+    return np.unique(np.round(raw, digits))
+
+
+def _clip(values) -> float:
+    v = float(np.percentile(np.asarray(values), CLIP_PERCENTILE))
+    return v if v > 0 else float(np.max(values)) or 1.0
+
+
+def solution_title(ds) -> str:
+    """What a solution file holds: its title, then P_t, status, grid and N."""
+    a = ds.attrs
+    head = str(a.get("title") or a.get("method") or "adjointdoc solution")
+    bits = []
+    if "P_t" in a:
+        bits.append(f"P_t = {float(a['P_t']):.4f}")
+    if "status" in a:
+        n = ds.sizes.get("iteration", 0) - 1
+        bits.append(f"{a['status']}" + (f" after {n} iterations" if n >= 0 else ""))
+    bits.append(f"{ds.sizes['x']} x {ds.sizes['y']} grid")
+    with contextlib.suppress(KeyError, TypeError, ValueError):
+        bits.append(f"N = {json.loads(a['scenario'])['n_agents']} agents")
+    return f"{head}\n{', '.join(bits)}"
+
+
+def plot_density_panels(ds, times, path, title: str | None = None, *,
+                        scale: str = "shared") -> Path:
+    """Write :func:`density_panels_figure` to the PNG ``path``."""
+    return save_figure(density_panels_figure(ds, times, title, scale=scale), path)
+
+
+def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "shared"):
+    """Density of ``ds`` at the given times (hours), one panel each.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        With ``density`` on ``(time, y, x)``.
+    times : sequence of float
+        Hours; each panel shows the stored time nearest to one of them.
+    title : str, optional
+    scale : {"shared", "per_panel"}
+        ``"shared"``: one linear colour scale from 0 to the largest value shown,
+        for densities whose panels compare directly (Fig. 1: one blob
+        sheared). ``"per_panel"``: a scale and colour bar per panel, from 0 to
+        the panel's own :data:`CLIP_PERCENTILE`, so that a smooth start and a
+        concentrated optimum both show their structure.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    if scale not in ("shared", "per_panel"):
+        raise ValueError(f"scale={scale!r} must be 'shared' or 'per_panel'")
     plt = _mpl()
-    fig, axes = plt.subplots(1, len(times), figsize=(4.2 * len(times), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(times), figsize=(4.3 * len(times), 3.9), squeeze=False,
+                             layout="compressed")
     x, y = ds.x.values, ds.y.values
-    vmax = float(ds.density.max())
-    for ax, t, letter in zip(axes[0], times, "abcdefgh", strict=False):
-        k = _nearest(ds, t)
-        im = ax.pcolormesh(x, y, ds.density.values[k], shading="auto", cmap="viridis",
-                           vmin=0, vmax=vmax)
-        ax.set_aspect("equal")
-        ax.set_title(f"({letter}) t = {ds.time.values[k]:.0f} h")
-        ax.set_xlabel("x (km)")
+    region = region_of(ds)
+    ks = [_nearest(ds, t) for t in times]
+    vmax = float(max(ds.density.values[k].max() for k in ks))
+    for ax, k, letter in zip(axes[0], ks, "abcdefgh", strict=False):
+        d = ds.density.values[k]
+        top = vmax if scale == "shared" else _clip(d)
+        im = ax.pcolormesh(x, y, d, shading="auto", cmap="viridis", vmin=0, vmax=top)
+        draw_region(ax, region)
+        ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} h")
+        if scale == "per_panel":
+            _colorbar(fig, im, ax, DENSITY_LABEL if ax is axes[0][-1] else None,
+                      extend="max" if d.max() > top else "neither")
     axes[0][0].set_ylabel("y (km)")
-    fig.colorbar(im, ax=axes[0].tolist(), shrink=0.85, label="density (km$^{-2}$)")
+    if scale == "shared":
+        _colorbar(fig, im, axes[0].tolist(), DENSITY_LABEL)
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path)
+    return fig
 
 
 def plot_sensors_over_density(ds, agents, times, path, title: str | None = None) -> Path:
-    """Agent positions (diamonds) over the density at the given times (hours)."""
+    """Write :func:`sensors_over_density_figure` to the PNG ``path``."""
+    return save_figure(sensors_over_density_figure(ds, agents, times, title), path)
+
+
+def sensors_over_density_figure(ds, agents, times, title: str | None = None):
+    """Agent positions (diamonds) over the density at the given times (hours).
+
+    One colour scale serves every panel, so that the panels compare directly:
+    a square-root scale from 0 to the :data:`CLIP_PERCENTILE` of all the
+    values shown. The square root keeps the smooth initial density visible next
+    to the concentrated optimum, and the clipping is marked on the colour bar.
+    """
+    from matplotlib.colors import PowerNorm
+    from matplotlib.lines import Line2D
+
     plt = _mpl()
-    fig, axes = plt.subplots(1, len(times), figsize=(4.2 * len(times), 3.8), squeeze=False)
+    fig, axes = plt.subplots(1, len(times), figsize=(4.3 * len(times), 4.3), squeeze=False,
+                             layout="compressed")
     x, y = ds.x.values, ds.y.values
-    for ax, t, letter in zip(axes[0], times, "abcdefgh", strict=False):
-        k = _nearest(ds, t)
-        d = ds.density.values[k]
-        # optimal densities concentrate into narrow ridges; clip the colour scale
-        # at a high percentile so the rest of the PDF stays visible
-        ax.pcolormesh(x, y, d, shading="auto", cmap="YlGn", vmin=0,
-                      vmax=float(np.percentile(d, 99.5)) or None)
-        ka = int(np.argmin(np.abs(agents.time.values - t)))
+    region = region_of(ds)
+    ks = [_nearest(ds, t) for t in times]
+    shown = np.stack([ds.density.values[k] for k in ks])
+    norm = PowerNorm(0.5, vmin=0.0, vmax=_clip(shown))
+    n = agents.sizes["agent"]
+    for ax, k, letter in zip(axes[0], ks, "abcdefgh", strict=False):
+        im = ax.pcolormesh(x, y, ds.density.values[k], shading="auto", cmap="YlGn", norm=norm)
+        ka = int(np.argmin(np.abs(agents.time.values - ds.time.values[k])))
         ax.plot(agents.x.values[ka], agents.y.values[ka], "D", ms=4, color="tab:blue",
-                mec="navy", mew=0.5)
-        ax.set_xlim(0, float(ds.x.values[-1] + 0.5 * (ds.x.values[1] - ds.x.values[0])))
-        ax.set_ylim(0, float(ds.y.values[-1] + 0.5 * (ds.y.values[1] - ds.y.values[0])))
-        ax.set_aspect("equal")
-        ax.set_title(f"({letter}) t = {ds.time.values[k]:.0f} h")
-        ax.set_xlabel("x (km)")
+                mec="navy", mew=0.5, zorder=6)
+        draw_region(ax, region)
+        ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} h")
     axes[0][0].set_ylabel("y (km)")
+    _colorbar(fig, im, axes[0].tolist(), f"{DENSITY_LABEL}, square-root scale",
+              extend="max", ticks=_sqrt_ticks(norm.vmax))
+    handles = [Line2D([], [], ls="none", marker="D", ms=5, color="tab:blue", mec="navy",
+                      mew=0.5, label=f"sensor (AUV) positions, N = {n}"),
+               Line2D([], [], color="0.15", lw=1.2, label="region boundary")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, frameon=False)
     if title:
         fig.suptitle(title)
-    return save_figure(fig, path)
+    return fig
+
+
+def plot_agent_tracks(ds, path, title: str | None = None) -> Path:
+    """Write :func:`agent_tracks_figure` to the PNG ``path``."""
+    return save_figure(agent_tracks_figure(ds, title), path)
+
+
+def agent_tracks_figure(ds, title: str | None = None):
+    """Tracks of an agents file: one colour per agent, start and end marked."""
+    from matplotlib.colors import Normalize
+
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(6.2, 5.2), layout="compressed")
+    x, y = ds.x.values, ds.y.values  # (time, agent)
+    n = x.shape[1]
+    # a continuous map: neighbouring indices get neighbouring colours, but no
+    # colour repeats, as the 10 colours of the default cycle do beyond 10 agents
+    cmap = plt.get_cmap("turbo")
+    norm = Normalize(0, max(n - 1, 1))
+    for i in range(n):
+        ax.plot(x[:, i], y[:, i], lw=1.0, color=cmap(norm(i)), alpha=0.85)
+    ax.plot(x[0], y[0], "o", ms=4, mfc="white", mec="black", mew=0.8, ls="none",
+            label="start", zorder=6)
+    ax.plot(x[-1], y[-1], "X", ms=5, color="black", ls="none", label="end", zorder=6)
+    draw_region(ax, region_of(ds))
+    ax.set_ylabel("y (km)")
+    sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
+    fig.colorbar(sm, ax=ax, shrink=0.8, pad=0.02, label="agent index")
+    fig.legend(loc="outside lower center", ncol=3, frameon=False)
+    t = ds.time.values
+    case = ds.attrs.get("case")
+    ax.set_title(title or f"Tracks of {n} agents, t = {t[0]:.3g} to {t[-1]:.3g} h"
+                 + (f" ({case})" if case else ""))
+    return fig
 
 
 def plot_dataset(ds, path) -> Path:
@@ -97,12 +283,5 @@ def plot_dataset(ds, path) -> Path:
     if "density" in ds.variables:
         t = ds.time.values
         times = [t[0], t[len(t) // 2], t[-1]]
-        return plot_density_panels(ds, times, path, title=str(ds.attrs.get("method", "")))
-    plt = _mpl()
-    fig, ax = plt.subplots(figsize=(5, 4.5))
-    ax.plot(ds.x.values, ds.y.values, lw=0.5)
-    ax.plot(ds.x.values[-1], ds.y.values[-1], "D", ms=3)
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (km)")
-    ax.set_ylabel("y (km)")
-    return save_figure(fig, path)
+        return plot_density_panels(ds, times, path, title=solution_title(ds), scale="per_panel")
+    return plot_agent_tracks(ds, path)
