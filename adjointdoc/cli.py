@@ -1,6 +1,7 @@
 """The ``adjointdoc`` command line.
 
-Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``evaluate``.
+Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``animate``,
+``evaluate``.
 Every error adjointdoc raises on purpose is printed as one line without a
 traceback, with exit code 2 (bad input) or 3 (numerical failure); a failed
 verification exits with 1.
@@ -179,6 +180,19 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_animate(args) -> int:
+    from adjointdoc.animation import animation_frames, write_animation
+    from adjointdoc.io import read_netcdf
+
+    ds = read_netcdf(args.file, require=("density",))
+    agents = read_netcdf(args.agents, require=("x", "y")) if args.agents else None
+    out = Path(args.output) if args.output else Path(args.file).with_suffix(".gif")
+    write_animation(ds, agents, out, fps=args.fps, max_frames=args.max_frames)
+    n = len(animation_frames(ds.sizes["time"], args.max_frames))
+    print(f"wrote {out} ({n} frames, {out.stat().st_size / 1e6:.2f} MB)")
+    return EXIT_OK
+
+
 def cmd_study(args) -> int:
     from adjointdoc.studies import run_study_file
 
@@ -236,6 +250,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
     s.set_defaults(func=cmd_plot)
+
+    from adjointdoc import animation
+
+    s = sub.add_parser("animate", help="animate a solution file, its agents moving over it")
+    s.add_argument("file", help="solution NetCDF file (density on time, y, x)")
+    s.add_argument("--agents", metavar="AGENTS.nc",
+                   help="agents NetCDF file of the same run (default: none, the density only)")
+    s.add_argument("-o", "--output", metavar="OUT.gif|OUT.mp4",
+                   help="animation file: .gif (Pillow) or .mp4 (needs ffmpeg) "
+                        "(default: FILE with .gif)")
+    s.add_argument("--fps", type=int, default=animation.FPS,
+                   help=f"frames per second (default {animation.FPS})")
+    s.add_argument("--max-frames", type=int, default=animation.MAX_FRAMES, metavar="N",
+                   help=f"at most N frames, evenly spread over the horizon "
+                        f"(default {animation.MAX_FRAMES})")
+    s.set_defaults(func=cmd_animate)
 
     s = sub.add_parser("evaluate", help="P_t of a stored density")
     s.add_argument("file")

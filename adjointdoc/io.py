@@ -128,7 +128,7 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
     history : dict of 1-D arrays, optional
         Per-iteration records (``objective``, ``residual``, ``step``) on dim ``iteration``.
     title : str, optional
-        The CF ``title``: what was solved. Default ``"adjointdoc solution (METHOD)"``
+        The CF ``title``: what was solved. Default ``"adjointdoc solution: METHOD"``
         from the ``method`` attribute.
     **attrs
         Extra global attributes; dicts are stored as JSON.
@@ -182,7 +182,7 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
                                           {"units": "1", "long_name": "optimiser iteration"})
     method = attrs.get("method")
     base = {
-        "title": title or ("adjointdoc solution" + (f" ({method})" if method else "")),
+        "title": title or ("adjointdoc solution" + (f": {method}" if method else "")),
         "adjointdoc_version": __version__,
         "problem": problem.describe(),
         "mass_error": float(np.max(np.abs(g.integrate(phi) - 1.0))),

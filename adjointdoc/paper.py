@@ -138,6 +138,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         The summary also written to ``summary.json``.
     """
     from adjointdoc.agents import simulate_agents
+    from adjointdoc.animation import write_animation
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import solve_adjoint_doc, solve_static_optimum, transport_problem
     from adjointdoc.mixture import solve_mixture
@@ -271,6 +272,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                               scenario, LABELS["doc_adjoint"], rows[3]["P_t"])
         plot_sensors_over_density(doc, agents_all["doc_adjoint"], [0, 6, 12], out / "fig3.png",
                                   title="Sensors over the optimal PDF (DOC, adjoint)")
+        write_animation(doc, agents_all["doc_adjoint"], out / "swarm_doc.gif")
         _write_table(out, rows)
         summary["rows"] = {r["case"]: r for r in rows}
         summary["details"] = extra

@@ -35,7 +35,8 @@ CLIP_PERCENTILE = 99.5
 DENSITY_LABEL = "density (km$^{-2}$)"
 
 
-def _mpl():
+def pyplot():
+    """``matplotlib.pyplot`` on the Agg backend: adjointdoc draws files, never windows."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -71,7 +72,7 @@ def save_figure(fig, path) -> Path:
         with atomic_output(path) as tmp:
             fig.savefig(tmp, dpi=130, bbox_inches="tight")
     finally:
-        _mpl().close(fig)
+        pyplot().close(fig)
     return Path(path)
 
 
@@ -107,23 +108,30 @@ def draw_region(ax, region, *, margin: float = 0.02) -> None:
     ax.set_xlabel("x (km)")
 
 
-def _colorbar(fig, mappable, ax, label, extend="neither", ticks=None):
-    """A colour bar beside ``ax`` (an axes or a list), ticks in powers-of-ten notation."""
+def add_colorbar(fig, mappable, ax, label, extend="neither", ticks=None, cax=None):
+    """A colour bar beside ``ax`` (an axes or a list), or in ``cax``; ticks in powers of ten."""
     from matplotlib.ticker import ScalarFormatter
 
-    cb = fig.colorbar(mappable, ax=ax, shrink=0.8, pad=0.02, extend=extend, label=label,
-                      ticks=ticks)
+    where = {"cax": cax} if cax is not None else {"ax": ax, "shrink": 0.8, "pad": 0.02}
+    cb = fig.colorbar(mappable, extend=extend, label=label, ticks=ticks, **where)
     fmt = ScalarFormatter(useMathText=True)
     fmt.set_powerlimits((-2, 3))  # 0.0015 -> 1.5 with "x 10^-3" on top of the bar
     cb.ax.yaxis.set_major_formatter(fmt)
     return cb
 
 
-def _sqrt_ticks(vmax: float, n: int = 5) -> np.ndarray:
+def sqrt_ticks(vmax: float, n: int = 5) -> np.ndarray:
     """Round ticks evenly spaced on a square-root colour scale from 0 to ``vmax``."""
     raw = np.linspace(0.0, np.sqrt(vmax), n) ** 2
     digits = -int(np.floor(np.log10(vmax))) + 1
     return np.unique(np.round(raw, digits))
+
+
+def sqrt_norm(values):
+    """A square-root colour scale from 0 to the :data:`CLIP_PERCENTILE` of ``values``."""
+    from matplotlib.colors import PowerNorm
+
+    return PowerNorm(0.5, vmin=0.0, vmax=_clip(values))
 
 
 def _clip(values) -> float:
@@ -176,7 +184,7 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
     """
     if scale not in ("shared", "per_panel"):
         raise ValueError(f"scale={scale!r} must be 'shared' or 'per_panel'")
-    plt = _mpl()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(times), figsize=(4.3 * len(times), 3.9), squeeze=False,
                              layout="compressed")
     x, y = ds.x.values, ds.y.values
@@ -190,11 +198,11 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
         draw_region(ax, region)
         ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} h")
         if scale == "per_panel":
-            _colorbar(fig, im, ax, DENSITY_LABEL if ax is axes[0][-1] else None,
+            add_colorbar(fig, im, ax, DENSITY_LABEL if ax is axes[0][-1] else None,
                       extend="max" if d.max() > top else "neither")
     axes[0][0].set_ylabel("y (km)")
     if scale == "shared":
-        _colorbar(fig, im, axes[0].tolist(), DENSITY_LABEL)
+        add_colorbar(fig, im, axes[0].tolist(), DENSITY_LABEL)
     if title:
         fig.suptitle(title)
     return fig
@@ -213,17 +221,15 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     values shown. The square root keeps the smooth initial density visible next
     to the concentrated optimum, and the clipping is marked on the colour bar.
     """
-    from matplotlib.colors import PowerNorm
     from matplotlib.lines import Line2D
 
-    plt = _mpl()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(times), figsize=(4.3 * len(times), 4.3), squeeze=False,
                              layout="compressed")
     x, y = ds.x.values, ds.y.values
     region = region_of(ds)
     ks = [_nearest(ds, t) for t in times]
-    shown = np.stack([ds.density.values[k] for k in ks])
-    norm = PowerNorm(0.5, vmin=0.0, vmax=_clip(shown))
+    norm = sqrt_norm(np.stack([ds.density.values[k] for k in ks]))
     n = agents.sizes["agent"]
     for ax, k, letter in zip(axes[0], ks, "abcdefgh", strict=False):
         im = ax.pcolormesh(x, y, ds.density.values[k], shading="auto", cmap="YlGn", norm=norm)
@@ -233,8 +239,8 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
         draw_region(ax, region)
         ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} h")
     axes[0][0].set_ylabel("y (km)")
-    _colorbar(fig, im, axes[0].tolist(), f"{DENSITY_LABEL}, square-root scale",
-              extend="max", ticks=_sqrt_ticks(norm.vmax))
+    add_colorbar(fig, im, axes[0].tolist(), f"{DENSITY_LABEL}, square-root scale",
+              extend="max", ticks=sqrt_ticks(norm.vmax))
     handles = [Line2D([], [], ls="none", marker="D", ms=5, color="tab:blue", mec="navy",
                       mew=0.5, label=f"sensor (AUV) positions, N = {n}"),
                Line2D([], [], color="0.15", lw=1.2, label="region boundary")]
@@ -253,7 +259,7 @@ def agent_tracks_figure(ds, title: str | None = None):
     """Tracks of an agents file: one colour per agent, start and end marked."""
     from matplotlib.colors import Normalize
 
-    plt = _mpl()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.2, 5.2), layout="compressed")
     x, y = ds.x.values, ds.y.values  # (time, agent)
     n = x.shape[1]

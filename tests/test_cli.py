@@ -10,7 +10,7 @@ from conftest import assert_clean_error, cli
 
 TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
         "kernel_supersample=2"]
-SUBCOMMANDS = ("run", "paper", "verify", "study", "plot", "evaluate")
+SUBCOMMANDS = ("run", "paper", "verify", "study", "plot", "animate", "evaluate")
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,7 @@ def solution():
 
 def test_solution_file_is_cf(solution, tmp_path):
     g = assert_cf_file(write_netcdf(solution, tmp_path / "s.nc"))
-    assert g["title"] == "adjointdoc solution (test)"
+    assert g["title"] == "adjointdoc solution: test"
     assert g["source"] == f"adjointdoc {__version__}"
     ds = read_netcdf(tmp_path / "s.nc")
     assert ds.x.attrs["standard_name"] == "projection_x_coordinate" and ds.x.axis == "X"

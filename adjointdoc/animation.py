@@ -1,0 +1,252 @@
+"""An animation of the swarm: the density as a background, the agents moving over it.
+
+:func:`write_animation` writes a GIF (matplotlib's Pillow writer, always
+available) or an MP4 (matplotlib's ffmpeg writer, only where an ``ffmpeg``
+executable is installed); :func:`write_still` writes one frame as a PNG. Both
+read stored datasets: a solution (``density`` on ``(time, y, x)``) and,
+optionally, an agents file (``x``, ``y`` on ``(time, agent)``), as written by
+``adjointdoc run``/``paper`` and :func:`adjointdoc.agents.simulate_agents`.
+
+The density keeps one colour scale over the whole animation (square root, up
+to the :data:`~adjointdoc.plotting.CLIP_PERCENTILE` of all frames, as in
+Fig. 3), so that brightness means the same in every frame. Frames and agents
+are subsampled (``max_frames``, ``max_agents``) to keep files small.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from adjointdoc.errors import OutputError, ValidationError
+
+# numpy and matplotlib are imported inside the functions: the command line
+# reads the defaults below for its --help without paying for them
+
+__all__ = ["WRITERS", "write_animation", "write_still", "animation_frames"]
+
+#: output suffix -> matplotlib animation writer
+WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
+#: hours of track drawn behind each agent
+TAIL_HOURS = 0.5
+#: defaults of :func:`write_animation` (and of ``adjointdoc animate``)
+FPS, MAX_FRAMES, MAX_AGENTS, DPI = 8, 40, 200, 72
+
+
+def _check_inputs(ds, agents) -> None:
+    if "density" not in ds.variables or "time" not in ds.coords:
+        raise ValidationError(
+            f"the animation needs a solution dataset with 'density' on (time, y, x); got "
+            f"variables {sorted(ds.data_vars)}; give a solution file written by adjointdoc"
+        )
+    if agents is not None:
+        missing = [v for v in ("x", "y") if v not in agents.data_vars]
+        if missing or "agent" not in agents.dims:
+            raise ValidationError(
+                f"the agents dataset lacks {missing or ['the agent dimension']}; give an "
+                f"agents file written by adjointdoc (variables x, y on (time, agent))"
+            )
+        t, ta = ds.time.values, agents.time.values
+        if ta[-1] < t[0] or ta[0] > t[-1]:
+            raise ValidationError(
+                f"the agents cover t = {ta[0]:.3g} to {ta[-1]:.3g} h but the density "
+                f"t = {t[0]:.3g} to {t[-1]:.3g} h; give the agents file of this solution"
+            )
+
+
+def _positive_int(name: str, value, low: int) -> int:
+    import numpy as np
+
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        raise ValidationError(f"{name}={value!r} must be an integer >= {low}; use e.g. "
+                              f"{name}={max(low, 8)}")
+    return int(value)
+
+
+def animation_frames(n_times: int, max_frames: int):
+    """Indices of the stored times shown (an int array), at most ``max_frames``.
+
+    Every ``s``-th time, with the smallest stride ``s`` that fits, so that the
+    frames are equally spaced in time; the last time is always included.
+    """
+    import numpy as np
+
+    stride = max(1, -(-(n_times - 1) // max(max_frames - 1, 1)))
+    idx = np.arange(0, n_times, stride)
+    # len(idx) = floor((n - 1) / stride) + 1 <= max_frames, with equality only when
+    # the last index is n - 1 already, so appending it never exceeds max_frames
+    return idx if idx[-1] == n_times - 1 else np.append(idx, n_times - 1)
+
+
+class _Scene:
+    """One figure whose artists are updated to show time level ``k``."""
+
+    def __init__(self, ds, agents, *, max_agents: int, title: str | None, dpi: int):
+        from matplotlib.collections import LineCollection
+        from matplotlib.lines import Line2D
+
+        from adjointdoc.plotting import (
+            DENSITY_LABEL,
+            add_colorbar,
+            draw_region,
+            pyplot,
+            region_of,
+            sqrt_norm,
+            sqrt_ticks,
+        )
+
+        self.ds, self.agents = ds, agents
+        # a fixed layout, no layout engine: an engine would lay the figure out
+        # again before every frame the writer grabs
+        self.fig = pyplot().figure(figsize=(5.6, 5.0), dpi=dpi)
+        self.ax = self.fig.add_axes((0.09, 0.17, 0.7, 0.71))
+        cax = self.fig.add_axes((0.86, 0.22, 0.03, 0.58))
+        d = ds.density.values
+        self.norm = sqrt_norm(d)
+        self.mesh = self.ax.pcolormesh(ds.x.values, ds.y.values, d[0], shading="auto",
+                                       cmap="YlGn", norm=self.norm)
+        draw_region(self.ax, region_of(ds))
+        self.ax.set_ylabel("y (km)")
+        add_colorbar(self.fig, self.mesh, self.ax, f"{DENSITY_LABEL}, square-root scale",
+                     extend="max", ticks=sqrt_ticks(self.norm.vmax), cax=cax)
+        self.head = title or str(ds.attrs.get("title") or ds.attrs.get("method") or "")
+        self.label = self.ax.set_title("")
+        self.dots = self.tail = None
+        if agents is not None:
+            n = agents.sizes["agent"]
+            keep = animation_frames(n, max_agents)  # evenly spread agent indices
+            self.xy = agents.x.values[:, keep], agents.y.values[:, keep]
+            self.ta = agents.time.values
+            self.tail = LineCollection([], colors="tab:blue", linewidths=1.2, alpha=0.6,
+                                       zorder=5)
+            self.ax.add_collection(self.tail)
+            (self.dots,) = self.ax.plot([], [], "D", ms=3.5, color="tab:blue", mec="navy",
+                                        mew=0.5, zorder=6)
+            shown = f"{len(keep)} of {n}" if len(keep) < n else f"{n}"
+            self.fig.legend(handles=[Line2D([], [], ls="none", marker="D", ms=4,
+                                            color="tab:blue", mec="navy", mew=0.5,
+                                            label=f"agents ({shown}), last "
+                                                  f"{TAIL_HOURS:g} h of track")],
+                            loc="lower center", bbox_to_anchor=(0.45, 0.0), frameon=False)
+
+    def draw(self, k: int):
+        import numpy as np
+
+        t = float(self.ds.time.values[k])
+        self.mesh.set_array(self.ds.density.values[k].ravel())
+        self.label.set_text(f"{self.head}\nt = {t:.2f} h" if self.head else f"t = {t:.2f} h")
+        if self.dots is not None:
+            x, y = self.xy
+            ka = int(np.argmin(np.abs(self.ta - t)))
+            k0 = int(np.searchsorted(self.ta, t - TAIL_HOURS))
+            self.dots.set_data(x[ka], y[ka])
+            seg = np.stack([x[k0:ka + 1], y[k0:ka + 1]], axis=-1).transpose(1, 0, 2)
+            self.tail.set_segments(list(seg) if ka > k0 else [])
+        return self.mesh, self.label
+
+    def close(self) -> None:
+        from adjointdoc.plotting import pyplot
+
+        pyplot().close(self.fig)
+
+
+def _writer(path: Path, fps: int):
+    from matplotlib import animation
+
+    name = WRITERS.get(path.suffix.lower())
+    if name is None:
+        raise ValidationError(
+            f"animation output {str(path)!r} has the suffix {path.suffix!r}; allowed: "
+            f"{', '.join(f'{s} ({w})' for s, w in WRITERS.items())}, e.g. -o swarm.gif"
+        )
+    if not animation.writers.is_available(name):
+        raise OutputError(
+            f"cannot write {str(path)!r}: the {name} movie writer is not available (no "
+            f"'{name}' executable on PATH); write a GIF instead (-o swarm.gif) or install "
+            f"{name}"
+        )
+    return animation.writers[name](fps=fps)
+
+
+def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = FPS,
+                    max_frames: int = MAX_FRAMES, max_agents: int = MAX_AGENTS, dpi: int = DPI,
+                    title: str | None = None) -> Path:
+    """Animate the density of ``ds`` with the agents of ``agents`` moving over it.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A solution: ``density`` on ``(time, y, x)``.
+    agents : xarray.Dataset, optional
+        Agents: ``x``, ``y`` on ``(time, agent)``; each frame shows them at the
+        recorded time nearest to the density's, with their last
+        :data:`TAIL_HOURS` of track.
+    path : path
+        ``.gif`` (Pillow) or ``.mp4`` (ffmpeg, if installed); written atomically.
+    fps : int
+        Frames per second.
+    max_frames : int
+        At most this many of the stored times are shown, evenly spread, the
+        first and last included.
+    max_agents : int
+        At most this many agents are drawn, evenly spread over the indices.
+    dpi : int
+        Resolution; the figure is 5.6 x 4.9 inches.
+    title : str, optional
+        First line of the title; default ``ds.attrs["title"]``.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValidationError
+        On a dataset without a density, agents without tracks or from another
+        horizon, an unknown suffix or a bad number.
+    OutputError
+        For ``.mp4`` without ffmpeg, or an output that cannot be written.
+    """
+    from adjointdoc.plotting import atomic_output
+
+    path = Path(path)
+    fps = _positive_int("fps", fps, 1)
+    max_frames = _positive_int("max_frames", max_frames, 2)
+    max_agents = _positive_int("max_agents", max_agents, 1)
+    dpi = _positive_int("dpi", dpi, 20)
+    _check_inputs(ds, agents)
+    writer = _writer(path, fps)
+    scene = _Scene(ds, agents, max_agents=max_agents, title=title, dpi=dpi)
+    try:
+        # the writer's own loop: FuncAnimation would draw every frame twice
+        with atomic_output(path) as tmp, writer.saving(scene.fig, tmp, dpi):
+            for k in animation_frames(ds.sizes["time"], max_frames):
+                scene.draw(int(k))
+                writer.grab_frame()
+    finally:
+        scene.close()
+    return path
+
+
+def write_still(ds, agents=None, path="swarm.png", *, time: float | None = None,
+                max_agents: int = MAX_AGENTS, dpi: int = 100,
+                title: str | None = None) -> Path:
+    """One frame of :func:`write_animation` as a PNG: the stored time nearest ``time`` (h).
+
+    ``time`` defaults to the middle of the horizon.
+    """
+    import numpy as np
+
+    from adjointdoc.plotting import atomic_output
+
+    _check_inputs(ds, agents)
+    t = ds.time.values
+    k = len(t) // 2 if time is None else int(np.argmin(np.abs(t - time)))
+    scene = _Scene(ds, agents, max_agents=_positive_int("max_agents", max_agents, 1),
+                   title=title, dpi=_positive_int("dpi", dpi, 20))
+    try:
+        scene.draw(k)
+        with atomic_output(path) as tmp:
+            scene.fig.savefig(tmp, dpi=dpi)
+    finally:
+        scene.close()
+    return Path(path)
