@@ -96,12 +96,24 @@ def _load_scenario(path: str, overrides: list[str]):
 CHECKPOINT = "checkpoint.npz"
 
 
+def _run_title(args) -> str:
+    """What ``run`` solved, for the CF title of solution.nc (and the plot made from it)."""
+    given = [args.scenario, *args.overrides] if args.scenario else list(args.overrides)
+    files = [a for a in given if Path(a).is_file()]
+    overrides = [a for a in given if a not in files]
+    what = f"scenario {Path(files[0]).name}" if files else "the Section VI scenario"
+    if overrides:
+        what += f" ({', '.join(overrides)})"
+    return f"Adjoint DOC of {what}: maximise P_t by {args.method}"
+
+
 def cmd_run(args) -> int:
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import doc_functional
     from adjointdoc.errors import OutputError, ValidationError
     from adjointdoc.io import atomic_write_text, write_netcdf
     from adjointdoc.optimize import minimize
+    from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
 
     sc = _load_scenario(args.scenario, args.overrides)
     if args.checkpoint_every < 1:
@@ -121,20 +133,22 @@ def cmd_run(args) -> int:
             f"continue it or --overwrite to start again"
         )
     out = _out_dir(args.out, args.overwrite, "solution.nc")
+    progress = RunProgress(args.maxiter, label=args.method)
     model = TargetModel.from_scenario(sc)
-
-    def cb(it, u, J, r):
-        print(f"iteration {it}: J = {J:.6g}, projected residual {r:.3g}", flush=True)
 
     # the same steps as doc.solve_adjoint_doc, plus the checkpoint of this output folder
     J = doc_functional(sc, model=model)
-    res = minimize(J, J.problem.zero_control(), method=args.method, maxiter=args.maxiter,
-                   rtol=1e-4, callback=cb, checkpoint=ckpt,
-                   checkpoint_every=args.checkpoint_every,
-                   resume=ckpt if args.resume else None, scenario=sc.to_dict())
+    progress.probability = probability_tracker(J)
+    try:
+        res = minimize(J, J.problem.zero_control(), method=args.method, maxiter=args.maxiter,
+                       rtol=1e-4, callback=progress, checkpoint=ckpt,
+                       checkpoint_every=args.checkpoint_every,
+                       resume=ckpt if args.resume else None, scenario=sc.to_dict())
+    finally:
+        progress.close()
     phi = J.state(res.u)
     P = probability(phi[:-1], model, sc.grid)
-    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P)
+    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P, title=_run_title(args))
     ds = ds.assign(model.to_dataset_vars())
     ds.attrs.update(model.to_attrs())
     write_netcdf(ds, out / "solution.nc")
@@ -144,7 +158,8 @@ def cmd_run(args) -> int:
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     # solution.nc now holds everything the checkpoint did
     ckpt.unlink(missing_ok=True)
-    print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations); wrote {out}")
+    print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations, "
+          f"{format_seconds(progress.seconds)}); wrote {out}")
     return EXIT_OK
 
 
@@ -214,40 +229,53 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("paper", help="regenerate Fig. 1, Fig. 3 and Table I")
     s.add_argument("--out", default="paper_output", help="output folder (default paper_output)")
-    s.add_argument("--quick", action="store_true", help="reduced run for smoke tests (< 2 min)")
+    s.add_argument("--quick", action="store_true",
+                   help="reduced grid and iterations, a smoke run of about 2 min instead of "
+                        "the full run (default: off)")
     s.set_defaults(func=cmd_paper)
 
     s = sub.add_parser("verify", help="run the verification battery (dot, Taylor, LQ, ...)")
-    s.add_argument("--json", action="store_true", help="print a JSON list of checks")
-    s.add_argument("--quick", action="store_true", help="skip the slower checks")
+    s.add_argument("--json", action="store_true",
+                   help="print a JSON list of checks (default: off, a table)")
+    s.add_argument("--quick", action="store_true",
+                   help="skip the slower checks (default: off, run them all)")
     s.set_defaults(func=cmd_verify)
 
     s = sub.add_parser("run", help="solve a scenario by the adjoint method")
     s.add_argument("scenario", nargs="?", default="",
                    help="scenario TOML file (default: the paper's Section VI)")
-    s.add_argument("overrides", nargs="*", metavar="key=value", help="scenario overrides")
-    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="scenario overrides (default: none)")
+    s.add_argument("--out", required=True,
+                   help="output folder for solution.nc and summary.json (required, no default)")
     s.add_argument("--method", default="lbfgsb", choices=["lbfgsb", "projected_gradient", "fbsm"],
-                   help="optimiser (fbsm needs control_effort > 0)")
-    s.add_argument("--maxiter", type=int, default=60)
-    s.add_argument("--overwrite", action="store_true", help="replace an existing solution")
+                   help="optimiser; fbsm needs control_effort > 0 (default lbfgsb)")
+    s.add_argument("--maxiter", type=int, default=60, metavar="N",
+                   help="at most N optimiser iterations (default 60)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace an existing solution (default: off, refuse)")
     s.add_argument("--resume", action="store_true",
-                   help=f"continue an interrupted run from OUT/{CHECKPOINT}")
+                   help=f"continue an interrupted run from OUT/{CHECKPOINT} (default: off)")
     s.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
                    help=f"write OUT/{CHECKPOINT} every N iterations (default 5)")
     s.set_defaults(func=cmd_run)
 
     s = sub.add_parser("study", help="run a parameter study (on Dask)")
     s.add_argument("study", help="study TOML file")
-    s.add_argument("overrides", nargs="*", metavar="key=value", help="base scenario overrides")
+    s.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="base scenario overrides (default: none)")
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    g.add_argument("--workers", type=int, help="workers of the embedded LocalCluster")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
+                        "(default: none, an embedded LocalCluster)")
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the embedded LocalCluster (default: the cores "
+                        "available, at most one per case to run)")
     s.add_argument("--out", help="output folder (default: from the study file)")
     s.set_defaults(func=cmd_study)
 
     s = sub.add_parser("plot", help="plot a solution or agents NetCDF file")
-    s.add_argument("file")
+    s.add_argument("file", help="solution or agents NetCDF file")
     s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
     s.set_defaults(func=cmd_plot)
 
@@ -268,9 +296,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_animate)
 
     s = sub.add_parser("evaluate", help="P_t of a stored density")
-    s.add_argument("file")
-    s.add_argument("--form", choices=["poisson", "binomial"], default=None)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("file", help="solution NetCDF file written by run or paper")
+    s.add_argument("--form", choices=["poisson", "binomial"], default=None,
+                   help="detection form (default: the one stored in the file)")
+    s.add_argument("--json", action="store_true",
+                   help="print JSON (default: off, one line per value)")
     s.set_defaults(func=cmd_evaluate)
     return p
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import assert_clean_error, cli
+from conftest import assert_cf_file, assert_clean_error, cli
 
 TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
         "kernel_supersample=2"]
@@ -21,12 +21,16 @@ def scenario_file(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def solution(tmp_path_factory, scenario_file) -> Path:
+def run_result(tmp_path_factory, scenario_file):
     out = tmp_path_factory.mktemp("run")
     res = cli("run", scenario_file, *TINY, "--out", out, "--maxiter", "2")
     assert res.returncode == 0, res.stderr
-    assert "P_t =" in res.stdout
-    return out
+    return out, res
+
+
+@pytest.fixture(scope="module")
+def solution(run_result) -> Path:
+    return run_result[0]
 
 
 # --------------------------------------------------------------------- help
@@ -44,6 +48,25 @@ def test_subcommand_help(name):
     assert res.stdout.startswith(f"usage: adjointdoc {name}")
 
 
+def test_every_option_states_its_default():
+    import argparse
+
+    from adjointdoc.cli import build_parser
+
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    assert set(sub.choices) == set(SUBCOMMANDS)
+    for name, parser in sub.choices.items():
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction) or (
+                    not action.option_strings and action.nargs not in ("?", "*")):
+                continue  # --help, and positionals that must be given
+            where = f"{name} {'/'.join(action.option_strings) or action.dest}"
+            assert action.help and "default" in action.help, where
+            if action.default not in (None, False, "", []):
+                # the stated default is the real one
+                assert f"default {action.default})" in action.help, where
+
+
 def test_unknown_subcommand_is_a_usage_error():
     res = cli("solve")
     assert res.returncode == 2 and "invalid choice" in res.stderr
@@ -56,6 +79,26 @@ def test_run_writes_solution_and_summary(solution):
     assert summary["iterations"] == 2 and 0 < summary["P_t"] < 1
     assert summary["scenario"]["nx"] == 24
     assert (solution / "solution.nc").is_file()
+
+
+def test_run_prints_progress_and_the_result(run_result, scenario_file):
+    out, res = run_result
+    lines = res.stdout.splitlines()
+    # not a terminal: plain lines, one for the set-up and one per iteration
+    assert lines[0].startswith("set-up (detection kernels and spectra")
+    assert [ln.split(":")[0] for ln in lines[1:4]] == [f"iteration {k}/2" for k in range(3)]
+    summary = json.loads((out / "summary.json").read_text())
+    assert f"iteration 2/2: P_t = {summary['P_t']:.4f}," in lines[3]
+    assert lines[-1].startswith(f"P_t = {summary['P_t']:.4f} (")
+    assert lines[-1].endswith(f"); wrote {out}")
+
+
+def test_run_writes_a_cf_file_saying_what_was_solved(solution, scenario_file):
+    g = assert_cf_file(solution / "solution.nc")
+    assert g["title"] == (f"Adjoint DOC of scenario {scenario_file.name} ({', '.join(TINY)}): "
+                          f"maximise P_t by lbfgsb")
+    command = g["history"].split(" ", 1)[1]
+    assert command.startswith("adjointdoc run ") and "--maxiter 2" in command
 
 
 def test_evaluate_reproduces_the_run(solution):
