@@ -209,10 +209,12 @@ def cmd_animate(args) -> int:
 
 
 def cmd_study(args) -> int:
-    from adjointdoc.studies import run_study_file
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.studies import run_study_file, summary_table
 
     out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
                          out=args.out, overrides=args.overrides)
+    print(summary_table(read_netcdf(out)))
     print(f"wrote {out}")
     return EXIT_OK
 

@@ -61,6 +61,7 @@ __all__ = [
     "run_case",
     "run_study",
     "run_study_file",
+    "summary_table",
 ]
 
 METHODS = ("doc_adjoint", "uniform", "random", "doc_mixture", "static_optimum")
@@ -691,6 +692,44 @@ def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[st
              "scenario": json_attr(study.base.to_dict()), "name": study.name,
              "n_cases": len(cases)}
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def summary_table(ds, max_rows: int = 20) -> str:
+    """A short text table of a study result: one row per sweep point, P_t per case.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A study Dataset (:func:`run_study`, or its NetCDF file read back).
+    max_rows : int
+        Rows shown; the rest is counted in a last line.
+
+    Returns
+    -------
+    str
+        A header line with the case counts, the column names (the swept keys,
+        then the cases), and the rows; ``failed`` marks a case without a result.
+    """
+    dims = [d for d in ds.P_t.dims if d != "case"]
+    cases = [str(c) for c in ds.case.values]
+    P = ds.P_t.transpose(*dims, "case").values.reshape(-1, len(cases))
+    points = list(itertools.product(*(ds[d].values.tolist() for d in dims))) or [()]
+    rows = [[f"{v:g}" if isinstance(v, float) else str(v) for v in point]
+            + ["failed" if not np.isfinite(p) else f"{p:.4f}" for p in P[i]]
+            for i, point in enumerate(points)]
+    head = [*dims, *cases]
+    shown = rows[:max_rows]
+    width = [max(len(r[j]) for r in [head, *shown]) for j in range(len(head))]
+    n = int(ds.attrs.get("n_cases", P.size))
+    computed, failed = ds.attrs.get("n_computed"), int(ds.attrs.get("n_failed", 0))
+    counts = f"{n} cases" + (f": {computed} computed now, {n - computed - failed} from the "
+                             f"case files, {failed} failed" if computed is not None else "")
+    lines = [f"P_t of study {ds.attrs.get('name', '')} ({counts})",
+             "  ".join(h.rjust(w) for h, w in zip(head, width, strict=True))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, width, strict=True)) for r in shown]
+    if len(rows) > len(shown):
+        lines.append(f"... {len(rows) - len(shown)} more rows in the NetCDF file")
+    return "\n".join(lines)
 
 
 def run_study_file(path: str | Path, scheduler: str | None = None, workers: int | None = None,

@@ -185,6 +185,10 @@ def test_study_runs_and_resumes(tmp_path):
     assert res.returncode == 0, res.stderr
     nc = tmp_path / "study" / "cli.nc"
     assert f"wrote {nc}" in res.stdout
+    # a short table of the results before it
+    assert "P_t of study cli (4 cases: 4 computed now, 0 from the case files, 0 failed)" \
+        in res.stdout
+    assert res.stdout.splitlines()[1].split() == ["n_agents", "uniform", "random"]
     import xarray as xr
 
     with xr.open_dataset(nc) as ds:

@@ -147,6 +147,21 @@ def test_two_by_two_on_local_cluster_and_resume(tiny_file, tmp_path):
 
     assert assert_cf_file(out / "tiny.nc")["title"] == "adjointdoc parameter study tiny"
     stored = read_netcdf(out / "tiny.nc")
+    table = studies.summary_table(stored).splitlines()
+    assert table[0] == ("P_t of study tiny (8 cases: 8 computed now, 0 from the case files, "
+                        "0 failed)")
+    assert table[1].split() == ["n_agents", "sensor_range_km", "uniform", "random"]
+    rows = [line.split() for line in table[2:]]
+    assert [(int(r[0]), float(r[1])) for r in rows] == [(20, 3), (20, 4), (50, 3), (50, 4)]
+    for r in rows:
+        for case, text in zip(("uniform", "random"), r[2:], strict=True):
+            p = stored.P_t.sel(n_agents=int(r[0]), sensor_range_km=float(r[1]), case=case)
+            assert text == f"{float(p):.4f}"
+    holed = stored.copy(deep=True)
+    holed.P_t.values[0, 0, 1] = np.nan  # a failed case
+    short = studies.summary_table(holed, max_rows=2).splitlines()
+    assert short[2].split()[2:] == [f"{float(stored.P_t[0, 0, 0]):.4f}", "failed"]
+    assert short[-1] == "... 2 more rows in the NetCDF file" and len(short) == 5
     np.testing.assert_array_equal(stored.P_t.values, ds.P_t.values)
     assert json.loads(stored.attrs["study"])["sweep"]["n_agents"] == [20, 50]
 
