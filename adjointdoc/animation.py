@@ -108,8 +108,11 @@ class _Scene:
         self.ax.set_ylabel("y (km)")
         add_colorbar(self.fig, self.mesh, self.ax, f"{DENSITY_LABEL}, square-root scale",
                      extend="max", ticks=sqrt_ticks(self.norm.vmax), cax=cax)
-        self.head = title or str(ds.attrs.get("title") or ds.attrs.get("method") or "")
-        self.label = self.ax.set_title("")
+        import textwrap
+
+        head = title or str(ds.attrs.get("title") or ds.attrs.get("method") or "")
+        self.head = textwrap.fill(head, 60)  # the layout is fixed: wrap, do not clip
+        self.label = self.ax.set_title("", fontsize=10)
         self.dots = self.tail = None
         if agents is not None:
             n = agents.sizes["agent"]

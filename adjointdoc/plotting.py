@@ -76,6 +76,15 @@ def save_figure(fig, path) -> Path:
     return Path(path)
 
 
+def _panels(n: int, height: float):
+    """A row of ``n`` map panels; the compressed layout suits their fixed aspect."""
+    fig, axes = pyplot().subplots(1, n, figsize=(4.3 * n, height), squeeze=False,
+                                  layout="compressed")
+    # more room above the panel titles: the default lets the suptitle touch them
+    fig.get_layout_engine().set(h_pad=0.08)
+    return fig, axes
+
+
 def _nearest(ds, t):
     return int(np.argmin(np.abs(ds.time.values - t)))
 
@@ -184,9 +193,7 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
     """
     if scale not in ("shared", "per_panel"):
         raise ValueError(f"scale={scale!r} must be 'shared' or 'per_panel'")
-    plt = pyplot()
-    fig, axes = plt.subplots(1, len(times), figsize=(4.3 * len(times), 3.9), squeeze=False,
-                             layout="compressed")
+    fig, axes = _panels(len(times), 3.9)
     x, y = ds.x.values, ds.y.values
     region = region_of(ds)
     ks = [_nearest(ds, t) for t in times]
@@ -223,9 +230,7 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     """
     from matplotlib.lines import Line2D
 
-    plt = pyplot()
-    fig, axes = plt.subplots(1, len(times), figsize=(4.3 * len(times), 4.3), squeeze=False,
-                             layout="compressed")
+    fig, axes = _panels(len(times), 4.3)
     x, y = ds.x.values, ds.y.values
     region = region_of(ds)
     ks = [_nearest(ds, t) for t in times]
