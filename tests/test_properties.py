@@ -234,4 +234,9 @@ def test_netcdf_round_trip_is_identical(case, with_attrs):
     with tempfile.TemporaryDirectory() as d:
         path = write_netcdf(ds, Path(d) / "sol.nc")
         back = read_netcdf(path)
-    assert back.identical(ds)
+    # the file adds the CF global attributes; everything else comes back identical
+    cf = {"Conventions", "title", "history", "source"}
+    assert cf <= set(back.attrs) and back.attrs["title"] == ds.attrs["title"]
+    assert back.drop_attrs(deep=False).identical(ds.drop_attrs(deep=False))
+    assert {k: v for k, v in back.attrs.items() if k not in cf} == \
+        {k: v for k, v in ds.attrs.items() if k != "title"}
