@@ -1,6 +1,7 @@
 """The ``adjointdoc`` command line.
 
-Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``evaluate``.
+Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``animate``,
+``evaluate``.
 Every error adjointdoc raises on purpose is printed as one line without a
 traceback, with exit code 2 (bad input) or 3 (numerical failure); a failed
 verification exits with 1. Any other exception is a bug: it is printed as one
@@ -186,6 +187,17 @@ def _check_run(args, sc) -> None:
 CHECKPOINT = "checkpoint.npz"
 
 
+def _run_title(args) -> str:
+    """What ``run`` solved, for the CF title of solution.nc (and the plot made from it)."""
+    given = [args.scenario, *args.overrides] if args.scenario else list(args.overrides)
+    files = [a for a in given if Path(a).is_file()]
+    overrides = [a for a in given if a not in files]
+    what = f"scenario {Path(files[0]).name}" if files else "the Section VI scenario"
+    if overrides:
+        what += f" ({', '.join(overrides)})"
+    return f"Adjoint DOC of {what}: maximise P_t by {args.method}"
+
+
 def cmd_run(args) -> int:
     from adjointdoc.errors import OutputError, ValidationError
     from adjointdoc.locking import check_owner, prepare_folder
@@ -215,20 +227,26 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import solve_adjoint_doc
     from adjointdoc.io import atomic_write_text, write_netcdf
+    from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
 
     model = TargetModel.from_scenario(sc)
+    progress = RunProgress(args.maxiter, label=args.method)
 
-    def cb(it, u, J, r):
-        print(f"{u.shape[-1]} x {u.shape[-2]} grid, iteration {it}: J = {J:.6g}, projected "
-              f"residual {r:.3g}", flush=True)
+    def level(i, n, J):
+        # each grid of the continuation gets its own set-up line, counter and P_t
+        progress.new_level(f"grid {i + 1}/{n}: {J.problem.grid.nx} x {J.problem.grid.ny}")
+        progress.probability = probability_tracker(J)
 
-    res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
-                               levels=args.levels, callback=cb, checkpoint=ckpt,
-                               checkpoint_every=args.checkpoint_every,
-                               resume=ckpt if args.resume else None)
+    try:
+        res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
+                                   levels=args.levels, callback=progress, on_level=level,
+                                   checkpoint=ckpt, checkpoint_every=args.checkpoint_every,
+                                   resume=ckpt if args.resume else None)
+    finally:
+        progress.close()
     phi = J.state(res.u)
     P = probability(phi[:-1], model, sc.grid)
-    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P)
+    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P, title=_run_title(args))
     ds = ds.assign(model.to_dataset_vars())
     ds.attrs.update(model.to_attrs())
     write_netcdf(ds, out / "solution.nc")
@@ -239,7 +257,8 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     # solution.nc now holds everything the checkpoint did
     ckpt.unlink(missing_ok=True)
-    print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations); wrote {out}")
+    print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations, "
+          f"{format_seconds(progress.seconds)}); wrote {out}")
     return EXIT_OK
 
 
@@ -313,12 +332,27 @@ def cmd_plot(args) -> int:
     return EXIT_OK
 
 
+def cmd_animate(args) -> int:
+    from adjointdoc.animation import animation_frames, write_animation
+    from adjointdoc.io import read_netcdf
+
+    ds = read_netcdf(args.file, require=("density",))
+    agents = read_netcdf(args.agents, require=("x", "y")) if args.agents else None
+    out = Path(args.output) if args.output else Path(args.file).with_suffix(".gif")
+    write_animation(ds, agents, out, fps=args.fps, max_frames=args.max_frames)
+    n = len(animation_frames(ds.sizes["time"], args.max_frames))
+    print(f"wrote {out} ({n} frames, {out.stat().st_size / 1e6:.2f} MB)")
+    return EXIT_OK
+
+
 def cmd_study(args) -> int:
-    from adjointdoc.studies import run_study_file
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.studies import run_study_file, summary_table
 
     out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
                          out=args.out, overrides=args.overrides, limits=_limits(args),
                          plan=lambda line: print(line, flush=True))
+    print(summary_table(read_netcdf(out)))
     print(f"wrote {out}")
     return EXIT_OK
 
@@ -335,34 +369,43 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("paper", help="regenerate Fig. 1, Fig. 3 and Table I")
     s.add_argument("--out", default="paper_output", help="output folder (default paper_output)")
-    s.add_argument("--quick", action="store_true", help="reduced run for smoke tests (< 2 min)")
+    s.add_argument("--quick", action="store_true",
+                   help="reduced grid, quadrature and Monte Carlo, a smoke run of a few minutes "
+                        "instead of the full run (default: off)")
     s.add_argument("--overwrite", action="store_true",
-                   help="write into a folder that holds another command's outputs")
+                   help="write into a folder that holds another command's outputs (default: "
+                        "off, refuse)")
     s.set_defaults(func=cmd_paper)
 
     s = sub.add_parser("verify", help="run the verification battery (dot, Taylor, LQ, ...)")
-    s.add_argument("--json", action="store_true", help="print a JSON list of checks")
-    s.add_argument("--quick", action="store_true", help="skip the slower checks")
+    s.add_argument("--json", action="store_true",
+                   help="print a JSON list of checks (default: off, a table)")
+    s.add_argument("--quick", action="store_true",
+                   help="skip the slower checks (default: off, run them all)")
     s.set_defaults(func=cmd_verify)
 
     s = sub.add_parser("run", help="solve a scenario by the adjoint method")
     s.add_argument("scenario", nargs="?", default="",
                    help="scenario TOML file (default: the paper's Section VI)")
-    s.add_argument("overrides", nargs="*", metavar="key=value", help="scenario overrides")
-    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="scenario overrides (default: none)")
+    s.add_argument("--out", required=True,
+                   help="output folder for solution.nc and summary.json (required, no default)")
     s.add_argument("--method", default="projected_lbfgs",
                    choices=["projected_lbfgs", "fbsm", "projected_gradient", "lbfgsb"],
-                   help="optimiser (default projected_lbfgs on the speed disk; fbsm needs "
-                        "control_effort > 0; lbfgsb is the non-admissible box)")
-    s.add_argument("--maxiter", type=int, default=200,
-                   help="iteration limit per grid level (default 200; the solve stops on "
-                        "its tolerance first)")
-    s.add_argument("--levels", type=int, default=None,
-                   help="coarse-to-fine grid levels (default: down to 10 cells a side; 1 "
-                        "solves on the scenario grid only)")
-    s.add_argument("--overwrite", action="store_true", help="replace an existing solution")
+                   help="optimiser: projected_lbfgs on the speed disk, fbsm (needs "
+                        "control_effort > 0), projected_gradient, or lbfgsb on the "
+                        "non-admissible box (default projected_lbfgs)")
+    s.add_argument("--maxiter", type=int, default=200, metavar="N",
+                   help="at most N iterations per grid level; the solve stops on its "
+                        "tolerance first (default 200)")
+    s.add_argument("--levels", type=int, default=None, metavar="L",
+                   help="coarse-to-fine grid levels, 1 for the scenario grid only "
+                        "(default: halvings down to 10 cells a side)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace an existing solution (default: off, refuse)")
     s.add_argument("--resume", action="store_true",
-                   help=f"continue an interrupted run from OUT/{CHECKPOINT}")
+                   help=f"continue an interrupted run from OUT/{CHECKPOINT} (default: off)")
     s.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
                    help=f"write OUT/{CHECKPOINT} every N iterations (default 5)")
     _limit_options(s)
@@ -370,23 +413,46 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("study", help="run a parameter study (on Dask)")
     s.add_argument("study", help="study TOML file")
-    s.add_argument("overrides", nargs="*", metavar="key=value", help="base scenario overrides")
+    s.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="base scenario overrides (default: none)")
     g = s.add_mutually_exclusive_group()
-    g.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    g.add_argument("--workers", type=int, help="workers of the embedded LocalCluster")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
+                        "(default: none, an embedded LocalCluster)")
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the embedded LocalCluster (default: the cores "
+                        "available, at most one per case to run)")
     s.add_argument("--out", help="output folder (default: from the study file)")
     _limit_options(s)
     s.set_defaults(func=cmd_study)
 
     s = sub.add_parser("plot", help="plot a solution or agents NetCDF file")
-    s.add_argument("file")
+    s.add_argument("file", help="solution or agents NetCDF file")
     s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
     s.set_defaults(func=cmd_plot)
 
+    from adjointdoc import animation
+
+    s = sub.add_parser("animate", help="animate a solution file, its agents moving over it")
+    s.add_argument("file", help="solution NetCDF file (density on time, y, x)")
+    s.add_argument("--agents", metavar="AGENTS.nc",
+                   help="agents NetCDF file of the same run (default: none, the density only)")
+    s.add_argument("-o", "--output", metavar="OUT.gif|OUT.mp4",
+                   help="animation file: .gif (Pillow) or .mp4 (needs ffmpeg) "
+                        "(default: FILE with .gif)")
+    s.add_argument("--fps", type=int, default=animation.FPS,
+                   help=f"frames per second (default {animation.FPS})")
+    s.add_argument("--max-frames", type=int, default=animation.MAX_FRAMES, metavar="N",
+                   help=f"at most N frames, evenly spread over the horizon "
+                        f"(default {animation.MAX_FRAMES})")
+    s.set_defaults(func=cmd_animate)
+
     s = sub.add_parser("evaluate", help="P_t of a stored density")
-    s.add_argument("file")
-    s.add_argument("--form", choices=["poisson", "binomial"], default=None)
-    s.add_argument("--json", action="store_true")
+    s.add_argument("file", help="solution NetCDF file written by run or paper")
+    s.add_argument("--form", choices=["poisson", "binomial"], default=None,
+                   help="detection form (default: the one stored in the file)")
+    s.add_argument("--json", action="store_true",
+                   help="print JSON (default: off, one line per value)")
     _limit_options(s)
     s.set_defaults(func=cmd_evaluate)
     return p

@@ -108,7 +108,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       rtol: float | None = None, ftol: float | None = None,
                       window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
-                      workers: int = 1, callback=None, checkpoint=None,
+                      workers: int = 1, callback=None, on_level=None, checkpoint=None,
                       checkpoint_every: int = 5, resume=None,
                       **options) -> tuple[OptimizeResult, ReducedFunctional]:
     """Maximise P_t by the adjoint method, coarse to fine.
@@ -134,6 +134,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         Start on the *coarsest* grid (default zero).
     callback : callable, optional
         ``callback(iteration, u, J, residual)``; ``u.shape`` tells the level.
+    on_level : callable, optional
+        ``on_level(index, n_levels, functional)`` before each level is solved
+        (e.g. to reset a progress display).
     checkpoint, checkpoint_every, resume
         A checkpoint file for the level in progress; on resume the levels before
         the checkpoint's grid are skipped.
@@ -182,6 +185,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
             start = J.problem.zero_control() if u is None else np.asarray(u, dtype=float)
         else:
             start = project(prolong(res.u, prev, g), sc.u_max_kmh)
+        if on_level is not None:
+            on_level(i, len(grids), J)
         t = time.perf_counter()
         res = minimize(J, start, method=method, maxiter=maxiter, rtol=tol["rtol"],
                        ftol=tol["ftol"], window=tol["window"], reference_residual=reference,

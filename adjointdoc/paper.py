@@ -148,6 +148,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         The summary also written to ``summary.json``.
     """
     from adjointdoc.agents import ControllerParams, simulate_agents
+    from adjointdoc.animation import write_animation
     from adjointdoc.controls import admissibility
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import (
@@ -324,6 +325,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                               scenario, LABELS["doc_adjoint"], by_case["doc_adjoint"]["P_t"])
         plot_sensors_over_density(doc, agents_all["doc_adjoint"], [0, 6, 12], out / "fig3.png",
                                   title="Sensors over the optimal PDF (DOC, adjoint)")
+        write_animation(doc, agents_all["doc_adjoint"], out / "swarm_doc.gif")
         _write_table(out, rows)
         summary["rows"] = by_case
         summary["details"] = extra
