@@ -85,11 +85,15 @@ def test_run_writes_solution_and_summary(solution):
 def test_run_prints_progress_and_the_result(run_result, scenario_file):
     out, res = run_result
     lines = res.stdout.splitlines()
-    # not a terminal: plain lines, one for the set-up and one per iteration
-    assert lines[0].startswith("set-up (detection kernels and spectra")
-    assert [ln.split(":")[0] for ln in lines[1:4]] == [f"iteration {k}/2" for k in range(3)]
+    # not a terminal: plain lines; per grid of the continuation a heading, one line for
+    # the set-up and one per iteration
+    for first, grid in ((0, "grid 1/2: 12 x 12"), (5, "grid 2/2: 24 x 24")):
+        assert lines[first] == grid
+        assert lines[first + 1].startswith("set-up (detection kernels and spectra")
+        assert [ln.split(":")[0] for ln in lines[first + 2:first + 5]] == [
+            f"iteration {k}/2" for k in range(3)]
     summary = json.loads((out / "summary.json").read_text())
-    assert f"iteration 2/2: P_t = {summary['P_t']:.4f}," in lines[3]
+    assert f"iteration 2/2: P_t = {summary['P_t']:.4f}," in lines[9]
     assert lines[-1].startswith(f"P_t = {summary['P_t']:.4f} (")
     assert lines[-1].endswith(f"); wrote {out}")
 
@@ -97,7 +101,7 @@ def test_run_prints_progress_and_the_result(run_result, scenario_file):
 def test_run_writes_a_cf_file_saying_what_was_solved(solution, scenario_file):
     g = assert_cf_file(solution / "solution.nc")
     assert g["title"] == (f"Adjoint DOC of scenario {scenario_file.name} ({', '.join(TINY)}): "
-                          f"maximise P_t by lbfgsb")
+                          f"maximise P_t by projected_lbfgs")
     command = g["history"].split(" ", 1)[1]
     assert command.startswith("adjointdoc run ") and "--maxiter 2" in command
 

@@ -244,7 +244,7 @@ MAIN_ROWS = [
     ("cli-run-many-speeds", lambda t: ["run", "n_speeds=100000", "--out", t / "out"],
      "n_speeds=100000 drives it"),
     ("cli-run-maxiter-huge", lambda t: ["run", "--maxiter", "1000000000", "--out", t / "out"],
-     "maxiter=1000000000 drives it (at 60 it would need"),
+     "maxiter=1000000000 drives it (at 200 it would need"),
     ("cli-run-maxiter-negative", lambda t: ["run", "--maxiter", "-3", "--out", t / "out"],
      "--maxiter -3 must be >= 1"),
     ("cli-run-usage-error", lambda t: ["run", "--maxiter", "abc", "--out", t / "out"],

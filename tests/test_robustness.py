@@ -521,7 +521,8 @@ def test_resume_rejects_another_scenario_and_method(tmp_path):
 def _run_cli_interrupted(out: Path, method: str, sig: int, every: int = 2):
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
     args = [sys.executable, "-m", "adjointdoc.cli", "run", *TINY, "--out", str(out),
-            "--maxiter", "30", "--method", method, "--checkpoint-every", str(every)]
+            "--maxiter", "30", "--method", method, "--checkpoint-every", str(every),
+            "--levels", "1"]
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=env)
     t0 = time.monotonic()
@@ -539,11 +540,16 @@ def _summary(out: Path) -> dict:
 
 
 @pytest.mark.parametrize(("method", "sig"), [("projected_gradient", signal.SIGINT),
-                                             ("lbfgsb", signal.SIGTERM)])
+                                             ("projected_lbfgs", signal.SIGTERM)])
 def test_interrupt_and_resume_through_the_cli(tmp_path, method, sig):
-    """SIGINT/SIGTERM after the first checkpoint, then --resume: same optimum."""
+    """SIGINT/SIGTERM after the first checkpoint, then --resume: the same optimum, bitwise.
+
+    One grid (``--levels 1``); both optimisers keep their whole state (the BB step,
+    the curvature pairs) in the checkpoint.
+    """
     ref = tmp_path / "ref"
-    res = cli("run", *TINY, "--out", ref, "--maxiter", "30", "--method", method)
+    res = cli("run", *TINY, "--out", ref, "--maxiter", "30", "--method", method,
+              "--levels", "1")
     assert res.returncode == 0, res.stderr
     out = tmp_path / "cut"
     code, err, args = _run_cli_interrupted(out, method, sig)
@@ -559,10 +565,7 @@ def test_interrupt_and_resume_through_the_cli(tmp_path, method, sig):
     a, b = _summary(ref), _summary(out)
     print(f"{method}: J uninterrupted {a['J']!r}, resumed {b['J']!r} "
           f"(interrupted after iteration {ck.iteration})")
-    if method == "projected_gradient":
-        assert a["J"] == b["J"]  # the BB step is in the checkpoint: bitwise
-    else:
-        assert b["J"] == pytest.approx(a["J"], rel=1e-3, abs=1e-4)
+    assert a["J"] == b["J"] and a["iterations"] == b["iterations"]
     assert not (out / "checkpoint.npz").exists()  # removed once solution.nc is written
     ds = read_netcdf(out / "solution.nc")
     assert ds.attrs["adjointdoc_version"] and ds.attrs["seed"] == Scenario().seed
