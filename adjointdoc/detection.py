@@ -28,6 +28,7 @@ Public entry points: :class:`TargetModel`, :func:`coverage`,
 from __future__ import annotations
 
 import argparse
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import TYPE_CHECKING, Any
@@ -37,6 +38,7 @@ import numpy as np
 import scipy.fft as sfft
 from scipy import special
 
+from adjointdoc._kernels import detection as kd
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import Objective
@@ -60,6 +62,7 @@ __all__ = [
 ]
 
 DETECTION_FORMS = ("poisson", "binomial")
+PRECISIONS = ("double", "single")
 
 
 # =========================================================== target model
@@ -525,11 +528,18 @@ def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
 
 
 class _KernelSpectra:
-    """Zero-padded rFFTs of the piece kernels for one (model, grid) pair.
+    """Zero-padded real FFTs of the piece kernels for one (model, grid) pair.
 
-    Only headings ``j < n_headings / 2`` are stored; the opposite heading's
-    spectrum is the complex conjugate (real kernel reflected through the
-    origin of the periodic padded domain).
+    Attributes
+    ----------
+    shape : (int, int)
+        Padded FFT size ``(Py, Px)``.
+    re, im : ndarray, shape (n_headings // 2, n_speeds, M, Py * (Px // 2 + 1))
+        Real and imaginary planes of the piece spectra of the headings
+        ``j < n_headings / 2``; the opposite heading's spectrum is the complex
+        conjugate (a real kernel reflected through the origin of the periodic
+        padded domain). Planes, not complex numbers, because the compiled
+        frequency loops vectorise on contiguous real rows.
     """
 
     def __init__(self, model: TargetModel, grid: Grid):
@@ -546,12 +556,36 @@ class _KernelSpectra:
             sfft.next_fast_len(grid.nx + ext_x, real=True),
         )
         Py, Px = self.shape
-        self.spec = np.empty((nh // 2, nv, M, Py * (Px // 2 + 1)), dtype=np.complex128)
+        F = Py * (Px // 2 + 1)
+        self.re = np.empty((nh // 2, nv, M, F))
+        self.im = np.empty((nh // 2, nv, M, F))
         pad = np.zeros((M, Py, Px))
         for (j, v), (K, (oy, ox)) in raw.items():
             pad[:] = 0.0
             _place(pad, K, oy, ox, grid.ny, grid.nx)
-            self.spec[j, v] = sfft.rfft2(pad, workers=1).reshape(M, -1)
+            spec = sfft.rfft2(pad, workers=1).reshape(M, F)
+            self.re[j, v] = spec.real
+            self.im[j, v] = spec.imag
+        self._planes: dict[tuple[bool, str], tuple[np.ndarray, np.ndarray]] = {}
+
+    def planes(self, static: bool, precision: str) -> tuple[np.ndarray, np.ndarray]:
+        """The (re, im) planes a sweep runs on, cached per (static, precision).
+
+        ``static`` gives the spectra of the whole stadia ``sum_m K_m``, shape
+        (n_headings // 2, n_speeds, 1, F): a static density meets the same
+        kernel in every interval of a window, so its coverage is one
+        correlation with the summed pieces. ``precision="single"`` gives float32
+        copies (summed in float64 first).
+        """
+        key = (static, precision)
+        if key not in self._planes:
+            re, im = self.re, self.im
+            if static:
+                re, im = re.sum(axis=2, keepdims=True), im.sum(axis=2, keepdims=True)
+            if precision == "single":
+                re, im = re.astype(np.float32), im.astype(np.float32)
+            self._planes[key] = (re, im)
+        return self._planes[key]
 
 
 def _place(pad: np.ndarray, K: np.ndarray, oy: int, ox: int, ny: int, nx: int) -> None:
@@ -565,82 +599,41 @@ def _place(pad: np.ndarray, K: np.ndarray, oy: int, ox: int, ny: int, nx: int) -
     pad[:, (jy[ky] % Py)[:, None], (jx[kx] % Px)[None, :]] += sub
 
 
-# ======================================================== numba kernels
-# The pair kernels handle heading j and its opposite j + n/2 in one pass: the
-# opposite kernel's spectrum is conj(k), so both share every load of k and phi.
-@numba.njit(cache=True, fastmath=True)
-def _correlate_pair(phi_hat, kspec, starts, out_a, out_b):
-    """out_a[w] = sum_m phi_hat[s_w + m] conj(k[m]);  out_b[w] = sum_m phi_hat[s_w + m] k[m]."""
-    M, F = kspec.shape
-    for w in range(starts.size):
-        s0 = starts[w]
-        for f in range(F):
-            acc_a = 0.0j
-            acc_b = 0.0j
-            for m in range(M):
-                p = phi_hat[s0 + m, f]
-                k = kspec[m, f]
-                acc_a += p * k.conjugate()
-                acc_b += p * k
-            out_a[w, f] = acc_a
-            out_b[w, f] = acc_b
+# ============================================================ padded FFTs
+# The densities and the gradient weights live on the first ny x nx cells of the
+# padded Py x Px domain, and only those cells of the correlations are used. A 2-D
+# transform is two passes of 1-D transforms; the x pass runs on the ny live rows
+# only (forward) or produces the ny wanted rows only (inverse), which skips about
+# half of that pass. The padding is done into reused buffers, because scipy's own
+# zero-padding allocates and fills a fresh array on every call.
+def _rfft_rows_into(x: np.ndarray, Y: np.ndarray, workers: int) -> np.ndarray:
+    """Spectra ``rfft2`` of real rows x (..., ny, Px), zero beyond the live columns,
+    written into Y (..., Py, Px // 2 + 1), which is returned."""
+    ny = x.shape[-2]
+    Y[..., :ny, :] = sfft.rfft(x, axis=-1, workers=workers)
+    Y[..., ny:, :] = 0.0
+    return sfft.fft(Y, axis=-2, overwrite_x=True, workers=workers)
 
 
-@numba.njit(cache=True, fastmath=True)
-def _convolve_pair(g_a, g_b, kspec, starts, out):
-    """Transpose of :func:`_correlate_pair`: out[s_w + m] += g_a[w] k[m] + g_b[w] conj(k[m])."""
-    M, F = kspec.shape
-    for w in range(starts.size):
-        s0 = starts[w]
-        for m in range(M):
-            for f in range(F):
-                k = kspec[m, f]
-                out[s0 + m, f] += g_a[w, f] * k + g_b[w, f] * k.conjugate()
+def _irfft_rows(Y: np.ndarray, Px: int, ny: int, workers: int) -> np.ndarray:
+    """The first ny rows (..., ny, Px) of ``irfft2`` of spectra Y; overwrites Y."""
+    Y = sfft.ifft(Y, axis=-2, overwrite_x=True, workers=workers)
+    return sfft.irfft(Y[..., :ny, :], n=Px, axis=-1, workers=workers)
 
 
-@numba.njit(cache=True)
-def _poisson_terms(c, N, gamma, scale, weights, dF_out):
-    """sum_w weights[w] sum F(c[w]) and dF_out[w] = scale weights[w] F'(c[w]) (Poisson).
-
-    ``F(c) = P(Poisson(N c) >= gamma)``; below lambda = 1 the tail series is
-    summed directly, avoiding the cancellation in ``1 - e^{-lambda} sum``.
-    """
-    W, ny, nx = c.shape
-    fact = 1.0
-    for z in range(1, gamma):
-        fact *= z
-    total = 0.0
-    for w in range(W):
-        sub = 0.0
-        for i in range(ny):
-            for j in range(nx):
-                lam = N * c[w, i, j]
-                if lam <= 0.0:
-                    dF_out[w, i, j] = scale * weights[w] * (N if gamma == 1 else 0.0)
-                    continue
-                e = np.exp(-lam)
-                if lam < 1.0:
-                    t = 1.0
-                    for z in range(1, gamma + 1):
-                        t *= lam / z
-                    F = 0.0
-                    z = gamma
-                    while t > 1e-17 * (F + 1e-300):
-                        F += t
-                        z += 1
-                        t *= lam / z
-                    F *= e
-                else:
-                    t = 1.0
-                    acc = 1.0
-                    for z in range(1, gamma):
-                        t *= lam / z
-                        acc += t
-                    F = 1.0 - e * acc
-                sub += F
-                dF_out[w, i, j] = scale * weights[w] * N * e * lam ** (gamma - 1) / fact
-        total += weights[w] * sub
-    return total
+@contextmanager
+def _threads(workers: int):
+    """Run the compiled loops on ``workers`` threads (the parallel twins), then restore."""
+    n = max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS))
+    if n == 1:
+        yield kd.correlate, kd.convolve
+        return
+    before = numba.get_num_threads()
+    numba.set_num_threads(n)
+    try:
+        yield kd.correlate_parallel, kd.convolve_parallel
+    finally:
+        numba.set_num_threads(before)
 
 
 # ================================================= detection function F
@@ -702,7 +695,89 @@ def _density_series(phi_k: np.ndarray, model: TargetModel, grid: Grid) -> tuple[
     return grid.check_field("phi_k", arr, lead=(model.n_intervals,)), False
 
 
-def coverage(phi_k: np.ndarray, model: TargetModel, grid: Grid, workers: int = 1) -> np.ndarray:
+def _check_precision(precision: str) -> None:
+    if precision not in PRECISIONS:
+        raise ConfigError(
+            f"precision={precision!r} is not one of {list(PRECISIONS)}; use 'double' "
+            f"(exact to round-off) or 'single' (float32 transforms, relative error < 1e-6)"
+        )
+
+
+def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):
+    """The density series and spectra the sweep runs on, and whether phi is static.
+
+    A static density meets the same kernel in all M intervals of every window, so
+    its coverage is one correlation with the whole stadium, the same for every
+    window: one interval against the summed spectra, with one window start.
+    """
+    _check_precision(precision)
+    phi, static = _density_series(phi_k, model, grid)
+    ks = model._spectra(grid)
+    re, im = ks.planes(static, precision)
+    if static:
+        return phi[None], re, im, np.zeros(1, dtype=np.int64), ks.shape, True
+    return phi, re, im, model.window_index, ks.shape, False
+
+
+_BATCH_BYTES = 1 << 22  # spectra transformed together: small enough to stay in cache
+
+
+def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
+    """Yield ``(j0, j1, C)``: the coverage spectra of heading pairs ``j0 <= j < j1``.
+
+    ``C`` has shape (j1 - j0, 2, n_speeds, n_windows, F): the spectra of the
+    correlation sums ``c / dA`` of heading j (index 1 = 0) and of its opposite
+    ``j + n/2`` (index 1 = 1). The buffer is reused by the next chunk and is at
+    most the size of the density spectra, so memory stays O(K grid) whatever the
+    number of headings and speeds.
+    """
+    Kt, ny, nx = series.shape
+    J, V, _, F = re.shape
+    W = starts.size
+    Py, Px = shape
+    real = re.dtype
+    cplx = np.result_type(real, 1j)
+    x = np.zeros((Kt, ny, Px), dtype=real)
+    x[..., :nx] = series
+    Phi = _rfft_rows_into(x, np.empty((Kt, Py, Px // 2 + 1), dtype=cplx), workers)
+    del x
+    Phi = Phi.reshape(Kt, F)
+    pr, pi = np.ascontiguousarray(Phi.real), np.ascontiguousarray(Phi.imag)
+    del Phi
+    nj = max(1, min(J, Kt // (2 * V * W)))
+    buf = np.empty((nj, 2, V, W, F), dtype=cplx)
+    for j0 in range(0, J, nj):
+        j1 = min(J, j0 + nj)
+        C = buf[: j1 - j0]
+        correlate(pr, pi, re[j0:j1], im[j0:j1], starts, C)
+        yield j0, j1, C
+
+
+def _row_batches(C, shape, ny, workers):
+    """Yield ``(r0, r1, corr, Cb)`` over batches of the rows of a chunk's spectra.
+
+    ``corr`` (r1 - r0, ny, Px) holds the correlation sums of rows ``r0 .. r1-1``
+    of ``C`` flattened to (rows, F) (valid in the first nx columns); ``Cb`` is
+    the batch's slice of C (Py, Px // 2 + 1 per row), overwritten by the
+    inverse transform and free for the forward transform of the gradient
+    weights. Batching keeps every intermediate of the transforms in cache.
+    """
+    Py, Px = shape
+    R = C.size // (Py * (Px // 2 + 1))
+    rows = C.reshape(R, Py, Px // 2 + 1)
+    nb = max(1, _BATCH_BYTES // rows[0].nbytes)
+    for r0 in range(0, R, nb):
+        r1 = min(R, r0 + nb)
+        yield r0, r1, _irfft_rows(rows[r0:r1], Px, ny, workers), rows[r0:r1]
+
+
+def coverage(
+    phi_k: np.ndarray,
+    model: TargetModel,
+    grid: Grid,
+    workers: int = 1,
+    precision: str = "double",
+) -> np.ndarray:
     """Coverage factors by FFT for every window, heading, speed and start cell.
 
     Parameters
@@ -712,7 +787,9 @@ def coverage(phi_k: np.ndarray, model: TargetModel, grid: Grid, workers: int = 1
     model : TargetModel
     grid : Grid
     workers : int
-        Threads of scipy.fft.
+        Threads of scipy.fft and of the compiled frequency loops.
+    precision : {"double", "single"}
+        Arithmetic of the transforms and frequency loops, see :func:`probability`.
 
     Returns
     -------
@@ -725,23 +802,22 @@ def coverage(phi_k: np.ndarray, model: TargetModel, grid: Grid, workers: int = 1
     periodic domain of size ``P >= n + max|offset|``, which makes the circular
     correlation equal the linear one for every start cell.
     """
-    phi, static = _density_series(phi_k, model, grid)
-    if static:
-        phi = np.broadcast_to(phi, (model.n_intervals, *grid.shape))
-    ks = model._spectra(grid)
-    Py, Px = ks.shape
-    phi_hat = sfft.rfft2(phi, s=(Py, Px), workers=workers).reshape(phi.shape[0], -1)
-    nh, nv = model.heading.size, model.speed.size
-    starts = model.window_index
-    out = np.empty((model.n_windows, nh, nv, *grid.shape))
-    W, Fx = model.n_windows, phi_hat.shape[1]
-    acc = np.empty((2, W, Fx), dtype=np.complex128)
-    for j in range(nh // 2):
-        for v in range(nv):
-            _correlate_pair(phi_hat, ks.spec[j, v], starts, acc[0], acc[1])
-            c = sfft.irfft2(acc.reshape(2, W, Py, Px // 2 + 1), s=(Py, Px), workers=workers)
-            out[:, j, v] = c[0, :, : grid.ny, : grid.nx] * grid.cell_area
-            out[:, j + nh // 2, v] = c[1, :, : grid.ny, : grid.nx] * grid.cell_area
+    series, re, im, starts, shape, static = _series(phi_k, model, grid, precision)
+    nh2 = model.heading.size // 2
+    W = starts.size
+    out = np.empty((W, 2 * nh2, model.speed.size, *grid.shape))
+    with _threads(workers) as (correlate, _):
+        for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
+            corr = np.empty((C.size // C.shape[-1], *grid.shape))
+            for r0, r1, cb, _ in _row_batches(C, shape, grid.ny, workers):
+                corr[r0:r1] = cb[..., : grid.nx]
+            corr = corr.reshape(j1 - j0, 2, model.speed.size, W, *grid.shape)
+            for h in (0, 1):
+                # (j, v, w, y, x) -> (w, j, v, y, x)
+                out[:, j0 + h * nh2 : j1 + h * nh2] = corr[:, h].transpose(2, 0, 1, 3, 4)
+    out *= grid.cell_area
+    if static:  # the same coverage in every window
+        out = np.repeat(out, model.n_windows, axis=0)
     return out
 
 
@@ -790,12 +866,23 @@ def _quadrature_weights(model: TargetModel, grid: Grid) -> np.ndarray:
     )
 
 
+def _static_weights(model: TargetModel, grid: Grid) -> np.ndarray:
+    """Weights of the static path, shape (1, n_headings, n_speeds).
+
+    A static density has the same coverage in every window, so the window sum
+    folds into the heading weights averaged over the windows,
+    ``sum_s w_s w_sj``.
+    """
+    return _quadrature_weights(model, grid).sum(axis=0, keepdims=True)
+
+
 def probability(
     phi_k: np.ndarray,
     model: TargetModel,
     grid: Grid,
     form: str | None = None,
     workers: int = 1,
+    precision: str = "double",
 ) -> float:
     """Track-detection probability P_t of a density series.
 
@@ -809,7 +896,12 @@ def probability(
     form : {"poisson", "binomial"}, optional
         Defaults to ``model.detection_form``.
     workers : int
-        Threads of scipy.fft.
+        Threads of scipy.fft and of the compiled frequency loops.
+    precision : {"double", "single"}
+        ``"double"`` is exact to round-off. ``"single"`` runs the transforms
+        and frequency loops in float32 (the sums over cells and the final
+        gradient transform stay float64): faster, with a relative error of
+        P_t and of its derivative below 1e-6.
 
     Returns
     -------
@@ -818,9 +910,12 @@ def probability(
     Notes
     -----
     ``P_t = sum_{s,j,v} w_s w_sj w_v mean_{x0} F(c(s, x0, theta_j, V_v))``, see
-    :class:`TargetModel` and :func:`detection_function`.
+    :class:`TargetModel` and :func:`detection_function`. A 2-D (static) density
+    has the same coverage in every window, so it is evaluated on one window with
+    the whole-stadium kernels and the heading weights summed over the windows.
     """
-    return _evaluate(phi_k, model, grid, form or model.detection_form, workers, False)[0]
+    form = form or model.detection_form
+    return _evaluate(phi_k, model, grid, form, workers, False, precision)[0]
 
 
 def probability_and_derivative(
@@ -829,6 +924,7 @@ def probability_and_derivative(
     grid: Grid,
     form: str | None = None,
     workers: int = 1,
+    precision: str = "double",
 ) -> tuple[float, np.ndarray]:
     """P_t and its exact derivative with respect to every density entry.
 
@@ -839,6 +935,8 @@ def probability_and_derivative(
     grid : Grid
     form : {"poisson", "binomial"}, optional
     workers : int
+    precision : {"double", "single"}
+        See :func:`probability`.
 
     Returns
     -------
@@ -854,56 +952,58 @@ def probability_and_derivative(
         dP/dphi_k(x) = sum_{(s,m): s+m=k} sum_{j,v} sum_{x0} g(s,j,v,x0) K_{j,v,m}(x - x0),
 
     evaluated as ``IFFT( sum FFT(g) FFT(K_m) )``: one forward FFT per
-    (s, j, v), one inverse FFT per interval k.
+    (s, j, v), one inverse FFT per interval k. For a static density the same
+    holds with one window and the whole-stadium kernels, which gives the sum
+    over k directly.
     """
-    return _evaluate(phi_k, model, grid, form or model.detection_form, workers, True)
+    form = form or model.detection_form
+    return _evaluate(phi_k, model, grid, form, workers, True, precision)
 
 
-def _evaluate(phi_k, model, grid, form, workers, want_grad):
-    """Shared forward (and, if ``want_grad``, transposed) sweep over (heading, speed)."""
+def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
+    """Forward sweep over chunks of heading pairs and, if ``want_grad``, the transposed sweep."""
     if form not in DETECTION_FORMS:
         raise ConfigError(f"detection form {form!r} is not one of {list(DETECTION_FORMS)}")
-    phi, static = _density_series(phi_k, model, grid)
-    if static:
-        phi = np.broadcast_to(phi, (model.n_intervals, *grid.shape))
-    ks = model._spectra(grid)
-    Py, Px = ks.shape
-    Fx = Py * (Px // 2 + 1)
-    K = model.n_intervals
-    phi_hat = sfft.rfft2(phi, s=(Py, Px), workers=workers).reshape(K, Fx)
-    nh, nv = model.heading.size, model.speed.size
-    starts = model.window_index
-    w = _quadrature_weights(model, grid)
-    W = model.n_windows
-    acc = np.empty((2, W, Fx), dtype=np.complex128)
-    grad_hat = np.zeros((K, Fx), dtype=np.complex128)
-    gpad = np.zeros((2, W, Py, Px))
-    dF = np.empty((W, grid.ny, grid.nx))
+    series, re, im, starts, shape, static = _series(phi_k, model, grid, precision)
+    w = _static_weights(model, grid) if static else _quadrature_weights(model, grid)
+    Kt, F = series.shape[0], re.shape[-1]
+    Py, Px = shape
+    ny, nx = grid.shape
+    nh2 = model.heading.size // 2
+    coef, dA = model.n_agents * grid.cell_area, grid.cell_area
+    if want_grad:
+        gr = np.zeros((Kt, F))
+        gi = np.zeros((Kt, F))
     P = 0.0
-    dA = grid.cell_area
-    for j in range(nh // 2):
-        for v in range(nv):
-            spec = ks.spec[j, v]
-            _correlate_pair(phi_hat, spec, starts, acc[0], acc[1])
-            cc = sfft.irfft2(acc.reshape(2, W, Py, Px // 2 + 1), s=(Py, Px), workers=workers)
-            for h, jj in enumerate((j, j + nh // 2)):
-                c = np.ascontiguousarray(cc[h, :, : grid.ny, : grid.nx]) * dA
-                wj = np.ascontiguousarray(w[:, jj, v])
+    with _threads(workers) as (correlate, convolve):
+        for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
+            # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
+            wc = np.stack([w[:, j0:j1], w[:, j0 + nh2 : j1 + nh2]], axis=1)  # (W, 2, nj, V)
+            wc = np.ascontiguousarray(wc.transpose(2, 1, 3, 0)).reshape(-1)
+            for r0, r1, rows, Cb in _row_batches(C, shape, ny, workers):
+                wr = wc[r0:r1]
                 if form == "poisson":
-                    P += _poisson_terms(c, float(model.n_agents), model.gamma, dA, wj, dF)
+                    e = np.multiply(rows[..., :nx], -coef)
+                    np.exp(e, out=e)
+                    P += kd.poisson_terms(rows, e, coef, model.gamma, wr)
                 else:
-                    F, dFc = detection_function(c, model.n_agents, model.gamma, form)
-                    P += float(np.einsum("s,syx->", wj, F))
-                    dF[:] = (wj * dA)[:, None, None] * dFc
-                gpad[h, :, : grid.ny, : grid.nx] = dF
+                    F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
+                                                 model.gamma, form)
+                    P += float(np.einsum("r,ryx->", wr, F_))
+                    rows[..., :nx] = (wr * dA)[:, None, None] * dFc
+                    rows[..., nx:] = 0.0
+                if want_grad:
+                    _rfft_rows_into(rows, Cb, workers)
             if want_grad:
-                g_hat = sfft.rfft2(gpad, workers=workers).reshape(2, W, Fx)
-                _convolve_pair(g_hat[0], g_hat[1], spec, starts, grad_hat)
+                convolve(C, re[j0:j1], im[j0:j1], starts, gr, gi)
     if not want_grad:
         return P, None
-    dP = sfft.irfft2(grad_hat.reshape(K, Py, Px // 2 + 1), s=(Py, Px), workers=workers)
-    dP = np.ascontiguousarray(dP[:, : grid.ny, : grid.nx])
-    return P, (dP.sum(axis=0) if static else dP)
+    grad_hat = np.empty((Kt, Py, Px // 2 + 1), dtype=np.complex128)
+    grad_hat.real = gr.reshape(grad_hat.shape)
+    grad_hat.imag = gi.reshape(grad_hat.shape)
+    del gr, gi
+    dP = np.ascontiguousarray(_irfft_rows(grad_hat, Px, ny, workers)[..., :nx])
+    return P, (dP[0] if static else dP)
 
 
 # ========================================================= objective

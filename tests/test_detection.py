@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from adjointdoc._kernels import detection as kd
 from adjointdoc.detection import (
     TargetModel,
     TrackDetectionObjective,
@@ -266,14 +267,22 @@ def test_taylor_remainder_is_second_order(small, form):
     assert rem[-1] > 1e-12  # well above round-off, so the rate is meaningful
 
 
-def test_static_derivative_is_the_sum_over_intervals(small):
-    _, model, grid = small
-    phi = grid.gaussian((15.0, 12.0), 40.0)
-    P1, d1 = probability_and_derivative(phi, model, grid)
-    P2, d2 = probability_and_derivative(np.broadcast_to(phi, (3, *grid.shape)), model, grid)
-    assert d1.shape == grid.shape and d2.shape == (3, *grid.shape)
-    assert abs(P1 - P2) < 1e-14
-    np.testing.assert_allclose(d1, d2.sum(axis=0), rtol=1e-10, atol=1e-14)
+@pytest.mark.parametrize("form", ["poisson", "binomial"])
+@pytest.mark.parametrize("stride", [1, 2])  # overlapping windows / windows tiling 4 intervals
+def test_static_path_equals_the_full_path(form, stride):
+    """A 2-D density takes the one-window path; it must equal the constant series."""
+    sc = small_scenario(horizon_hours=2.0, window_stride_intervals=stride)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    assert model.n_windows == (3 if stride == 1 else 2)
+    phi = grid.normalize(grid.gaussian((15.0, 12.0), 40.0) + 0.2 * grid.uniform())
+    P1, d1 = probability_and_derivative(phi, model, grid, form=form)
+    full = np.broadcast_to(phi, (model.n_intervals, *grid.shape))
+    P2, d2 = probability_and_derivative(full, model, grid, form=form)
+    assert d1.shape == grid.shape and d2.shape == full.shape
+    assert 0.05 < P2 < 0.95 and abs(P1 - P2) < 1e-15
+    assert probability(phi, model, grid, form=form) == pytest.approx(P2, rel=1e-15, abs=0)
+    # the static derivative is the sum over intervals
+    np.testing.assert_allclose(d1, d2.sum(axis=0), rtol=1e-12, atol=1e-15 * np.abs(d1).max())
 
 
 @pytest.mark.parametrize("form", ["poisson", "binomial"])
@@ -308,6 +317,85 @@ def test_objective_places_minus_derivative(small):
     pb.n_intervals = K + 1
     with pytest.raises(ValidationError, match="target model expects 3"):
         obj.value(np.concatenate([phi, phi[:1]]), u, pb)
+
+
+def test_frequency_kernels_are_transposes():
+    """<correlate(Phi), G> = <Phi, convolve(G)> in the complex inner product."""
+    rng = np.random.default_rng(4)
+    K, J, V, M, F = 7, 2, 3, 3, 1100  # F spans two frequency blocks
+    starts = np.array([0, 2, 4])
+
+    def crandn(*shape):
+        return rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+
+    Phi, G, Ks = crandn(K, F), crandn(J, 2, V, starts.size, F), crandn(J, V, M, F)
+    kr, ki = Ks.real.copy(), Ks.imag.copy()
+    for correlate, convolve in ((kd.correlate, kd.convolve),
+                                (kd.correlate_parallel, kd.convolve_parallel)):
+        out = np.empty(G.shape, dtype=complex)
+        correlate(Phi.real.copy(), Phi.imag.copy(), kr, ki, starts, out)
+        # heading j against conj(K), its opposite against K (direct reference)
+        win = np.stack([Phi[s : s + M] for s in starts])  # (W, M, F)
+        ref = np.einsum("wmf,jvmf->jvwf", win, Ks.conj())
+        np.testing.assert_allclose(out[:, 0], ref, rtol=1e-12, atol=1e-12)
+        gr, gi = np.zeros((K, F)), np.zeros((K, F))
+        convolve(G, kr, ki, starts, gr, gi)
+        lhs = np.vdot(G, out)  # sum conj(G) out
+        rhs = np.vdot(gr + 1j * gi, Phi)
+        assert abs(lhs - rhs) < 1e-12 * abs(lhs)
+
+
+@pytest.mark.parametrize("gamma", [1, 2, 3, 5])
+def test_poisson_kernel_matches_the_incomplete_gamma(gamma):
+    """Both branches of the compiled Poisson terms (tail series below 1/4) and the clip at 0."""
+    from scipy import special
+
+    lam = np.concatenate([[-1e-17, 0.0], np.geomspace(1e-6, 20.0, 199)])
+    coef, weight = 2.5, np.array([0.3])
+    lp = np.maximum(lam, 0.0)
+    F = special.gammainc(gamma, lp)
+    dF = np.exp(special.xlogy(gamma - 1, lp) - lp - special.gammaln(gamma))
+
+    def run(lam_row):
+        corr = np.concatenate([lam_row / coef, [7.0, 7.0, 7.0]])[None, None]  # 3 pad columns
+        P = kd.poisson_terms(corr, np.exp(-coef * corr[..., :-3]), coef, gamma, weight)
+        return P, corr[0, 0]
+
+    P, g = run(lam)
+    assert P == pytest.approx(weight[0] * F.sum(), rel=1e-14)
+    np.testing.assert_allclose(g[:-3], weight[0] * coef * dF, rtol=1e-13, atol=0)
+    assert np.all(g[-3:] == 0.0)  # the padding is cleared for the forward transform
+    # each term to relative accuracy, the smallest ones (tail branch) included; F(0) = 0
+    for i in (2, 3, 50, 120, 145, 150, 190):
+        one = np.zeros_like(lam)
+        one[i] = lam[i]
+        assert run(one)[0] == pytest.approx(weight[0] * F[i], rel=1e-13)
+
+
+@pytest.mark.parametrize("static", [False, True])
+def test_single_precision_error_is_below_1e6(small, static):
+    _, model, grid = small
+    phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
+    phi = phi[0] if static else phi
+    P, d = probability_and_derivative(phi, model, grid)
+    Ps, ds = probability_and_derivative(phi, model, grid, precision="single")
+    assert abs(Ps - P) < 1e-6 * P
+    assert np.max(np.abs(ds - d)) < 1e-6 * np.max(np.abs(d))
+    assert probability(phi, model, grid, precision="single") == Ps
+    # float32 is really used: the error is well above double round-off
+    assert abs(Ps - P) > 1e-12 * P or np.max(np.abs(ds - d)) > 1e-12 * np.max(np.abs(d))
+    c = coverage(phi, model, grid, precision="single")
+    c64 = coverage(phi, model, grid)
+    assert np.max(np.abs(c - c64)) < 1e-6 * np.max(c64)
+
+
+def test_parallel_loops_agree(small):
+    _, model, grid = small
+    phi = moving_blob(grid, model.n_intervals)
+    P1, d1 = probability_and_derivative(phi, model, grid, workers=1)
+    P2, d2 = probability_and_derivative(phi, model, grid, workers=2)
+    assert abs(P1 - P2) < 1e-15
+    np.testing.assert_allclose(d1, d2, rtol=1e-13, atol=1e-16)
 
 
 # ---------------------------------------------------------- Poisson vs binomial
@@ -404,6 +492,8 @@ def test_validation_errors(small):
         probability(np.ones((2, 27, 30)), model, grid)
     with pytest.raises(ConfigError, match="not one of"):
         probability(grid.uniform(), model, grid, form="gaussian")
+    with pytest.raises(ConfigError, match=r"precision='half' is not one of \['double', 'single'\]"):
+        probability(grid.uniform(), model, grid, precision="half")
     with pytest.raises(ConfigError, match="not one of"):
         detection_function(np.ones(2), 5, 2, "gauss")
     with pytest.raises(ConfigError, match="not one of"):

@@ -1,0 +1,267 @@
+"""Numba kernels of the track-detection probability (:mod:`adjointdoc.detection`).
+
+Contract (as in :mod:`adjointdoc._kernels.transport`): plain C-contiguous arrays
+in, results written into preallocated outputs, no validation.
+
+Layout
+------
+``pr, pi``   (K, F)          real and imaginary planes of the density spectra
+``kr, ki``   (J, V, M, F)    planes of the piece-kernel spectra of J heading pairs
+``starts``   (W,)            first interval of each window
+``out``      (J, 2, V, W, F) coverage spectra; index 1 is the opposite heading
+``gr, gi``   (K, F)          planes of the gradient spectra (accumulated)
+
+F is the flattened half-spectrum ``Py * (Px // 2 + 1)``.
+
+Why this shape: the frequency loop is blocked (``BLOCK`` frequencies) so that the
+density rows and kernel rows of one block stay in cache while every window,
+speed and heading of the chunk reuses them; within a block every innermost loop
+runs over contiguous frequencies with one written array and at most eight read
+arrays, which is what LLVM vectorises (more pointers exceed its runtime alias
+check budget and it falls back to scalar code). The kernel of heading
+``j + n/2`` is the point reflection of heading j, so its spectrum is the complex
+conjugate: both headings come from the same four real products
+
+    A = pr kr,  B = pi ki,  C = pi kr,  D = pr ki,
+    phi conj(k) = (A + B) + i (C - D),   phi k = (A - B) + i (C + D).
+
+Every forward kernel is followed by its transpose ("Transpose of ...").
+Kernels are module-level functions, one per flag set, so the on-disk cache works.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+BLOCK = 512  # frequencies per cache block: 72 density rows x 512 x 16 B ~ 0.6 MB
+
+
+# ----------------------------------------------------------------- row helpers
+@njit(cache=True, fastmath=True, inline="always")
+def _fma4(acc, a0, b0, a1, b1, a2, b2, a3, b3, n):
+    for i in range(n):
+        acc[i] += a0[i] * b0[i] + a1[i] * b1[i] + a2[i] * b2[i] + a3[i] * b3[i]
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _fma1(acc, a, b, n):
+    for i in range(n):
+        acc[i] += a[i] * b[i]
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _fms2(acc, a, b, c, d, n):
+    """acc += a b - c d."""
+    for i in range(n):
+        acc[i] += a[i] * b[i] - c[i] * d[i]
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _fma2(acc, a, b, c, d, n):
+    """acc += a b + c d."""
+    for i in range(n):
+        acc[i] += a[i] * b[i] + c[i] * d[i]
+
+
+# ------------------------------------------------------------------ correlate
+@njit(cache=True, fastmath=True, inline="always")
+def _correlate_block(pr, pi, kr, ki, starts, out, f0, f1, acc):
+    J, V, M = kr.shape[0], kr.shape[1], kr.shape[2]
+    n = f1 - f0
+    sa, sb, sc, sd = acc[0], acc[1], acc[2], acc[3]
+    for j in range(J):
+        for v in range(V):
+            for w in range(starts.size):
+                s0 = starts[w]
+                sa[:n] = 0.0
+                sb[:n] = 0.0
+                sc[:n] = 0.0
+                sd[:n] = 0.0
+                m = 0
+                while m + 4 <= M:  # four pieces per pass: one written row, eight read rows
+                    q = s0 + m
+                    p0, p1 = pr[q, f0:f1], pr[q + 1, f0:f1]
+                    p2, p3 = pr[q + 2, f0:f1], pr[q + 3, f0:f1]
+                    i0, i1 = pi[q, f0:f1], pi[q + 1, f0:f1]
+                    i2, i3 = pi[q + 2, f0:f1], pi[q + 3, f0:f1]
+                    r0, r1, r2, r3 = (kr[j, v, m, f0:f1], kr[j, v, m + 1, f0:f1],
+                                      kr[j, v, m + 2, f0:f1], kr[j, v, m + 3, f0:f1])
+                    k0, k1, k2, k3 = (ki[j, v, m, f0:f1], ki[j, v, m + 1, f0:f1],
+                                      ki[j, v, m + 2, f0:f1], ki[j, v, m + 3, f0:f1])
+                    _fma4(sa, p0, r0, p1, r1, p2, r2, p3, r3, n)
+                    _fma4(sb, i0, k0, i1, k1, i2, k2, i3, k3, n)
+                    _fma4(sc, i0, r0, i1, r1, i2, r2, i3, r3, n)
+                    _fma4(sd, p0, k0, p1, k1, p2, k2, p3, k3, n)
+                    m += 4
+                while m < M:
+                    q = s0 + m
+                    _fma1(sa, pr[q, f0:f1], kr[j, v, m, f0:f1], n)
+                    _fma1(sb, pi[q, f0:f1], ki[j, v, m, f0:f1], n)
+                    _fma1(sc, pi[q, f0:f1], kr[j, v, m, f0:f1], n)
+                    _fma1(sd, pr[q, f0:f1], ki[j, v, m, f0:f1], n)
+                    m += 1
+                oa = out[j, 0, v, w, f0:f1]
+                ob = out[j, 1, v, w, f0:f1]
+                for i in range(n):
+                    oa[i] = complex(sa[i] + sb[i], sc[i] - sd[i])
+                    ob[i] = complex(sa[i] - sb[i], sc[i] + sd[i])
+
+
+@njit(cache=True, fastmath=True)
+def correlate(pr, pi, kr, ki, starts, out):
+    """Coverage spectra of J heading pairs.
+
+    ``out[j, 0, v, w] = sum_m Phi[s_w + m] conj(K[j, v, m])`` (correlation with
+    heading j) and ``out[j, 1, v, w] = sum_m Phi[s_w + m] K[j, v, m]`` (its
+    opposite heading).
+    """
+    F = pr.shape[1]
+    acc = np.empty((4, BLOCK), dtype=pr.dtype)
+    for f0 in range(0, F, BLOCK):
+        _correlate_block(pr, pi, kr, ki, starts, out, f0, min(F, f0 + BLOCK), acc)
+
+
+@njit(cache=True, fastmath=True, parallel=True)
+def correlate_parallel(pr, pi, kr, ki, starts, out):
+    """Thread-parallel twin of :func:`correlate` (frequency blocks split over threads)."""
+    F = pr.shape[1]
+    nb = (F + BLOCK - 1) // BLOCK
+    for b in prange(nb):
+        acc = np.empty((4, BLOCK), dtype=pr.dtype)
+        _correlate_block(pr, pi, kr, ki, starts, out, b * BLOCK, min(F, (b + 1) * BLOCK), acc)
+
+
+# ------------------------------------------------------------------- convolve
+@njit(cache=True, fastmath=True, inline="always")
+def _convolve_block(G, kr, ki, starts, gr, gi, f0, f1, sd):
+    J, V, M = kr.shape[0], kr.shape[1], kr.shape[2]
+    W = starts.size
+    n = f1 - f0
+    # S = G_a + G_b and D = G_a - G_b of the block, as planes (the transposed pair formula)
+    for j in range(J):
+        for v in range(V):
+            for w in range(W):
+                ga = G[j, 0, v, w, f0:f1]
+                gb = G[j, 1, v, w, f0:f1]
+                t = sd[j, v, w]
+                for i in range(n):
+                    a, b = ga[i], gb[i]
+                    t[0, i] = a.real + b.real
+                    t[1, i] = a.imag + b.imag
+                    t[2, i] = a.real - b.real
+                    t[3, i] = a.imag - b.imag
+    # grad[s_w + m] += G_a K + G_b conj(K):
+    #   Re += kr Sr - ki Di,  Im += kr Si + ki Dr
+    for w in range(W):
+        for m in range(M):
+            q = starts[w] + m
+            rr = gr[q, f0:f1]
+            ri = gi[q, f0:f1]
+            for j in range(J):
+                for v in range(V):
+                    t = sd[j, v, w]
+                    a = kr[j, v, m, f0:f1]
+                    b = ki[j, v, m, f0:f1]
+                    _fms2(rr, a, t[0], b, t[3], n)
+                    _fma2(ri, a, t[1], b, t[2], n)
+
+
+@njit(cache=True, fastmath=True)
+def convolve(G, kr, ki, starts, gr, gi):
+    """Transpose of :func:`correlate`: ``grad[s_w + m] += G[j,0,v,w] K + G[j,1,v,w] conj(K)``."""
+    J, V = kr.shape[0], kr.shape[1]
+    F = gr.shape[1]
+    sd = np.empty((J, V, starts.size, 4, BLOCK), dtype=gr.dtype)
+    for f0 in range(0, F, BLOCK):
+        _convolve_block(G, kr, ki, starts, gr, gi, f0, min(F, f0 + BLOCK), sd)
+
+
+@njit(cache=True, fastmath=True, parallel=True)
+def convolve_parallel(G, kr, ki, starts, gr, gi):
+    """Thread-parallel twin of :func:`convolve` (blocks write disjoint frequencies)."""
+    J, V = kr.shape[0], kr.shape[1]
+    F = gr.shape[1]
+    nb = (F + BLOCK - 1) // BLOCK
+    for b in prange(nb):
+        sd = np.empty((J, V, starts.size, 4, BLOCK), dtype=gr.dtype)
+        _convolve_block(G, kr, ki, starts, gr, gi, b * BLOCK, min(F, (b + 1) * BLOCK), sd)
+
+
+# -------------------------------------------------------------- Poisson terms
+TAIL_BELOW = 0.25  # below this lambda, F is summed as its series tail
+TAIL_TERMS = 12  # lambda < 1/4: 12 more terms leave less than 0.25^12 / 13! ~ 2e-17 of the tail
+
+
+@njit(cache=True, fastmath=True)
+def poisson_terms(corr, e, coef, gamma, weight):
+    """``sum_r weight[r] sum F(lambda[r])``; overwrites ``corr`` with the gradient weights.
+
+    Parameters
+    ----------
+    corr : (R, ny, P) correlation sums; the first nx = ``e.shape[2]`` columns
+        are used, ``lambda = coef * corr`` clipped at zero. On return
+        ``corr[r, :, :nx] = weight[r] coef dF/dlambda`` and the other columns
+        are zero, ready for the padded forward transform.
+    e : (R, ny, nx) ``exp(-coef corr)``, from NumPy's vectorised exp
+    coef : float, ``N dA`` (lambda per unit correlation sum)
+    gamma : int
+    weight : (R,) quadrature weights
+
+    Notes
+    -----
+    ``F = P(Poisson(lambda) >= gamma) = 1 - e sum_{z<gamma} lambda^z / z!`` and
+    ``dF/dlambda = e lambda^(gamma-1) / (gamma-1)!``. For small lambda the
+    difference cancels, so below ``TAIL_BELOW`` F is the tail
+    ``e sum_{z>=gamma} lambda^z / z!`` (fixed length); it is only computed for
+    rows that need it. Each loop runs over contiguous cells with a fixed trip
+    count, so it vectorises.
+    """
+    R, ny, P = corr.shape
+    nx = e.shape[2]
+    lam = np.empty(nx)
+    er = np.empty(nx)
+    t = np.empty(nx)
+    s = np.empty(nx)
+    u = np.empty(nx)
+    tail = np.empty(nx)
+    total = 0.0
+    for r in range(R):
+        sub = 0.0
+        gw = weight[r] * coef
+        for y in range(ny):
+            c = corr[r, y]
+            ey = e[r, y]
+            small = False
+            for x in range(nx):
+                lam[x] = max(coef * c[x], 0.0)
+                er[x] = min(ey[x], 1.0)  # exp(-max(lambda, 0))
+                t[x] = 1.0
+                s[x] = 1.0
+                small |= lam[x] < TAIL_BELOW
+            for z in range(1, gamma):
+                inv = 1.0 / z
+                for x in range(nx):
+                    t[x] *= lam[x] * inv
+                    s[x] += t[x]
+            if small:
+                inv = 1.0 / gamma
+                for x in range(nx):
+                    u[x] = t[x] * lam[x] * inv
+                    tail[x] = u[x]
+                for z in range(gamma + 1, gamma + 1 + TAIL_TERMS):
+                    inv = 1.0 / z
+                    for x in range(nx):
+                        u[x] *= lam[x] * inv
+                        tail[x] += u[x]
+                for x in range(nx):
+                    sub += er[x] * tail[x] if lam[x] < TAIL_BELOW else 1.0 - er[x] * s[x]
+            else:
+                for x in range(nx):
+                    sub += 1.0 - er[x] * s[x]
+            for x in range(nx):
+                c[x] = gw * er[x] * t[x]
+            for x in range(nx, P):
+                c[x] = 0.0
+        total += weight[r] * sub
+    return total
