@@ -741,8 +741,8 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     x[..., :nx] = series
     Phi = _rfft_rows_into(x, np.empty((Kt, Py, Px // 2 + 1), dtype=cplx), workers)
     del x
-    Phi = Phi.reshape(Kt, F)
-    pr, pi = np.ascontiguousarray(Phi.real), np.ascontiguousarray(Phi.imag)
+    pr, pi = np.empty((Kt, F), dtype=real), np.empty((Kt, F), dtype=real)
+    kd.split(Phi, pr, pi)
     del Phi
     nj = max(1, min(J, Kt // (2 * V * W)))
     buf = np.empty((nj, 2, V, W, F), dtype=cplx)
@@ -972,8 +972,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
     nh2 = model.heading.size // 2
     coef, dA = model.n_agents * grid.cell_area, grid.cell_area
     if want_grad:
-        gr = np.zeros((Kt, F))
-        gi = np.zeros((Kt, F))
+        grad_hat = np.zeros((Kt, F), dtype=np.complex128)
     P = 0.0
     with _threads(workers) as (correlate, convolve):
         for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
@@ -995,13 +994,10 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
                 if want_grad:
                     _rfft_rows_into(rows, Cb, workers)
             if want_grad:
-                convolve(C, re[j0:j1], im[j0:j1], starts, gr, gi)
+                convolve(C, re[j0:j1], im[j0:j1], starts, grad_hat)
     if not want_grad:
         return P, None
-    grad_hat = np.empty((Kt, Py, Px // 2 + 1), dtype=np.complex128)
-    grad_hat.real = gr.reshape(grad_hat.shape)
-    grad_hat.imag = gi.reshape(grad_hat.shape)
-    del gr, gi
+    grad_hat = grad_hat.reshape(Kt, Py, Px // 2 + 1)
     dP = np.ascontiguousarray(_irfft_rows(grad_hat, Px, ny, workers)[..., :nx])
     return P, (dP[0] if static else dP)
 

@@ -1,99 +1,135 @@
-"""Timing of P_t and its derivative on the scenario grid, single-threaded.
+"""Cost of P_t and its derivative, as ratios against one forward transport solve.
 
-Run ``python benchmarks/bench_detection.py [--quick]``. ``run()`` returns the
-timings (ms) so a driver can add the ratio against one forward transport solve.
+Run ``python benchmarks/bench_detection.py [--quick]``; ``benchmarks/run.py``
+prints the same figures under ``detection``. ``measure`` times, side by side in
+one process and interleaved, the forward solve of the scenario (the default
+``Scenario()``: 128^2, 72 intervals, MUSCL van Leer + SSP-RK2) and
+
+* P_t + derivative of its density path, double precision, ``workers=1`` and 2;
+* the same in single precision (``precision="single"``);
+* P_t alone;
+* a static density by the one-window path and by the full path (the constant
+  series), whose ratio is the static speed-up.
+
+Every time is the minimum of the repeats (the least noisy figure on a shared
+machine), so every ratio is positive. The float32 error is the relative error
+against double precision of P_t and of the derivative (max norm).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
-
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np
 
 from adjointdoc.detection import TargetModel, probability, probability_and_derivative
-from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
+from adjointdoc.doc import transport_problem
+from adjointdoc.scenario import Scenario, random_mixture_density
 
 
-def _best(f, repeat: int) -> float:
-    """Best wall time of ``repeat`` calls, ms (the minimum is the least noisy on a shared box)."""
-    best = np.inf
+def _interleaved_best(cases: dict, repeat: int) -> tuple[dict, dict]:
+    """Minimum wall and CPU time (s) of each case, the cases run in turn ``repeat`` times."""
+    wall = {k: np.inf for k in cases}
+    cpu = {k: np.inf for k in cases}
     for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        best = min(best, time.perf_counter() - t)
-    return 1e3 * best
+        for k, f in cases.items():
+            t, c = time.perf_counter(), time.process_time()
+            f()
+            wall[k] = min(wall[k], time.perf_counter() - t)
+            cpu[k] = min(cpu[k], time.process_time() - c)
+    return wall, cpu
 
 
-def _reference_pass(phi: np.ndarray, u: np.ndarray, dt: float, dx: float, dy: float) -> None:
-    """A NumPy donor-cell-like sweep over all intervals: a yardstick, not a solver."""
-    q = phi[0].copy()
-    for k in range(u.shape[0]):
-        ux, uy = u[k, 0], u[k, 1]
-        fx = (
-            np.where(ux[:, 1:] + ux[:, :-1] > 0, q[:, :-1], q[:, 1:])
-            * 0.5
-            * (ux[:, 1:] + ux[:, :-1])
-        )
-        fy = np.where(uy[1:] + uy[:-1] > 0, q[:-1], q[1:]) * 0.5 * (uy[1:] + uy[:-1])
-        q[:, :-1] -= dt / dx * fx
-        q[:, 1:] += dt / dx * fx
-        q[:-1] -= dt / dy * fy
-        q[1:] += dt / dy * fy
-
-
-def run(quick: bool = False, repeat: int = 3) -> dict:
-    """Time P_t, P_t + derivative and the kernel set-up; return the timings.
+def measure(quick: bool = False, repeat: int | None = None) -> dict:
+    """Time P_t and its derivative against the forward solve; return the figures.
 
     Returns
     -------
     dict
-        ``nx``, ``ny``, ``n_intervals``, ``n_windows``, ``n_headings``,
-        ``n_speeds``, ``fft_shape``, ``setup_ms`` (kernel rasterisation and
-        spectra, once per model and grid), ``P_ms``, ``P_grad_ms``,
-        ``reference_pass_ms`` and the baseline values ``P_uniform``, ``P_random``.
+        Stable keys: ``grid``, ``n_intervals``, ``substeps``, ``fft_shape``,
+        ``setup_ms`` (kernel spectra, once per model and grid), ``forward_ms``,
+        ``pt_derivative_ms``, ``pt_derivative_over_forward`` (double,
+        ``workers=1``), ``pt_derivative_over_forward_workers2``,
+        ``pt_derivative_over_forward_single`` and ``..._single_workers2``,
+        ``pt_derivative_over_forward_cpu`` (the same ratio in process CPU time,
+        which load on the other cores disturbs less), ``pt_over_forward``,
+        ``pt_static_over_forward``, ``pt_static_speedup`` (full path / static
+        path for the same static density), ``pt_float32_rel_error`` (the larger
+        of ``pt_float32_P_rel_error`` and ``pt_float32_grad_rel_error``) and
+        ``load_avg`` (1-minute load before and after).
     """
+    repeat = repeat or (3 if quick else 5)
+    load0 = os.getloadavg()[0]
     sc = Scenario.quick() if quick else Scenario()
-    grid = sc.grid
+    problem = transport_problem(sc)
+    grid = problem.grid
+    phi0 = random_mixture_density(sc, grid)
+    u = np.full(problem.control_shape, 0.5 * sc.u_max_kmh)
     model = TargetModel.from_scenario(sc)
-    K = sc.n_intervals
-    phi0 = random_mixture_density(sc)
-    phi = np.broadcast_to(phi0, (K, *grid.shape)).copy()
+    phi = np.ascontiguousarray(problem.forward(phi0, u)[:-1])
+    const = np.ascontiguousarray(np.broadcast_to(phi0, phi.shape))
 
     t = time.perf_counter()
     spec = model._spectra(grid)
     setup_ms = 1e3 * (time.perf_counter() - t)
-    probability_and_derivative(phi, model, grid, workers=1)  # JIT warm-up
 
-    out = {
-        "nx": grid.nx,
-        "ny": grid.ny,
-        "n_intervals": K,
-        "n_windows": model.n_windows,
-        "n_headings": model.heading.size,
-        "n_speeds": model.speed.size,
-        "fft_shape": spec.shape,
-        "setup_ms": setup_ms,
-        "P_ms": _best(lambda: probability(phi, model, grid, workers=1), repeat),
-        "P_grad_ms": _best(lambda: probability_and_derivative(phi, model, grid, workers=1), repeat),
+    def pd(x, workers=1, precision="double"):
+        return lambda: probability_and_derivative(x, model, grid, workers=workers,
+                                                  precision=precision)
+
+    cases = {
+        "forward": lambda: problem.forward(phi0, u, validate=False),
+        "double": pd(phi),
+        "double_w2": pd(phi, 2),
+        "single": pd(phi, 1, "single"),
+        "single_w2": pd(phi, 2, "single"),
+        "P": lambda: probability(phi, model, grid),
+        "static": pd(phi0),
+        "static_full": pd(const),
     }
-    rng = np.random.default_rng(0)
-    u = rng.uniform(-1, 1, (K, 2, *grid.shape)) * sc.u_max_kmh
-    out["reference_pass_ms"] = _best(
-        lambda: _reference_pass(phi, u, sc.interval_hours, grid.dx, grid.dy), repeat
-    )
-    out["P_uniform"] = probability(uniform_mixture_density(sc), model, grid)
-    out["P_random"] = probability(phi0, model, grid)
-    return out
+    for f in cases.values():  # compile and warm every path
+        f()
+    wall, cpu = _interleaved_best(cases, repeat)
+
+    P, d = probability_and_derivative(phi, model, grid)
+    Ps, ds = probability_and_derivative(phi, model, grid, precision="single")
+    eP = abs(Ps - P) / abs(P)
+    eg = float(np.max(np.abs(ds - d)) / np.max(np.abs(d)))
+    tf = wall["forward"]
+    return {
+        "grid": f"{grid.nx}x{grid.ny}",
+        "n_intervals": problem.n_intervals,
+        "substeps": problem.substeps,
+        "fft_shape": list(spec.shape),
+        "setup_ms": setup_ms,
+        "forward_ms": 1e3 * tf,
+        "pt_derivative_ms": 1e3 * wall["double"],
+        "pt_derivative_over_forward": wall["double"] / tf,
+        "pt_derivative_over_forward_workers2": wall["double_w2"] / tf,
+        "pt_derivative_over_forward_single": wall["single"] / tf,
+        "pt_derivative_over_forward_single_workers2": wall["single_w2"] / tf,
+        "pt_derivative_over_forward_cpu": cpu["double"] / cpu["forward"],
+        "pt_over_forward": wall["P"] / tf,
+        "pt_static_over_forward": wall["static"] / tf,
+        "pt_static_speedup": wall["static_full"] / wall["static"],
+        "pt_float32_P_rel_error": eP,
+        "pt_float32_grad_rel_error": eg,
+        "pt_float32_rel_error": max(eP, eg),
+        "load_avg": [load0, os.getloadavg()[0]],
+    }
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--quick", action="store_true", help="Scenario.quick(), fewer repeats")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
-    res = run(quick=args.quick)
-    for k, v in res.items():
-        print(f"{k:>18s} : {v:.4g}" if isinstance(v, float) else f"{k:>18s} : {v}")
+    res = measure(quick=args.quick)
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        for k, v in res.items():
+            print(f"{k:>44s} : {v:.4g}" if isinstance(v, float) else f"{k:>44s} : {v}")

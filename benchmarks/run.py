@@ -191,21 +191,15 @@ def fd_vs_adjoint(counts=(10, 100, 1000), n=48):
 
 
 def detection_ratio(quick):
-    """P_t + derivative against one forward solve on the scenario grid, one core."""
-    from adjointdoc.detection import TargetModel, probability_and_derivative
-    from adjointdoc.doc import transport_problem
-    from adjointdoc.scenario import Scenario, random_mixture_density
+    """P_t + derivative against one forward solve on the scenario grid (bench_detection)."""
+    import bench_detection
 
-    sc = Scenario.quick() if quick else Scenario()
-    p = transport_problem(sc)
-    phi0 = random_mixture_density(sc, p.grid)
-    u = np.full(p.control_shape, 0.5 * sc.u_max_kmh)
-    model = TargetModel.from_scenario(sc)
-    phi = p.forward(phi0, u)
-    tf = best_time(lambda: p.forward(phi0, u, validate=False), 3, 0.0)
-    tp = best_time(lambda: probability_and_derivative(phi[:-1], model, p.grid, workers=1), 3, 0.0)
-    return {"grid": f"{sc.nx}x{sc.ny}", "intervals": p.n_intervals, "substeps": p.substeps,
-            "forward_s": tf, "P_t_and_derivative_s": tp, "ratio": tp / tf}
+    res = bench_detection.measure(quick)
+    # the names the summary printer reads
+    res.update(intervals=res["n_intervals"], forward_s=res["forward_ms"] / 1e3,
+               P_t_and_derivative_s=res["pt_derivative_ms"] / 1e3,
+               ratio=res["pt_derivative_over_forward"])
+    return res
 
 
 def import_time():

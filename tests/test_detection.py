@@ -338,10 +338,10 @@ def test_frequency_kernels_are_transposes():
         win = np.stack([Phi[s : s + M] for s in starts])  # (W, M, F)
         ref = np.einsum("wmf,jvmf->jvwf", win, Ks.conj())
         np.testing.assert_allclose(out[:, 0], ref, rtol=1e-12, atol=1e-12)
-        gr, gi = np.zeros((K, F)), np.zeros((K, F))
-        convolve(G, kr, ki, starts, gr, gi)
+        grad = np.zeros((K, F), dtype=complex)
+        convolve(G, kr, ki, starts, grad)
         lhs = np.vdot(G, out)  # sum conj(G) out
-        rhs = np.vdot(gr + 1j * gi, Phi)
+        rhs = np.vdot(grad, Phi)
         assert abs(lhs - rhs) < 1e-12 * abs(lhs)
 
 

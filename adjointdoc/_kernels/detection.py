@@ -9,7 +9,7 @@ Layout
 ``kr, ki``   (J, V, M, F)    planes of the piece-kernel spectra of J heading pairs
 ``starts``   (W,)            first interval of each window
 ``out``      (J, 2, V, W, F) coverage spectra; index 1 is the opposite heading
-``gr, gi``   (K, F)          planes of the gradient spectra (accumulated)
+``grad``     (K, F)          gradient spectra, complex (accumulated)
 
 F is the flattened half-spectrum ``Py * (Px // 2 + 1)``.
 
@@ -18,7 +18,8 @@ density rows and kernel rows of one block stay in cache while every window,
 speed and heading of the chunk reuses them; within a block every innermost loop
 runs over contiguous frequencies with one written array and at most eight read
 arrays, which is what LLVM vectorises (more pointers exceed its runtime alias
-check budget and it falls back to scalar code). The kernel of heading
+check budget and it falls back to scalar code); the correlation reads each
+density row once per pass for two sums, which halves its loads. The kernel of heading
 ``j + n/2`` is the point reflection of heading j, so its spectrum is the complex
 conjugate: both headings come from the same four real products
 
@@ -39,73 +40,52 @@ BLOCK = 512  # frequencies per cache block: 72 density rows x 512 x 16 B ~ 0.6 M
 
 # ----------------------------------------------------------------- row helpers
 @njit(cache=True, fastmath=True, inline="always")
-def _fma4(acc, a0, b0, a1, b1, a2, b2, a3, b3, n):
+def _dot2(acc, a0, a1, r0, r1, k0, k1, n):
+    """acc[0] += a0 r0 + a1 r1;  acc[1] += a0 k0 + a1 k1 (two pieces per pass)."""
     for i in range(n):
-        acc[i] += a0[i] * b0[i] + a1[i] * b1[i] + a2[i] * b2[i] + a3[i] * b3[i]
+        x0 = a0[i]
+        x1 = a1[i]
+        acc[0, i] += x0 * r0[i] + x1 * r1[i]
+        acc[1, i] += x0 * k0[i] + x1 * k1[i]
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _fma1(acc, a, b, n):
+def _dot1(acc, a0, r0, k0, n):
     for i in range(n):
-        acc[i] += a[i] * b[i]
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def _fms2(acc, a, b, c, d, n):
-    """acc += a b - c d."""
-    for i in range(n):
-        acc[i] += a[i] * b[i] - c[i] * d[i]
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def _fma2(acc, a, b, c, d, n):
-    """acc += a b + c d."""
-    for i in range(n):
-        acc[i] += a[i] * b[i] + c[i] * d[i]
+        acc[0, i] += a0[i] * r0[i]
+        acc[1, i] += a0[i] * k0[i]
 
 
 # ------------------------------------------------------------------ correlate
 @njit(cache=True, fastmath=True, inline="always")
-def _correlate_block(pr, pi, kr, ki, starts, out, f0, f1, acc):
+def _correlate_block(pr, pi, kr, ki, starts, out, f0, f1, acc_r, acc_i):
     J, V, M = kr.shape[0], kr.shape[1], kr.shape[2]
     n = f1 - f0
-    sa, sb, sc, sd = acc[0], acc[1], acc[2], acc[3]
     for j in range(J):
         for v in range(V):
             for w in range(starts.size):
                 s0 = starts[w]
-                sa[:n] = 0.0
-                sb[:n] = 0.0
-                sc[:n] = 0.0
-                sd[:n] = 0.0
+                acc_r[:, :n] = 0.0  # (A, D) = (pr kr, pr ki)
+                acc_i[:, :n] = 0.0  # (C, B) = (pi kr, pi ki)
                 m = 0
-                while m + 4 <= M:  # four pieces per pass: one written row, eight read rows
+                while m + 2 <= M:
                     q = s0 + m
-                    p0, p1 = pr[q, f0:f1], pr[q + 1, f0:f1]
-                    p2, p3 = pr[q + 2, f0:f1], pr[q + 3, f0:f1]
-                    i0, i1 = pi[q, f0:f1], pi[q + 1, f0:f1]
-                    i2, i3 = pi[q + 2, f0:f1], pi[q + 3, f0:f1]
-                    r0, r1, r2, r3 = (kr[j, v, m, f0:f1], kr[j, v, m + 1, f0:f1],
-                                      kr[j, v, m + 2, f0:f1], kr[j, v, m + 3, f0:f1])
-                    k0, k1, k2, k3 = (ki[j, v, m, f0:f1], ki[j, v, m + 1, f0:f1],
-                                      ki[j, v, m + 2, f0:f1], ki[j, v, m + 3, f0:f1])
-                    _fma4(sa, p0, r0, p1, r1, p2, r2, p3, r3, n)
-                    _fma4(sb, i0, k0, i1, k1, i2, k2, i3, k3, n)
-                    _fma4(sc, i0, r0, i1, r1, i2, r2, i3, r3, n)
-                    _fma4(sd, p0, k0, p1, k1, p2, k2, p3, k3, n)
-                    m += 4
-                while m < M:
+                    r0, r1 = kr[j, v, m, f0:f1], kr[j, v, m + 1, f0:f1]
+                    k0, k1 = ki[j, v, m, f0:f1], ki[j, v, m + 1, f0:f1]
+                    _dot2(acc_r, pr[q, f0:f1], pr[q + 1, f0:f1], r0, r1, k0, k1, n)
+                    _dot2(acc_i, pi[q, f0:f1], pi[q + 1, f0:f1], r0, r1, k0, k1, n)
+                    m += 2
+                if m < M:
                     q = s0 + m
-                    _fma1(sa, pr[q, f0:f1], kr[j, v, m, f0:f1], n)
-                    _fma1(sb, pi[q, f0:f1], ki[j, v, m, f0:f1], n)
-                    _fma1(sc, pi[q, f0:f1], kr[j, v, m, f0:f1], n)
-                    _fma1(sd, pr[q, f0:f1], ki[j, v, m, f0:f1], n)
-                    m += 1
+                    _dot1(acc_r, pr[q, f0:f1], kr[j, v, m, f0:f1], ki[j, v, m, f0:f1], n)
+                    _dot1(acc_i, pi[q, f0:f1], kr[j, v, m, f0:f1], ki[j, v, m, f0:f1], n)
                 oa = out[j, 0, v, w, f0:f1]
                 ob = out[j, 1, v, w, f0:f1]
                 for i in range(n):
-                    oa[i] = complex(sa[i] + sb[i], sc[i] - sd[i])
-                    ob[i] = complex(sa[i] - sb[i], sc[i] + sd[i])
+                    A, D = acc_r[0, i], acc_r[1, i]
+                    C, B = acc_i[0, i], acc_i[1, i]
+                    oa[i] = complex(A + B, C - D)
+                    ob[i] = complex(A - B, C + D)
 
 
 @njit(cache=True, fastmath=True)
@@ -117,9 +97,10 @@ def correlate(pr, pi, kr, ki, starts, out):
     opposite heading).
     """
     F = pr.shape[1]
-    acc = np.empty((4, BLOCK), dtype=pr.dtype)
+    acc_r = np.empty((2, BLOCK), dtype=kr.dtype)
+    acc_i = np.empty((2, BLOCK), dtype=kr.dtype)
     for f0 in range(0, F, BLOCK):
-        _correlate_block(pr, pi, kr, ki, starts, out, f0, min(F, f0 + BLOCK), acc)
+        _correlate_block(pr, pi, kr, ki, starts, out, f0, min(F, f0 + BLOCK), acc_r, acc_i)
 
 
 @njit(cache=True, fastmath=True, parallel=True)
@@ -128,17 +109,36 @@ def correlate_parallel(pr, pi, kr, ki, starts, out):
     F = pr.shape[1]
     nb = (F + BLOCK - 1) // BLOCK
     for b in prange(nb):
-        acc = np.empty((4, BLOCK), dtype=pr.dtype)
-        _correlate_block(pr, pi, kr, ki, starts, out, b * BLOCK, min(F, (b + 1) * BLOCK), acc)
+        acc_r = np.empty((2, BLOCK), dtype=kr.dtype)
+        acc_i = np.empty((2, BLOCK), dtype=kr.dtype)
+        _correlate_block(pr, pi, kr, ki, starts, out, b * BLOCK, min(F, (b + 1) * BLOCK),
+                         acc_r, acc_i)
+
+
+@njit(cache=True)
+def split(z, re, im):
+    """Planes of a complex array in one pass: ``re, im = z.real, z.imag``."""
+    zf, rf, jf = z.reshape(-1), re.reshape(-1), im.reshape(-1)
+    for i in range(zf.size):
+        rf[i] = zf[i].real
+        jf[i] = zf[i].imag
 
 
 # ------------------------------------------------------------------- convolve
 @njit(cache=True, fastmath=True, inline="always")
-def _convolve_block(G, kr, ki, starts, gr, gi, f0, f1, sd):
+def _update(out, a, b, t0, t1, t2, t3, n):
+    """out += (a t0 - b t3) + i (a t1 + b t2): one complex row, six real rows read."""
+    for i in range(n):
+        z = out[i]
+        out[i] = complex(z.real + a[i] * t0[i] - b[i] * t3[i], z.imag + a[i] * t1[i] + b[i] * t2[i])
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _convolve_block(G, kr, ki, starts, grad, f0, f1, sd):
     J, V, M = kr.shape[0], kr.shape[1], kr.shape[2]
     W = starts.size
     n = f1 - f0
-    # S = G_a + G_b and D = G_a - G_b of the block, as planes (the transposed pair formula)
+    # S = G_a + G_b and D = G_a - G_b of the block, as planes (Sr, Si, Dr, Di)
     for j in range(J):
         for v in range(V):
             for w in range(W):
@@ -151,41 +151,39 @@ def _convolve_block(G, kr, ki, starts, gr, gi, f0, f1, sd):
                     t[1, i] = a.imag + b.imag
                     t[2, i] = a.real - b.real
                     t[3, i] = a.imag - b.imag
-    # grad[s_w + m] += G_a K + G_b conj(K):
-    #   Re += kr Sr - ki Di,  Im += kr Si + ki Dr
+    # grad[s_w + m] += G_a K + G_b conj(K) = (kr Sr - ki Di) + i (kr Si + ki Dr)
     for w in range(W):
         for m in range(M):
-            q = starts[w] + m
-            rr = gr[q, f0:f1]
-            ri = gi[q, f0:f1]
+            row = grad[starts[w] + m, f0:f1]
             for j in range(J):
                 for v in range(V):
                     t = sd[j, v, w]
-                    a = kr[j, v, m, f0:f1]
-                    b = ki[j, v, m, f0:f1]
-                    _fms2(rr, a, t[0], b, t[3], n)
-                    _fma2(ri, a, t[1], b, t[2], n)
+                    _update(row, kr[j, v, m, f0:f1], ki[j, v, m, f0:f1], t[0], t[1], t[2], t[3],
+                            n)
 
 
 @njit(cache=True, fastmath=True)
-def convolve(G, kr, ki, starts, gr, gi):
-    """Transpose of :func:`correlate`: ``grad[s_w + m] += G[j,0,v,w] K + G[j,1,v,w] conj(K)``."""
+def convolve(G, kr, ki, starts, grad):
+    """Transpose of :func:`correlate`: ``grad[s_w + m] += G[j,0,v,w] K + G[j,1,v,w] conj(K)``.
+
+    ``grad`` (K, F) is complex and accumulated (complex128 also for float32 input).
+    """
     J, V = kr.shape[0], kr.shape[1]
-    F = gr.shape[1]
-    sd = np.empty((J, V, starts.size, 4, BLOCK), dtype=gr.dtype)
+    F = grad.shape[1]
+    sd = np.empty((J, V, starts.size, 4, BLOCK))
     for f0 in range(0, F, BLOCK):
-        _convolve_block(G, kr, ki, starts, gr, gi, f0, min(F, f0 + BLOCK), sd)
+        _convolve_block(G, kr, ki, starts, grad, f0, min(F, f0 + BLOCK), sd)
 
 
 @njit(cache=True, fastmath=True, parallel=True)
-def convolve_parallel(G, kr, ki, starts, gr, gi):
+def convolve_parallel(G, kr, ki, starts, grad):
     """Thread-parallel twin of :func:`convolve` (blocks write disjoint frequencies)."""
     J, V = kr.shape[0], kr.shape[1]
-    F = gr.shape[1]
+    F = grad.shape[1]
     nb = (F + BLOCK - 1) // BLOCK
     for b in prange(nb):
-        sd = np.empty((J, V, starts.size, 4, BLOCK), dtype=gr.dtype)
-        _convolve_block(G, kr, ki, starts, gr, gi, b * BLOCK, min(F, (b + 1) * BLOCK), sd)
+        sd = np.empty((J, V, starts.size, 4, BLOCK))
+        _convolve_block(G, kr, ki, starts, grad, b * BLOCK, min(F, (b + 1) * BLOCK), sd)
 
 
 # -------------------------------------------------------------- Poisson terms
