@@ -1012,7 +1012,9 @@ class TrackDetectionObjective(Objective):
     form : {"poisson", "binomial"}, optional
         Defaults to ``model.detection_form``.
     workers : int
-        Threads of scipy.fft.
+        Threads of scipy.fft and of the compiled frequency loops.
+    precision : {"double", "single"}
+        See :func:`probability`.
 
     Notes
     -----
@@ -1023,11 +1025,14 @@ class TrackDetectionObjective(Objective):
 
     name = "track_detection"
 
-    def __init__(self, model: TargetModel, form: str | None = None, workers: int = 1):
+    def __init__(self, model: TargetModel, form: str | None = None, workers: int = 1,
+                 precision: str = "double"):
         form = form or model.detection_form
         if form not in DETECTION_FORMS:
             raise ConfigError(f"detection form {form!r} is not one of {list(DETECTION_FORMS)}")
+        _check_precision(precision)
         self.model, self.form, self.workers = model, form, int(workers)
+        self.precision = precision
 
     def _check(self, phi, problem):
         K = self.model.n_intervals
@@ -1042,7 +1047,8 @@ class TrackDetectionObjective(Objective):
     def value(self, phi, u, problem):
         phi = self._check(phi, problem)
         K = self.model.n_intervals
-        return -probability(phi[:K], self.model, problem.grid, self.form, self.workers)
+        return -probability(phi[:K], self.model, problem.grid, self.form, self.workers,
+                            self.precision)
 
     def derivative(self, phi, u, problem):
         return self.value_and_derivative(phi, u, problem)[1:]
@@ -1051,14 +1057,15 @@ class TrackDetectionObjective(Objective):
         phi = self._check(phi, problem)
         K = self.model.n_intervals
         P, dP = probability_and_derivative(
-            phi[:K], self.model, problem.grid, self.form, self.workers
+            phi[:K], self.model, problem.grid, self.form, self.workers, self.precision
         )
         g = np.zeros_like(phi)
         g[:K] = -dP
         return -P, g, None
 
     def describe(self):
-        return {"name": self.name, "form": self.form, **self.model.to_attrs()}
+        return {"name": self.name, "form": self.form, "precision": self.precision,
+                **self.model.to_attrs()}
 
 
 # ========================================================== datasets

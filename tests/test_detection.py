@@ -314,6 +314,10 @@ def test_objective_places_minus_derivative(small):
     assert J == pytest.approx(-P, abs=1e-14) and obj.value(phi, u, pb) == pytest.approx(J)
     assert gu is None and np.all(gphi[K] == 0)
     np.testing.assert_allclose(gphi[:K], -dP, rtol=1e-12, atol=1e-16)
+    single = TrackDetectionObjective(model, precision="single")
+    Js, gs, _ = single.value_and_derivative(phi, u, pb)
+    assert single.describe()["precision"] == "single"
+    assert abs(Js - J) < 1e-6 * abs(J) and np.max(np.abs(gs - gphi)) < 1e-6 * np.max(np.abs(gphi))
     pb.n_intervals = K + 1
     with pytest.raises(ValidationError, match="target model expects 3"):
         obj.value(np.concatenate([phi, phi[:1]]), u, pb)

@@ -15,11 +15,11 @@ F is the flattened half-spectrum ``Py * (Px // 2 + 1)``.
 
 Why this shape: the frequency loop is blocked (``BLOCK`` frequencies) so that the
 density rows and kernel rows of one block stay in cache while every window,
-speed and heading of the chunk reuses them; within a block every innermost loop
-runs over contiguous frequencies with one written array and at most eight read
-arrays, which is what LLVM vectorises (more pointers exceed its runtime alias
-check budget and it falls back to scalar code); the correlation reads each
-density row once per pass for two sums, which halves its loads. The kernel of heading
+speed and heading of the chunk reuses them. Within a block every innermost loop
+runs over contiguous frequencies and touches at most about eight distinct
+arrays: that is what LLVM vectorises (more pointers exceed its budget of runtime
+alias checks and it falls back to scalar code). The correlation reads each
+density row once for two sums, which halves its loads. The kernel of heading
 ``j + n/2`` is the point reflection of heading j, so its spectrum is the complex
 conjugate: both headings come from the same four real products
 
