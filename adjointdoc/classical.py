@@ -53,6 +53,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,7 +63,8 @@ import numpy as np
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.scenario import Scenario
 
-__all__ = ["ClassicalResult", "solve_classical", "scaling_study", "crossover", "initial_positions"]
+__all__ = ["ClassicalResult", "solve_classical", "race", "schedule", "time_to_fraction",
+           "crossover", "initial_positions"]
 
 
 def _casadi():
@@ -109,6 +112,11 @@ class ClassicalResult:
     n_variables, n_constraints : int
     info : dict
         Sizes: ``n_agents``, ``n_tracks``, ``samples_per_track``, ``coarsen``.
+    history : list of dict
+        The iterates asked for by ``record`` and the last one: ``iteration``,
+        ``seconds`` and ``cpu_seconds`` since the call (building included,
+        recording excluded), ``objective`` (the smooth P_t) and ``positions``
+        (K_c + 1, N, 2).
     """
 
     times: np.ndarray
@@ -127,6 +135,34 @@ class ClassicalResult:
     n_variables: int
     n_constraints: int
     info: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)
+
+
+class _Clock:
+    """Wall and CPU seconds since creation, minus the time spent while paused.
+
+    A race records iterates from inside the solvers' callbacks; pausing the
+    clock there keeps the copying out of both methods' times.
+    """
+
+    def __init__(self) -> None:
+        self.t0, self.c0 = time.perf_counter(), time.process_time()
+        self.pause_wall = self.pause_cpu = 0.0
+
+    def now(self) -> tuple[float, float]:
+        return (time.perf_counter() - self.t0 - self.pause_wall,
+                time.process_time() - self.c0 - self.pause_cpu)
+
+    @contextmanager
+    def paused(self):
+        """Yield ``(wall, cpu)`` of now; the time inside the block does not count."""
+        t, c = self.now()
+        w0, c0 = time.perf_counter(), time.process_time()
+        try:
+            yield t, c
+        finally:
+            self.pause_wall += time.perf_counter() - w0
+            self.pause_cpu += time.process_time() - c0
 
 
 def initial_positions(scenario: Scenario, n: int | None = None,
@@ -190,6 +226,8 @@ def solve_classical(
     seed: int | None = None,
     start: np.ndarray | None = None,
     print_level: int = 0,
+    record: Sequence[int] = (),
+    max_seconds: float | None = None,
 ) -> ClassicalResult:
     """Solve the track-coverage problem for N individual agents with IPOPT.
 
@@ -220,6 +258,11 @@ def solve_classical(
         Start positions; default :func:`initial_positions`.
     print_level : int
         IPOPT verbosity (0 silent, 5 the usual log).
+    record : sequence of int
+        IPOPT iterations whose iterate goes into ``history`` (the last iterate
+        always does), for P_t against time.
+    max_seconds : float, optional
+        Wall-time limit of IPOPT (its ``max_wall_time``); the last iterate is kept.
 
     Returns
     -------
@@ -235,7 +278,7 @@ def solve_classical(
     from adjointdoc.montecarlo import detect_tracks
 
     ca = _casadi()
-    t_build = time.perf_counter()
+    clock = _Clock()  # building the graph counts
     N, r, gamma = scenario.n_agents, scenario.sensor_range_km, scenario.gamma
     K = scenario.n_intervals
     form = scenario.detection_form if form is None else form
@@ -251,6 +294,8 @@ def solve_classical(
                         ("n_eval_tracks", n_eval_tracks, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < lo:
             raise ConfigError(f"{name}={v!r} must be an integer >= {lo}")
+    if max_seconds is not None and not max_seconds > 0:
+        raise ConfigError(f"max_seconds={max_seconds!r} must be positive (or None for no limit)")
     seed = scenario.seed if seed is None else int(seed)
     Kc = K // coarsen
     dtc = scenario.interval_hours * coarsen
@@ -317,20 +362,38 @@ def solve_classical(
     opti.set_initial(Xy, still_y)
     opti.set_initial(Ux, 0)
     opti.set_initial(Uy, 0)
-    opti.solver("ipopt", {"print_time": False},
-                {"max_iter": maxiter, "tol": tol, "print_level": print_level,
-                 "sb": "yes", "hessian_approximation": "limited-memory",
-                 "mu_strategy": "adaptive"})
-    seconds_build = time.perf_counter() - t_build
+    ipopt = {"max_iter": maxiter, "tol": tol, "print_level": print_level, "sb": "yes",
+             "hessian_approximation": "limited-memory", "mu_strategy": "adaptive"}
+    if max_seconds is not None:
+        ipopt["max_wall_time"] = float(max_seconds)
+    opti.solver("ipopt", {"print_time": False}, ipopt)
+    history: list[dict] = []
+    wanted = {int(i) for i in record}
+
+    def snapshot(it, get):
+        with clock.paused() as (t, c):
+            history.append({
+                "iteration": int(it), "seconds": t, "cpu_seconds": c,
+                "objective": float(get(P_sur)),
+                "positions": np.stack([np.asarray(get(Xx)).reshape(Kc + 1, N),
+                                       np.asarray(get(Xy)).reshape(Kc + 1, N)], axis=-1),
+            })
+
+    if wanted:
+        opti.callback(lambda i: snapshot(i, opti.debug.value) if int(i) in wanted else None)
+    seconds_build = clock.now()[0]
     try:
         sol = opti.solve()
         stats = sol.stats()
         get = sol.value
     except RuntimeError:
-        # IPOPT stopped without success (e.g. the iteration limit): keep its last iterate
+        # IPOPT stopped without success (e.g. the iteration or time limit): keep its last iterate
         stats = opti.stats()
         get = opti.debug.value
-    seconds = time.perf_counter() - t_build
+    iterations = int(stats.get("iter_count", -1))
+    if not history or history[-1]["iteration"] != iterations:
+        snapshot(iterations, get)
+    seconds = history[-1]["seconds"]
     px, py = np.asarray(get(Xx)).reshape(Kc + 1, N), np.asarray(get(Xy)).reshape(Kc + 1, N)
     ux, uy = np.asarray(get(Ux)).reshape(Kc, N), np.asarray(get(Uy)).reshape(Kc, N)
     P_s = float(get(P_sur))
@@ -344,10 +407,11 @@ def solve_classical(
         times=times, positions=np.stack([px, py], axis=-1), controls=np.stack([ux, uy], -1),
         P_t=p, P_t_stderr=se, P_t_surrogate=P_s, P_t_surrogate_initial=P_s0, P_t_initial=p0,
         max_speed=float(np.sqrt(ux**2 + uy**2).max()), status=str(stats.get("return_status")),
-        iterations=int(stats.get("iter_count", -1)), seconds=seconds,
+        iterations=iterations, seconds=seconds,
         seconds_build=seconds_build, n_variables=int(opti.nx), n_constraints=int(opti.ng),
         info={"n_agents": N, "n_tracks": n_tracks, "samples_per_track": S, "coarsen": coarsen,
               "sigmoid_width_km": w, "form": form},
+        history=history,
     )
 
 
@@ -370,15 +434,43 @@ def crossover(Ns: np.ndarray, t_classical: np.ndarray, t_doc: np.ndarray) -> flo
     return float(np.exp(np.log(Ns[i - 1]) + s * (np.log(Ns[i]) - np.log(Ns[i - 1]))))
 
 
-def scaling_study(
-    Ns: list[int] | tuple[int, ...] = (5, 10, 20, 50, 100, 200),
+def schedule(n_max: int, ratio: float = 1.5) -> list[int]:
+    """Iterations 0, 1, 2, ... spaced geometrically by ``ratio`` up to ``n_max`` (included)."""
+    its, x = {0, int(n_max)}, 1.0
+    while x <= n_max:
+        its.add(int(round(x)))
+        x *= ratio
+    return sorted(its)
+
+
+def time_to_fraction(seconds: np.ndarray, P: np.ndarray, fraction: float = 0.95) -> float:
+    """First time at which ``P`` reaches ``fraction`` of its own maximum.
+
+    ``seconds`` and ``P`` are the checkpoints of one run (NaN entries are
+    padding); NaN when there is no checkpoint.
+    """
+    t, p = np.asarray(seconds, dtype=float), np.asarray(P, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(p)
+    if not ok.any():
+        return float("nan")
+    t, p = t[ok], p[ok]
+    return float(t[np.argmax(p >= fraction * p.max())])
+
+
+def race(
+    Ns: Sequence[int] = (5, 10, 20, 50, 100, 200),
     scenario: Scenario | None = None,
     *,
-    doc_maxiter: int = 30,
+    doc_maxiter: int = 100,
     classical: dict[str, Any] | None = None,
+    classical_seconds: float | None = 240.0,
+    n_eval_tracks: int = 40000,
+    eval_seed: int = 777_001,
+    fraction: float = 0.95,
+    agent_record_every: int = 30,
     echo: bool = True,
 ) -> Any:
-    """Time the classical and the DOC solve against N; P_t of both.
+    """DOC against classical control: P_t on fresh tracks against wall time, per N.
 
     Parameters
     ----------
@@ -388,73 +480,188 @@ def scaling_study(
         Default ``Scenario.quick()`` (48 x 44 grid, the paper's horizon, r,
         gamma and target law).
     doc_maxiter : int
-        L-BFGS-B iterations of :func:`adjointdoc.doc.solve_adjoint_doc`.
+        Iteration limit of :func:`adjointdoc.doc.solve_adjoint_doc` (its own
+        convergence test may stop it earlier).
     classical : dict, optional
-        Keyword arguments of :func:`solve_classical`.
+        Keyword arguments of :func:`solve_classical`; the defaults here are
+        ``maxiter=3000, coarsen=6``.
+    classical_seconds : float or None
+        Wall-time limit of each classical solve (None: none).
+    n_eval_tracks : int
+        Fresh tracks of the evaluation, the same for both methods and for every
+        checkpoint of one N (common random numbers).
+    eval_seed : int
+        Seed of the fresh tracks; no optimisation uses it.
+    fraction : float
+        The race's finish line: the time to reach ``fraction`` of a method's own
+        best P_t.
+    agent_record_every : int
+        Sensor steps between recorded positions of DOC's agents (30 = 5 min);
+        the detector treats the motion between records as straight.
     echo : bool
-        Print one line per N.
+        Print one line per N and method.
 
     Returns
     -------
     xarray.Dataset
-        On dim ``n_agents``: ``seconds_classical``, ``seconds_doc``,
-        ``P_t_classical`` (hard Monte Carlo, fresh tracks), ``P_t_classical_stderr``,
-        ``P_t_classical_surrogate``, ``P_t_classical_initial``, ``P_t_doc``
-        (analytic), ``P_t_doc_initial`` (the random start density),
-        ``iterations_classical``, ``iterations_doc``, ``n_variables_classical``,
-        ``status_classical``, ``status_doc``. Attribute ``crossover_n_agents``
-        from :func:`crossover` (NaN if classical is never slower).
+        On (n_agents, solver, checkpoint), solvers ``classical`` and ``doc``
+        (checkpoints padded with NaN): ``iteration``, ``seconds``,
+        ``cpu_seconds`` (since the call, recording excluded), ``P_t`` (Monte
+        Carlo on the fresh tracks), ``P_t_stderr``, ``objective`` (each method's
+        own objective: the smooth in-sample P_t of classical, ``-J`` of DOC),
+        ``P_t_analytic`` (DOC's analytic P_t; NaN for classical). On
+        (n_agents, solver): ``best_P_t``, ``final_P_t``, ``seconds_to_fraction``,
+        ``cpu_seconds_to_fraction``, ``seconds_total``, ``iterations``,
+        ``status``. On n_agents: ``agent_seconds`` (simulating DOC's agents on
+        its final density, not part of DOC's time). Attribute
+        ``crossover_n_agents``: where classical needs longer than DOC to reach
+        the line, from :func:`crossover`.
 
     Notes
     -----
-    DOC's cost does not depend on N: N enters only the detection function
-    F(N phi_t), so every DOC solve works on the same grid with the same number
-    of FFTs; the solve is still repeated per N because the optimum changes
-    with N. Each time is one serial solve with one thread.
+    Both methods start from the same N positions, drawn from DOC's initial
+    density (:func:`initial_positions`), and both are scored the same way: the
+    fraction of fresh tracks seen by at least gamma agents within r
+    (:func:`adjointdoc.montecarlo.detect_tracks`), on the classical trajectories
+    and on N agents that follow DOC's density with the paper's controller
+    (:func:`adjointdoc.agents.simulate_agents`). Checkpoints are geometric in
+    the iteration count (ratio 1.25 for classical, 1.4 for DOC, whose checkpoint
+    costs an agent simulation), so a time to the line is at most that factor of
+    iterations late. Each solve runs serially; set ``NUMBA_NUM_THREADS=1``
+    before importing adjointdoc for one thread on both sides.
     """
-    import xarray as xr
-
     from adjointdoc._version import __version__
+    from adjointdoc.agents import simulate_agents
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import solve_adjoint_doc
     from adjointdoc.io import json_attr
-    from adjointdoc.scenario import random_mixture_density
+    from adjointdoc.montecarlo import detect_tracks
 
     base = Scenario.quick() if scenario is None else scenario
-    classical = dict(classical or {})
+    opts = {"maxiter": 3000, "coarsen": 6, **(classical or {})}
     Ns = [int(n) for n in Ns]
-    rows: list[dict[str, Any]] = []
+    bad = [n for n in Ns if n < base.gamma]
+    if bad:
+        raise ConfigError(f"Ns={bad} are below gamma={base.gamma}; every N must be >= gamma")
+    if not 0 < fraction <= 1:
+        raise ConfigError(f"fraction={fraction!r} must lie in (0, 1]")
+    _warm_up(base)
+    K, tau = base.n_intervals, base.window_hours
+    times = np.arange(K + 1) * base.interval_hours
+    runs: dict[tuple[int, str], dict[str, Any]] = {}
+    agent_seconds = []
     for n in Ns:
         sc = base.replace(n_agents=n)
-        cr = solve_classical(sc, **classical)
-        t0 = time.perf_counter()
+        r, gamma, grid = sc.sensor_range_km, sc.gamma, sc.grid
+        x0 = initial_positions(sc, n, sc.seed + 7)
         model = TargetModel.from_scenario(sc)
-        res, J = solve_adjoint_doc(sc, maxiter=doc_maxiter, model=model)
-        P_doc = probability(J.state(res.u)[: sc.n_intervals], model, sc.grid)
-        t_doc = time.perf_counter() - t0
-        P_doc0 = probability(random_mixture_density(sc), model, sc.grid)
-        rows.append({"seconds_classical": cr.seconds, "seconds_doc": t_doc,
-                     "P_t_classical": cr.P_t, "P_t_classical_stderr": cr.P_t_stderr,
-                     "P_t_classical_surrogate": cr.P_t_surrogate,
-                     "P_t_classical_initial": cr.P_t_initial, "P_t_doc": P_doc,
-                     "P_t_doc_initial": P_doc0, "iterations_classical": cr.iterations,
-                     "iterations_doc": res.n_iter, "n_variables_classical": cr.n_variables,
-                     "status_classical": cr.status, "status_doc": res.status})
+        tracks = model.sample(n_eval_tracks, np.random.default_rng(eval_seed), (sc.Lx, sc.Ly))
+
+        # classical: IPOPT from the agents standing still at x0
+        cr = solve_classical(sc, start=x0, record=schedule(opts["maxiter"], 1.25),
+                             max_seconds=classical_seconds, **opts)
+        rows = []
+        for h in cr.history:
+            p, se, _ = detect_tracks(h["positions"][..., 0], h["positions"][..., 1], cr.times,
+                                     tracks, tau, r, gamma)
+            rows.append((h["iteration"], h["seconds"], h["cpu_seconds"], p, se, h["objective"],
+                         np.nan))
+        runs[n, "classical"] = {"rows": rows, "status": cr.status}
+
+        # DOC: the public solver, timed here; iterates copied with the clock paused
+        wanted = set(schedule(doc_maxiter, 1.4))
+        kept: list[tuple] = []
+        clock = _Clock()
+
+        def keep(it, u, J, resid, kept=kept, wanted=wanted, clock=clock):
+            if it in wanted:
+                with clock.paused() as (t, c):
+                    kept.append((it, t, c, -float(J), u.copy()))
+
+        res, Jf = solve_adjoint_doc(sc, maxiter=doc_maxiter, callback=keep)
+        t_end, c_end = clock.now()
+        if not kept or kept[-1][0] != res.n_iter:
+            kept.append((res.n_iter, t_end, c_end, -float(res.J), res.u.copy()))
+        rows = []
+        for it, t, c, obj, u in kept:
+            phi = Jf.state(u)
+            ta = time.perf_counter()
+            ag = simulate_agents(phi, times, grid, n, initial=x0, seed=0,
+                                 record_every=agent_record_every)
+            ta = time.perf_counter() - ta
+            p, se, _ = detect_tracks(ag.x.values, ag.y.values, ag.time.values, tracks, tau, r,
+                                     gamma)
+            rows.append((it, t, c, p, se, obj, probability(phi[:K], model, grid)))
+        agent_seconds.append(ta)
+        runs[n, "doc"] = {"rows": rows, "status": str(res.status)}
         if echo:
-            print(f"N={n:4d}  classical {cr.seconds:7.2f} s ({cr.iterations} it, "
-                  f"{cr.status}) P_t {cr.P_t:.4f}  |  DOC {t_doc:6.2f} s ({res.n_iter} it) "
-                  f"P_t {P_doc:.4f}", flush=True)
-    data = {}
-    for k in rows[0]:
-        vals = np.asarray([row[k] for row in rows])
-        data[k] = ("n_agents", vals.astype(str) if vals.dtype.kind in "OU" else vals)
-    ds = xr.Dataset(data, coords={"n_agents": ("n_agents", np.asarray(Ns),
-                                               {"long_name": "number of agents N"})})
-    for k in ("seconds_classical", "seconds_doc"):
-        ds[k].attrs["units"] = "s"
-    ds.attrs.update({
+            for m in ("classical", "doc"):
+                rw = np.asarray(runs[n, m]["rows"], dtype=float)
+                t95 = time_to_fraction(rw[:, 1], rw[:, 3], fraction)
+                print(f"N={n:4d} {m:9s} {rw[-1, 1]:7.1f} s, {int(rw[-1, 0]):5d} it "
+                      f"({runs[n, m]['status']}): best P_t {np.max(rw[:, 3]):.4f}, "
+                      f"{fraction:.0%} of it after {t95:.1f} s", flush=True)
+    return _race_dataset(Ns, runs, agent_seconds, fraction, {
         "adjointdoc_version": __version__, "scenario": json_attr(base.to_dict()),
-        "classical_options": json_attr(classical), "doc_maxiter": doc_maxiter,
-        "crossover_n_agents": crossover(Ns, ds.seconds_classical.values, ds.seconds_doc.values),
+        "classical_options": json_attr(opts), "classical_seconds": json_attr(classical_seconds),
+        "doc_maxiter": doc_maxiter, "n_eval_tracks": n_eval_tracks, "eval_seed": eval_seed,
+        "agent_record_every": agent_record_every,
     })
+
+
+def _warm_up(sc: Scenario) -> None:
+    """Compile and load both methods once, so that no timed run pays for it."""
+    from adjointdoc.agents import simulate_agents
+    from adjointdoc.doc import solve_adjoint_doc
+
+    small = sc.replace(n_agents=max(sc.gamma, 3))
+    solve_classical(small, n_tracks=5, coarsen=sc.n_intervals, maxiter=2, n_eval_tracks=10)
+    res, J = solve_adjoint_doc(small, maxiter=1)
+    times = np.arange(sc.n_intervals + 1) * sc.interval_hours
+    simulate_agents(J.state(res.u), times, sc.grid, small.n_agents, seed=0)
+
+
+_RACE_VARS = ("iteration", "seconds", "cpu_seconds", "P_t", "P_t_stderr", "objective",
+              "P_t_analytic")
+
+
+def _race_dataset(Ns, runs, agent_seconds, fraction, attrs):
+    import xarray as xr
+
+    methods = ("classical", "doc")
+    C = max(len(v["rows"]) for v in runs.values())
+    cube = np.full((len(_RACE_VARS), len(Ns), 2, C), np.nan)
+    for i, n in enumerate(Ns):
+        for j, m in enumerate(methods):
+            rw = np.asarray(runs[n, m]["rows"], dtype=float)
+            cube[:, i, j, : len(rw)] = rw.T
+    dims = ("n_agents", "solver", "checkpoint")
+    data = {k: (dims, cube[a]) for a, k in enumerate(_RACE_VARS)}
+    seconds, cpu, P = cube[1], cube[2], cube[3]
+    t95 = np.array([[time_to_fraction(seconds[i, j], P[i, j], fraction) for j in range(2)]
+                    for i in range(len(Ns))])
+    c95 = np.array([[time_to_fraction(cpu[i, j], P[i, j], fraction) for j in range(2)]
+                    for i in range(len(Ns))])
+    last = np.array([[np.flatnonzero(np.isfinite(P[i, j]))[-1] for j in range(2)]
+                     for i in range(len(Ns))])
+    pick = np.take_along_axis
+    data.update({
+        "best_P_t": (dims[:2], np.nanmax(P, axis=2)),
+        "final_P_t": (dims[:2], pick(P, last[..., None], axis=2)[..., 0]),
+        "seconds_to_fraction": (dims[:2], t95),
+        "cpu_seconds_to_fraction": (dims[:2], c95),
+        "seconds_total": (dims[:2], pick(seconds, last[..., None], axis=2)[..., 0]),
+        "iterations": (dims[:2], pick(cube[0], last[..., None], axis=2)[..., 0]),
+        "status": (dims[:2], np.array([[runs[n, m]["status"] for m in methods] for n in Ns])),
+        "agent_seconds": ("n_agents", np.asarray(agent_seconds)),
+    })
+    ds = xr.Dataset(data, coords={"n_agents": ("n_agents", np.asarray(Ns),
+                                               {"long_name": "number of agents N"}),
+                                  "solver": ("solver", list(methods))})
+    for k in ("seconds", "cpu_seconds", "seconds_to_fraction", "cpu_seconds_to_fraction",
+              "seconds_total", "agent_seconds"):
+        ds[k].attrs["units"] = "s"
+    ds.attrs.update(attrs)
+    ds.attrs["fraction"] = fraction
+    ds.attrs["crossover_n_agents"] = crossover(Ns, t95[:, 0], t95[:, 1])
     return ds
