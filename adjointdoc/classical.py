@@ -532,10 +532,13 @@ def race(
     """
     from adjointdoc._version import __version__
     from adjointdoc.agents import simulate_agents
+    from adjointdoc.controls import project, prolong
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import solve_adjoint_doc
+    from adjointdoc.grid import Grid
     from adjointdoc.io import json_attr
     from adjointdoc.montecarlo import detect_tracks
+    from adjointdoc.vehicle import VehicleParams
 
     base = Scenario.quick() if scenario is None else scenario
     opts = {"maxiter": 3000, "coarsen": 6, **(classical or {})}
@@ -584,10 +587,16 @@ def race(
             kept.append((res.n_iter, t_end, c_end, -float(res.J), res.u.copy()))
         rows = []
         for it, t, c, obj, u in kept:
+            if u.shape[-2:] != grid.shape:
+                # an iterate of a coarse continuation grid: its control on the race grid
+                coarse = Grid(u.shape[-1], u.shape[-2], grid.Lx, grid.Ly)
+                u = project(prolong(u, coarse, grid), sc.u_max_kmh)
             phi = Jf.state(u)
             ta = time.perf_counter()
+            # the agents fly DOC's feedback law at the scenario's one top speed
             ag = simulate_agents(phi, times, grid, n, initial=x0, seed=0,
-                                 record_every=agent_record_every)
+                                 record_every=agent_record_every,
+                                 vehicle=VehicleParams.for_scenario(sc), control=u)
             ta = time.perf_counter() - ta
             p, se, _ = detect_tracks(ag.x.values, ag.y.values, ag.time.values, tracks, tau, r,
                                      gamma)
