@@ -199,7 +199,8 @@ class TargetModel:
             f(theta, t_s) = sum_i a_i vM(theta; mu_i(t_s), kappa)
 
         with Dirichlet(1) proportions a_i drawn once, mu_i(0) uniform on the
-        circle and ``mu_i`` a Gaussian random walk with step
+        circle, and ``mu_i`` turning at the steady rate ``heading_turn_deg_per_hour``
+        (taken at the middle of each window) plus a Gaussian random walk with step
         ``drift * sqrt(stride * Dt)`` between consecutive window starts. It is
         tabulated on the nodes and renormalised so that ``sum_j f dtheta = 1``.
         Speeds use Gauss-Legendre nodes on [Vmin, Vmax] with weights / (Vmax - Vmin).
@@ -219,7 +220,8 @@ class TargetModel:
             size=(starts.size, p),
         )
         steps[0] = 0.0
-        mu = mu0 + np.cumsum(steps, axis=0)
+        turn = np.deg2rad(scenario.heading_turn_deg_per_hour) * (starts + 0.5 * M * dt)
+        mu = mu0 + np.cumsum(steps, axis=0) + turn[:, None]
         # von Mises density exp(kappa cos(th - mu)) / (2 pi I0(kappa)), scaled I0 for stability
         kap = scenario.heading_kappa
         vm = np.exp(kap * (np.cos(heading[None, None] - mu[..., None]) - 1.0)) / (

@@ -206,6 +206,10 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             bound[case], status[case] = "static", "n/a"
             log(f"  {case}: P_t = {p:.4f}")
 
+    with log.stage("random row over seeds and readings"):
+        summary["random_row"] = _random_row_stage(out, scenario, model, series["random"][0],
+                                                  series["uniform"][0], quick, log)
+
     for case, method in (("doc_adjoint", "projected_lbfgs"), ("doc_fbsm", "fbsm")):
         with log.stage(f"DOC, adjoint method ({method})"):
             t = time.perf_counter()
@@ -276,6 +280,9 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     with log.stage("control-effort sensitivity (reduced scenario)"):
         summary["effort_sensitivity"] = effort_sensitivity(quick, log)
 
+    with log.stage("heading map (study)"):
+        summary["heading_map"] = _heading_map_stage(out, quick, log)
+
     rows = []
     agents_all = {}
     vehicle = VehicleParams.for_scenario(scenario)
@@ -335,6 +342,70 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
     log(f"wrote {out}/table1.csv, table1.md, fig1.png, fig3.png, summary.json and NetCDF files")
     return summary
+
+
+def _random_row_stage(out: Path, scenario, model, random_phi, uniform_phi, quick: bool,
+                      log) -> dict:
+    """P_t of the random baseline over 20 seeds for every reading; random_row.csv and .png."""
+    from adjointdoc.baselines import PAPER_RANDOM, random_row
+    from adjointdoc.detection import probability
+    from adjointdoc.plotting import plot_random_row
+
+    rows = random_row(scenario, range(5 if quick else 20), model=model)
+    seeded = probability(random_phi, model, scenario.grid)
+    uniform = probability(uniform_phi, model, scenario.grid)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["reading", "mean", "std", "min", "max", "fraction_below_paper",
+                *[f"seed_{int(k)}" for k in rows[0].seeds]])
+    for r in rows:
+        w.writerow([r.reading, *(f"{v:.6g}" for v in (r.mean, r.std, r.low, r.high,
+                                                       r.below_paper, *r.P_t))])
+        log(f"  {r.reading}: mean {r.mean:.4f}, range {r.low:.4f}-{r.high:.4f}, "
+            f"{100 * r.below_paper:.0f} % of the seeds at or below {PAPER_RANDOM}")
+    atomic_write_text(out / "random_row.csv", buf.getvalue())
+    plot_random_row(rows, out / "random_row.png", seeded=seeded, uniform=uniform)
+    return {"seeded_draw": seeded, "seeds": [int(k) for k in rows[0].seeds],
+            "readings": {r.reading: {"mean": r.mean, "std": r.std, "min": r.low, "max": r.high,
+                                     "fraction_below_paper": r.below_paper}
+                         for r in rows}}
+
+
+#: the study file of the heading map, in a source checkout
+HEADING_MAP_STUDY = Path(__file__).resolve().parents[1] / "studies" / "heading_map.toml"
+
+
+def _heading_map_stage(out: Path, quick: bool, log) -> dict:
+    """Run ``studies/heading_map.toml`` (reduced in a quick run); heading_map.nc and .png."""
+    from adjointdoc.plotting import plot_heading_map
+    from adjointdoc.scenario import read_toml
+    from adjointdoc.studies import Study, run_study
+
+    if not HEADING_MAP_STUDY.is_file():
+        log(f"  skipped: {HEADING_MAP_STUDY} is not here (run from a source checkout)")
+        return {"skipped": True}
+    d = read_toml(HEADING_MAP_STUDY, "study file")
+    if quick:
+        # the pipeline on two kappas, two heading laws and a small grid
+        d = {**d, "sweep": {"heading_kappa": [0.0, 8.0]}, "maxiter": 30,
+             "variants": {k: d["variants"][k] for k in ("constant", "turn_180")},
+             "scenario": {**d["scenario"], "nx": 16, "ny": 15, "n_headings": 8}}
+    study = Study.from_dict(d, root=HEADING_MAP_STUDY.parent, default_name="heading_map")
+    ds = run_study(study, out=out / "heading_map", workers=2, progress=False,
+                   plan=lambda line: log(f"  {line}"))
+    plot_heading_map(ds, out / "heading_map.png")
+    P = ds.P_t
+    ratios = {}
+    for v in ds.variant.values:
+        for k in ds.heading_kappa.values:
+            pt = P.sel(variant=v, heading_kappa=k)
+            ratios[f"{v}, kappa {k:g}"] = {
+                "doc/uniform": float(pt.sel(case="doc_adjoint") / pt.sel(case="uniform")),
+                "static/uniform": float(pt.sel(case="static_optimum") / pt.sel(case="uniform"))}
+            log(f"  {v}, kappa {k:g}: DOC/uniform "
+                f"{ratios[f'{v}, kappa {k:g}']['doc/uniform']:.3f}, static/uniform "
+                f"{ratios[f'{v}, kappa {k:g}']['static/uniform']:.3f}")
+    return {"ratios": ratios, "file": str(out / "heading_map" / "heading_map.nc")}
 
 
 def effort_sensitivity(quick: bool, log=print) -> dict:

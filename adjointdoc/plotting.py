@@ -26,7 +26,7 @@ import numpy as np
 __all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_agent_tracks",
            "plot_dataset", "density_panels_figure", "sensors_over_density_figure",
            "agent_tracks_figure", "solution_title", "save_figure", "atomic_output",
-           "draw_region", "region_of"]
+           "draw_region", "region_of", "plot_random_row", "plot_heading_map"]
 
 #: the colour scale of a density map ends at this percentile of the values shown:
 #: optimal densities concentrate into narrow ridges whose few peak cells would
@@ -296,3 +296,75 @@ def plot_dataset(ds, path) -> Path:
         times = [t[0], t[len(t) // 2], t[-1]]
         return plot_density_panels(ds, times, path, title=solution_title(ds), scale="per_panel")
     return plot_agent_tracks(ds, path)
+
+
+def plot_random_row(rows, path, *, seeded: float | None = None, uniform: float | None = None,
+                    paper: float = 0.2122) -> Path:
+    """The random baseline's P_t over seeds, one strip per reading.
+
+    Parameters
+    ----------
+    rows : list of adjointdoc.baselines.RandomRow
+    path : path of the PNG
+    seeded : float, optional
+        P_t of Table I's seeded draw (marked).
+    uniform : float, optional
+        The uniform baseline (a reference line).
+    paper : float
+        The paper's random row, 0.2122 (a reference line).
+    """
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8.5, 0.55 * len(rows) + 1.6), layout="constrained")
+    for i, r in enumerate(rows):
+        ax.scatter(r.P_t, np.full(r.P_t.size, i), s=14, color="tab:blue", alpha=0.7,
+                   label="one seed" if i == 0 else None)
+        ax.plot([r.mean], [i], marker="|", markersize=16, color="k",
+                label="mean over seeds" if i == 0 else None)
+    ax.axvline(paper, color="tab:red", ls="--", label=f"paper's random row {paper}")
+    if uniform is not None:
+        ax.axvline(uniform, color="tab:green", ls=":", label=f"uniform baseline {uniform:.4f}")
+    if seeded is not None:
+        ax.plot([seeded], [0], marker="*", markersize=12, color="tab:orange", ls="none",
+                label=f"Table I's seeded draw {seeded:.4f}")
+    ax.set_yticks(range(len(rows)), [r.reading for r in rows])
+    ax.invert_yaxis()
+    ax.set_xlabel("P$_t$ of the random mixture (1)")
+    n = rows[0].P_t.size if rows else 0
+    ax.set_title(f"The random baseline over {n} seeds, per reading of \"random initial values\"")
+    ax.legend(loc="lower right", fontsize=8)
+    return save_figure(fig, path)
+
+
+def plot_heading_map(ds, path) -> Path:
+    """DOC / uniform and static optimum / uniform against the heading concentration.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A study Dataset with dims (heading_kappa, variant, case) and the cases
+        ``uniform``, ``static_optimum`` and ``doc_adjoint``.
+    """
+    plt = pyplot()
+    P = ds.P_t
+    uni = P.sel(case="uniform")
+    kappa = ds.heading_kappa.values
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True, layout="constrained")
+    for ax, case, title in ((axes[0], "doc_adjoint", "DOC (adjoint) / uniform"),
+                            (axes[1], "static_optimum", "static optimum / uniform")):
+        for v in ds.variant.values:
+            ax.plot(kappa, (P.sel(case=case, variant=v) / uni.sel(variant=v)).values,
+                    marker="o", label=str(v).replace("_", " "))
+        ax.axhline(1.0, color="0.6", lw=0.8)
+        ax.axhline(0.4348 / 0.2978, color="tab:red", ls="--", lw=0.8,
+                   label="paper's DOC / uniform (1.46)")
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xticks(kappa, [f"{k:g}" for k in kappa])
+        ax.set_xlabel("heading concentration kappa (1)")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("P$_t$ ratio to the uniform baseline (1)")
+    axes[1].legend(fontsize=8, title="heading law over the 12 h")
+    g = json.loads(ds.attrs["scenario"])
+    fig.suptitle(f"When does dynamic DOC pay? (one heading mode, uniform baseline calibrated to "
+                 f"0.2978; {g['nx']} x {g['ny']} grid)")
+    return save_figure(fig, path)

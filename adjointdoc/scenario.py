@@ -90,6 +90,7 @@ BOUNDS: dict[str, tuple[float, bool, float, str]] = {
     "heading_modes": (1, True, INT64_MAX, ""),
     "heading_kappa": (0.0, True, math.inf, ""),
     "heading_drift_rad_per_sqrt_hour": (0.0, True, LARGE, " rad/sqrt(h)"),
+    "heading_turn_deg_per_hour": (-360.0, True, 360.0, " deg/h"),
     "n_headings": (2, True, INT64_MAX, ""),
     "n_speeds": (1, True, INT64_MAX, ""),
     "kernel_supersample": (1, True, INT64_MAX, ""),
@@ -146,6 +147,9 @@ class Scenario:
         Concentration of each heading component (0 = uniform).
     heading_drift_rad_per_sqrt_hour : float
         Random-walk step of each mode's mean direction, rad per sqrt(hour).
+    heading_turn_deg_per_hour : float
+        Steady turn of each mode's mean direction, degrees per hour (positive
+        counter-clockwise; 0 = no steady turn).
     n_headings : int
         Heading quadrature nodes, equispaced on [0, 2 pi); even.
     n_speeds : int
@@ -183,12 +187,13 @@ class Scenario:
     nx: int = 128
     ny: int = 128
     speed_min_kmh: float = 10.0
-    speed_max_kmh: float = 33.0
+    speed_max_kmh: float = 32.1
     window_hours: float = 2.0
     window_stride_intervals: int = 0
-    heading_modes: int = 2
-    heading_kappa: float = 2.0
-    heading_drift_rad_per_sqrt_hour: float = 0.3
+    heading_modes: int = 1
+    heading_kappa: float = 8.0
+    heading_drift_rad_per_sqrt_hour: float = 0.45
+    heading_turn_deg_per_hour: float = 0.0
     n_headings: int = 16
     n_speeds: int = 3
     kernel_supersample: int = 6
@@ -249,6 +254,21 @@ class Scenario:
         the resolution drops, so P_t of the baselines stays within a few per cent.
         """
         base = dict(nx=48, ny=44, n_headings=8, n_speeds=2, kernel_supersample=4)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def two_lanes(cls, **overrides: Any) -> Scenario:
+        """The earlier calibration: two broad heading modes that drift slowly.
+
+        Two von Mises modes (Dirichlet proportions) of concentration 2, drifting
+        by 0.3 rad per sqrt(h), with Vmax = 33 km/h (uniform P_t 0.3008). The
+        default :class:`Scenario` reads the paper's heading law as one
+        concentrated mode that wanders (see ``docs/scenario.md``); this reading is
+        kept for comparison.
+        """
+        base = dict(heading_modes=2, heading_kappa=2.0, heading_drift_rad_per_sqrt_hour=0.3,
+                    speed_max_kmh=33.0)
         base.update(overrides)
         return cls(**base)
 

@@ -24,6 +24,13 @@ Study file (TOML)::
     [sweep]                               # one dimension per key, full product
     n_agents = [10, 20, 50]
 
+    [variants.turning]                    # optional: one more dimension, "variant",
+    heading_turn_deg_per_hour = 15.0      # whose entries set several keys at once
+
+    [calibrate]                           # optional: per sweep point, set key so that
+    key = "speed_max_kmh"                 # the uniform baseline scores this P_t
+    uniform = 0.2978
+
 Resuming. Each finished case is written atomically to
 ``OUTPUT/cases/<key>.json``, where the key hashes everything the result depends
 on (the full scenario, the method, ``maxiter``, ``quick``). A rerun loads those
@@ -67,8 +74,8 @@ __all__ = [
 
 METHODS = ("doc_adjoint", "uniform", "random", "doc_mixture", "static_optimum")
 
-_STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "methods", "maxiter", "output",
-               "quick")
+_STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "variants", "calibrate", "methods",
+               "maxiter", "output", "quick")
 
 # Retries of a case whose task raised or whose worker died; the scheduler also
 # reschedules the tasks of a lost worker on its own (distributed's allowed-failures).
@@ -98,6 +105,14 @@ class Study:
     sweep : dict of str to tuple
         Scenario key -> values, in file order; one dimension per key, and the
         cases are the full product.
+    variants : dict of str to dict
+        Optional: name -> scenario overrides; one more dimension, ``variant``,
+        after the swept keys (for changes that set several keys together).
+    calibrate : dict, optional
+        ``{"key": KEY, "uniform": P}``: every sweep point's scenario gets the value
+        of the float key KEY (e.g. ``speed_max_kmh``) at which the uniform baseline
+        scores P (:func:`adjointdoc.baselines.calibrate`), so that every point of
+        the study is compared at the same baseline.
     methods : tuple of str
         Among :data:`METHODS`.
     maxiter : int
@@ -127,6 +142,8 @@ class Study:
     name: str
     base: Scenario
     sweep: dict = field(default_factory=dict)
+    variants: dict = field(default_factory=dict)
+    calibrate: dict | None = None
     methods: tuple = ("uniform", "random", "doc_adjoint")
     maxiter: int = 30
     output: str = "study_output/study"
@@ -160,43 +177,59 @@ class Study:
             raise ConfigError(f"study key quick={self.quick!r} must be true or false")
         sweep = _check_values(self.sweep, self.base)
         object.__setattr__(self, "sweep", sweep)
+        object.__setattr__(self, "variants", _check_variants(self.variants, self.base))
+        object.__setattr__(self, "calibrate", _check_calibrate(self.calibrate, self.base))
         _check_size(self)
         checked = math.prod(len(v) for v in sweep.values()) <= VALIDATE_AT_LOAD
         if checked:
-            _check_points(sweep, self.base)
+            _check_points(sweep, self.base, self.variants)
         object.__setattr__(self, "_points_checked", checked)
 
     # --------------------------------------------------------------- cases
     @property
     def dims(self) -> tuple[str, ...]:
-        """Swept keys, in file order (the Dataset dimensions before ``case``)."""
-        return tuple(self.sweep)
+        """Swept keys in file order, then ``variant`` if any (the dimensions before ``case``)."""
+        return tuple(self.sweep) + (("variant",) if self.variants else ())
 
     @property
     def shape(self) -> tuple[int, ...]:
-        """Number of values per swept key, then the number of methods."""
-        return tuple(len(v) for v in self.sweep.values()) + (len(self.methods),)
+        """Number of values per swept key (and variants), then the number of methods."""
+        variants = (len(self.variants),) if self.variants else ()
+        return tuple(len(v) for v in self.sweep.values()) + variants + (len(self.methods),)
 
     @property
     def n_cases(self) -> int:
         return math.prod(self.shape)
 
     def points(self) -> list[tuple[tuple[int, ...], dict[str, Any]]]:
-        """Every sweep point as (index tuple, {key: value}), C order."""
+        """Every sweep point as (index tuple, {key: value}), C order.
+
+        With variants, the point also holds ``"variant": name``.
+        """
+        values = {**self.sweep, **({"variant": tuple(self.variants)} if self.variants else {})}
         keys = self.dims
-        ranges = [range(len(self.sweep[k])) for k in keys]
-        return [(idx, {k: self.sweep[k][i] for k, i in zip(keys, idx, strict=True)})
+        ranges = [range(len(values[k])) for k in keys]
+        return [(idx, {k: values[k][i] for k, i in zip(keys, idx, strict=True)})
                 for idx in itertools.product(*ranges)]
+
+    def point_scenario(self, point: dict[str, Any]) -> dict[str, Any]:
+        """The scenario (plain data) of a sweep point, variant overrides applied, uncalibrated."""
+        sc = {**self.base.to_dict(), **{k: v for k, v in point.items() if k != "variant"}}
+        if "variant" in point:
+            sc.update(self.variants[point["variant"]])
+        return sc
 
     def validate_points(self) -> None:
         """Check every sweep point (done at load time for sweeps up to VALIDATE_AT_LOAD)."""
         if not self._points_checked:
-            _check_points(self.sweep, self.base)
+            _check_points(self.sweep, self.base, self.variants)
             object.__setattr__(self, "_points_checked", True)
 
     def sweep_text(self) -> str:
         """The sweep for messages: ``"n_agents (3 values) x gamma (2 values) x 2 methods"``."""
         parts = [f"{k} ({len(v)} values)" for k, v in self.sweep.items()]
+        if self.variants:
+            parts.append(f"variant ({len(self.variants)} values)")
         n = len(self.methods)
         return " x ".join([*parts, f"{n} method{'s' if n > 1 else ''}"])
 
@@ -206,11 +239,16 @@ class Study:
         ``index`` runs over the swept dimensions and then ``case`` (the methods).
         """
         self.validate_points()
-        base = self.base.to_dict()
         out = []
         for idx, point in self.points():
             # the swept values are coerced and the points validated: a merge is the replace
-            sc = {**base, **point}
+            sc = self.point_scenario(point)
+            if self.calibrate:
+                from adjointdoc.baselines import calibrate
+
+                key = self.calibrate["key"]
+                cal, _ = calibrate(Scenario.from_dict(sc), self.calibrate["uniform"], key)
+                sc[key] = round(getattr(cal, key), 6)
             for m_i, method in enumerate(self.methods):
                 out.append({"index": (*idx, m_i), "point": point, "scenario": sc,
                             "method": method, "key": case_key(sc, method, self.maxiter,
@@ -221,8 +259,9 @@ class Study:
         """Plain data (the base scenario in full), for the Dataset attributes."""
         return {"name": self.name, "scenario": self.base.to_dict(),
                 "sweep": {k: list(v) for k, v in self.sweep.items()},
-                "methods": list(self.methods), "maxiter": self.maxiter,
-                "output": self.output, "quick": self.quick}
+                "variants": {k: dict(v) for k, v in self.variants.items()},
+                "calibrate": self.calibrate, "methods": list(self.methods),
+                "maxiter": self.maxiter, "output": self.output, "quick": self.quick}
 
     # -------------------------------------------------------- constructors
     @classmethod
@@ -286,6 +325,7 @@ class Study:
                 f"lists of values)"
             )
         return cls(name=d.get("name", default_name), base=base, sweep=sweep,
+                   variants=d.get("variants", {}), calibrate=d.get("calibrate"),
                    methods=d.get("methods", cls.methods), maxiter=d.get("maxiter", cls.maxiter),
                    output=d.get("output", f"study_output/{d.get('name', default_name)}"),
                    quick=quick, limits=limits)
@@ -384,15 +424,57 @@ def _check_values(sweep: Any, base: Scenario) -> dict[str, tuple]:
     return out
 
 
-def _check_points(sweep: dict[str, tuple], base: Scenario) -> None:
-    """Every sweep point makes a valid scenario (the combined bounds of the keys)."""
+def _check_variants(variants: Any, base: Scenario) -> dict[str, dict[str, Any]]:
+    """Each variant is a name and a table of scenario overrides that make a valid scenario."""
+    if not isinstance(variants, dict):
+        raise ConfigError(
+            f"study key variants={variants!r} must be a table of tables ([variants.NAME] "
+            f"with scenario keys)"
+        )
+    out = {}
+    for name, over in variants.items():
+        if not isinstance(over, dict):
+            raise ConfigError(
+                f"variant {name!r} must be a table of scenario keys ([variants.{name}]), "
+                f"got {over!r}"
+            )
+        try:
+            sc = base.replace(**over) if over else base
+        except (ConfigError, ValidationError) as e:
+            raise ConfigError(f"variant {name!r}: {e}") from None
+        out[str(name)] = {k: getattr(sc, k) for k in over}
+    return out
+
+
+def _check_calibrate(cal: Any, base: Scenario) -> dict[str, Any] | None:
+    if cal is None:
+        return None
+    if not isinstance(cal, dict) or set(cal) != {"key", "uniform"}:
+        raise ConfigError(
+            f"study key calibrate={cal!r} must be a table with exactly 'key' and 'uniform', "
+            f'e.g. [calibrate] key = "speed_max_kmh", uniform = 0.2978'
+        )
+    key, target = cal["key"], cal["uniform"]
+    if key not in base.to_dict() or not isinstance(getattr(base, key), float):
+        raise ConfigError(f"calibrate key {key!r} must be a float scenario key "
+                          f"(e.g. speed_max_kmh)")
+    if isinstance(target, bool) or not isinstance(target, int | float) or not 0 < target < 1:
+        raise ConfigError(f"calibrate uniform={target!r} must be a P_t in (0, 1), e.g. 0.2978")
+    return {"key": key, "uniform": float(target)}
+
+
+def _check_points(sweep: dict[str, tuple], base: Scenario,
+                  variants: dict | None = None) -> None:
+    """Every sweep point (with every variant) makes a valid scenario."""
     keys = list(sweep)
     for combo in itertools.product(*sweep.values()):
-        point = dict(zip(keys, combo, strict=True))
-        try:
-            base.replace(**point)
-        except ValidationError as e:
-            raise ConfigError(f"sweep point {point} gives an invalid scenario: {e}") from None
+        for name, over in (variants or {None: {}}).items():
+            point = dict(zip(keys, combo, strict=True))
+            try:
+                base.replace(**point, **over)
+            except ValidationError as e:
+                where = f"sweep point {point}" + (f" with variant {name!r}" if name else "")
+                raise ConfigError(f"{where} gives an invalid scenario: {e}") from None
 
 
 def _check_size(study: Study) -> None:
@@ -646,10 +728,11 @@ def _cost_groups(study: Study):
     costly = [k for k in study.sweep if k in COST_KEYS]
     count = math.prod(len(v) for k, v in study.sweep.items() if k not in COST_KEYS)
     base = study.base.to_dict()
-    for combo in itertools.product(*(study.sweep[k] for k in costly)):
-        point = dict(zip(costly, combo, strict=True))
-        for method in study.methods:
-            yield {**base, **point}, method, count, point
+    for variant in study.variants.values() if study.variants else ({},):
+        for combo in itertools.product(*(study.sweep[k] for k in costly)):
+            point = dict(zip(costly, combo, strict=True))
+            for method in study.methods:
+                yield {**base, **point, **variant}, method, count, point
 
 
 def check_study(study: Study, groups, workers: int, limits: Any, *, local: bool = True):
@@ -863,6 +946,9 @@ def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[st
     coords: dict[str, Any] = {k: (k, np.asarray(v), {"long_name": f"swept scenario key {k}",
                                                      **_key_units(k, v)})
                               for k, v in study.sweep.items()}
+    if study.variants:
+        coords["variant"] = ("variant", np.asarray(list(study.variants), dtype=object),
+                             {"long_name": "variant of the scenario (study key variants)"})
     coords["case"] = ("case", np.asarray(study.methods, dtype=object),
                       {"long_name": "method of the case (study key methods)"})
     data = {
@@ -872,6 +958,14 @@ def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[st
         "seconds": (dims, sec, {"units": "s", "long_name": "wall time of the case"}),
         "status": (dims, status.astype(str), {"long_name": "solver status"}),
     }
+    if study.calibrate:
+        key = study.calibrate["key"]
+        cal = np.full(shape[:-1], np.nan)
+        for c in cases:
+            cal[c["index"][:-1]] = c["scenario"][key]
+        data[f"calibrated_{key}"] = (tuple(study.dims), cal, {
+            "long_name": f"{key} at which the uniform baseline scores "
+                         f"{study.calibrate['uniform']}", **_key_units(key, cal.ravel())})
     attrs = {"title": f"adjointdoc parameter study {study.name}",
              "adjointdoc_version": __version__, "study": json_attr(study.to_dict()),
              "scenario": json_attr(study.base.to_dict()), "name": study.name,
