@@ -5,6 +5,8 @@ agents' positions instead of their density and solved by direct multiple
 shooting with CasADi + IPOPT (the optional extra ``pip install
 adjointdoc[classical]``). The point of the comparison is the paper's
 motivation: the classical problem grows with N, the density problem does not.
+:func:`race` runs both on the same start and scores both on the same fresh
+tracks against wall time (see Race below).
 
 Problem
 -------
@@ -47,6 +49,18 @@ approach along the piecewise-linear trajectories). DOC's P_t is the analytic
 :func:`adjointdoc.detection.probability` of its density, which is the same
 probability with the sensors drawn from the density (the detection tests check
 it against a Monte Carlo of sampled sensors to 1-2 %).
+
+Race
+----
+:func:`race` compares like with like. For every N both solvers start from the
+same positions; classical records its iterates, DOC its controls (through the
+public callback of :func:`adjointdoc.doc.solve_adjoint_doc`), each with its wall
+and CPU time. Afterwards, outside the clock, every checkpoint is scored on one
+set of fresh tracks with the hard count: the classical trajectories directly,
+DOC through N agents that follow its density from the same start
+(:func:`adjointdoc.agents.simulate_agents`). The result is P_t against time
+for both; :func:`summarize` reads off the time to 95 % of each solver's own best
+and to 95 % of the lower of the two bests (a quality both reach).
 """
 
 from __future__ import annotations
@@ -63,8 +77,8 @@ import numpy as np
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.scenario import Scenario
 
-__all__ = ["ClassicalResult", "solve_classical", "race", "schedule", "time_to_fraction",
-           "crossover", "initial_positions"]
+__all__ = ["ClassicalResult", "solve_classical", "race", "summarize", "schedule",
+           "time_to_level", "time_to_fraction", "crossover", "initial_positions"]
 
 
 def _casadi():
@@ -443,18 +457,22 @@ def schedule(n_max: int, ratio: float = 1.5) -> list[int]:
     return sorted(its)
 
 
-def time_to_fraction(seconds: np.ndarray, P: np.ndarray, fraction: float = 0.95) -> float:
-    """First time at which ``P`` reaches ``fraction`` of its own maximum.
+def time_to_level(seconds: np.ndarray, P: np.ndarray, level: float) -> float:
+    """First time at which ``P`` reaches ``level``; NaN if it never does.
 
-    ``seconds`` and ``P`` are the checkpoints of one run (NaN entries are
-    padding); NaN when there is no checkpoint.
+    ``seconds`` and ``P`` are the checkpoints of one run (NaN entries are padding).
     """
     t, p = np.asarray(seconds, dtype=float), np.asarray(P, dtype=float)
-    ok = np.isfinite(t) & np.isfinite(p)
-    if not ok.any():
+    ok = np.isfinite(t) & np.isfinite(p) & (p >= level)
+    return float(t[ok][0]) if ok.any() else float("nan")
+
+
+def time_to_fraction(seconds: np.ndarray, P: np.ndarray, fraction: float = 0.95) -> float:
+    """First time at which ``P`` reaches ``fraction`` of its own maximum (NaN if none)."""
+    p = np.asarray(P, dtype=float)
+    if not np.isfinite(p).any():
         return float("nan")
-    t, p = t[ok], p[ok]
-    return float(t[np.argmax(p >= fraction * p.max())])
+    return time_to_level(seconds, p, fraction * np.nanmax(p))
 
 
 def race(
@@ -628,40 +646,79 @@ _RACE_VARS = ("iteration", "seconds", "cpu_seconds", "P_t", "P_t_stderr", "objec
 def _race_dataset(Ns, runs, agent_seconds, fraction, attrs):
     import xarray as xr
 
-    methods = ("classical", "doc")
+    solvers = ("classical", "doc")
     C = max(len(v["rows"]) for v in runs.values())
     cube = np.full((len(_RACE_VARS), len(Ns), 2, C), np.nan)
     for i, n in enumerate(Ns):
-        for j, m in enumerate(methods):
+        for j, m in enumerate(solvers):
             rw = np.asarray(runs[n, m]["rows"], dtype=float)
             cube[:, i, j, : len(rw)] = rw.T
     dims = ("n_agents", "solver", "checkpoint")
     data = {k: (dims, cube[a]) for a, k in enumerate(_RACE_VARS)}
-    seconds, cpu, P = cube[1], cube[2], cube[3]
-    t95 = np.array([[time_to_fraction(seconds[i, j], P[i, j], fraction) for j in range(2)]
-                    for i in range(len(Ns))])
-    c95 = np.array([[time_to_fraction(cpu[i, j], P[i, j], fraction) for j in range(2)]
-                    for i in range(len(Ns))])
-    last = np.array([[np.flatnonzero(np.isfinite(P[i, j]))[-1] for j in range(2)]
-                     for i in range(len(Ns))])
-    pick = np.take_along_axis
-    data.update({
-        "best_P_t": (dims[:2], np.nanmax(P, axis=2)),
-        "final_P_t": (dims[:2], pick(P, last[..., None], axis=2)[..., 0]),
-        "seconds_to_fraction": (dims[:2], t95),
-        "cpu_seconds_to_fraction": (dims[:2], c95),
-        "seconds_total": (dims[:2], pick(seconds, last[..., None], axis=2)[..., 0]),
-        "iterations": (dims[:2], pick(cube[0], last[..., None], axis=2)[..., 0]),
-        "status": (dims[:2], np.array([[runs[n, m]["status"] for m in methods] for n in Ns])),
-        "agent_seconds": ("n_agents", np.asarray(agent_seconds)),
-    })
+    data["status"] = (dims[:2], np.array([[runs[n, m]["status"] for m in solvers] for n in Ns]))
+    data["agent_seconds"] = ("n_agents", np.asarray(agent_seconds), {"units": "s"})
     ds = xr.Dataset(data, coords={"n_agents": ("n_agents", np.asarray(Ns),
                                                {"long_name": "number of agents N"}),
-                                  "solver": ("solver", list(methods))})
-    for k in ("seconds", "cpu_seconds", "seconds_to_fraction", "cpu_seconds_to_fraction",
-              "seconds_total", "agent_seconds"):
+                                  "solver": ("solver", list(solvers))})
+    for k in ("seconds", "cpu_seconds"):
         ds[k].attrs["units"] = "s"
     ds.attrs.update(attrs)
-    ds.attrs["fraction"] = fraction
-    ds.attrs["crossover_n_agents"] = crossover(Ns, t95[:, 0], t95[:, 1])
-    return ds
+    return summarize(ds, fraction)
+
+
+def summarize(ds: Any, fraction: float = 0.95) -> Any:
+    """Add the race's summary to a dataset of checkpoints (from :func:`race`).
+
+    Adds, on (n_agents, solver): ``best_P_t``, ``final_P_t``, ``seconds_total``,
+    ``iterations``, ``seconds_to_fraction`` and ``cpu_seconds_to_fraction``
+    (to ``fraction`` of the solver's own best), and ``seconds_to_common``: the
+    time to ``fraction`` of the *lower* of the two best values, a quality both
+    solvers reach, so the times compare like with like; and
+    ``seconds_to_gain``: the time to cover ``fraction`` of the way from the
+    solver's start (checkpoint 0) to its best, which measures convergence even
+    where the start already scores near the best. Attributes ``fraction`` and
+    ``crossover_n_agents`` (own best), ``crossover_n_agents_common`` and
+    ``crossover_n_agents_gain``; ``cpu_seconds_to_*`` and the ``..._cpu``
+    crossovers are the same in process CPU time, the steadier clock when the
+    machine's load changes during the race.
+    """
+    seconds, cpu, P, it = (ds[k].values for k in ("seconds", "cpu_seconds", "P_t", "iteration"))
+    nN = seconds.shape[0]
+    best = np.nanmax(P, axis=2)
+    common = fraction * best.min(axis=1)
+
+    def per_run(f):
+        return np.array([[f(i, j) for j in range(2)] for i in range(nN)])
+
+    last = per_run(lambda i, j: np.flatnonzero(np.isfinite(P[i, j]))[-1])
+    pick = np.take_along_axis
+    t95 = per_run(lambda i, j: time_to_fraction(seconds[i, j], P[i, j], fraction))
+    tcom = per_run(lambda i, j: time_to_level(seconds[i, j], P[i, j], common[i]))
+    # the line of the gain: fraction of the way from the solver's start to its best
+    gain = P[..., 0] + fraction * (best - P[..., 0])
+    tgain = per_run(lambda i, j: time_to_level(seconds[i, j], P[i, j], gain[i, j]))
+    ccom = per_run(lambda i, j: time_to_level(cpu[i, j], P[i, j], common[i]))
+    cgain = per_run(lambda i, j: time_to_level(cpu[i, j], P[i, j], gain[i, j]))
+    dims = ("n_agents", "solver")
+    out = ds.assign({
+        "best_P_t": (dims, best),
+        "final_P_t": (dims, pick(P, last[..., None], axis=2)[..., 0]),
+        "seconds_total": (dims, pick(seconds, last[..., None], axis=2)[..., 0], {"units": "s"}),
+        "iterations": (dims, pick(it, last[..., None], axis=2)[..., 0]),
+        "seconds_to_fraction": (dims, t95, {"units": "s"}),
+        "cpu_seconds_to_fraction": (dims, per_run(
+            lambda i, j: time_to_fraction(cpu[i, j], P[i, j], fraction)), {"units": "s"}),
+        "seconds_to_common": (dims, tcom, {"units": "s"}),
+        "seconds_to_gain": (dims, tgain, {"units": "s"}),
+        "cpu_seconds_to_common": (dims, ccom, {"units": "s"}),
+        "cpu_seconds_to_gain": (dims, cgain, {"units": "s"}),
+    })
+    Ns = ds.n_agents.values
+    out.attrs["fraction"] = fraction
+    out.attrs["crossover_n_agents"] = crossover(Ns, t95[:, 0], t95[:, 1])
+    out.attrs["crossover_n_agents_common"] = crossover(Ns, tcom[:, 0], tcom[:, 1])
+    out.attrs["crossover_n_agents_gain"] = crossover(Ns, tgain[:, 0], tgain[:, 1])
+    c95 = out["cpu_seconds_to_fraction"].values
+    for name, t in (("", c95), ("_common", ccom), ("_gain", cgain)):
+        out.attrs[f"crossover_n_agents{name}_cpu"] = crossover(Ns, t[:, 0], t[:, 1])
+    return out

@@ -19,7 +19,9 @@ import argparse
 import os
 from pathlib import Path
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # one thread for both methods: a fair clock
+# one thread for both methods: a fair clock (IPOPT's linear algebra would take a second one)
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 OUT = Path("study_output/doc_vs_classical")
 NS = (5, 10, 20, 50, 100, 200)
@@ -50,23 +52,29 @@ def plot(path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from adjointdoc.classical import summarize
     from adjointdoc.io import read_netcdf
 
     ds = read_netcdf(path)
-    n = ds.n_agents.values
     frac = ds.attrs["fraction"]
+    ds = summarize(ds, frac)  # the summary of the current code, also for older files
+    n = ds.n_agents.values
     style = {"classical": ("o-", "C0", "classical (CasADi + IPOPT)"),
              "doc": ("s-", "C1", "DOC (adjoint)")}
     fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4.2))
     for m, (fmt, col, lab) in style.items():
         a.loglog(n, ds.seconds_to_fraction.sel(solver=m), fmt, color=col, label=lab)
+        a.loglog(n, ds.seconds_to_gain.sel(solver=m), fmt[0] + "--", color=col, mfc="none",
+                 label=f"{lab.split(' (')[0]}: {frac:.0%} of its gain over the start")
         c.plot(n, ds.best_P_t.sel(solver=m), fmt, color=col, label=lab)
+        c.plot(n, ds.P_t.sel(solver=m).isel(checkpoint=0), fmt[0] + ":", color=col, mfc="none",
+               label=f"{lab.split(' (')[0]} start")
     x = ds.attrs["crossover_n_agents"]
     if x == x:
         a.axvline(x, color="grey", ls=":", label=f"crossover N = {x:.0f}")
     a.set(xlabel="number of agents N", ylabel="wall time, s",
           title=f"Time to {frac:.0%} of the method's best P_t")
-    a.legend()
+    a.legend(fontsize=8)
     shades = plt.cm.viridis(np.linspace(0, 0.9, n.size))
     for i, N in enumerate(n):
         for m, ls in (("classical", "-"), ("doc", "--")):

@@ -18,7 +18,7 @@ def tiny():
 
 
 def test_schedule_and_time_to_fraction():
-    from adjointdoc.classical import schedule, time_to_fraction
+    from adjointdoc.classical import schedule, time_to_fraction, time_to_level
 
     assert schedule(10, 2.0) == [0, 1, 2, 4, 8, 10]
     assert schedule(3, 1.25) == [0, 1, 2, 3]
@@ -26,6 +26,8 @@ def test_schedule_and_time_to_fraction():
     assert time_to_fraction(t, [0.1, 0.96, 1.0, np.nan], 0.95) == 2.0
     assert time_to_fraction(t, [0.1, 0.9, 1.0, np.nan], 0.95) == 3.0
     assert np.isnan(time_to_fraction([np.nan], [np.nan]))
+    assert time_to_level(t, [0.1, 0.5, 0.7, np.nan], 0.5) == 2.0
+    assert np.isnan(time_to_level(t, [0.1, 0.5, 0.7, np.nan], 0.8))
 
 
 def test_classical_history_records_the_iterates():
@@ -64,6 +66,9 @@ def test_race_smoke():
         assert 0 < float(r.best_P_t) <= 1
         assert float(r.best_P_t) == np.nanmax(r.P_t.values)
         assert float(r.seconds_to_fraction) <= float(r.seconds_total)
+        # the common line is at most either solver's own line
+        assert float(r.seconds_to_common) <= float(r.seconds_to_fraction)
+        assert float(r.seconds_to_gain) <= float(r.seconds_total)
     # DOC's first checkpoint is u = 0: the density stays the random start mixture
     model = TargetModel.from_scenario(sc.replace(n_agents=3))
     P0 = probability(random_mixture_density(sc), model, sc.grid)
