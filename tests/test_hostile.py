@@ -518,7 +518,8 @@ def test_valid_edge_values_survive_the_model_the_probability_and_the_file(tmp_pa
     """Values at the edge of the allowed range: no NaN, no crash when the result is written."""
     import xarray as xr
 
-    from adjointdoc.detection import TargetModel, _poisson_terms, probability_and_derivative
+    from adjointdoc._kernels.detection import poisson_terms
+    from adjointdoc.detection import TargetModel, probability_and_derivative
     from adjointdoc.io import read_netcdf, write_netcdf
     from adjointdoc.scenario import random_mixture_density
 
@@ -535,10 +536,11 @@ def test_valid_edge_values_survive_the_model_the_probability_and_the_file(tmp_pa
                                        model, g)
     assert 0.0 <= P <= 1.0 and np.all(np.isfinite(dP))
     # and the Poisson terms over the whole range of c, up to the bound M of a following density
-    c = np.array([0.0, 1e-300, 1e-3, 0.5, 1.0, float(sc.window_intervals)])[None, :, None]
-    dF = np.empty_like(c)
-    total = _poisson_terms(c, float(sc.n_agents), sc.gamma, 1.0, np.ones(1), dF)
-    assert np.isfinite(total) and np.all(np.isfinite(dF))
+    c = np.array([0.0, 1e-300, 1e-3, 0.5, 1.0, float(sc.window_intervals)])[None, None, :]
+    N = float(sc.n_agents)
+    corr = c.copy()  # overwritten with the gradient weights
+    total = poisson_terms(corr, np.exp(-N * c), N, sc.gamma, np.ones(1))
+    assert np.isfinite(total) and np.all(np.isfinite(corr))
     ds = xr.Dataset(model.to_dataset_vars(), attrs={**model.to_attrs(), "seed": sc.seed,
                                                     "scenario": json.dumps(sc.to_dict())})
     back = read_netcdf(write_netcdf(ds, tmp_path / "m.nc"))
