@@ -39,6 +39,8 @@ __all__ = [
     "agent_kde",
     "l1_tracking_error",
     "obstacle_distance",
+    "hilbert_order",
+    "stratified_sample",
 ]
 
 #: default sensor update step of the paper, 10 s, in hours
@@ -490,12 +492,67 @@ def _inside_any(x, y, obstacles) -> np.ndarray:
     return np.any(obstacle_distance(x, y, obstacles) <= 0.0, axis=0)
 
 
+def hilbert_order(nx: int, ny: int) -> np.ndarray:
+    """Flat cell indices ``j * nx + i`` of an (ny, nx) grid in the order of a Hilbert curve.
+
+    The curve of the enclosing 2^p x 2^p square visits every cell once, and cells
+    close along it are close in space; cells outside the grid are dropped.
+    """
+    m = 1 << max(0, int(np.ceil(np.log2(max(nx, ny, 1)))))
+    d = np.arange(m * m, dtype=np.int64)
+    x = np.zeros_like(d)
+    y = np.zeros_like(d)
+    t = d.copy()
+    s = 1
+    while s < m:
+        rx = 1 & (t // 2)
+        ry = 1 & (t ^ rx)
+        flip = (ry == 0) & (rx == 1)
+        x = np.where(flip, s - 1 - x, x)
+        y = np.where(flip, s - 1 - y, y)
+        swap = ry == 0
+        x, y = np.where(swap, y, x), np.where(swap, x, y)
+        x += s * rx
+        y += s * ry
+        t //= 4
+        s *= 2
+    keep = (x < nx) & (y < ny)
+    return (y * nx + x)[keep]
+
+
+def stratified_sample(phi0: np.ndarray, n: int, grid: Grid, rng) -> np.ndarray:
+    """N positions that represent ``phi0``: systematic sampling along a Hilbert curve.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        km. Agent k takes the cell where the mass accumulated along the curve
+        crosses ``(k + U) / n`` (one shared U ~ U[0, 1)), and a uniform point
+        inside it.
+
+    Notes
+    -----
+    Every block of the curve holding mass m receives ``n m`` agents up to one,
+    so the swarm represents phi0 without the clumps and holes of an iid draw
+    (which are sampling noise of the deployment, not of the density). Each
+    position is still distributed as phi0.
+    """
+    cells = hilbert_order(grid.nx, grid.ny)
+    mass = np.maximum(phi0, 0.0).ravel()[cells]
+    cum = np.cumsum(mass) / mass.sum()
+    k = np.searchsorted(cum, (np.arange(n) + rng.random()) / n, side="right")
+    cell = cells[np.minimum(k, cells.size - 1)]
+    j, i = np.divmod(cell, grid.nx)
+    return np.stack([(i + rng.random(n)) * grid.dx, (j + rng.random(n)) * grid.dy], axis=1)
+
+
 def _initial_positions(initial, n, phi0, grid: Grid, rng, obstacles) -> np.ndarray:
     if isinstance(initial, str):
-        if initial not in ("sample", "random"):
+        if initial not in ("sample", "stratified", "random"):
             raise ValidationError(
                 f"initial={initial!r} is not a deployment mode; allowed: 'sample' (iid from "
-                "phi0), 'random' (uniform over the region) or an (n_agents, 2) array"
+                "phi0), 'stratified' (a stratified sample of phi0), 'random' (uniform over "
+                "the region) or an (n_agents, 2) array"
             )
         pos = np.empty((n, 2))
         todo = np.arange(n)
@@ -503,7 +560,11 @@ def _initial_positions(initial, n, phi0, grid: Grid, rng, obstacles) -> np.ndarr
         p = p / p.sum()
         for _attempt in range(1000):
             m = todo.size
-            if initial == "sample":
+            if initial == "stratified" and _attempt == 0:
+                xy = stratified_sample(phi0, m, grid, rng)
+                px, py = xy[:, 0], xy[:, 1]
+            elif initial in ("sample", "stratified"):
+                # redraws of agents that fell into an obstacle are iid from phi0
                 cell = rng.choice(p.size, size=m, p=p)
                 j, i = np.divmod(cell, grid.nx)
                 px = (i + rng.random(m)) * grid.dx
@@ -570,10 +631,11 @@ def simulate_agents(
     n_agents : int
     controller : ControllerParams, optional
     vehicle : VehicleParams, optional
-    initial : {"sample", "random"} or ndarray, shape (n_agents, 2)
+    initial : {"sample", "stratified", "random"} or ndarray, shape (n_agents, 2)
         ``"sample"``: iid from phi*_0 (the paper's "another possibility");
-        ``"random"``: uniform over the region (the paper's run); or positions.
-        Samples inside obstacles are redrawn.
+        ``"stratified"``: a stratified sample of phi*_0 (:func:`stratified_sample`),
+        without the clumps of an iid draw; ``"random"``: uniform over the region
+        (the paper's run); or positions. Samples inside obstacles are redrawn.
     seed : int or None
         Seed of the initial deployment; the dynamics are deterministic.
     sensor_step_hours : float

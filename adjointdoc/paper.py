@@ -297,7 +297,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             agents = simulate_agents(
                 series[case], times, grid, scenario.n_agents, vehicle=vehicle,
                 controller=ControllerParams(mode="feedforward" if flyable else "potential"),
-                control=controls[case] if flyable else None, initial="sample",
+                control=controls[case] if flyable else None, initial="stratified",
                 seed=scenario.seed + i, sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
                 record_every=6)
             agents_all[case] = agents

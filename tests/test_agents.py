@@ -378,3 +378,47 @@ def test_vehicle_for_scenario_takes_the_scenario_speed():
     sc = Scenario.quick(u_max_kmh=6.5)
     vp = VehicleParams.for_scenario(sc)
     assert vp.u_max_kmh == 6.5 and terminal_speed(vp) == pytest.approx(6.5, rel=1e-12)
+
+
+def test_hilbert_order_is_a_space_filling_permutation():
+    from adjointdoc.agents import hilbert_order
+
+    order = hilbert_order(16, 16)
+    assert np.array_equal(np.sort(order), np.arange(256))
+    j, i = np.divmod(order, 16)
+    # on a power-of-two square every step of the curve goes to a neighbour
+    assert np.all(np.abs(np.diff(i)) + np.abs(np.diff(j)) == 1)
+    odd = hilbert_order(12, 7)
+    assert np.array_equal(np.sort(odd), np.arange(84))
+
+
+def test_stratified_sample_puts_n_mass_agents_on_every_stretch_of_the_curve():
+    from adjointdoc.agents import hilbert_order, stratified_sample
+
+    n = 200
+    rng = np.random.default_rng(4)
+    pos = stratified_sample(PHI, n, GRID, rng)
+    i = np.clip((pos[:, 0] / GRID.dx).astype(int), 0, GRID.nx - 1)
+    j = np.clip((pos[:, 1] / GRID.dy).astype(int), 0, GRID.ny - 1)
+    rank = np.empty(GRID.nx * GRID.ny, int)
+    order = hilbert_order(GRID.nx, GRID.ny)
+    rank[order] = np.arange(order.size)
+    mass = (PHI * GRID.cell_area).ravel()[order]
+    cum = np.concatenate([[0.0], np.cumsum(mass) / mass.sum()])
+    at = rank[j * GRID.nx + i]
+    for a, b in ((0, 400), (400, 800), (800, 1200), (1200, 1600)):
+        # agents on the stretch [a, b) of the curve: n times its mass, up to one
+        assert abs(np.sum((at >= a) & (at < b)) - n * (cum[b] - cum[a])) <= 1.0
+    # a deployment that represents phi better than an iid one, on average
+    def error(xy):
+        return l1_tracking_error(xy[:, 0], xy[:, 1], PHI, GRID, 5)
+
+    def iid(seed):
+        ds = simulate_agents(PHI, np.array([0.0, 1 / 360]), GRID, n, seed=seed,
+                             initial="sample")
+        return np.stack([ds.x.values[0], ds.y.values[0]], axis=1)
+
+    e_strat = np.mean([error(stratified_sample(PHI, n, GRID, np.random.default_rng(s)))
+                       for s in range(10)])
+    e_iid = np.mean([error(iid(s)) for s in range(10)])
+    assert e_strat < 0.7 * e_iid, (e_strat, e_iid)
