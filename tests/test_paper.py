@@ -65,8 +65,12 @@ def test_agents_achieve_what_the_density_promised(quick_run):
         r = summary["rows"][case]
         assert r["agents_controller"] == "feedforward"
         assert r["P_t_monte_carlo"] >= 0.98 * r["P_t"] - 2 * r["P_t_monte_carlo_stderr"], r
+    # the paper's mixture path is not flyable: its recovered velocity exceeds the top
+    # speed, and potential-field agents (its controller) fall short of its density
+    d = summary["details"]["doc_mixture"]
+    assert d["recovered_max_speed_kmh"] > summary["scenario"]["u_max_kmh"]
     r = summary["rows"]["doc_mixture"]
-    assert abs(r["P_t_monte_carlo"] - r["P_t"]) <= 0.10 * r["P_t"], r
+    assert r["agents_controller"] == "potential" and r["P_t_monte_carlo"] < r["P_t"], r
 
 
 def test_doc_controls_stay_in_the_disk_and_fbsm_matches_lbfgs(quick_run):
