@@ -1,0 +1,77 @@
+"""Wall time of a converged DOC solve and of the static optimum, as the paper runs them.
+
+Usage::
+
+    python benchmarks/bench_doc.py            # the paper's scenario (128 x 128)
+    python benchmarks/bench_doc.py --quick    # Scenario.quick() (48 x 44)
+
+``measure(quick)`` returns a dict with stable keys; ``benchmarks/run.py`` calls it:
+
+* ``doc_converged_seconds`` — wall time of ``solve_adjoint_doc`` (projected L-BFGS on
+  the speed disk, coarse to fine, stopped on ``DOC_TOLERANCE``), set-up included;
+* ``doc_status``, ``doc_P_t``, ``doc_levels`` (per level: grid, iterations, seconds);
+* ``doc_forward_solves`` — the same time in forward solves of the finest grid,
+  measured side by side (robust to the machine's load);
+* ``static_optimum_seconds``, ``static_optimum_P_t``, ``static_optimum_evaluations``,
+  ``static_optimum_status``;
+* ``load_avg`` — the 1-minute load average at the start.
+
+The solve is one run, not a minimum of repeats: it takes a minute. Compare
+``doc_forward_solves`` across machines, not seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+
+def measure(quick: bool = False) -> dict:
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import doc_functional, solve_adjoint_doc, solve_static_optimum
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.quick() if quick else Scenario()
+    out: dict = {"load_avg": os.getloadavg()[0], "grid": [sc.nx, sc.ny]}
+    t = time.perf_counter()
+    res, J = solve_adjoint_doc(sc)
+    out["doc_converged_seconds"] = time.perf_counter() - t
+    model = TargetModel.from_scenario(sc)
+    out["doc_P_t"] = float(probability(J.state(res.u)[:-1], model, sc.grid))
+    out["doc_status"] = res.status
+    out["doc_message"] = res.message
+    out["doc_levels"] = [{"grid": [lv.nx, lv.ny], "iterations": lv.iterations,
+                          "seconds": lv.seconds, "status": lv.status} for lv in res.levels]
+    # the same time in forward solves of the finest grid, measured right after
+    Jf = doc_functional(sc, model=model)
+    u = res.u
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        Jf.problem.forward(Jf.phi0, u, validate=False)
+        best = min(best, time.perf_counter() - t0)
+    out["forward_seconds"] = best
+    out["doc_forward_solves"] = out["doc_converged_seconds"] / best
+    t = time.perf_counter()
+    st = solve_static_optimum(sc, model=model)
+    out["static_optimum_seconds"] = time.perf_counter() - t
+    out["static_optimum_P_t"] = st.P_t
+    out["static_optimum_status"] = st.status
+    out["static_optimum_evaluations"] = st.evaluations
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="Scenario.quick() (default: off)")
+    args = ap.parse_args(argv)
+    print(json.dumps(measure(args.quick), indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
