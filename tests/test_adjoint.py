@@ -309,3 +309,40 @@ def test_fbsm_needs_effort_and_unknown_method():
         minimize(J, np.zeros(J.shape), method="newton")
     with pytest.raises(ValidationError, match=r"unknown optimiser 'L-BFGS'.*did you mean"):
         minimize(J, np.zeros(J.shape), method="L-BFGS")
+
+
+@pytest.mark.parametrize("solver", [projected_lbfgs, projected_gradient, fbsm, lbfgsb])
+@pytest.mark.filterwarnings("ignore:lbfgsb bounds each component")
+def test_optimisers_reject_bad_limits_and_tolerances(solver):
+    J = _small_lq(8)
+    u0 = np.zeros(J.shape)
+    with pytest.raises(ValidationError, match=r"maxiter=-1 must be an integer >= 0"):
+        solver(J, u0, maxiter=-1)
+    with pytest.raises(ValidationError, match=r"ftol=-1.0 must be a finite number >= 0"):
+        solver(J, u0, ftol=-1.0)
+    with pytest.raises(ValidationError, match=r"window=0 must be an integer >= 1"):
+        solver(J, u0, window=0)
+    with pytest.raises(ValidationError, match=r"exceeds the speed bound"):
+        solver(J, u0, u_max=2 * J.problem.speed_bound)
+
+
+def test_relative_change_of_j_stops_and_says_so():
+    J = _small_lq(12)
+    res = projected_lbfgs(J, np.zeros(J.shape), maxiter=500, rtol=0.0, ftol=1e-6, window=5)
+    assert res.status == "converged" and "over the last 5 iterations" in res.message
+    h = res.history["objective"]
+    # the test that fired: the best J of the last 5 iterations gained at most 1e-6 |J|
+    assert min(h[:-5]) - min(h) <= 1e-6 * abs(h[-1])
+    assert min(h[:-6]) - min(h[:-1]) > 1e-6 * abs(h[-2])  # and not one iteration earlier
+    assert len(res.history["seconds"]) == len(h) and np.all(np.diff(res.history["seconds"]) >= 0)
+
+
+def test_scipy_spellings_reach_the_same_optimiser():
+    J = _small_lq(8)
+    a = minimize(J, np.zeros(J.shape), method="plbfgs", maxiter=5, rtol=0.0)
+    b = minimize(J, np.zeros(J.shape), method="projected_lbfgs", maxiter=5, rtol=0.0)
+    assert a.method == b.method == "projected_lbfgs"
+    np.testing.assert_array_equal(a.u, b.u)
+    with pytest.warns(UserWarning, match="not admissible for the speed disk"):
+        c = minimize(J, np.zeros(J.shape), method="L-BFGS-B", maxiter=2)
+    assert c.method == "lbfgsb"
