@@ -6,7 +6,7 @@ discrete J (to round-off). Memory is O(K grid + s grid): the forward pass keeps
 the density at the K + 1 interval boundaries only, and the backward sweep
 recomputes the s substeps of one interval at a time.
 
-Names follow STYLE.md: the *derivative* is the Euclidean dJ/du (one number per
+Names: the *derivative* is the Euclidean dJ/du (one number per
 control entry, what scipy and the Taylor test need); the *gradient* is its L2
 Riesz representative, the derivative divided by ``cell_area * Dt``, which is
 mesh independent and is what gets plotted.

@@ -40,7 +40,7 @@ STEPPERS = {"euler": 0, "ssprk2": 1}
 #: largest CFL number (outflow rate times dt) that keeps phi >= 0
 POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
 _NO_DRIFT = np.empty((0, 0, 0))
-#: cells above which the threaded kernels pay (NUMBA_NOTES: 128^2 is faster serial)
+#: cells above which the threaded kernels pay (at 128^2 the serial kernels were faster)
 PARALLEL_MIN_CELLS = 200 * 200
 
 
@@ -413,7 +413,7 @@ class TransportProblem:
         return phi
 
     def solve(self, phi0: np.ndarray, u: np.ndarray | None = None, **attrs):
-        """Forward solve returned as an xarray Dataset (DESIGN section 7).
+        """Forward solve returned as an xarray Dataset (the schema of :mod:`adjointdoc.io`).
 
         Returns
         -------

@@ -69,7 +69,6 @@ def kernel_table(sizes, repeat):
         pb = np.empty_like(phi)
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
-        work = np.empty((2, n, n))
         a, b, c = phi, rng.random((n, n)), rng.random((n, n))
         cells = n * n
         rep = repeat if n < 2048 else max(2, repeat // 2)
@@ -99,8 +98,7 @@ def kernel_table(sizes, repeat):
         t("donor_adjoint_parallel",
           lambda: kt.donor_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb))
         t("muscl_adjoint_serial",
-          lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb,
-                                        work))
+          lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb))
         ns["ratio_donor_serial_vs_stream_serial"] = ns["donor_serial"] / ns["stream_serial"]
         ns["ratio_numpy_vs_donor_serial"] = ns["donor_numpy"] / ns["donor_serial"]
         ns["ratio_muscl_rk2_per_stage_vs_donor"] = (

@@ -113,13 +113,13 @@ def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
         frozen = parts[-1] == "frozen"
         tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.MUSCL, lim, frozen)
         f = kt.muscl_step_adjoint_parallel if kind.endswith("parallel") else kt.muscl_step_adjoint
-        f(phi, ax, ay, lam, cx, cy, lim, frozen, pb, axb, ayb, np.empty((2,) + phi.shape))
+        f(phi, ax, ay, lam, cx, cy, lim, frozen, pb, axb, ayb)
     elif kind == "substep":
         sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
         tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, cx, cy, sch, kt.VANLEER, kt.SSPRK2)
         kt.substep_adjoint(phi, ax, ay, lam, cx, cy, sch, kt.VANLEER, kt.SSPRK2, False,
                            pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
-                           np.empty_like(phi), np.empty((2,) + phi.shape))
+                           np.empty_like(phi))
     else:
         stp = kt.EULER if parts[1] == "euler" else kt.SSPRK2
         sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL

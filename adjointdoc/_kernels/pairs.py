@@ -58,7 +58,7 @@ def _step_pair(scheme, limiter, frozen, parallel):
             f(phi, ax, ay, lam, CX, CY, pb, axb, ayb)
         else:
             f = kt.muscl_step_adjoint_parallel if parallel else kt.muscl_step_adjoint
-            f(phi, ax, ay, lam, CX, CY, limiter, frozen, pb, axb, ayb, np.empty((2,) + phi.shape))
+            f(phi, ax, ay, lam, CX, CY, limiter, frozen, pb, axb, ayb)
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
 
@@ -84,7 +84,7 @@ def _substep_pair(scheme):
         ayb = np.zeros_like(ay)
         kt.substep_adjoint(phi, ax, ay, lam, CX, CY, scheme, kt.VANLEER, kt.SSPRK2, False,
                            pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
-                           np.empty_like(phi), np.empty((2,) + phi.shape))
+                           np.empty_like(phi))
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
 

@@ -18,10 +18,13 @@ Every forward kernel is followed by its adjoint ("Transpose of ..."). The adjoin
 overwrites ``phi_bar`` and *accumulates* into ``ax_bar``/``ay_bar``, because the
 face velocities are shared by all substeps of one control interval.
 
-Performance notes (see shared NUMBA_NOTES): each face flux is computed once into
-a row buffer, one loop per direction, which lets LLVM vectorise; rows are split
-into chunks for ``prange`` so that each thread allocates its buffers once.
-Kernels are module-level functions (one per flag set) so the on-disk cache works.
+Performance notes (measured; see docs/performance.md): each face flux is computed
+once into a row buffer, one loop per direction, which lets LLVM vectorise (one
+loop doing all the work of a cell does not vectorise and was about 5x slower);
+rows are split into chunks for ``prange`` so that each thread allocates its
+buffers once. Kernels are module-level functions (one per flag set) so the
+on-disk cache works: the cache ignores a change of flags, and kernels made by a
+factory share one cache entry and evict each other.
 """
 
 from __future__ import annotations
@@ -329,114 +332,140 @@ def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out):
 
 
 @njit(cache=True, inline="always")
-def _partials(a, b, limiter, frozen):
+def _limiter_partials_row(prev, cur, nxt, sb, dm, dp, limiter, frozen):
+    # dm = sb ds/dd^-, dp = sb ds/dd^+ at d^- = cur - prev, d^+ = nxt - cur; the
+    # limiter is chosen outside the loops so that each loop vectorises
+    n = cur.shape[0]
     if limiter == MINMOD:
-        return _minmod_partials(a, b)
-    if frozen:
-        return _vanleer_frozen(a, b)
-    return _vanleer_partials(a, b)
-
-
-@njit(cache=True, inline="always")
-def _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax_bar):
-    # x-direction part: phi_bar += (flux and slope transposes), ax_bar += ...
-    nx = phi.shape[1]
-    sx = np.empty(nx)
-    g = np.empty(nx + 1)  # flux cotangent per x face
-    sb = np.empty(nx)  # slope cotangent per cell
-    dm = np.empty(nx)  # sb * d(slope)/d(backward difference)
-    dp = np.empty(nx)  # sb * d(slope)/d(forward difference)
-    g[0] = 0.0
-    g[nx] = 0.0
-    for j in range(j0, j1):
-        _slope_row_x(phi, j, limiter, sx)
-        for i in range(1, nx):
-            gi = cx * (lam[j, i] - lam[j, i - 1])
-            g[i] = gi
-            a = ax[j, i]
-            if a >= 0.0:
-                ax_bar[j, i] += gi * (phi[j, i - 1] + 0.5 * sx[i - 1])
-            else:
-                ax_bar[j, i] += gi * (phi[j, i] - 0.5 * sx[i])
-        for i in range(nx):
-            lb = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
-            rb = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
-            phi_bar[j, i] += lb + rb
-            sb[i] = 0.5 * (lb - rb)
-        dm[0] = 0.0
-        dp[0] = 0.0
-        dm[nx - 1] = 0.0
-        dp[nx - 1] = 0.0
-        for i in range(1, nx - 1):
-            p, q = _partials(phi[j, i] - phi[j, i - 1], phi[j, i + 1] - phi[j, i], limiter, frozen)
+        for i in range(n):
+            p, q = _minmod_partials(cur[i] - prev[i], nxt[i] - cur[i])
             dm[i] = sb[i] * p
             dp[i] = sb[i] * q
-        phi_bar[j, 0] += dm[0] - dp[0] - dm[1]
-        for i in range(1, nx - 1):
-            phi_bar[j, i] += dm[i] - dp[i] + dp[i - 1] - dm[i + 1]
-        phi_bar[j, nx - 1] += dm[nx - 1] - dp[nx - 1] + dp[nx - 2]
+    elif frozen:
+        for i in range(n):
+            p, q = _vanleer_frozen(cur[i] - prev[i], nxt[i] - cur[i])
+            dm[i] = sb[i] * p
+            dp[i] = sb[i] * q
+    else:
+        for i in range(n):
+            p, q = _vanleer_partials(cur[i] - prev[i], nxt[i] - cur[i])
+            dm[i] = sb[i] * p
+            dp[i] = sb[i] * q
 
 
 @njit(cache=True, inline="always")
-def _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, ay_bar, dm, dp):
-    # y faces j (between rows j-1 and j) owned by row j; store the slope
-    # cotangent products dm/dp per cell so pass 2 can gather across rows.
+def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, sb, dm, dp):
+    # x part of row j: ax_bar[j] += ..., acc = this row's x contribution to phi_bar.
+    # dm/dp are (nx + 2) with one zero pad on each side, so the gather loop has no ends.
+    nx = phi.shape[1]
+    _slope_row_x(phi, j, limiter, sx)
+    for i in range(1, nx):
+        gi = cx * (lam[j, i] - lam[j, i - 1])
+        g[i] = gi
+        left = phi[j, i - 1] + 0.5 * sx[i - 1]
+        right = phi[j, i] - 0.5 * sx[i]
+        ax_bar[j, i] += gi * (left if ax[j, i] >= 0.0 else right)
+    for i in range(nx):
+        lb = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
+        rb = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
+        acc[i] = lb + rb
+        sb[i] = 0.5 * (lb - rb)
+    if nx > 2:  # wall cells have zero slope: their dm, dp stay zero
+        row = phi[j]
+        _limiter_partials_row(row[: nx - 2], row[1 : nx - 1], row[2:], sb[1 : nx - 1],
+                              dm[2:nx], dp[2:nx], limiter, frozen)
+    for i in range(nx):
+        # slope s_i = lim(phi_i - phi_{i-1}, phi_{i+1} - phi_i) pulled back to its three cells
+        acc[i] += dm[i + 1] - dp[i + 1] + dp[i] - dm[i + 2]
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy, lr, dmy, dpy,
+                         lb, rb, sb):
+    # row r into ring slot r % 3: its y slope (sy), its flux cotangent lb + rb (lr) and its
+    # slope cotangent products (dmy, dpy; zero in the wall rows). With ``face`` the
+    # velocity cotangent of y face r (between rows r-1 and r, whose slope is in the ring)
+    # is accumulated; halo rows of a chunk leave it to the chunk that owns the face.
     ny, nx = phi.shape
-    sl = np.empty(nx)
-    s0 = np.empty(nx)
+    k = r % 3
+    s0 = sy[k]
+    _slope_row_y(phi, r, limiter, s0)
+    if r > 0:
+        if face:
+            sl = sy[(r - 1) % 3]
+            for i in range(nx):
+                gi = cy * (lam[r, i] - lam[r - 1, i])
+                lower = phi[r - 1, i] + 0.5 * sl[i]
+                upper = phi[r, i] - 0.5 * s0[i]
+                ay_bar[r, i] += gi * (lower if ay[r, i] >= 0.0 else upper)
+        for i in range(nx):
+            rb[i] = min(ay[r, i], 0.0) * (cy * (lam[r, i] - lam[r - 1, i]))
+    else:
+        rb[:] = 0.0
+    if r < ny - 1:
+        for i in range(nx):
+            lb[i] = max(ay[r + 1, i], 0.0) * (cy * (lam[r + 1, i] - lam[r, i]))
+    else:
+        lb[:] = 0.0
+    lrk = lr[k]
+    for i in range(nx):
+        lrk[i] = lb[i] + rb[i]
+        sb[i] = 0.5 * (lb[i] - rb[i])
+    if 0 < r < ny - 1:
+        _limiter_partials_row(phi[r - 1], phi[r], phi[r + 1], sb, dmy[k], dpy[k], limiter,
+                              frozen)
+    else:
+        dmy[k, :] = 0.0
+        dpy[k, :] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
+                        ay_bar):
+    # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
+    # three-row ring holds; each row of phi_bar is written once
+    ny, nx = phi.shape
+    sx = np.empty(nx)
+    g = np.empty(nx + 1)
+    g[0] = 0.0
+    g[nx] = 0.0
+    sb = np.empty(nx)
+    acc = np.empty(nx)
+    dmx = np.zeros(nx + 2)
+    dpx = np.zeros(nx + 2)
+    sy = np.empty((3, nx))
+    lr = np.empty((3, nx))
+    dmy = np.empty((3, nx))
+    dpy = np.empty((3, nx))
     lb = np.empty(nx)
     rb = np.empty(nx)
+    zero = np.zeros(nx)
+    if j0 > 0:
+        _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0 - 1, False, ay_bar, sy, lr,
+                             dmy, dpy, lb, rb, sb)
+    _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0, True, ay_bar, sy, lr, dmy, dpy,
+                         lb, rb, sb)
     for j in range(j0, j1):
-        _slope_row_y(phi, j, limiter, s0)
-        if j > 0:
-            _slope_row_y(phi, j - 1, limiter, sl)
-            for i in range(nx):
-                gi = cy * (lam[j, i] - lam[j - 1, i])
-                a = ay[j, i]
-                ay_bar[j, i] += gi * ((phi[j - 1, i] + 0.5 * sl[i]) if a >= 0.0
-                                      else (phi[j, i] - 0.5 * s0[i]))
-                rb[i] = min(a, 0.0) * gi
-        else:
-            rb[:] = 0.0
-        if j < ny - 1:
-            for i in range(nx):
-                lb[i] = max(ay[j + 1, i], 0.0) * cy * (lam[j + 1, i] - lam[j, i])
-        else:
-            lb[:] = 0.0
+        if j + 1 < ny:
+            _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j + 1, j + 1 < j1, ay_bar,
+                                 sy, lr, dmy, dpy, lb, rb, sb)
+        _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, sb,
+                             dmx, dpx)
+        k = j % 3
+        lrj = lr[k]
+        dmj = dmy[k]
+        dpj = dpy[k]
+        dp_below = dpy[(j - 1) % 3] if j > 0 else zero
+        dm_above = dmy[(j + 1) % 3] if j < ny - 1 else zero
         for i in range(nx):
-            phi_bar[j, i] += lb[i] + rb[i]
-        if j == 0 or j == ny - 1:
-            dm[j, :] = 0.0
-            dp[j, :] = 0.0
-        else:
-            for i in range(nx):
-                sbi = 0.5 * (lb[i] - rb[i])
-                p, q = _partials(
-                    phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i], limiter, frozen
-                )
-                dm[j, i] = sbi * p
-                dp[j, i] = sbi * q
+            phi_bar[j, i] = (lam[j, i] + acc[i] + lrj[i]
+                             + (dmj[i] - dpj[i] + dp_below[i] - dm_above[i]))
 
 
-@njit(cache=True, inline="always")
-def _muscl_adjoint_y_pass2(j0, j1, phi_bar, dm, dp):
-    ny, nx = phi_bar.shape
-    for j in range(j0, j1):
-        if 0 < j < ny - 1:
-            for i in range(nx):
-                phi_bar[j, i] += dm[j, i] - dp[j, i] + dp[j - 1, i] - dm[j + 1, i]
-        else:
-            for i in range(nx):
-                acc = dm[j, i] - dp[j, i]
-                if j > 0:
-                    acc += dp[j - 1, i]
-                if j < ny - 1:
-                    acc -= dm[j + 1, i]
-                phi_bar[j, i] += acc
-
-
-@njit(cache=True)
-def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar, work):
+# error_model="numpy": the python model guards every division with a zero test,
+# and that branch keeps LLVM from vectorising the limiter partials (3x slower)
+@njit(cache=True, error_model="numpy")
+def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -446,35 +475,26 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     through the limiter ``s = lim(d^-, d^+)``. With ``frozen`` the limiter's
     derivative is replaced by its frozen weights (for van Leer
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
-    derivative already equals its frozen selection. ``work`` is (2, ny, nx)
-    scratch. ``phi_bar`` is overwritten, velocity cotangents accumulated.
+    derivative already equals its frozen selection. ``phi_bar`` is overwritten,
+    velocity cotangents accumulated.
+    """
+    _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
+                        ax_bar, ay_bar)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
+                                ay_bar):
+    """Thread-parallel twin of :func:`muscl_step_adjoint`.
+
+    Each chunk of rows recomputes the y terms of the row on either side of it
+    (a halo, never written), so few chunks: two per thread.
     """
     ny = phi.shape[0]
-    phi_bar[:] = lam
-    _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, 0, ny, phi_bar, ax_bar)
-    _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, 0, ny, phi_bar, ay_bar,
-                           work[0], work[1])
-    _muscl_adjoint_y_pass2(0, ny, phi_bar, work[0], work[1])
-
-
-@njit(cache=True, parallel=True)
-def muscl_step_adjoint_parallel(
-    phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar, work
-):
-    """Thread-parallel twin of :func:`muscl_step_adjoint` (three row passes)."""
-    ny = phi.shape[0]
-    nchunk = min(ny, 32)
+    nchunk = max(1, min(ny // 16, 8))
     for c in prange(nchunk):
-        j0 = c * ny // nchunk
-        j1 = (c + 1) * ny // nchunk
-        for j in range(j0, j1):
-            phi_bar[j, :] = lam[j, :]
-        _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax_bar)
-        _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, ay_bar,
-                               work[0], work[1])
-    for c in prange(nchunk):
-        _muscl_adjoint_y_pass2(c * ny // nchunk, (c + 1) * ny // nchunk, phi_bar,
-                               work[0], work[1])
+        _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, c * ny // nchunk,
+                            (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar)
 
 
 # ----------------------------------------------------------------------------
@@ -497,12 +517,12 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, work):
+                   phi_bar, ax_bar, ay_bar):
     if scheme == DONOR:
         donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
     else:
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar, work)
+                           phi_bar, ax_bar, ay_bar)
 
 
 @njit(cache=True, parallel=True)
@@ -532,7 +552,7 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
 
 @njit(cache=True)
 def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
-                    phi_bar, ax_bar, ay_bar, stage, stage_bar, half, work):
+                    phi_bar, ax_bar, ay_bar, stage, stage_bar, half):
     """Transpose of :func:`substep` linearised at ``phi``.
 
     Notes
@@ -543,7 +563,7 @@ def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
     """
     if stepper == EULER:
         _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar, work)
+                       phi_bar, ax_bar, ay_bar)
     else:
         ny, nx = phi.shape
         _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
@@ -551,9 +571,9 @@ def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
             for i in range(nx):
                 half[j, i] = 0.5 * lam[j, i]
         _euler_adjoint(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
-                       stage_bar, ax_bar, ay_bar, work)
+                       stage_bar, ax_bar, ay_bar)
         _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar, work)
+                       phi_bar, ax_bar, ay_bar)
         for j in range(ny):
             for i in range(nx):
                 phi_bar[j, i] += half[j, i]
@@ -601,14 +621,13 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
     stage = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
     stage_bar = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
     half = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
-    work = np.empty((2, ny, nx)) if scheme == MUSCL else np.empty((2, 1, 1))
     tmp = np.empty((ny, nx)) if nsub > 1 else lam_start
     src = lam_end
     for s in range(nsub - 1, -1, -1):
         # ping-pong so that the last pull-back (s = 0) writes into ``lam_start``
         dst = lam_start if s % 2 == 0 else tmp
         substep_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, stepper, frozen,
-                        dst, ax_bar, ay_bar, stage, stage_bar, half, work)
+                        dst, ax_bar, ay_bar, stage, stage_bar, half)
         src = dst
 
 
@@ -644,12 +663,12 @@ def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, 
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar, work):
+                            phi_bar, ax_bar, ay_bar):
     if scheme == DONOR:
         donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
     else:
         muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar, work)
+                                    phi_bar, ax_bar, ay_bar)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
@@ -660,18 +679,17 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
     nxt = np.empty_like(lam)
     stage = np.empty_like(lam)
     stage_bar = np.empty_like(lam)
-    work = np.empty((2, ny, nx))
     for s in range(store.shape[0] - 1, -1, -1):
         if stepper == EULER:
             _euler_adjoint_threaded(store[s], ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                                    nxt, ax_bar, ay_bar, work)
+                                    nxt, ax_bar, ay_bar)
         else:
             _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, stage)
             half = 0.5 * lam
             _euler_adjoint_threaded(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
-                                    stage_bar, ax_bar, ay_bar, work)
+                                    stage_bar, ax_bar, ay_bar)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
-                                    frozen, nxt, ax_bar, ay_bar, work)
+                                    frozen, nxt, ax_bar, ay_bar)
             nxt += half
         lam, nxt = nxt, lam
     lam_start[:] = lam
