@@ -185,6 +185,11 @@ class ControlEffort(Objective):
     The density of interval k is ``phi_k`` at its start, which is exact for one
     substep per interval and first-order in Dt otherwise; choose Dt so that
     ``problem.substeps == 1`` where the effort term decides the answer.
+
+    The value and both derivatives come from the Numba kernels of
+    :mod:`adjointdoc._kernels.effort`, one interval at a time (threaded over the
+    intervals when ``problem.parallel``); their NumPy twin is
+    ``adjointdoc._kernels.reference.control_effort``.
     """
 
     name = "control_effort"
@@ -201,26 +206,22 @@ class ControlEffort(Objective):
         return self.value_and_derivative(phi, u, problem)[1:]
 
     def value_and_derivative(self, phi, u, problem):
-        from adjointdoc._kernels import reference as R
-        from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
+        from adjointdoc._kernels import effort as ke
 
         c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
         sch, lim, _ = problem.discretization.codes()
-        frozen = problem.discretization.frozen_limiter
-        p = phi[:-1]
-        au_x, au_y = cell_to_face(u)
-        av_x, av_y = problem.faces(u)
-        sx, sy = R.upwind_states(p, av_x, av_y, sch, lim)
-        ax2 = au_x[..., 1:-1] ** 2
-        ay2 = au_y[..., 1:-1, :] ** 2
-        J = c * float(np.sum(sx * ax2) + np.sum(sy * ay2))
-        gphi = np.zeros_like(phi)
-        gphi[:-1] = c * R.upwind_states_adjoint(p, av_x, av_y, ax2, ay2, sch, lim, frozen)
-        gx = np.zeros_like(au_x)
-        gy = np.zeros_like(au_y)
-        gx[..., 1:-1] = 2 * c * sx * au_x[..., 1:-1]
-        gy[..., 1:-1, :] = 2 * c * sy * au_y[..., 1:-1, :]
-        return J, gphi, cell_to_face_adjoint(gx, gy)
+        K = problem.n_intervals
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        phi = np.ascontiguousarray(phi, dtype=np.float64)
+        w = problem.drift
+        w = np.empty((0,) + u.shape[1:]) if w is None else (w[None] if w.ndim == 3 else w)
+        gphi = np.empty_like(phi)
+        gphi[K:] = 0.0  # the density at the end of the horizon is not charged
+        du = np.empty_like(u)
+        energy = np.empty(K)
+        run = ke.effort_path_parallel if problem.parallel else ke.effort_path
+        run(phi, u, w, sch, lim, problem.discretization.frozen_limiter, c, gphi, du, energy)
+        return float(energy.sum()), gphi, du
 
     def describe(self):
         return {"name": self.name, "eps": self.eps}

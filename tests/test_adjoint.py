@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import DISC_IDS, DISCS, fitted_order
 
+from adjointdoc._kernels import effort as ke
 from adjointdoc._kernels import pairs
 from adjointdoc._kernels import transport as kt
 from adjointdoc.adjoint import ReducedFunctional, backward_sweep
@@ -39,8 +40,8 @@ def test_every_forward_kernel_has_an_adjoint_pair():
     """A new forward kernel without a registered pair fails here."""
     dot_test()  # loads the registry
     forward = {
-        name for name, f in vars(kt).items()
-        if callable(f) and getattr(f, "__module__", "") == kt.__name__
+        name for mod in (kt, ke) for name, f in vars(mod).items()
+        if callable(f) and getattr(f, "__module__", "") == mod.__name__
         and not name.startswith(("_", "stream")) and "adjoint" not in name
     }
     forward.add("cell_to_face")  # the cell-to-face map lives in adjointdoc.transport

@@ -156,7 +156,10 @@ PROPERTY_OF = {"donor_step": "donor", "donor_step_parallel": "donor_parallel",
                "muscl_step": "muscl", "muscl_step_parallel": "muscl_parallel",
                "substep": "substep", "advance": "advance", "advance_threaded": "advance_threaded",
                "cell_to_face": "test_cell_to_face_transpose",
-               "faces_from_cells": "test_faces_from_cells_transpose"}
+               "faces_from_cells": "test_faces_from_cells_transpose",
+               "face_states": "test_face_states_transpose",
+               "effort_path": "test_effort_derivative_transpose",
+               "effort_path_parallel": "test_effort_derivative_transpose"}
 
 
 def test_every_registered_kernel_family_is_covered():
@@ -188,6 +191,29 @@ def test_faces_from_cells_transpose(ny, nx, drift, seed):
     kt.faces_from_cells_adjoint(bx, by, ub)
     lhs = float(np.sum(ax * bx) + np.sum(ay * by))
     assert abs(lhs - float(np.sum(u * ub))) <= 1e-12 * max(1.0, abs(lhs))
+
+
+@PROPS
+@given(ny=st.integers(1, 9), nx=st.integers(1, 9), which=st.integers(0, 3),
+       seed=st.integers(0, 2**32 - 1))
+def test_face_states_transpose(ny, nx, which, seed):
+    from adjointdoc._kernels.pairs import face_states_pair
+
+    scheme, limiter, frozen = [(kt.DONOR, kt.MINMOD, False), (kt.MUSCL, kt.MINMOD, False),
+                               (kt.MUSCL, kt.VANLEER, False), (kt.MUSCL, kt.VANLEER, True)][which]
+    lhs, rhs = face_states_pair(np.random.default_rng(seed), scheme, limiter, frozen, ny, nx)
+    assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
+
+
+@PROPS
+@given(K=st.integers(1, 3), ny=st.integers(1, 9), nx=st.integers(1, 9), muscl=st.booleans(),
+       drift=st.booleans(), parallel=st.booleans(), seed=st.integers(0, 2**32 - 1))
+def test_effort_derivative_transpose(K, ny, nx, muscl, drift, parallel, seed):
+    from adjointdoc._kernels.pairs import effort_pair
+
+    lhs, rhs = effort_pair(np.random.default_rng(seed), kt.MUSCL if muscl else kt.DONOR,
+                           parallel, drift, K, ny, nx)
+    assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
 
 
 @PROPS

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from adjointdoc._kernels import effort as ke
 from adjointdoc._kernels import reference as R
 from adjointdoc._kernels import transport as kt
 from adjointdoc.verification import register_pair
 
-#: forward kernels of ``adjointdoc._kernels.transport`` and the pairs covering them
+#: forward kernels of ``adjointdoc._kernels.transport`` and ``.effort`` and the pairs covering them
 COVERS = {
     "donor_step": ["donor_step"],
     "donor_step_parallel": ["donor_step_parallel"],
@@ -26,6 +27,10 @@ COVERS = {
     "advance_threaded": ["advance_threaded/ssprk2/muscl", "advance_threaded/euler/donor"],
     "cell_to_face": ["cell_to_face"],
     "faces_from_cells": ["faces_from_cells"],
+    "face_states": ["face_states/donor", "face_states/muscl/minmod", "face_states/muscl/vanleer",
+                    "face_states/muscl/vanleer/frozen"],
+    "effort_path": ["effort_path/donor", "effort_path/muscl/vanleer"],
+    "effort_path_parallel": ["effort_path_parallel/muscl/vanleer"],
 }
 
 CX, CY = 0.09, 0.07
@@ -145,3 +150,55 @@ def _faces_kernel_pair(rng):
     ub = np.empty_like(u)
     kt.faces_from_cells_adjoint(bx, by, ub)
     return float(np.sum(ax * bx) + np.sum(ay * by)), float(np.sum(u * ub))
+
+
+def face_states_pair(rng, scheme, limiter, frozen, ny=13, nx=17):
+    """``(<S' dphi, b>, <dphi, S'^T b>)``: NumPy tangent of the face states, Numba transpose."""
+    phi, ax, ay, dphi, *_ = _inputs(rng, ny, nx)
+    bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
+    dsx, dsy = R.upwind_states_tlm(phi, ax, ay, dphi, scheme, limiter, frozen)
+    pb = np.empty_like(phi)
+    ke.face_states_adjoint(phi, ax, ay, bx, by, scheme, limiter, frozen, pb)
+    return (float(np.sum(dsx * bx[:, 1:-1]) + np.sum(dsy * by[1:-1])), float(np.sum(dphi * pb)))
+
+
+register_pair("face_states/donor")(lambda rng: face_states_pair(rng, kt.DONOR, kt.MINMOD, False))
+register_pair("face_states/muscl/minmod")(
+    lambda rng: face_states_pair(rng, kt.MUSCL, kt.MINMOD, False))
+register_pair("face_states/muscl/vanleer")(
+    lambda rng: face_states_pair(rng, kt.MUSCL, kt.VANLEER, False))
+register_pair("face_states/muscl/vanleer/frozen")(
+    lambda rng: face_states_pair(rng, kt.MUSCL, kt.VANLEER, True))
+
+
+def effort_pair(rng, scheme, parallel, drift=True, K=3, ny=9, nx=11):
+    """``(dJ[dphi, du], <dphi, dJ/dphi> + <du, dJ/du>)`` of the face-charged effort.
+
+    The directional derivative is built from the NumPy tangents (face states and
+    the cell-to-face average, with the upwind side fixed); the derivatives are
+    the Numba ones of ``effort_path``.
+    """
+    from adjointdoc.transport import cell_to_face
+
+    phi = rng.random((K, ny, nx)) + 0.1
+    u = rng.standard_normal((K, 2, ny, nx))
+    w = rng.standard_normal((1, 2, ny, nx)) if drift else np.empty((0, 2, ny, nx))
+    dphi, du = rng.standard_normal(phi.shape), rng.standard_normal(u.shape)
+    c = 0.37
+    au_x, au_y = cell_to_face(u)
+    dau_x, dau_y = cell_to_face(du)
+    av_x, av_y = cell_to_face(u + w[0] if drift else u)
+    sx, sy = R.upwind_states(phi, av_x, av_y, scheme, kt.VANLEER)
+    dsx, dsy = R.upwind_states_tlm(phi, av_x, av_y, dphi, scheme, kt.VANLEER)
+    ix, iy = (Ellipsis, slice(1, -1)), (Ellipsis, slice(1, -1), slice(None))
+    lhs = c * float(np.sum(dsx * au_x[ix] ** 2 + 2 * sx * au_x[ix] * dau_x[ix])
+                    + np.sum(dsy * au_y[iy] ** 2 + 2 * sy * au_y[iy] * dau_y[iy]))
+    gphi, gu, energy = np.empty_like(phi), np.empty_like(u), np.empty(K)
+    run = ke.effort_path_parallel if parallel else ke.effort_path
+    run(phi, u, w, scheme, kt.VANLEER, False, c, gphi, gu, energy)
+    return lhs, float(np.sum(dphi * gphi) + np.sum(du * gu))
+
+
+register_pair("effort_path/donor")(lambda rng: effort_pair(rng, kt.DONOR, False))
+register_pair("effort_path/muscl/vanleer")(lambda rng: effort_pair(rng, kt.MUSCL, False))
+register_pair("effort_path_parallel/muscl/vanleer")(lambda rng: effort_pair(rng, kt.MUSCL, True))

@@ -1,6 +1,7 @@
 """Vectorised NumPy twins of the transport kernels.
 
-These are the readable specification of :mod:`adjointdoc._kernels.transport`:
+These are the readable specification of :mod:`adjointdoc._kernels.transport`
+and :mod:`adjointdoc._kernels.effort`:
 the tests check every Numba kernel against its twin here to 1e-14, and the
 benchmarks time them side by side. Each direction is written once, along the
 last axis; the y direction reuses it on the transposed arrays.
@@ -75,20 +76,21 @@ def _rhs_1d(phi, a, c, scheme, limiter):
     return _div(np.maximum(ai, 0) * L + np.minimum(ai, 0) * R, c)
 
 
+def _states_tlm(phi, dphi, scheme, limiter, frozen):
+    """Tangent of the face-state map ``phi -> (L, R)`` at ``phi``."""
+    if scheme == DONOR:
+        return dphi[..., :-1], dphi[..., 1:]
+    p, q = limiter_partials(
+        phi[..., 1:-1] - phi[..., :-2], phi[..., 2:] - phi[..., 1:-1], limiter, frozen
+    )
+    ds = np.zeros_like(phi)
+    ds[..., 1:-1] = p * (dphi[..., 1:-1] - dphi[..., :-2]) + q * (dphi[..., 2:] - dphi[..., 1:-1])
+    return dphi[..., :-1] + 0.5 * ds[..., :-1], dphi[..., 1:] - 0.5 * ds[..., 1:]
+
+
 def _tlm_1d(phi, a, dphi, da, c, scheme, limiter, frozen):
     L, R = _states(phi, scheme, limiter)
-    if scheme == DONOR:
-        dL, dR = dphi[..., :-1], dphi[..., 1:]
-    else:
-        p, q = limiter_partials(
-            phi[..., 1:-1] - phi[..., :-2], phi[..., 2:] - phi[..., 1:-1], limiter, frozen
-        )
-        ds = np.zeros_like(phi)
-        ds[..., 1:-1] = p * (dphi[..., 1:-1] - dphi[..., :-2]) + q * (
-            dphi[..., 2:] - dphi[..., 1:-1]
-        )
-        dL = dphi[..., :-1] + 0.5 * ds[..., :-1]
-        dR = dphi[..., 1:] - 0.5 * ds[..., 1:]
+    dL, dR = _states_tlm(phi, dphi, scheme, limiter, frozen)
     ai = a[..., 1:-1]
     dF = np.maximum(ai, 0) * dL + np.minimum(ai, 0) * dR + da[..., 1:-1] * np.where(ai >= 0, L, R)
     return _div(dF, c)
@@ -153,6 +155,38 @@ def upwind_states_adjoint(phi, ax, ay, bx, by, scheme=DONOR, limiter=MINMOD, fro
     out += np.swapaxes(_states_adjoint(pt, np.where(py, byt, 0.0), np.where(py, 0.0, byt),
                                        scheme, limiter, frozen), -1, -2)
     return out
+
+
+def upwind_states_tlm(phi, ax, ay, dphi, scheme=DONOR, limiter=MINMOD, frozen=False):
+    """Jacobian-vector product of :func:`upwind_states` in ``phi``: ``(dsx, dsy)``."""
+    dL, dR = _states_tlm(phi, dphi, scheme, limiter, frozen)
+    dsx = np.where(ax[..., 1:-1] >= 0, dL, dR)
+    dLt, dRt = _states_tlm(np.swapaxes(phi, -1, -2), np.swapaxes(dphi, -1, -2), scheme, limiter,
+                           frozen)
+    dsy = np.swapaxes(np.where(np.swapaxes(ay, -1, -2)[..., 1:-1] >= 0, dLt, dRt), -1, -2)
+    return dsx, dsy
+
+
+def control_effort(phi, u, w, c, scheme=DONOR, limiter=MINMOD, frozen=False):
+    """Twin of ``effort.effort_path``: ``(J, dJ/dphi, dJ/du)`` of the face-charged effort.
+
+    ``phi`` (K, ny, nx) are the densities at the interval starts, ``u`` (K, 2, ny, nx)
+    the control, ``w`` None, (2, ny, nx) or (K, 2, ny, nx) the drift and ``c = eps Dt dA / 2``.
+    """
+    from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
+
+    au_x, au_y = cell_to_face(u)
+    av_x, av_y = cell_to_face(u if w is None else u + w)
+    sx, sy = upwind_states(phi, av_x, av_y, scheme, limiter)
+    ax2 = au_x[..., 1:-1] ** 2
+    ay2 = au_y[..., 1:-1, :] ** 2
+    J = c * float(np.sum(sx * ax2) + np.sum(sy * ay2))
+    gphi = c * upwind_states_adjoint(phi, av_x, av_y, ax2, ay2, scheme, limiter, frozen)
+    gx = np.zeros_like(au_x)
+    gy = np.zeros_like(au_y)
+    gx[..., 1:-1] = 2 * c * sx * au_x[..., 1:-1]
+    gy[..., 1:-1, :] = 2 * c * sy * au_y[..., 1:-1, :]
+    return J, gphi, cell_to_face_adjoint(gx, gy)
 
 
 # ------------------------------------------------------------ Euler steps

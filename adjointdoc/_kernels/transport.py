@@ -354,9 +354,67 @@ def _limiter_partials_row(prev, cur, nxt, sb, dm, dp, limiter, frozen):
 
 
 @njit(cache=True, inline="always")
-def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, sb, dm, dp):
-    # x part of row j: ax_bar[j] += ..., acc = this row's x contribution to phi_bar.
-    # dm/dp are (nx + 2) with one zero pad on each side, so the gather loop has no ends.
+def _slope_pullback_x(phi, j, limiter, frozen, lb, rb, acc, sb, dm, dp):
+    # acc = the cotangent of the cells of row j from lb/rb, the cotangents of their
+    # left/right face states in x, through the face states and the x slopes
+    # s_i = lim(phi_i - phi_{i-1}, phi_{i+1} - phi_i), which touch cells i-1, i, i+1.
+    # dm/dp are (nx + 2) with one zero pad on each side (wall cells have zero slope
+    # and keep zero entries), so the gather loop has no ends.
+    nx = phi.shape[1]
+    for i in range(nx):
+        acc[i] = lb[i] + rb[i]
+        sb[i] = 0.5 * (lb[i] - rb[i])
+    if nx > 2:
+        row = phi[j]
+        _limiter_partials_row(row[: nx - 2], row[1 : nx - 1], row[2:], sb[1 : nx - 1],
+                              dm[2:nx], dp[2:nx], limiter, frozen)
+    for i in range(nx):
+        acc[i] += dm[i + 1] - dp[i + 1] + dp[i] - dm[i + 2]
+
+
+@njit(cache=True, inline="always")
+def _cell_cotangents_y(phi, r, limiter, frozen, lb, rb, lr, dm, dp, sb):
+    # row r's share of its own cotangent through its y face states (lr = lb + rb) and
+    # its slope-cotangent products dm/dp (zero in the wall rows), which rows r-1 and
+    # r+1 also need: the caller gathers dm_r - dp_r + dp_{r-1} - dm_{r+1}
+    ny, nx = phi.shape
+    for i in range(nx):
+        lr[i] = lb[i] + rb[i]
+        sb[i] = 0.5 * (lb[i] - rb[i])
+    if 0 < r < ny - 1:
+        _limiter_partials_row(phi[r - 1], phi[r], phi[r + 1], sb, dm, dp, limiter, frozen)
+    else:
+        dm[:] = 0.0
+        dp[:] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _pullback_buffers(nx):
+    # row buffers of the pull-back through the face states: lb, rb, acc, sb (nx);
+    # dmx, dpx (nx + 2, zero padded); the three-row ring lr, dmy, dpy; a zero row
+    return (np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.zeros(nx + 2),
+            np.zeros(nx + 2), np.zeros((3, nx)), np.zeros((3, nx)), np.zeros((3, nx)),
+            np.zeros(nx))
+
+
+@njit(cache=True, inline="always")
+def _gather_row_y(j, ny, base, acc, lr, dmy, dpy, zero, out):
+    # row j: out = base + acc + lr_j + dm_j - dp_j + dp_{j-1} - dm_{j+1} from the ring
+    nx = acc.shape[0]
+    k = j % 3
+    lrj = lr[k]
+    dmj = dmy[k]
+    dpj = dpy[k]
+    dp_below = dpy[(j - 1) % 3] if j > 0 else zero
+    dm_above = dmy[(j + 1) % 3] if j < ny - 1 else zero
+    for i in range(nx):
+        out[i] = base[i] + acc[i] + lrj[i] + (dmj[i] - dpj[i] + dp_below[i] - dm_above[i])
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb, sb,
+                         dm, dp):
+    # x part of row j: ax_bar[j] += ..., acc = this row's x contribution to phi_bar
     nx = phi.shape[1]
     _slope_row_x(phi, j, limiter, sx)
     for i in range(1, nx):
@@ -366,26 +424,18 @@ def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, 
         right = phi[j, i] - 0.5 * sx[i]
         ax_bar[j, i] += gi * (left if ax[j, i] >= 0.0 else right)
     for i in range(nx):
-        lb = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
-        rb = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
-        acc[i] = lb + rb
-        sb[i] = 0.5 * (lb - rb)
-    if nx > 2:  # wall cells have zero slope: their dm, dp stay zero
-        row = phi[j]
-        _limiter_partials_row(row[: nx - 2], row[1 : nx - 1], row[2:], sb[1 : nx - 1],
-                              dm[2:nx], dp[2:nx], limiter, frozen)
-    for i in range(nx):
-        # slope s_i = lim(phi_i - phi_{i-1}, phi_{i+1} - phi_i) pulled back to its three cells
-        acc[i] += dm[i + 1] - dp[i + 1] + dp[i] - dm[i + 2]
+        lb[i] = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
+        rb[i] = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
+    _slope_pullback_x(phi, j, limiter, frozen, lb, rb, acc, sb, dm, dp)
 
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy, lr, dmy, dpy,
                          lb, rb, sb):
-    # row r into ring slot r % 3: its y slope (sy), its flux cotangent lb + rb (lr) and its
-    # slope cotangent products (dmy, dpy; zero in the wall rows). With ``face`` the
-    # velocity cotangent of y face r (between rows r-1 and r, whose slope is in the ring)
-    # is accumulated; halo rows of a chunk leave it to the chunk that owns the face.
+    # row r into ring slot r % 3: its y slope (sy), lr and dm/dp of _cell_cotangents_y.
+    # With ``face`` the velocity cotangent of y face r (between rows r-1 and r, whose
+    # slope is in the ring) is accumulated; halo rows of a chunk leave it to the chunk
+    # that owns the face.
     ny, nx = phi.shape
     k = r % 3
     s0 = sy[k]
@@ -407,16 +457,7 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
             lb[i] = max(ay[r + 1, i], 0.0) * (cy * (lam[r + 1, i] - lam[r, i]))
     else:
         lb[:] = 0.0
-    lrk = lr[k]
-    for i in range(nx):
-        lrk[i] = lb[i] + rb[i]
-        sb[i] = 0.5 * (lb[i] - rb[i])
-    if 0 < r < ny - 1:
-        _limiter_partials_row(phi[r - 1], phi[r], phi[r + 1], sb, dmy[k], dpy[k], limiter,
-                              frozen)
-    else:
-        dmy[k, :] = 0.0
-        dpy[k, :] = 0.0
+    _cell_cotangents_y(phi, r, limiter, frozen, lb, rb, lr[k], dmy[k], dpy[k], sb)
 
 
 @njit(cache=True, inline="always")
@@ -429,17 +470,8 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
     g = np.empty(nx + 1)
     g[0] = 0.0
     g[nx] = 0.0
-    sb = np.empty(nx)
-    acc = np.empty(nx)
-    dmx = np.zeros(nx + 2)
-    dpx = np.zeros(nx + 2)
     sy = np.empty((3, nx))
-    lr = np.empty((3, nx))
-    dmy = np.empty((3, nx))
-    dpy = np.empty((3, nx))
-    lb = np.empty(nx)
-    rb = np.empty(nx)
-    zero = np.zeros(nx)
+    lb, rb, acc, sb, dmx, dpx, lr, dmy, dpy, zero = _pullback_buffers(nx)
     if j0 > 0:
         _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0 - 1, False, ay_bar, sy, lr,
                              dmy, dpy, lb, rb, sb)
@@ -449,17 +481,9 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
         if j + 1 < ny:
             _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j + 1, j + 1 < j1, ay_bar,
                                  sy, lr, dmy, dpy, lb, rb, sb)
-        _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, sb,
-                             dmx, dpx)
-        k = j % 3
-        lrj = lr[k]
-        dmj = dmy[k]
-        dpj = dpy[k]
-        dp_below = dpy[(j - 1) % 3] if j > 0 else zero
-        dm_above = dmy[(j + 1) % 3] if j < ny - 1 else zero
-        for i in range(nx):
-            phi_bar[j, i] = (lam[j, i] + acc[i] + lrj[i]
-                             + (dmj[i] - dpj[i] + dp_below[i] - dm_above[i]))
+        _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb,
+                             sb, dmx, dpx)
+        _gather_row_y(j, ny, lam[j], acc, lr, dmy, dpy, zero, phi_bar[j])
 
 
 # error_model="numpy": the python model guards every division with a zero test,
