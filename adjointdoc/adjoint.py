@@ -14,9 +14,11 @@ mesh independent and is what gets plotted.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
-from adjointdoc.errors import NumericalError
+from adjointdoc.errors import NumericalError, ValidationError
 from adjointdoc.objectives import Objective
 from adjointdoc.transport import TransportProblem
 
@@ -25,7 +27,8 @@ __all__ = ["backward_sweep", "ReducedFunctional"]
 
 def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
                    dJ_dphi: np.ndarray, *, frozen: bool | None = None,
-                   keep_costate: bool = True):
+                   keep_costate: bool = True, substeps: np.ndarray | None = None,
+                   stages: np.ndarray | None = None, out: np.ndarray | None = None):
     """Discrete costate and the transport part of dJ/du.
 
     Parameters
@@ -41,6 +44,12 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     keep_costate : bool
         If false, only two costate levels are kept (the derivative alone is wanted)
         and ``lam`` is returned as None.
+    substeps, stages : ndarray, shape (m, s, ny, nx), optional
+        The substep states (and SSP-RK2 stages) of the last m intervals, as
+        written by ``problem.forward(..., substeps=, stages=)``; the other
+        intervals are recomputed from ``phi``.
+    out : ndarray, shape (K, 2, ny, nx), optional
+        Written with ``du`` instead of a new array.
 
     Returns
     -------
@@ -63,13 +72,16 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     sch, lim, stp = problem.discretization.codes()
     if frozen is None:
         frozen = problem.discretization.frozen_limiter
-    u_bar = np.empty(problem.control_shape)
+    u_bar = np.empty(problem.control_shape) if out is None else out
     cx, cy = problem.dt / g.dx, problem.dt / g.dy
     # without keep_costate, levels k and k+1 alternate in a two-level ring
     lam = np.empty_like(phi) if keep_costate else np.empty((2,) + g.shape)
     depth = K + 1 if keep_costate else 2
     lam[K % depth] = dJ_dphi[K]
-    store = np.empty((s,) + g.shape) if s > 1 else None
+    first_sub = problem._stored_from(substeps, "substeps")
+    first_stage = problem._stored_from(stages, "stages")
+    store = np.empty((s,) + g.shape) if (s > 1 and first_sub > 0) else None
+    empty = np.empty((0,) + g.shape)
     scratch = np.empty(g.shape)
     if problem.parallel:
         fwd, bwd = kt.advance_threaded, kt.advance_adjoint_threaded
@@ -81,24 +93,33 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         problem.faces_at(u, k, ax, ay)
         ax_bar[:] = 0.0
         ay_bar[:] = 0.0
-        if s == 1:
+        stg = stages[k - first_stage] if k >= first_stage else empty
+        if k >= first_sub:
+            sub = substeps[k - first_sub]  # kept by the forward pass
+        elif s == 1:
             # the interval's only substep starts from the stored boundary state
             sub = phi[k : k + 1]
         else:
-            fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store)
+            fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store, stg)
             sub = store
-        lk = lam[k % depth]
+        # lam_k = E_k^T lam_{k+1} + dJ/dphi_k, the source added in the kernel's last write
         bwd(sub, ax, ay, lam[(k + 1) % depth], cx, cy, sch, lim, stp, bool(frozen),
-            lk, ax_bar, ay_bar)
-        lk += dJ_dphi[k]
-        kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])
-        # the sums are on data still in cache: a cheap NaN/inf check per interval
-        if not (np.isfinite(lk.sum()) and np.isfinite(u_bar[k].sum())):
+            lam[k % depth], ax_bar, ay_bar, stg, dJ_dphi[k])
+        # a NaN or inf in lam_{k+1} reaches every face cotangent it touches and so
+        # u_bar[k]: the checksum of the face transpose catches both, at no extra pass
+        if not np.isfinite(kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])):
             raise NumericalError(
                 f"the backward sweep produced NaN or inf in interval {k} (t = "
                 f"{k * problem.interval:.4g} h); the objective's derivative is not finite there"
             )
+    if not np.isfinite(lam[0].sum()):  # lam_0 reaches no u_bar: check it on its own
+        raise NumericalError("the backward sweep produced NaN or inf in the costate at t = 0; "
+                             "the objective's derivative in phi_0 is not finite")
     return (lam if keep_costate else None), u_bar
+
+
+#: default memory (bytes) a ReducedFunctional may keep substep states in
+STORE_BYTES = 256 * 2**20
 
 
 class ReducedFunctional:
@@ -110,25 +131,75 @@ class ReducedFunctional:
     phi0 : ndarray, shape (ny, nx)
         Initial density.
     objective : Objective
+    store_bytes : int
+        Memory the forward pass of :meth:`value_and_derivative` may use to keep
+        the substep states (and the SSP-RK2 stages) for the backward sweep, which
+        then need not recompute them. Intervals that do not fit are recomputed;
+        0 recomputes all of them and keeps the memory at O(K grid + s grid).
 
     Notes
     -----
     The last forward solve is cached, so ``value`` followed by ``derivative``
     at the same control costs one forward and one backward sweep.
+
+    The arrays of one call (the density path, the derivative, the kept
+    substeps) are reused by the next call unless the caller still holds a
+    reference to them, so a caller that keeps a returned array keeps its values.
     """
 
-    def __init__(self, problem: TransportProblem, phi0: np.ndarray, objective: Objective):
+    def __init__(self, problem: TransportProblem, phi0: np.ndarray, objective: Objective, *,
+                 store_bytes: int = STORE_BYTES):
+        if isinstance(store_bytes, bool) or not isinstance(store_bytes, int | np.integer) \
+                or store_bytes < 0:
+            raise ValidationError(f"store_bytes={store_bytes!r} must be an integer >= 0 "
+                                  f"(bytes for the kept substeps; 0 recomputes them)")
         self.problem = problem
         self.phi0 = problem.check_density(phi0)
         self.objective = objective
+        self.store_bytes = int(store_bytes)
         self.n_forward = 0
         self.n_backward = 0
         self._cache_u: np.ndarray | None = None
         self._cache_phi: np.ndarray | None = None
+        self._buffers: dict[str, np.ndarray] = {}
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
         return self.problem.control_shape
+
+    def _buffer(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        """The work array ``name`` of the last call if nobody else holds it, else a new one.
+
+        First touching a fresh (K + 1) n^2 array costs up to half a forward solve;
+        reusing the last one costs nothing. Another reference (a view, a caller
+        that kept a returned derivative) shows in the reference count, and then
+        the old array is left alone.
+        """
+        a = self._buffers.pop(name, None)
+        # references: the local name and getrefcount's argument
+        if a is None or a.shape != shape or sys.getrefcount(a) > 2:
+            a = np.empty(shape)
+        self._buffers[name] = a
+        return a
+
+    def _store_plan(self) -> tuple[int, int]:
+        """Intervals whose substeps and whose SSP-RK2 stages fit in ``store_bytes``.
+
+        Substeps first: keeping them saves a whole forward interval each, the
+        stages only one stage per substep. With one substep per interval the
+        substep state is the boundary state and is kept anyway.
+        """
+        p = self.problem
+        K, s = p.n_intervals, p.substeps
+        per = s * p.grid.nx * p.grid.ny * 8  # bytes for one interval's substeps
+        budget = self.store_bytes
+        m_sub = 0 if s == 1 else min(K, budget // per)
+        if s > 1:
+            budget -= m_sub * per
+        m_stage = 0
+        if p.discretization.stepper == "ssprk2" and (s == 1 or m_sub == K):
+            m_stage = min(K, budget // per)
+        return int(m_sub), int(m_stage)
 
     def state(self, u: np.ndarray, *, cache: bool = True) -> np.ndarray:
         """Densities ``phi(u)``, shape (K + 1, ny, nx).
@@ -140,7 +211,21 @@ class ReducedFunctional:
         u = np.asarray(u, dtype=float).reshape(self.shape)
         if self._cache_u is not None and np.array_equal(u, self._cache_u):
             return self._cache_phi
-        phi = self.problem.forward(self.phi0, u, validate=False)
+        return self._forward(u, cache=cache)
+
+    def _forward(self, u: np.ndarray, *, cache: bool, substeps=None, stages=None) -> np.ndarray:
+        shape = (self.problem.n_intervals + 1,) + self.problem.grid.shape
+        if cache:
+            # the cached path is about to be replaced: its memory may take the new one
+            # unless a caller still holds it (references: ``out`` and getrefcount's argument)
+            self._cache_u = None
+            out, self._cache_phi = self._cache_phi, None
+            if out is None or out.shape != shape or sys.getrefcount(out) > 2:
+                out = np.empty(shape)
+        else:
+            out = self._buffer("phi", shape)
+        phi = self.problem.forward(self.phi0, u, validate=False, out=out, substeps=substeps,
+                                   stages=stages)
         self.n_forward += 1
         # mass per interval: a cheap pass that also catches NaN and inf
         mass = phi.sum(axis=(1, 2))
@@ -164,11 +249,21 @@ class ReducedFunctional:
     def value_and_derivative(self, u: np.ndarray) -> tuple[float, np.ndarray]:
         """``(J(u), dJ/du)``; the derivative has shape (K, 2, ny, nx)."""
         u = np.asarray(u, dtype=float).reshape(self.shape)
-        phi = self.state(u, cache=False)
-        J, dphi, du_direct = self.objective.value_and_derivative(phi, u, self.problem)
+        p = self.problem
+        m_sub, m_stage = self._store_plan()
+        tail = (p.substeps,) + p.grid.shape
+        sub = self._buffer("substeps", (m_sub,) + tail) if m_sub else None
+        stg = self._buffer("stages", (m_stage,) + tail) if m_stage else None
+        if self._cache_u is not None and np.array_equal(u, self._cache_u):
+            phi = self._cache_phi
+            sub = stg = None  # the cached path has no substeps: the sweep recomputes them
+        else:
+            phi = self._forward(u, cache=False, substeps=sub, stages=stg)
+        J, dphi, du_direct = self.objective.value_and_derivative(phi, u, p)
         if dphi is None:
             dphi = np.zeros_like(phi)
-        _, du = backward_sweep(self.problem, phi, u, dphi, keep_costate=False)
+        du = self._buffer("du", self.shape)
+        backward_sweep(p, phi, u, dphi, keep_costate=False, substeps=sub, stages=stg, out=du)
         self.n_backward += 1
         if du_direct is not None:
             du += du_direct

@@ -375,7 +375,9 @@ class TransportProblem:
 
     # -------------------------------------------------------------- solves
     def forward(self, phi0: np.ndarray, u: np.ndarray | None = None, *,
-                validate: bool = True) -> np.ndarray:
+                validate: bool = True, out: np.ndarray | None = None,
+                substeps: np.ndarray | None = None,
+                stages: np.ndarray | None = None) -> np.ndarray:
         """Densities at the interval boundaries.
 
         Parameters
@@ -384,6 +386,14 @@ class TransportProblem:
             Initial density, unit mass.
         u : ndarray, shape (K, 2, ny, nx), optional
             Control per interval, km/h (zero if omitted).
+        out : ndarray, shape (K + 1, ny, nx), optional
+            Written with the result instead of a new array (float64, C order).
+        substeps : ndarray, shape (m, s, ny, nx), optional
+            Receives the density at the start of every substep of the last m
+            intervals, for :func:`adjointdoc.adjoint.backward_sweep`.
+        stages : ndarray, shape (m, s, ny, nx), optional
+            With SSP-RK2, receives the intermediate stage of every substep of the
+            last m intervals.
 
         Returns
         -------
@@ -397,20 +407,44 @@ class TransportProblem:
             phi0 = self.check_density(phi0)
             u = self.check_control(u)
         g = self.grid
+        K, s = self.n_intervals, self.substeps
         sch, lim, stp = self.discretization.codes()
-        phi = np.empty((self.n_intervals + 1,) + g.shape)
+        shape = (K + 1,) + g.shape
+        if out is None:
+            phi = np.empty(shape)
+        else:
+            if out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+                raise ShapeError(f"out must be a C-contiguous float64 array of shape {shape}, "
+                                 f"got {out.dtype} {out.shape}")
+            phi = out
+        first_sub = self._stored_from(substeps, "substeps")
+        first_stage = self._stored_from(stages, "stages")
         phi[0] = phi0
         empty = np.empty((0,) + g.shape)
         cx, cy = self.dt / g.dx, self.dt / g.dy
         run = kt.advance_threaded if self.parallel else kt.advance
         ax, ay = np.empty((g.ny, g.nx + 1)), np.empty((g.ny + 1, g.nx))
-        for k in range(self.n_intervals):
+        for k in range(K):
             # face velocities one interval at a time: O(grid) memory, not O(K grid)
             self.faces_at(u, k, ax, ay)
             if validate:
                 self.check_cfl(ax, ay)
-            run(phi[k], ax, ay, cx, cy, self.substeps, sch, lim, stp, phi[k + 1], empty)
+            store = substeps[k - first_sub] if k >= first_sub else empty
+            stg = stages[k - first_stage] if k >= first_stage else empty
+            run(phi[k], ax, ay, cx, cy, s, sch, lim, stp, phi[k + 1], store, stg)
         return phi
+
+    def _stored_from(self, store: np.ndarray | None, name: str) -> int:
+        """First interval whose substeps ``store`` (m, s, ny, nx) holds: K - m (K if None)."""
+        if store is None:
+            return self.n_intervals
+        m = store.shape[0]
+        want = (m, self.substeps) + self.grid.shape
+        if store.shape != want or m > self.n_intervals or store.dtype != np.float64 \
+                or not store.flags.c_contiguous:
+            raise ShapeError(f"{name} must be a C-contiguous float64 array of shape (m, s, ny, nx)"
+                             f" = {want} with m <= K = {self.n_intervals}, got {store.shape}")
+        return self.n_intervals - m
 
     def solve(self, phi0: np.ndarray, u: np.ndarray | None = None, **attrs):
         """Forward solve returned as an xarray Dataset (the schema of :mod:`adjointdoc.io`).

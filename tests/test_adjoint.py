@@ -14,7 +14,7 @@ from adjointdoc._kernels import transport as kt
 from adjointdoc.adjoint import ReducedFunctional, backward_sweep
 from adjointdoc.battery import contraction_problem, lq_problem, smooth_control, taylor_point
 from adjointdoc.costate import continuous_costate, continuous_gradient
-from adjointdoc.errors import ValidationError
+from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import (
     ControlEffort,
@@ -146,6 +146,106 @@ def test_backward_sweep_memory_is_one_interval_of_substeps():
     assert s >= 40
     per_interval = (peaks[16] - peaks[4]) / 12 / (g.nx * g.ny * 8)
     assert per_interval < 12 < s  # storing every substep would cost s grids per interval
+
+
+@pytest.mark.parametrize("disc", [DISCS[0], DISCS[5],
+                                  Discretization("muscl", "minmod", "ssprk2", parallel=True)],
+                         ids=[DISC_IDS[0], DISC_IDS[5], "muscl-minmod-ssprk2-threaded"])
+@pytest.mark.parametrize("interval", [1 / 6, 1.0], ids=["s=1", "s>1"])
+def test_kept_substeps_and_stages_give_the_same_derivative(disc, interval):
+    """Keeping substep states (all, some, none) changes the cost, never a number."""
+    g = Grid(20, 18, 90.0, 82.51)
+    p = TransportProblem(g, interval, 4, 6.0, discretization=disc)
+    rng = np.random.default_rng(3)
+    u = smooth_control(p, rng)
+    obj = _objectives(g)["terminal_potential"] + ControlEffort(0.1)
+    phi0 = g.gaussian((40, 45), 150.0)
+    J0, d0 = ReducedFunctional(p, phi0, obj, store_bytes=0).value_and_derivative(u)
+    per = p.substeps * g.nx * g.ny * 8  # one interval's substeps
+    plans = set()
+    for store_bytes in (per, 3 * per, 6 * per, 100 * per):
+        J = ReducedFunctional(p, phi0, obj, store_bytes=store_bytes)
+        plans.add(J._store_plan())
+        J1, d1 = J.value_and_derivative(u)
+        assert J1 == J0 and np.array_equal(d1, d0)
+    if p.substeps > 1 or disc.stepper == "ssprk2":  # else there is nothing to keep
+        assert len(plans) >= 3  # partial and full keeping were both exercised
+    # the sweep's own recompute agrees with what the forward kept
+    sub = np.empty((2, p.substeps) + g.shape)
+    phi = p.forward(phi0, u, substeps=sub)
+    _, dphi, _ = obj.value_and_derivative(phi, u, p)
+    _, du_kept = backward_sweep(p, phi, u, dphi, substeps=sub)
+    _, du = backward_sweep(p, phi, u, dphi)
+    assert np.array_equal(du_kept, du)
+
+
+def test_reused_buffers_never_overwrite_what_a_caller_holds():
+    g = Grid(16, 14, 90.0, 82.51)
+    p = TransportProblem(g, 1.0, 3, 6.0)
+    J = ReducedFunctional(p, g.gaussian((40, 45), 150.0), ControlEffort(1.0))
+    rng = np.random.default_rng(1)
+    u1, u2 = smooth_control(p, rng), smooth_control(p, rng)
+    _, d1 = J.value_and_derivative(u1)
+    keep = d1.copy()
+    view = d1.ravel()  # a view holds the array too
+    del d1
+    _, d2 = J.value_and_derivative(u2)
+    assert np.array_equal(view, keep.ravel()) and not np.shares_memory(view, d2)
+    # once nobody holds it, the next call writes into the same memory
+    addr = d2.__array_interface__["data"][0]
+    del d2
+    _, d3 = J.value_and_derivative(u1)
+    assert d3.__array_interface__["data"][0] == addr and np.array_equal(d3, keep)
+    # the same for the cached density path of state()
+    phi1 = J.state(u1)
+    phi1_copy = phi1.copy()
+    phi2 = J.state(u2)
+    assert np.array_equal(phi1, phi1_copy) and not np.shares_memory(phi1, phi2)
+    assert J.state(u2) is phi2  # the cache
+
+
+@pytest.mark.parametrize("disc", [DISCS[1], DISCS[2], DISCS[5]],
+                         ids=[DISC_IDS[1], DISC_IDS[2], DISC_IDS[5]])
+def test_threaded_and_serial_sweeps_agree_bitwise(disc):
+    from dataclasses import replace
+
+    g = Grid(40, 36, 90.0, 82.51)
+    out = []
+    for parallel in (False, True):
+        p = TransportProblem(g, 1.0, 3, 6.0, discretization=replace(disc, parallel=parallel))
+        u = smooth_control(p, np.random.default_rng(4))
+        obj = _objectives(g)["tracking"] + ControlEffort(0.1)
+        J = ReducedFunctional(p, g.gaussian((40, 45), 150.0), obj)
+        out.append((J.value_and_derivative(u), J.costate(u)))
+    (J0, d0), lam0 = out[0]
+    (J1, d1), lam1 = out[1]
+    assert J0 == J1 and np.array_equal(d0, d1) and np.array_equal(lam0, lam1)
+
+
+@pytest.mark.parametrize(("k", "match"), [(2, r"NaN or inf in interval 1 "),
+                                          (0, r"NaN or inf in the costate at t = 0")])
+def test_backward_sweep_reports_a_non_finite_source(k, match):
+    from adjointdoc.errors import NumericalError
+
+    g = Grid(12, 10, 90.0, 82.51)
+    p = TransportProblem(g, 1 / 6, 4, 6.0)
+    phi = p.forward(g.gaussian((40, 45), 150.0))
+    dphi = np.zeros_like(phi)
+    dphi[k, 4, 5] = np.nan  # lam_k is NaN: the u-derivative of interval k - 1 shows it
+    with pytest.raises(NumericalError, match=match):
+        backward_sweep(p, phi, p.zero_control(), dphi)
+
+
+def test_store_bytes_and_forward_buffers_are_validated():
+    g = Grid(8, 8, 10.0, 10.0)
+    p = TransportProblem(g, 1.0, 2, 1.0)
+    with pytest.raises(ValidationError, match=r"store_bytes=-1 must be an integer >= 0"):
+        ReducedFunctional(p, g.uniform(), ControlEffort(1.0), store_bytes=-1)
+    with pytest.raises(ShapeError, match=r"out must be a C-contiguous float64 array of shape "
+                                         r"\(3, 8, 8\)"):
+        p.forward(g.uniform(), out=np.empty((2, 8, 8)))
+    with pytest.raises(ShapeError, match=r"substeps must be .* with m <= K = 2"):
+        p.forward(g.uniform(), substeps=np.empty((3, p.substeps, 8, 8)))
 
 
 # ---------------------------------------------------- continuous vs discrete

@@ -80,7 +80,8 @@ def test_mass_conservation_and_positivity(scheme, limiter, stepper):
 # ------------------------------------------------------------ transpose
 PAIRS = ["donor", "donor_parallel", "muscl/minmod", "muscl/vanleer", "muscl/vanleer/frozen",
          "muscl_parallel/vanleer", "substep/ssprk2/donor", "substep/ssprk2/muscl",
-         "advance/euler/donor", "advance/ssprk2/muscl", "advance_threaded/ssprk2/muscl"]
+         "advance/euler/donor", "advance/ssprk2/muscl", "advance_threaded/ssprk2/muscl",
+         "advance/ssprk2/muscl/stages", "advance_threaded/ssprk2/donor/stages"]
 
 
 def _draw_inputs(rng, ny, nx, scale):
@@ -118,11 +119,11 @@ def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
         sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
         tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, cx, cy, sch, kt.VANLEER, kt.SSPRK2)
         kt.substep_adjoint(phi, ax, ay, lam, cx, cy, sch, kt.VANLEER, kt.SSPRK2, False,
-                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
-                           np.empty_like(phi))
+                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi))
     else:
         stp = kt.EULER if parts[1] == "euler" else kt.SSPRK2
         sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
+        stages = np.empty((nsub,) + phi.shape) if parts[-1] == "stages" else None
         p, tl = phi, dphi
         for _ in range(nsub):
             tl = R.substep_tlm(p, ax, ay, tl, dax, day, cx, cy, sch, kt.VANLEER, stp)
@@ -131,8 +132,8 @@ def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
         threaded = kind == "advance_threaded"
         fwd = kt.advance_threaded if threaded else kt.advance
         bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
-        fwd(phi, ax, ay, cx, cy, nsub, sch, kt.VANLEER, stp, np.empty_like(phi), store)
-        bwd(store, ax, ay, lam, cx, cy, sch, kt.VANLEER, stp, False, pb, axb, ayb)
+        fwd(phi, ax, ay, cx, cy, nsub, sch, kt.VANLEER, stp, np.empty_like(phi), store, stages)
+        bwd(store, ax, ay, lam, cx, cy, sch, kt.VANLEER, stp, False, pb, axb, ayb, stages)
     lhs = float(np.sum(tl * lam))
     rhs = float(np.sum(dphi * pb) + np.sum(dax * axb) + np.sum(day * ayb))
     return lhs, rhs

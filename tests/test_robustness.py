@@ -365,9 +365,9 @@ def test_forward_sweep_inf_is_a_fault():
     forward = J.problem.forward
     calls = {"n": 0}
 
-    def bad_forward(phi0, u=None, *, validate=True):
+    def bad_forward(phi0, u=None, **kwargs):
         calls["n"] += 1
-        phi = forward(phi0, u, validate=validate)
+        phi = forward(phi0, u, **kwargs)
         if calls["n"] > 3:
             phi[-1, 0, 0] = np.inf
         return phi

@@ -213,15 +213,25 @@ def test_interval_driver_matches_numpy_twin(rng, stepper, threaded):
     phi, ax, ay = random_step_inputs(rng)
     ax *= 0.5
     ay *= 0.5
+    run = kt.advance_threaded if threaded else kt.advance
     out = np.empty_like(phi)
     store = np.empty((3,) + phi.shape)
-    run = kt.advance_threaded if threaded else kt.advance
-    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out, store)
+    stages = np.full((3,) + phi.shape, np.nan)
+    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out, store, stages)
     ref = phi
     for s in range(3):
         assert np.max(np.abs(store[s] - ref)) <= 1e-14 * np.max(np.abs(ref))
+        if stepper == kt.SSPRK2:  # the kept stage is the Euler step of the substep's start
+            stage = R.euler_step(ref, ax, ay, 0.1, 0.07, 1, 1)
+            assert np.max(np.abs(stages[s] - stage)) <= 1e-14 * np.max(np.abs(stage))
         ref = R.substep(ref, ax, ay, 0.1, 0.07, 1, 1, stepper)
     assert np.max(np.abs(out - ref)) <= 1e-14 * np.max(np.abs(ref))
+    if stepper == kt.EULER:
+        assert np.all(np.isnan(stages))  # Euler has no stages to keep
+    # without a store the driver ping-pongs through scratch: the same numbers
+    out2 = np.empty_like(phi)
+    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out2, np.empty((0,) + phi.shape))
+    assert np.array_equal(out, out2)
 
 
 def test_face_kernel_matches_cell_to_face(rng):

@@ -23,8 +23,9 @@ COVERS = {
     "muscl_step_parallel": ["muscl_step_parallel/minmod", "muscl_step_parallel/vanleer",
                             "muscl_step_parallel/vanleer/frozen"],
     "substep": ["substep/ssprk2/donor", "substep/ssprk2/muscl"],
-    "advance": ["advance/euler/donor", "advance/ssprk2/muscl"],
-    "advance_threaded": ["advance_threaded/ssprk2/muscl", "advance_threaded/euler/donor"],
+    "advance": ["advance/euler/donor", "advance/ssprk2/muscl", "advance/ssprk2/muscl/stages"],
+    "advance_threaded": ["advance_threaded/ssprk2/muscl", "advance_threaded/euler/donor",
+                         "advance_threaded/ssprk2/donor/stages"],
     "cell_to_face": ["cell_to_face"],
     "faces_from_cells": ["faces_from_cells"],
     "face_states": ["face_states/donor", "face_states/muscl/minmod", "face_states/muscl/vanleer",
@@ -88,8 +89,7 @@ def _substep_pair(scheme):
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
         kt.substep_adjoint(phi, ax, ay, lam, CX, CY, scheme, kt.VANLEER, kt.SSPRK2, False,
-                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
-                           np.empty_like(phi))
+                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi))
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
 
@@ -100,7 +100,7 @@ register_pair("substep/ssprk2/donor")(_substep_pair(kt.DONOR))
 register_pair("substep/ssprk2/muscl")(_substep_pair(kt.MUSCL))
 
 
-def _advance_pair(scheme, stepper, threaded, nsub=4):
+def _advance_pair(scheme, stepper, threaded, nsub=4, stages=False):
     def pair(rng):
         phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
         ax *= 0.5
@@ -114,11 +114,13 @@ def _advance_pair(scheme, stepper, threaded, nsub=4):
         out = np.empty_like(phi)
         fwd = kt.advance_threaded if threaded else kt.advance
         bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
-        fwd(phi, ax, ay, CX, CY, nsub, scheme, kt.VANLEER, stepper, out, store)
+        # with ``stages`` the forward keeps the SSP-RK2 stages and the adjoint uses them
+        stg = np.empty((nsub,) + phi.shape) if stages else None
+        fwd(phi, ax, ay, CX, CY, nsub, scheme, kt.VANLEER, stepper, out, store, stg)
         pb = np.empty_like(phi)
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
-        bwd(store, ax, ay, lam, CX, CY, scheme, kt.VANLEER, stepper, False, pb, axb, ayb)
+        bwd(store, ax, ay, lam, CX, CY, scheme, kt.VANLEER, stepper, False, pb, axb, ayb, stg)
         return float(np.sum(dp * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                + np.sum(day * ayb))
 
@@ -129,6 +131,10 @@ register_pair("advance/euler/donor")(_advance_pair(kt.DONOR, kt.EULER, False))
 register_pair("advance/ssprk2/muscl")(_advance_pair(kt.MUSCL, kt.SSPRK2, False))
 register_pair("advance_threaded/ssprk2/muscl")(_advance_pair(kt.MUSCL, kt.SSPRK2, True))
 register_pair("advance_threaded/euler/donor")(_advance_pair(kt.DONOR, kt.EULER, True))
+register_pair("advance/ssprk2/muscl/stages")(_advance_pair(kt.MUSCL, kt.SSPRK2, False,
+                                                          stages=True))
+register_pair("advance_threaded/ssprk2/donor/stages")(_advance_pair(kt.DONOR, kt.SSPRK2, True,
+                                                                    stages=True))
 
 
 @register_pair("cell_to_face")

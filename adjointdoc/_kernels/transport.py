@@ -154,17 +154,22 @@ def donor_step(phi, ax, ay, cx, cy, out):
 
 
 @njit(cache=True, parallel=True)
-def donor_step_parallel(phi, ax, ay, cx, cy, out):
-    """Thread-parallel twin of :func:`donor_step` (rows split into chunks)."""
+def donor_step_parallel(phi, ax, ay, cx, cy, out, base=None):
+    """Thread-parallel twin of :func:`donor_step` (rows split into chunks).
+
+    With ``base`` (ny, nx) it writes the SSP-RK2 average ``(base + E(phi)) / 2``.
+    """
     ny = phi.shape[0]
     nchunk = min(ny, 32)
+    blend = base is not None
+    b = phi if base is None else base
     for c in prange(nchunk):
         _donor_rows(phi, ax, ay, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk, out,
-                    phi, False)
+                    b, blend)
 
 
 @njit(cache=True, inline="always")
-def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar):
+def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar, extra, scale):
     ny, nx = phi.shape
     gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
     gy0 = np.empty(nx)
@@ -198,10 +203,20 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 + (min(ay[j, i], 0.0) * gy0[i] if j > 0 else 0.0)
                 + (max(ay[j + 1, i], 0.0) * gy1[i] if j < ny - 1 else 0.0)
             )
+        if extra is not None:
+            _scale_add_row(phi_bar[j], extra[j], scale)
+
+
+@njit(cache=True, inline="always")
+def _scale_add_row(row, extra, scale):
+    # row = scale (row + extra): how the SSP-RK2 transpose folds in its lam/2 terms
+    for i in range(row.shape[0]):
+        row[i] = scale * (row[i] + extra[i])
 
 
 @njit(cache=True)
-def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
+def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
+                       scale=1.0):
     """Transpose of :func:`donor_step`, with the face-velocity derivative.
 
     Notes
@@ -209,13 +224,16 @@ def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
     With the flux cotangent ``g_{i+1/2} = cx (lam_{i+1} - lam_i)``:
     ``phi_bar_i = lam_i + max(a_{i+1/2}, 0) g_{i+1/2} + min(a_{i-1/2}, 0) g_{i-1/2}``
     (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
-    overwritten; ``ax_bar``/``ay_bar`` are accumulated.
+    overwritten; ``ax_bar``/``ay_bar`` are accumulated. With ``extra`` (ny, nx)
+    the result is ``scale (phi_bar + extra)`` instead, in the same pass.
     """
-    _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar)
+    _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar,
+                        extra, scale)
 
 
 @njit(cache=True, parallel=True)
-def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
+def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
+                                scale=1.0):
     """Thread-parallel twin of :func:`donor_step_adjoint`.
 
     Row j owns the x faces of row j and the y face between rows j-1 and j, so
@@ -226,7 +244,7 @@ def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_ba
     for c in prange(nchunk):
         _donor_adjoint_rows(
             phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
-            phi_bar, ax_bar, ay_bar,
+            phi_bar, ax_bar, ay_bar, extra, scale,
         )
 
 
@@ -322,13 +340,15 @@ def muscl_step(phi, ax, ay, cx, cy, limiter, out):
 
 
 @njit(cache=True, parallel=True)
-def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out):
-    """Thread-parallel twin of :func:`muscl_step`."""
+def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base=None):
+    """Thread-parallel twin of :func:`muscl_step`; ``base`` as in :func:`donor_step_parallel`."""
     ny = phi.shape[0]
     nchunk = min(ny, 32)
+    blend = base is not None
+    b = phi if base is None else base
     for c in prange(nchunk):
         _muscl_rows(phi, ax, ay, cx, cy, limiter, c * ny // nchunk, (c + 1) * ny // nchunk, out,
-                    phi, False)
+                    b, blend)
 
 
 @njit(cache=True, inline="always")
@@ -462,7 +482,7 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
-                        ay_bar):
+                        ay_bar, extra, scale):
     # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
     # three-row ring holds; each row of phi_bar is written once
     ny, nx = phi.shape
@@ -484,12 +504,15 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
         _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb,
                              sb, dmx, dpx)
         _gather_row_y(j, ny, lam[j], acc, lr, dmy, dpy, zero, phi_bar[j])
+        if extra is not None:
+            _scale_add_row(phi_bar[j], extra[j], scale)
 
 
 # error_model="numpy": the python model guards every division with a zero test,
 # and that branch keeps LLVM from vectorising the limiter partials (3x slower)
 @njit(cache=True, error_model="numpy")
-def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar):
+def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar,
+                       extra=None, scale=1.0):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -500,15 +523,15 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     derivative is replaced by its frozen weights (for van Leer
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
     derivative already equals its frozen selection. ``phi_bar`` is overwritten,
-    velocity cotangents accumulated.
+    velocity cotangents accumulated; ``extra``/``scale`` as in :func:`donor_step_adjoint`.
     """
     _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
-                        ax_bar, ay_bar)
+                        ax_bar, ay_bar, extra, scale)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
-                                ay_bar):
+                                ay_bar, extra=None, scale=1.0):
     """Thread-parallel twin of :func:`muscl_step_adjoint`.
 
     Each chunk of rows recomputes the y terms of the row on either side of it
@@ -518,7 +541,7 @@ def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_b
     nchunk = max(1, min(ny // 16, 8))
     for c in prange(nchunk):
         _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, c * ny // nchunk,
-                            (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar)
+                            (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar, extra, scale)
 
 
 # ----------------------------------------------------------------------------
@@ -541,27 +564,19 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar):
+                   phi_bar, ax_bar, ay_bar, extra, scale):
     if scheme == DONOR:
-        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
+        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale)
     else:
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar)
-
-
-@njit(cache=True, parallel=True)
-def _average_parallel(a, b, out):
-    ny, nx = out.shape
-    for j in prange(ny):
-        for i in range(nx):
-            out[j, i] = 0.5 * (a[j, i] + b[j, i])
+                           phi_bar, ax_bar, ay_bar, extra, scale)
 
 
 @njit(cache=True)
 def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
     """One substep: forward Euler, or SSP-RK2 ``out = phi/2 + E(E(phi))/2``.
 
-    ``stage`` is (ny, nx) scratch for the RK2 intermediate ``E(phi)``.
+    ``stage`` is (ny, nx) and receives the RK2 intermediate ``E(phi)``.
     """
     if stepper == EULER:
         _euler(phi, ax, ay, cx, cy, scheme, limiter, out)
@@ -574,37 +589,75 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
             _muscl_rows(stage, ax, ay, cx, cy, limiter, 0, ny, out, phi, True)
 
 
+@njit(cache=True, inline="always")
+def _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar, ax_bar,
+                         ay_bar, stage, stage_bar):
+    # SSP-RK2 transpose with both factors 1/2 of the face cotangents taken out: with
+    # S = E'(p1)^T lam (= 2 p1_bar), phi_bar = (S + E'(phi)^T-part(S) + lam) / 2, and
+    # ax_bar/ay_bar receive *twice* the true cotangent. Scaling by 2 is exact in
+    # binary floating point, so the numbers equal those of the halved form.
+    _euler_adjoint(stage, ax, ay, lam, cx, cy, scheme, limiter, frozen,
+                   stage_bar, ax_bar, ay_bar, None, 1.0)
+    _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
+                   phi_bar, ax_bar, ay_bar, lam, 0.5)
+
+
+@njit(cache=True, inline="always")
+def _scale(a, f):
+    ny, nx = a.shape
+    for j in range(ny):
+        for i in range(nx):
+            a[j, i] *= f
+
+
 @njit(cache=True)
 def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
-                    phi_bar, ax_bar, ay_bar, stage, stage_bar, half):
+                    phi_bar, ax_bar, ay_bar, stage, stage_bar, have_stage=False):
     """Transpose of :func:`substep` linearised at ``phi``.
 
     Notes
     -----
-    For SSP-RK2, with ``p1 = E(phi)`` recomputed here:
+    For SSP-RK2, with ``p1 = E(phi)`` (recomputed into ``stage`` unless
+    ``have_stage``, when ``stage`` already holds it):
     ``p1_bar = E'(p1)^T (lam/2)`` and ``phi_bar = lam/2 + E'(phi)^T p1_bar``;
     both stages add their velocity cotangents.
     """
     if stepper == EULER:
         _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar)
+                       phi_bar, ax_bar, ay_bar, None, 1.0)
     else:
-        ny, nx = phi.shape
-        _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
-        for j in range(ny):
-            for i in range(nx):
-                half[j, i] = 0.5 * lam[j, i]
-        _euler_adjoint(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
-                       stage_bar, ax_bar, ay_bar)
-        _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar)
-        for j in range(ny):
-            for i in range(nx):
-                phi_bar[j, i] += half[j, i]
+        if not have_stage:
+            _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
+        _scale(ax_bar, 2.0)
+        _scale(ay_bar, 2.0)
+        _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar,
+                             ax_bar, ay_bar, stage, stage_bar)
+        _scale(ax_bar, 0.5)
+        _scale(ay_bar, 0.5)
+
+
+@njit(cache=True, inline="always")
+def _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages):
+    ny, nx = phi0.shape
+    keep = store.shape[0] > 0
+    keep_stages = stages.shape[0] > 0 and stepper == SSPRK2
+    stage = np.empty((ny, nx)) if (stepper == SSPRK2 and not keep_stages) else np.empty((1, 1))
+    tmp = np.empty((ny, nx)) if (nsub > 1 and not keep) else out
+    if keep:
+        store[0] = phi0
+    src = store[0] if keep else phi0
+    for s in range(nsub):
+        if keep:  # the substeps write straight into the store: no copies
+            dst = store[s + 1] if s + 1 < nsub else out
+        else:  # ping-pong so that the last substep writes straight into ``out``
+            dst = out if (nsub - 1 - s) % 2 == 0 else tmp
+        substep(src, ax, ay, cx, cy, scheme, limiter, stepper, dst,
+                stages[s] if keep_stages else stage)
+        src = dst
 
 
 @njit(cache=True)
-def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
+def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages=None):
     """Advance ``nsub`` substeps with fixed face velocities (serial).
 
     Parameters
@@ -615,44 +668,73 @@ def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
     store : (nsub, ny, nx) or (0, ny, nx)
         If non-empty, receives the density at the start of every substep
         (what the backward sweep needs).
+    stages : (nsub, ny, nx), optional
+        With SSP-RK2, receives every intermediate ``E(phi)``, so that the
+        backward sweep need not recompute it.
     """
-    ny, nx = phi0.shape
-    stage = np.empty((ny, nx)) if stepper == SSPRK2 else np.empty((1, 1))
-    tmp = np.empty((ny, nx)) if nsub > 1 else out
-    keep = store.shape[0] > 0
-    src = phi0
-    for s in range(nsub):
-        # ping-pong so that the last substep writes straight into ``out``
-        dst = out if (nsub - 1 - s) % 2 == 0 else tmp
-        if keep:
-            store[s] = src
-        substep(src, ax, ay, cx, cy, scheme, limiter, stepper, dst, stage)
-        src = dst
+    if stages is None:
+        _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store,
+                 np.empty((0, 1, 1)))
+    else:
+        _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages)
 
 
-@njit(cache=True)
-def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                    lam_start, ax_bar, ay_bar):
-    """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
-
-    ``store`` holds the substep start states written by :func:`advance`.
-    ``lam_start`` is overwritten (it must not alias ``lam_end``);
-    ``ax_bar``/``ay_bar`` are accumulated.
-    """
+@njit(cache=True, inline="always")
+def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                     lam_start, ax_bar, ay_bar, stages, source):
     nsub = store.shape[0]
     ny, nx = lam_end.shape
     rk2 = stepper == SSPRK2
-    stage = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
+    have = stages.shape[0] > 0
+    stage = np.empty((ny, nx)) if (rk2 and not have) else np.empty((1, 1))
     stage_bar = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
-    half = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
     tmp = np.empty((ny, nx)) if nsub > 1 else lam_start
+    if rk2:  # every substep halves its face cotangents: take the factor out of the loop
+        _scale(ax_bar, 2.0)
+        _scale(ay_bar, 2.0)
     src = lam_end
     for s in range(nsub - 1, -1, -1):
         # ping-pong so that the last pull-back (s = 0) writes into ``lam_start``
         dst = lam_start if s % 2 == 0 else tmp
-        substep_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, stepper, frozen,
-                        dst, ax_bar, ay_bar, stage, stage_bar, half)
+        if rk2:
+            st = stages[s] if have else stage
+            if not have:
+                _euler(store[s], ax, ay, cx, cy, scheme, limiter, st)
+            _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen, dst,
+                                 ax_bar, ay_bar, st, stage_bar)
+        elif s == 0 and source is not None:  # add the source in the last write
+            _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                           dst, ax_bar, ay_bar, source, 1.0)
+        else:
+            _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                           dst, ax_bar, ay_bar, None, 1.0)
         src = dst
+    if rk2:
+        _scale(ax_bar, 0.5)
+        _scale(ay_bar, 0.5)
+        if source is not None:
+            for j in range(ny):
+                for i in range(nx):
+                    lam_start[j, i] += source[j, i]
+
+
+@njit(cache=True)
+def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                    lam_start, ax_bar, ay_bar, stages=None, source=None):
+    """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
+
+    ``store`` holds the substep start states written by :func:`advance`, and
+    ``stages`` (optional) its SSP-RK2 intermediates, which are recomputed
+    otherwise. ``lam_start`` is overwritten (it must not alias ``lam_end``),
+    plus ``source`` (ny, nx) if given (the adjoint source of the interval's
+    start); ``ax_bar``/``ay_bar`` are accumulated.
+    """
+    if stages is None:
+        _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source)
+    else:
+        _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                         lam_start, ax_bar, ay_bar, stages, source)
 
 
 # Threaded drivers. They loop in Python on purpose: a cached serial @njit
@@ -661,62 +743,79 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
 # (> 200^2 cells, >= 40 us per step) the Python call overhead is below 3 %.
 
 
-def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out):
+def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out, base=None):
     if scheme == DONOR:
-        donor_step_parallel(phi, ax, ay, cx, cy, out)
+        donor_step_parallel(phi, ax, ay, cx, cy, out, base)
     else:
-        muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out)
+        muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base)
 
 
-def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
+def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store,
+                     stages=None):
     """Thread-parallel twin of :func:`advance`."""
-    a = phi0.copy()
-    b = np.empty_like(phi0)
-    stage = np.empty_like(phi0)
+    keep = store.shape[0] > 0
+    keep_stages = stages is not None and stages.shape[0] > 0 and stepper == SSPRK2
+    stage = None if (stepper == EULER or keep_stages) else np.empty_like(phi0)
+    tmp = np.empty_like(phi0) if (nsub > 1 and not keep) else out
+    if keep:
+        store[0] = phi0
+    src = store[0] if keep else phi0
     for s in range(nsub):
-        if store.shape[0] > 0:
-            store[s] = a
-        if stepper == EULER:
-            _euler_threaded(a, ax, ay, cx, cy, scheme, limiter, b)
+        if keep:
+            dst = store[s + 1] if s + 1 < nsub else out
         else:
-            _euler_threaded(a, ax, ay, cx, cy, scheme, limiter, stage)
-            _euler_threaded(stage, ax, ay, cx, cy, scheme, limiter, b)
-            _average_parallel(a, b, b)
-        a, b = b, a
-    out[:] = a
+            dst = out if (nsub - 1 - s) % 2 == 0 else tmp
+        if stepper == EULER:
+            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, dst)
+        else:
+            st = stages[s] if keep_stages else stage
+            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, st)
+            _euler_threaded(st, ax, ay, cx, cy, scheme, limiter, dst, src)  # fused average
+        src = dst
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar):
+                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0):
     if scheme == DONOR:
-        donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
+        donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
+                                    scale)
     else:
         muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar)
+                                    phi_bar, ax_bar, ay_bar, extra, scale)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                             lam_start, ax_bar, ay_bar):
+                             lam_start, ax_bar, ay_bar, stages=None, source=None):
     """Thread-parallel twin of :func:`advance_adjoint`."""
-    ny, nx = lam_end.shape
-    lam = lam_end.copy()
-    nxt = np.empty_like(lam)
-    stage = np.empty_like(lam)
-    stage_bar = np.empty_like(lam)
-    for s in range(store.shape[0] - 1, -1, -1):
-        if stepper == EULER:
-            _euler_adjoint_threaded(store[s], ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                                    nxt, ax_bar, ay_bar)
-        else:
-            _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, stage)
-            half = 0.5 * lam
-            _euler_adjoint_threaded(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
+    nsub = store.shape[0]
+    rk2 = stepper == SSPRK2
+    have = stages is not None and stages.shape[0] > 0
+    stage = np.empty_like(lam_end) if (rk2 and not have) else None
+    stage_bar = np.empty_like(lam_end) if rk2 else None
+    tmp = np.empty_like(lam_end) if nsub > 1 else lam_start
+    if rk2:
+        ax_bar *= 2.0
+        ay_bar *= 2.0
+    src = lam_end
+    for s in range(nsub - 1, -1, -1):
+        dst = lam_start if s % 2 == 0 else tmp
+        if rk2:
+            st = stages[s] if have else stage
+            if not have:
+                _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, st)
+            _euler_adjoint_threaded(st, ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     stage_bar, ax_bar, ay_bar)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
-                                    frozen, nxt, ax_bar, ay_bar)
-            nxt += half
-        lam, nxt = nxt, lam
-    lam_start[:] = lam
+                                    frozen, dst, ax_bar, ay_bar, src, 0.5)
+        else:
+            _euler_adjoint_threaded(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                                    dst, ax_bar, ay_bar, source if s == 0 else None)
+        src = dst
+    if rk2:
+        ax_bar *= 0.5
+        ay_bar *= 0.5
+        if source is not None:
+            lam_start += source
 
 
 @njit(cache=True)
@@ -767,16 +866,30 @@ def faces_from_cells(u, w, ax, ay):
 
 @njit(cache=True)
 def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar):
-    """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten."""
+    """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten.
+
+    Returns the sum of ``u_bar``, which is finite when every entry is: a NaN/inf
+    check at no extra pass (one partial sum per column, so the loops vectorise).
+    """
     ny, nx = u_bar.shape[1], u_bar.shape[2]
+    acc = np.zeros(nx)
     for j in range(ny):
         u_bar[0, j, 0] = 0.5 * ax_bar[j, 1]
         for i in range(1, nx - 1):
-            u_bar[0, j, i] = 0.5 * (ax_bar[j, i] + ax_bar[j, i + 1])
+            v = 0.5 * (ax_bar[j, i] + ax_bar[j, i + 1])
+            u_bar[0, j, i] = v
+            acc[i] += v
         u_bar[0, j, nx - 1] = 0.5 * ax_bar[j, nx - 1]
+        acc[0] += u_bar[0, j, 0]
+        if nx > 1:
+            acc[nx - 1] += u_bar[0, j, nx - 1]
     for i in range(nx):
         u_bar[1, 0, i] = 0.5 * ay_bar[1, i]
         u_bar[1, ny - 1, i] = 0.5 * ay_bar[ny - 1, i]
+        acc[i] += u_bar[1, 0, i] + (u_bar[1, ny - 1, i] if ny > 1 else 0.0)
     for j in range(1, ny - 1):
         for i in range(nx):
-            u_bar[1, j, i] = 0.5 * (ay_bar[j, i] + ay_bar[j + 1, i])
+            v = 0.5 * (ay_bar[j, i] + ay_bar[j + 1, i])
+            u_bar[1, j, i] = v
+            acc[i] += v
+    return acc.sum()
