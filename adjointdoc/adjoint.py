@@ -119,7 +119,7 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
 
 
 #: default memory (bytes) a ReducedFunctional may keep substep states in
-STORE_BYTES = 256 * 2**20
+STORE_BYTES = 128 * 2**20
 
 
 class ReducedFunctional:
@@ -261,7 +261,7 @@ class ReducedFunctional:
             phi = self._forward(u, cache=False, substeps=sub, stages=stg)
         J, dphi, du_direct = self.objective.value_and_derivative(phi, u, p)
         if dphi is None:
-            dphi = np.zeros_like(phi)
+            dphi = np.zeros(phi.shape)  # calloc: untouched pages are free
         du = self._buffer("du", self.shape)
         backward_sweep(p, phi, u, dphi, keep_costate=False, substeps=sub, stages=stg, out=du)
         self.n_backward += 1

@@ -97,19 +97,38 @@ class WeightedSum(Objective):
 
     def value_and_derivative(self, phi, u, problem):
         J = 0.0
-        dphi = np.zeros_like(phi)
-        du = np.zeros_like(u)
+        dphi = du = None
+        own_phi = own_u = False  # whether dphi/du are ours to add into
         for w, t in self.terms:
             j, gp, gu = t.value_and_derivative(phi, u, problem)
             J += w * j
-            if gp is not None:
-                dphi += w * gp
-            if gu is not None:
-                du += w * gu
-        return J, dphi, du
+            dphi, own_phi = _accumulate(dphi, own_phi, w, gp)
+            du, own_u = _accumulate(du, own_u, w, gu)
+            del gp, gu  # free a term's derivatives before the next term makes its own
+        return (J, np.zeros(phi.shape) if dphi is None else dphi,
+                np.zeros(u.shape) if du is None else du)
 
     def describe(self):
         return {"name": "sum", "terms": [{"weight": w, **t.describe()} for w, t in self.terms]}
+
+
+def _accumulate(acc, own, w, g):
+    """``acc + w g`` with as few path-sized arrays as possible: ``(sum, owned)``.
+
+    A term's own derivative is used as it is when its weight is 1 and it is
+    the first (it is never written into: ``owned`` stays false until a second
+    term makes a new sum); ``w g`` is added one level at a time, so that no
+    path-sized temporary appears at the peak of the memory.
+    """
+    if g is None:
+        return acc, own
+    if acc is None:
+        return (g, False) if w == 1.0 else (w * g, True)
+    if not own:
+        acc = acc.copy()
+    for k in range(g.shape[0]):
+        acc[k] += w * g[k]
+    return acc, True
 
 
 class TrackingTerm(Objective):
@@ -245,6 +264,8 @@ class TerminalPotential(Objective):
         return problem.grid.cell_area * float(np.sum(phi[-1] * self.g))
 
     def derivative(self, phi, u, problem):
-        gphi = np.zeros_like(phi)
+        # np.zeros, not zeros_like: the untouched pages of a large calloc'd array cost
+        # nothing to make (zeros_like writes all K + 1 levels: a third of a forward solve)
+        gphi = np.zeros(phi.shape)
         gphi[-1] = problem.grid.cell_area * self.g
         return gphi, None

@@ -106,6 +106,42 @@ def test_taylor_weighted_sum_and_threaded_path():
     assert 2.1 >= taylor_test(J, smooth_control(p, rng), h0=0.5).rate >= 1.9
 
 
+def test_weighted_sum_derivative_is_the_sum_and_never_writes_into_a_term():
+    from adjointdoc.objectives import Objective
+
+    g = Grid(12, 10, 90.0, 82.51)
+    p = TransportProblem(g, 1 / 6, 3, 6.0)
+    rng = np.random.default_rng(8)
+    phi = rng.random((4,) + g.shape)
+    u = rng.standard_normal(p.control_shape)
+
+    class Kept(Objective):
+        """A term that hands out the same derivative arrays at every call."""
+
+        def __init__(self):
+            self.gp, self.gu = rng.random(phi.shape), rng.random(u.shape)
+
+        def value(self, phi, u, problem):
+            return 1.0
+
+        def derivative(self, phi, u, problem):
+            return self.gp, self.gu
+
+    kept = Kept()
+    gp0, gu0 = kept.gp.copy(), kept.gu.copy()
+    objs = _objectives(g)
+    terms = [(1.0, kept), (0.3, objs["control_effort"]), (2.0, objs["tracking"])]
+    total = kept + 0.3 * objs["control_effort"] + 2.0 * objs["tracking"]  # kept first, w = 1
+    J, dphi, du = total.value_and_derivative(phi, u, p)
+    parts = [(w, *t.value_and_derivative(phi, u, p)) for w, t in terms]
+    assert J == pytest.approx(sum(w * j for w, j, _, _ in parts), rel=1e-15)
+    ref_phi = sum(w * gp for w, _, gp, _ in parts if gp is not None)
+    ref_u = sum(w * gu for w, _, _, gu in parts if gu is not None)
+    assert np.allclose(dphi, ref_phi, rtol=1e-15, atol=0)
+    assert np.allclose(du, ref_u, rtol=1e-15, atol=0)
+    assert np.array_equal(kept.gp, gp0) and np.array_equal(kept.gu, gu0)
+
+
 def test_first_order_remainder_of_a_wrong_derivative_is_caught():
     g = Grid(16, 16, 90.0, 82.51)
     p = TransportProblem(g, 1 / 6, 3, 6.0)

@@ -1,0 +1,115 @@
+"""One J + dJ of the DOC functional: wall time, its parts and the peak memory.
+
+Run ``python benchmarks/bench_jdj.py [--n 256] [--part full|transport]``; it
+prints one JSON object. :func:`measure` runs it in a fresh interpreter, because
+the peak resident set size (``ru_maxrss``) of a process only ever grows: a
+clean process is the only way to see the peak of one evaluation.
+
+* ``full``: ``doc_functional(Scenario(nx=n, ny=n))``, the paper's objective
+  ``-P_t + eps * effort``;
+* ``transport``: the same problem with the detection term replaced by a
+  terminal potential, so what remains is the transport, the adjoint sweep and
+  the control effort (the detection part is measured by ``bench_detection``).
+
+The kernels are compiled (or loaded from the on-disk cache) on a small grid
+first; ``baseline_gb`` is the resident size after that, before the evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def _rss_gb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e9
+
+
+def _peak_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+
+
+def run(n: int = 256, part: str = "full", repeat: int = 2) -> dict:
+    from adjointdoc.adjoint import ReducedFunctional, backward_sweep
+    from adjointdoc.doc import doc_functional
+    from adjointdoc.objectives import ControlEffort, TerminalPotential
+    from adjointdoc.scenario import Scenario
+
+    def functional(sc):
+        J = doc_functional(sc)
+        if part == "transport":
+            X, Y = J.problem.grid.mesh()
+            obj = TerminalPotential((X - 45.0) ** 2 / 1000) + ControlEffort(sc.control_effort)
+            J = ReducedFunctional(J.problem, J.phi0, obj)
+        return J
+
+    def control(J, sc):
+        rng = np.random.default_rng(0)
+        return rng.uniform(-0.5, 0.5, J.shape) * sc.u_max_kmh
+
+    small = Scenario.quick()
+    Jw = functional(small)
+    Jw.value_and_derivative(control(Jw, small))  # compile or load the kernels
+    del Jw
+    sc = Scenario(nx=n, ny=n)
+    J = functional(sc)
+    u = control(J, sc)
+    baseline = _rss_gb()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        J.value_and_derivative(u)
+        times.append(time.perf_counter() - t)
+    peak = _peak_gb()
+    p = J.problem
+    # the parts, each the best of two (one call each is seconds at this size)
+    parts = {}
+    t_fwd = []
+    for _ in range(2):
+        t = time.perf_counter()
+        phi = J.state(u, cache=False)
+        t_fwd.append(time.perf_counter() - t)
+    parts["forward_s"] = min(t_fwd)
+    for _, term in J.objective.terms:
+        ts = []
+        for _ in range(2):
+            t = time.perf_counter()
+            term.value_and_derivative(phi, u, p)
+            ts.append(time.perf_counter() - t)
+        parts[f"{term.name}_s"] = min(ts)
+    _, dphi, _ = J.objective.value_and_derivative(phi, u, p)
+    ts = []
+    for _ in range(2):
+        t = time.perf_counter()
+        backward_sweep(p, phi, u, dphi, keep_costate=False)
+        ts.append(time.perf_counter() - t)
+    parts["backward_s"] = min(ts)
+    return {"grid": f"{n}x{n}", "part": part, "intervals": p.n_intervals,
+            "substeps": p.substeps, "threaded": p.parallel, "seconds": min(times),
+            "peak_gb": peak, "baseline_gb": baseline, "parts": parts}
+
+
+def measure(n: int = 256, part: str = "full", timeout: float = 1800) -> dict:
+    """:func:`run` in a fresh interpreter (so that its peak memory is its own)."""
+    env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
+    res = subprocess.run([sys.executable, __file__, "--n", str(n), "--part", part],
+                         capture_output=True, text=True, timeout=timeout, env=env)
+    if res.returncode != 0:
+        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
+    return json.loads(res.stdout)
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=256)
+    ap.add_argument("--part", choices=("full", "transport"), default="full")
+    a = ap.parse_args()
+    print(json.dumps(run(a.n, a.part)))
