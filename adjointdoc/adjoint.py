@@ -2,9 +2,12 @@
 
 The backward sweep is the transpose of the linearised forward solve, substep
 by substep, so the derivative it returns is the exact derivative of the
-discrete J (to round-off). Memory is O(K grid + s grid): the forward pass keeps
-the density at the K + 1 interval boundaries only, and the backward sweep
-recomputes the s substeps of one interval at a time.
+discrete J (to round-off). Memory is O(K grid + s grid) at the least: the
+forward pass keeps the density at the K + 1 interval boundaries, and the
+backward sweep recomputes the s substeps of one interval at a time. Within
+``ReducedFunctional(store_bytes=...)`` the forward also keeps the substep
+states (and SSP-RK2 stages) of as many intervals as fit, and the sweep uses
+them instead of recomputing: the same numbers, bit for bit, for less work.
 
 Names: the *derivative* is the Euclidean dJ/du (one number per
 control entry, what scipy and the Taylor test need); the *gradient* is its L2
@@ -88,11 +91,9 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     else:
         fwd, bwd = kt.advance, kt.advance_adjoint
     ax, ay = np.empty((g.ny, g.nx + 1)), np.empty((g.ny + 1, g.nx))
-    ax_bar, ay_bar = np.empty_like(ax), np.empty_like(ay)
+    ax_bar, ay_bar = np.zeros_like(ax), np.zeros_like(ay)
     for k in range(K - 1, -1, -1):
         problem.faces_at(u, k, ax, ay)
-        ax_bar[:] = 0.0
-        ay_bar[:] = 0.0
         stg = stages[k - first_stage] if k >= first_stage else empty
         if k >= first_sub:
             sub = substeps[k - first_sub]  # kept by the forward pass
@@ -103,8 +104,10 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
             fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store, stg)
             sub = store
         # lam_k = E_k^T lam_{k+1} + dJ/dphi_k, the source added in the kernel's last write
+        # fresh: the first pull-back writes the face cotangents (no zeroing pass); the
+        # wall entries, which it leaves alone, are never read
         bwd(sub, ax, ay, lam[(k + 1) % depth], cx, cy, sch, lim, stp, bool(frozen),
-            lam[k % depth], ax_bar, ay_bar, stg, dJ_dphi[k])
+            lam[k % depth], ax_bar, ay_bar, stg, dJ_dphi[k], True)
         # a NaN or inf in lam_{k+1} reaches every face cotangent it touches and so
         # u_bar[k]: the checksum of the face transpose catches both, at no extra pass
         if not np.isfinite(kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])):

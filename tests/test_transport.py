@@ -234,6 +234,30 @@ def test_interval_driver_matches_numpy_twin(rng, stepper, threaded):
     assert np.array_equal(out, out2)
 
 
+@pytest.mark.parametrize("scheme,stepper", [(0, 0), (1, 1)], ids=["donor-euler", "muscl-ssprk2"])
+@pytest.mark.parametrize("threaded", [False, True], ids=["serial", "threaded"])
+def test_fresh_face_cotangents_equal_accumulating_into_zeros(rng, scheme, stepper, threaded):
+    """``fresh`` overwrites the interior face cotangents: as if they had been zeroed."""
+    phi, ax, ay = random_step_inputs(rng)
+    ax *= 0.5
+    ay *= 0.5
+    lam, src = rng.standard_normal(phi.shape), rng.standard_normal(phi.shape)
+    store = np.empty((3,) + phi.shape)
+    fwd = kt.advance_threaded if threaded else kt.advance
+    bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
+    fwd(phi, ax, ay, 0.1, 0.07, 3, scheme, 1, stepper, np.empty_like(phi), store)
+    outs = []
+    for fresh in (False, True):
+        axb = np.zeros_like(ax) if not fresh else rng.standard_normal(ax.shape)
+        ayb = np.zeros_like(ay) if not fresh else rng.standard_normal(ay.shape)
+        lam0 = np.empty_like(phi)
+        bwd(store, ax, ay, lam, 0.1, 0.07, scheme, 1, stepper, False, lam0, axb, ayb, None, src,
+            fresh)
+        outs.append((lam0, axb[:, 1:-1], ayb[1:-1]))
+    for a, b in zip(*outs, strict=True):
+        assert np.array_equal(a, b)
+
+
 def test_face_kernel_matches_cell_to_face(rng):
     u = rng.standard_normal((2, 7, 9))
     w = rng.standard_normal((2, 7, 9))

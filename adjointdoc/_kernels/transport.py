@@ -169,7 +169,9 @@ def donor_step_parallel(phi, ax, ay, cx, cy, out, base=None):
 
 
 @njit(cache=True, inline="always")
-def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar, extra, scale):
+def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar, extra, scale,
+                        fresh):
+    # with ``fresh`` the face cotangents are written, not added to (0 + x is x exactly)
     ny, nx = phi.shape
     gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
     gy0 = np.empty(nx)
@@ -181,7 +183,8 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
             g = cx * (lam[j, i] - lam[j, i - 1])
             gx[i] = g
             a = ax[j, i]
-            ax_bar[j, i] += g * (phi[j, i - 1] if a >= 0.0 else phi[j, i])
+            ax_bar[j, i] = (0.0 if fresh else ax_bar[j, i]) + g * (
+                phi[j, i - 1] if a >= 0.0 else phi[j, i])
         if j == 0:
             gy0[:] = 0.0
         else:
@@ -189,7 +192,8 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 g = cy * (lam[j, i] - lam[j - 1, i])
                 gy0[i] = g
                 a = ay[j, i]
-                ay_bar[j, i] += g * (phi[j - 1, i] if a >= 0.0 else phi[j, i])
+                ay_bar[j, i] = (0.0 if fresh else ay_bar[j, i]) + g * (
+                    phi[j - 1, i] if a >= 0.0 else phi[j, i])
         if j == ny - 1:
             gy1[:] = 0.0
         else:
@@ -216,7 +220,7 @@ def _scale_add_row(row, extra, scale):
 
 @njit(cache=True)
 def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                       scale=1.0):
+                       scale=1.0, fresh=False):
     """Transpose of :func:`donor_step`, with the face-velocity derivative.
 
     Notes
@@ -224,16 +228,17 @@ def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=
     With the flux cotangent ``g_{i+1/2} = cx (lam_{i+1} - lam_i)``:
     ``phi_bar_i = lam_i + max(a_{i+1/2}, 0) g_{i+1/2} + min(a_{i-1/2}, 0) g_{i-1/2}``
     (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
-    overwritten; ``ax_bar``/``ay_bar`` are accumulated. With ``extra`` (ny, nx)
-    the result is ``scale (phi_bar + extra)`` instead, in the same pass.
+    overwritten; ``ax_bar``/``ay_bar`` are accumulated (with ``fresh``, their
+    interior faces overwritten: no zeroing pass). With ``extra`` (ny, nx) the
+    result is ``scale (phi_bar + extra)`` instead, in the same pass.
     """
     _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar,
-                        extra, scale)
+                        extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True)
 def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                                scale=1.0):
+                                scale=1.0, fresh=False):
     """Thread-parallel twin of :func:`donor_step_adjoint`.
 
     Row j owns the x faces of row j and the y face between rows j-1 and j, so
@@ -244,7 +249,7 @@ def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_ba
     for c in prange(nchunk):
         _donor_adjoint_rows(
             phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
-            phi_bar, ax_bar, ay_bar, extra, scale,
+            phi_bar, ax_bar, ay_bar, extra, scale, fresh,
         )
 
 
@@ -433,7 +438,7 @@ def _gather_row_y(j, ny, base, acc, lr, dmy, dpy, zero, out):
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb, sb,
-                         dm, dp):
+                         dm, dp, fresh):
     # x part of row j: ax_bar[j] += ..., acc = this row's x contribution to phi_bar
     nx = phi.shape[1]
     _slope_row_x(phi, j, limiter, sx)
@@ -442,7 +447,8 @@ def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, 
         g[i] = gi
         left = phi[j, i - 1] + 0.5 * sx[i - 1]
         right = phi[j, i] - 0.5 * sx[i]
-        ax_bar[j, i] += gi * (left if ax[j, i] >= 0.0 else right)
+        ax_bar[j, i] = (0.0 if fresh else ax_bar[j, i]) + gi * (
+            left if ax[j, i] >= 0.0 else right)
     for i in range(nx):
         lb[i] = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
         rb[i] = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
@@ -451,7 +457,7 @@ def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, 
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy, lr, dmy, dpy,
-                         lb, rb, sb):
+                         lb, rb, sb, fresh):
     # row r into ring slot r % 3: its y slope (sy), lr and dm/dp of _cell_cotangents_y.
     # With ``face`` the velocity cotangent of y face r (between rows r-1 and r, whose
     # slope is in the ring) is accumulated; halo rows of a chunk leave it to the chunk
@@ -467,7 +473,8 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
                 gi = cy * (lam[r, i] - lam[r - 1, i])
                 lower = phi[r - 1, i] + 0.5 * sl[i]
                 upper = phi[r, i] - 0.5 * s0[i]
-                ay_bar[r, i] += gi * (lower if ay[r, i] >= 0.0 else upper)
+                ay_bar[r, i] = (0.0 if fresh else ay_bar[r, i]) + gi * (
+                    lower if ay[r, i] >= 0.0 else upper)
         for i in range(nx):
             rb[i] = min(ay[r, i], 0.0) * (cy * (lam[r, i] - lam[r - 1, i]))
     else:
@@ -482,7 +489,7 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
-                        ay_bar, extra, scale):
+                        ay_bar, extra, scale, fresh):
     # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
     # three-row ring holds; each row of phi_bar is written once
     ny, nx = phi.shape
@@ -494,15 +501,15 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
     lb, rb, acc, sb, dmx, dpx, lr, dmy, dpy, zero = _pullback_buffers(nx)
     if j0 > 0:
         _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0 - 1, False, ay_bar, sy, lr,
-                             dmy, dpy, lb, rb, sb)
+                             dmy, dpy, lb, rb, sb, fresh)
     _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0, True, ay_bar, sy, lr, dmy, dpy,
-                         lb, rb, sb)
+                         lb, rb, sb, fresh)
     for j in range(j0, j1):
         if j + 1 < ny:
             _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j + 1, j + 1 < j1, ay_bar,
-                                 sy, lr, dmy, dpy, lb, rb, sb)
+                                 sy, lr, dmy, dpy, lb, rb, sb, fresh)
         _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb,
-                             sb, dmx, dpx)
+                             sb, dmx, dpx, fresh)
         _gather_row_y(j, ny, lam[j], acc, lr, dmy, dpy, zero, phi_bar[j])
         if extra is not None:
             _scale_add_row(phi_bar[j], extra[j], scale)
@@ -512,7 +519,7 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
 # and that branch keeps LLVM from vectorising the limiter partials (3x slower)
 @njit(cache=True, error_model="numpy")
 def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar,
-                       extra=None, scale=1.0):
+                       extra=None, scale=1.0, fresh=False):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -523,15 +530,16 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     derivative is replaced by its frozen weights (for van Leer
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
     derivative already equals its frozen selection. ``phi_bar`` is overwritten,
-    velocity cotangents accumulated; ``extra``/``scale`` as in :func:`donor_step_adjoint`.
+    velocity cotangents accumulated; ``extra``/``scale``/``fresh`` as in
+    :func:`donor_step_adjoint`.
     """
     _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
-                        ax_bar, ay_bar, extra, scale)
+                        ax_bar, ay_bar, extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
-                                ay_bar, extra=None, scale=1.0):
+                                ay_bar, extra=None, scale=1.0, fresh=False):
     """Thread-parallel twin of :func:`muscl_step_adjoint`.
 
     Each chunk of rows recomputes the y terms of the row on either side of it
@@ -541,7 +549,8 @@ def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_b
     nchunk = max(1, min(ny // 16, 8))
     for c in prange(nchunk):
         _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, c * ny // nchunk,
-                            (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar, extra, scale)
+                            (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar, extra, scale,
+                            fresh)
 
 
 # ----------------------------------------------------------------------------
@@ -564,12 +573,13 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, extra, scale):
+                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False):
     if scheme == DONOR:
-        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale)
+        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
+                           fresh)
     else:
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar, extra, scale)
+                           phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 @njit(cache=True)
@@ -591,13 +601,13 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
 
 @njit(cache=True, inline="always")
 def _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar, ax_bar,
-                         ay_bar, stage, stage_bar):
+                         ay_bar, stage, stage_bar, fresh):
     # SSP-RK2 transpose with both factors 1/2 of the face cotangents taken out: with
     # S = E'(p1)^T lam (= 2 p1_bar), phi_bar = (S + E'(phi)^T-part(S) + lam) / 2, and
     # ax_bar/ay_bar receive *twice* the true cotangent. Scaling by 2 is exact in
     # binary floating point, so the numbers equal those of the halved form.
     _euler_adjoint(stage, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   stage_bar, ax_bar, ay_bar, None, 1.0)
+                   stage_bar, ax_bar, ay_bar, None, 1.0, fresh)
     _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
                    phi_bar, ax_bar, ay_bar, lam, 0.5)
 
@@ -631,7 +641,7 @@ def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
         _scale(ax_bar, 2.0)
         _scale(ay_bar, 2.0)
         _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar,
-                             ax_bar, ay_bar, stage, stage_bar)
+                             ax_bar, ay_bar, stage, stage_bar, False)
         _scale(ax_bar, 0.5)
         _scale(ay_bar, 0.5)
 
@@ -681,7 +691,7 @@ def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, st
 
 @njit(cache=True, inline="always")
 def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                     lam_start, ax_bar, ay_bar, stages, source):
+                     lam_start, ax_bar, ay_bar, stages, source, fresh):
     nsub = store.shape[0]
     ny, nx = lam_end.shape
     rk2 = stepper == SSPRK2
@@ -689,25 +699,26 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
     stage = np.empty((ny, nx)) if (rk2 and not have) else np.empty((1, 1))
     stage_bar = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
     tmp = np.empty((ny, nx)) if nsub > 1 else lam_start
-    if rk2:  # every substep halves its face cotangents: take the factor out of the loop
+    if rk2 and not fresh:  # every substep halves its face cotangents: take the factor out
         _scale(ax_bar, 2.0)
         _scale(ay_bar, 2.0)
     src = lam_end
     for s in range(nsub - 1, -1, -1):
         # ping-pong so that the last pull-back (s = 0) writes into ``lam_start``
         dst = lam_start if s % 2 == 0 else tmp
+        first = fresh and s == nsub - 1  # the first pull-back writes the face cotangents
         if rk2:
             st = stages[s] if have else stage
             if not have:
                 _euler(store[s], ax, ay, cx, cy, scheme, limiter, st)
             _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen, dst,
-                                 ax_bar, ay_bar, st, stage_bar)
+                                 ax_bar, ay_bar, st, stage_bar, first)
         elif s == 0 and source is not None:  # add the source in the last write
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
-                           dst, ax_bar, ay_bar, source, 1.0)
+                           dst, ax_bar, ay_bar, source, 1.0, first)
         else:
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
-                           dst, ax_bar, ay_bar, None, 1.0)
+                           dst, ax_bar, ay_bar, None, 1.0, first)
         src = dst
     if rk2:
         _scale(ax_bar, 0.5)
@@ -720,21 +731,22 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
 
 @njit(cache=True)
 def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                    lam_start, ax_bar, ay_bar, stages=None, source=None):
+                    lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False):
     """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
 
     ``store`` holds the substep start states written by :func:`advance`, and
     ``stages`` (optional) its SSP-RK2 intermediates, which are recomputed
     otherwise. ``lam_start`` is overwritten (it must not alias ``lam_end``),
     plus ``source`` (ny, nx) if given (the adjoint source of the interval's
-    start); ``ax_bar``/``ay_bar`` are accumulated.
+    start); ``ax_bar``/``ay_bar`` are accumulated, or with ``fresh`` their
+    interior faces overwritten (the wall entries are left as they are).
     """
     if stages is None:
         _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source)
+                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source, fresh)
     else:
         _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                         lam_start, ax_bar, ay_bar, stages, source)
+                         lam_start, ax_bar, ay_bar, stages, source, fresh)
 
 
 # Threaded drivers. They loop in Python on purpose: a cached serial @njit
@@ -775,17 +787,17 @@ def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, 
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0):
+                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False):
     if scheme == DONOR:
         donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
-                                    scale)
+                                    scale, fresh)
     else:
         muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar, extra, scale)
+                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                             lam_start, ax_bar, ay_bar, stages=None, source=None):
+                             lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False):
     """Thread-parallel twin of :func:`advance_adjoint`."""
     nsub = store.shape[0]
     rk2 = stepper == SSPRK2
@@ -793,23 +805,25 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
     stage = np.empty_like(lam_end) if (rk2 and not have) else None
     stage_bar = np.empty_like(lam_end) if rk2 else None
     tmp = np.empty_like(lam_end) if nsub > 1 else lam_start
-    if rk2:
+    if rk2 and not fresh:
         ax_bar *= 2.0
         ay_bar *= 2.0
     src = lam_end
     for s in range(nsub - 1, -1, -1):
         dst = lam_start if s % 2 == 0 else tmp
+        first = fresh and s == nsub - 1
         if rk2:
             st = stages[s] if have else stage
             if not have:
                 _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, st)
             _euler_adjoint_threaded(st, ax, ay, src, cx, cy, scheme, limiter, frozen,
-                                    stage_bar, ax_bar, ay_bar)
+                                    stage_bar, ax_bar, ay_bar, None, 1.0, first)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
                                     frozen, dst, ax_bar, ay_bar, src, 0.5)
         else:
             _euler_adjoint_threaded(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
-                                    dst, ax_bar, ay_bar, source if s == 0 else None)
+                                    dst, ax_bar, ay_bar, source if s == 0 else None, 1.0,
+                                    first)
         src = dst
     if rk2:
         ax_bar *= 0.5
