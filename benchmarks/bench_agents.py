@@ -64,18 +64,28 @@ def time_run(n: int, steps: int, parallel: bool, phi: np.ndarray, repeats: int =
     """Marginal ns per agent-step and the fixed per-call overhead in seconds.
 
     Each call has a fixed cost (deployment sampling, blurring the target,
-    building the Dataset); timing ``steps`` and ``2 steps`` and differencing
-    removes it, so the per-agent-step figure is the cost of the time loop.
-    The best of ``repeats`` pairs is kept (the machine is shared).
+    building the Dataset). Runs of ``steps``, ``2 steps`` and ``3 steps`` (the
+    best of ``repeats`` each, the machine is shared) are fitted by
+    ``t = overhead + cost * steps`` with both terms >= 0 (non-negative least
+    squares): neither figure can come out negative, and the cost rests on the
+    whole span of run lengths instead of on one difference of two short runs.
     """
-    best = (math.inf, math.inf)
-    for r in range(repeats):
-        t1 = _wall(n, steps, parallel, phi, r)
-        t2 = _wall(n, 2 * steps, parallel, phi, r)
-        per = (t2 - t1) / (n * steps) * 1e9
-        if per < best[0]:
-            best = (per, max(t1 - (t2 - t1), 0.0))
-    return best
+    from scipy.optimize import nnls
+
+    lengths = np.array([steps, 2 * steps, 3 * steps], dtype=float)
+    t = np.array([min(_wall(n, int(m), parallel, phi, r) for r in range(repeats))
+                  for m in lengths])
+    (overhead, cost), _ = nnls(np.column_stack([np.ones(3), lengths]), t)
+    return cost / n * 1e9, overhead
+
+
+def steps_for(n: int, work: float) -> int:
+    """Steps per timing so that one run does about ``work`` agent-steps (at least 20).
+
+    At 10^3 agents a fixed step count would time mostly the per-call overhead;
+    the same work at every N keeps the loop well above it.
+    """
+    return max(20, int(math.ceil(work / n)))
 
 
 def run(quick: bool = False, full_run: bool = False) -> dict:
@@ -84,7 +94,7 @@ def run(quick: bool = False, full_run: bool = False) -> dict:
     Parameters
     ----------
     quick : bool
-        Fewer steps (60 and 120 instead of 360 and 720) and one repeat.
+        Shorter runs (1.5e6 instead of 1e7 agent-steps per timing) and one repeat.
     full_run : bool
         Also run 10^5 agents x 4320 steps for real (about a minute or two).
 
@@ -96,7 +106,7 @@ def run(quick: bool = False, full_run: bool = False) -> dict:
         ``projected_1e5_x_4320_s`` and, with ``full_run``, ``measured_1e5_x_4320_s``.
     """
     phi = target_mixture()
-    steps = 60 if quick else 360
+    work = 1.5e6 if quick else 1e7  # agent-steps per timed run
     repeats = 1 if quick else 2
     # compile (or load from cache) both modes outside the timings
     for par in (False, True):
@@ -104,12 +114,12 @@ def run(quick: bool = False, full_run: bool = False) -> dict:
     ns = [10**3, 10**4, 10**5]
     out: dict = {
         "threads": numba.get_num_threads(),
-        "steps": steps,
+        "steps": {n: steps_for(n, work) for n in ns},
         "ns_per_agent_step": {},
         "overhead_s": {},
     }
     for mode, par in (("serial", False), ("parallel", True)):
-        res = {n: time_run(n, steps, par, phi, repeats) for n in ns}
+        res = {n: time_run(n, out["steps"][n], par, phi, repeats) for n in ns}
         out["ns_per_agent_step"][mode] = {n: v[0] for n, v in res.items()}
         out["overhead_s"][mode] = {n: v[1] for n, v in res.items()}
     best = {n: min(out["ns_per_agent_step"][m][n] for m in ("serial", "parallel")) for n in ns}
@@ -130,7 +140,7 @@ def run(quick: bool = False, full_run: bool = False) -> dict:
 
 
 def _print(res: dict) -> None:
-    print(f"threads={res['threads']}  steps per timing={res['steps']}")
+    print(f"threads={res['threads']}  steps per timing (x1, x2, x3)={res['steps']}")
     print(f"{'N':>8} {'serial ns':>10} {'parallel ns':>12} {'best ns':>9} {'setup s':>8}")
     for n, b in res["best"].items():
         s = res["ns_per_agent_step"]["serial"][n]

@@ -3,20 +3,33 @@
 Usage::
 
     python benchmarks/run.py            # full: grids 128^2, 512^2, 2048^2
-    python benchmarks/run.py --quick    # under a minute
+    python benchmarks/run.py --quick    # a few minutes: smaller grids, no 256^2 J + dJ
     python benchmarks/run.py --json     # one JSON object with every figure and ratio
 
 The machines are shared and noisy, so every figure is the minimum of several
-repeats and the targets are stated as ratios measured in the same run:
+repeats, the targets are stated as ratios measured in the same run (the calls
+of a ratio interleaved), one-thread figures are CPU time of the process (not
+counting the time other jobs get), and a cost is never the difference of two
+short timings (the agents' cost per step is a non-negative least-squares slope
+over several run lengths). The load average before and after the run is
+recorded with the results.
 
 * kernel ns per cell update against the NumPy twin of the same step and against
   a streaming pass over the same arrays (3 in, 1 out: the bandwidth limit);
 * one gradient (forward + adjoint sweep with the velocity derivative) against
-  one forward solve, 512^2 over 100 steps;
+  one forward solve, 512^2 over 100 steps, in two layouts;
+* the control-effort kernels against their NumPy twin;
 * finite differences against the adjoint at 10, 100 and 1000 control parameters;
 * P_t + its derivative against one forward solve on the scenario grid;
+* one J + dJ of the DOC functional at 256^2 in a fresh process: time, parts and
+  peak memory (benchmarks/bench_jdj.py);
+* the Numba gradient against ``jax.grad`` of the same discretisation
+  (benchmarks/bench_jax.py; skipped with a message when JAX is not installed);
 * agents: cost per agent-step from 10^3 to 10^5 (benchmarks/bench_agents.py);
 * the import time of the package with a warm Numba cache.
+
+``targets`` in the output holds one figure per target under a stable key;
+:data:`TARGETS` gives each key's meaning and limit.
 """
 
 from __future__ import annotations
@@ -33,20 +46,63 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+#: key -> (what it is, comparison, limit); "x over y" of two programs is a speed-up
+TARGETS = {
+    "gradient_over_forward_donor_100x1": ("gradient / forward into a reused buffer, donor, "
+                                          "100 intervals x 1 substep, 512^2", "<=", 3.0),
+    "gradient_over_forward_donor_10x10": ("gradient / forward, donor, 10 x 10", "<=", 3.0),
+    "gradient_over_forward_muscl_100x1": ("gradient / forward, MUSCL van Leer + SSP-RK2, 100 x 1",
+                                          "<=", 3.5),
+    "gradient_over_forward_muscl_10x10": ("gradient / forward, MUSCL + SSP-RK2, 10 x 10",
+                                          "<=", 3.5),
+    "muscl_adjoint_over_forward_step": ("MUSCL van Leer adjoint step / forward step, serial",
+                                        "<=", 3.0),
+    "effort_kernel_over_numpy": ("control effort + derivatives: NumPy twin time / kernel time",
+                                 ">=", 1.0),
+    "jdj_256_seconds": ("one J + dJ of the DOC functional at 256^2, s", "<=", 4.0),
+    "jdj_256_peak_gb": ("peak resident memory of that process, GB", "<=", 1.0),
+    "numba_over_jax_gradient": ("jax.grad time / Numba gradient time, donor 256^2 x 100",
+                                ">=", 5.0),
+}
 
-def best_time(f, repeat: int = 5, min_time: float = 0.05) -> float:
-    """Minimum wall time per call (s); each sample loops until ``min_time``."""
+
+#: the clock of one-thread figures: the CPU time of this process, which does not
+#: count the time the scheduler gives to other jobs on a loaded machine (wall time
+#: does). Threaded figures use wall time (CPU time would add up the threads).
+CPU = time.process_time
+WALL = time.perf_counter
+
+
+def best_time(f, repeat: int = 5, min_time: float = 0.05, clock=WALL) -> float:
+    """Minimum time per call (s) on ``clock``; each sample loops until ``min_time``."""
     f()  # warm (compile, caches)
     best = np.inf
     for _ in range(repeat):
-        n, t0 = 0, time.perf_counter()
+        n, t0 = 0, clock()
         while True:
             f()
             n += 1
-            dt = time.perf_counter() - t0
+            dt = clock() - t0
             if dt >= min_time:
                 break
         best = min(best, dt / n)
+    return best
+
+
+def best_times(fs: dict, repeat: int = 5, clock=WALL) -> dict:
+    """Minimum time of each callable on ``clock``, the calls interleaved.
+
+    One call of each per round, so that a change of the machine's load falls
+    on all of them alike and their ratios stay fair.
+    """
+    for f in fs.values():
+        f()  # warm
+    best = dict.fromkeys(fs, np.inf)
+    for _ in range(repeat):
+        for name, f in fs.items():
+            t0 = clock()
+            f()
+            best[name] = min(best[name], clock() - t0)
     return best
 
 
@@ -75,7 +131,8 @@ def kernel_table(sizes, repeat):
         ns = {}
 
         def t(name, f):
-            ns[name] = 1e9 * best_time(f, rep) / cells
+            clock = WALL if "parallel" in name else CPU
+            ns[name] = 1e9 * best_time(f, rep, clock=clock) / cells
 
         t("stream_serial", lambda: kt.stream_3in_1out(a, b, c, out))
         numba.set_num_threads(threads)
@@ -99,6 +156,15 @@ def kernel_table(sizes, repeat):
           lambda: kt.donor_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb))
         t("muscl_adjoint_serial",
           lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb))
+        t("muscl_adjoint_parallel",
+          lambda: kt.muscl_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb,
+                                                 ayb))
+        ns["ratio_muscl_adjoint_vs_forward_serial"] = (
+            ns["muscl_adjoint_serial"] / ns["muscl_vanleer_serial"])
+        ns["ratio_muscl_adjoint_vs_forward_parallel"] = (
+            ns["muscl_adjoint_parallel"] / ns["muscl_vanleer_parallel"])
+        ns["ratio_donor_adjoint_vs_forward_serial"] = (
+            ns["donor_adjoint_serial"] / ns["donor_serial"])
         ns["ratio_donor_serial_vs_stream_serial"] = ns["donor_serial"] / ns["stream_serial"]
         ns["ratio_numpy_vs_donor_serial"] = ns["donor_numpy"] / ns["donor_serial"]
         ns["ratio_muscl_rk2_per_stage_vs_donor"] = (
@@ -109,12 +175,15 @@ def kernel_table(sizes, repeat):
     return rows
 
 
-def gradient_ratio(n=512, steps=100, repeat=3):
+def gradient_ratio(n=512, steps=100, repeat=7):
     """One gradient against one forward solve, n^2 grid, ``steps`` substeps in all.
 
-    Two layouts: 100 intervals of one substep (the backward sweep needs no
-    recomputation) and 10 intervals of 10 substeps (the sweep recomputes each
-    interval's substeps, keeping memory O(K grid + s grid)).
+    Two layouts: 100 intervals of one substep (no substep to keep) and 10
+    intervals of 10 substeps (the forward keeps them within
+    ``ReducedFunctional.store_bytes``, the sweep recomputes the rest). The
+    forward is ``problem.forward``, which returns a new (K + 1) n^2 array;
+    ``ratio_vs_forward_into_buffer`` divides by a forward that writes into a
+    reused one instead (the kernel work alone), which is the stricter figure.
     """
     from adjointdoc.adjoint import ReducedFunctional
     from adjointdoc.grid import Grid
@@ -133,21 +202,64 @@ def gradient_ratio(n=512, steps=100, repeat=3):
         assert p.substeps * p.n_intervals == steps, (p.substeps, p.n_intervals)
         phi0 = g.gaussian((40, 45), 150.0)
         u = np.full(p.control_shape, 2.0)
-        J = ReducedFunctional(p, phi0, TerminalPotential((X - 60) ** 2 / 1000))
-        tf = best_time(lambda: p.forward(phi0, u, validate=False), repeat, 0.0)
+        pot = TerminalPotential((X - 60) ** 2 / 1000)
+        J = ReducedFunctional(p, phi0, pot)  # the default store_bytes
+        J_all = ReducedFunctional(p, phi0, pot, store_bytes=2**40)  # keeps every substep
+        buf = np.empty((p.n_intervals + 1,) + g.shape)
 
-        def grad():
-            J._cache_u = None  # force a fresh forward solve: gradient = forward + backward
-            J.value_and_derivative(u)
+        def grad(F):
+            F._cache_u = None  # force a fresh forward solve: gradient = forward + backward
+            F.value_and_derivative(u)
 
-        tg = best_time(grad, repeat, 0.0)
-        out[f"{scheme}/{stepper} {steps // s}x{s}"] = {"forward_s": tf, "gradient_s": tg,
-                                                        "ratio": tg / tf}
+        t = best_times({"forward": lambda: p.forward(phi0, u, validate=False),
+                        "buffer": lambda: p.forward(phi0, u, validate=False, out=buf),
+                        "gradient": lambda: grad(J), "all_kept": lambda: grad(J_all)},
+                       repeat, clock=CPU)  # one thread: CPU time
+        tf, tb, tg = t["forward"], t["buffer"], t["gradient"]
+        out[f"{scheme}/{stepper} {steps // s}x{s}"] = {
+            "forward_s": tf, "forward_into_buffer_s": tb, "gradient_s": tg,
+            "gradient_all_kept_s": t["all_kept"], "ratio": tg / tf,
+            "ratio_vs_forward_into_buffer": tg / tb,
+            "all_kept_ratio_vs_forward_into_buffer": t["all_kept"] / tb,
+            # intervals whose (substeps, stages) are kept, and the bytes that keeping all takes
+            "kept": J._store_plan(),
+            "all_kept_bytes": sum(J_all._store_plan()) * p.substeps * n * n * 8}
     return out
 
 
-def fd_vs_adjoint(counts=(10, 100, 1000), n=48):
-    """Gradient of J(c) = J(sum_i c_i B_i) by the adjoint vs by forward differences."""
+def effort_ratio(n=128, K=72, repeat=3):
+    """Control effort with both derivatives: the Numba kernels against the NumPy twin."""
+    from adjointdoc._kernels import reference as R
+    from adjointdoc.grid import Grid
+    from adjointdoc.objectives import ControlEffort
+    from adjointdoc.transport import Discretization, TransportProblem
+
+    g = Grid(n, n, 90.0, 90.0)
+    res = {}
+    rng = np.random.default_rng(0)
+    for parallel in (False, True):
+        disc = Discretization("muscl", "vanleer", "ssprk2", parallel=parallel)
+        p = TransportProblem(g, 1 / 6, K, 6.0, discretization=disc)
+        u = rng.uniform(-6.0, 6.0, p.control_shape)
+        phi = rng.random((K + 1,) + g.shape)
+        E = ControlEffort(1e-5)
+        res["threaded_s" if parallel else "serial_s"] = best_time(
+            lambda: E.value_and_derivative(phi, u, p), repeat, 0.0,
+            clock=WALL if parallel else CPU)
+    res["numpy_s"] = best_time(lambda: R.control_effort(phi[:-1], u, None, 1.0, 1, 1), 2, 0.0,
+                               clock=CPU)
+    res["grid"] = f"{n}x{n}"
+    res["intervals"] = K
+    res["numpy_over_kernel"] = res["numpy_s"] / min(res["serial_s"], res["threaded_s"])
+    return res
+
+
+def fd_vs_adjoint(counts=(10, 100, 1000), n=48, repeat=3):
+    """Gradient of J(c) = J(sum_i c_i B_i) by the adjoint vs by forward differences.
+
+    The adjoint figure is the best of ``repeat`` gradients; the finite-difference
+    one is ``m + 1`` times the best single evaluation of J (it is m + 1 of them).
+    """
     from adjointdoc.adjoint import ReducedFunctional
     from adjointdoc.grid import Grid
     from adjointdoc.objectives import TerminalPotential
@@ -168,20 +280,26 @@ def fd_vs_adjoint(counts=(10, 100, 1000), n=48):
             return 3.0 + np.tensordot(cc, B, axes=1)
 
         uc = u_of(c)
-        t0 = time.perf_counter()
-        J._cache_u = None
-        _, d = J.value_and_derivative(uc)  # one forward + one adjoint sweep, whatever m is
-        t_adj = time.perf_counter() - t0
-        g_adj = np.tensordot(B, d, axes=([1, 2, 3, 4], [0, 1, 2, 3]))  # chain rule to c
-        t0 = time.perf_counter()
+
+        def adjoint_gradient():
+            J._cache_u = None  # one forward + one adjoint sweep, whatever m is
+            return J.value_and_derivative(uc)[1]
+
+        t_adj = best_time(adjoint_gradient, repeat, 0.0)
+        g_adj = np.tensordot(B, adjoint_gradient(), axes=([1, 2, 3, 4], [0, 1, 2, 3]))
         h = 1e-6
-        J0 = J.value(u_of(c))
+        J0 = J.value(uc)
         g_fd = np.empty(m)
         for i in range(m):
             e = np.zeros(m)
             e[i] = h
             g_fd[i] = (J.value(u_of(c + e)) - J0) / h
-        t_fd = time.perf_counter() - t0
+
+        def one_value():
+            J._cache_u = None
+            J.value(uc)
+
+        t_fd = (m + 1) * best_time(one_value, repeat, 0.0)
         res[str(m)] = {"adjoint_s": t_adj, "fd_s": t_fd, "fd_over_adjoint": t_fd / t_adj,
                        "max_rel_diff": float(np.max(np.abs(g_fd - g_adj))
                                              / np.max(np.abs(g_adj)))}
@@ -214,21 +332,59 @@ def import_time():
     return {"import_adjointdoc_s": min(ts)}
 
 
+def targets(res: dict) -> dict:
+    """One figure per target (``TARGETS``), None where it was not measured."""
+    grad = res["gradient_vs_forward"]
+
+    def g(key):
+        # against a forward that writes into a reused buffer, as ReducedFunctional.state
+        # does from the second call on: the kernel work alone, and steady where the
+        # first touch of a fresh (K + 1) n^2 array (the kernel's page faults) is not
+        return next((v["ratio_vs_forward_into_buffer"] for k, v in grad.items()
+                     if k.startswith(key)), None)
+
+    big = "512x512"  # in both the quick and the full table
+    jdj = res.get("jdj_256", {})
+    jax = res.get("jax", {})
+    return {
+        "gradient_over_forward_donor_100x1": g("donor/euler 100x1"),
+        "gradient_over_forward_donor_10x10": g("donor/euler 10x10"),
+        "gradient_over_forward_muscl_100x1": g("muscl/ssprk2 100x1"),
+        "gradient_over_forward_muscl_10x10": g("muscl/ssprk2 10x10"),
+        "muscl_adjoint_over_forward_step":
+            res["kernels_ns_per_cell"][big]["ratio_muscl_adjoint_vs_forward_serial"],
+        "effort_kernel_over_numpy": res["effort"]["numpy_over_kernel"],
+        "jdj_256_seconds": jdj.get("seconds"),
+        "jdj_256_peak_gb": jdj.get("peak_gb"),
+        "numba_over_jax_gradient": jax.get("numba_over_jax_gradient"),
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small sizes, under a minute")
+    ap.add_argument("--quick", action="store_true", help="small sizes, a few minutes")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import bench_jax
+    import bench_jdj
     import numba
 
     res = {"machine": {"cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
-                       "numba": numba.__version__, "numpy": np.__version__}}
+                       "numba": numba.__version__, "numpy": np.__version__,
+                       "load_average_before": os.getloadavg()}}
     res["kernels_ns_per_cell"] = kernel_table((128, 512) if args.quick else (128, 512, 2048),
                                               repeat=3 if args.quick else 5)
     res["gradient_vs_forward"] = gradient_ratio(n=256 if args.quick else 512)
+    res["effort"] = effort_ratio(n=64 if args.quick else 128)
     res["fd_vs_adjoint"] = fd_vs_adjoint((10, 100) if args.quick else (10, 100, 1000))
     res["detection"] = detection_ratio(args.quick)
+    if args.quick:
+        res["jdj_256"] = {"skipped": "--quick: run without it for the 256^2 J + dJ"}
+    else:
+        res["jdj_256"] = bench_jdj.measure(256, "full")
+        res["jdj_256_transport"] = bench_jdj.measure(256, "transport")
+    res["jax"] = bench_jax.measure(n=128 if args.quick else 256)
     res["import"] = import_time()
     try:
         import bench_agents
@@ -236,6 +392,9 @@ def main(argv=None) -> int:
         res["agents"] = bench_agents.run(quick=True if args.quick else False)
     except Exception as e:  # the agents benchmark is optional here; report why it failed
         res["agents"] = {"error": f"{type(e).__name__}: {e}"}
+    res["machine"]["load_average_after"] = os.getloadavg()
+    res["targets"] = targets(res)
+    res["target_limits"] = {k: f"{op} {lim}" for k, (_, op, lim) in TARGETS.items()}
     if args.json:
         print(json.dumps(res, indent=1, default=float))
     else:
@@ -252,7 +411,12 @@ def _print(res):
     print("\ngradient / forward (one run, same machine):")
     for k, v in res["gradient_vs_forward"].items():
         print(f"  {k:<22} forward {v['forward_s'] * 1e3:8.1f} ms  gradient "
-              f"{v['gradient_s'] * 1e3:8.1f} ms  ratio {v['ratio']:.2f}")
+              f"{v['gradient_s'] * 1e3:8.1f} ms  ratio {v['ratio']:.2f} "
+              f"(vs forward into a buffer {v['ratio_vs_forward_into_buffer']:.2f})")
+    e = res["effort"]
+    print(f"\ncontrol effort {e['grid']} x {e['intervals']}: kernels {e['serial_s'] * 1e3:.1f} ms "
+          f"serial, {e['threaded_s'] * 1e3:.1f} ms threaded, "
+          f"NumPy twin {e['numpy_s'] * 1e3:.0f} ms")
     print("\nfinite differences vs adjoint:")
     for m, v in res["fd_vs_adjoint"].items():
         print(f"  {m:>5} parameters: adjoint {v['adjoint_s'] * 1e3:7.1f} ms, FD "
@@ -262,8 +426,15 @@ def _print(res):
     print(f"\nP_t + derivative on {d['grid']} x {d['intervals']} intervals: "
           f"{d['P_t_and_derivative_s'] * 1e3:.0f} ms = {d['ratio']:.1f} forward solves "
           f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval)")
+    for key in ("jdj_256", "jdj_256_transport", "jax"):
+        print(f"\n{key}: {res.get(key)}")
     print(f"\nimport adjointdoc: {res['import']['import_adjointdoc_s'] * 1e3:.0f} ms")
     print(f"\nagents: {res['agents']}")
+    print("\ntargets:")
+    for k, (what, op, lim) in TARGETS.items():
+        v = res["targets"][k]
+        shown = "not measured" if v is None else f"{v:.3g}"
+        print(f"  {k:<36} {shown:>12}  (target {op} {lim}: {what})")
 
 
 if __name__ == "__main__":

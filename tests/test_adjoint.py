@@ -142,6 +142,22 @@ def test_weighted_sum_derivative_is_the_sum_and_never_writes_into_a_term():
     assert np.array_equal(kept.gp, gp0) and np.array_equal(kept.gu, gu0)
 
 
+def test_derivative_equals_jax_grad_of_the_same_scheme():
+    """An independent reference: JAX differentiates its own donor-cell program."""
+    pytest.importorskip("jax")
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_jax.py"
+    spec = importlib.util.spec_from_file_location("bench_jax", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    p, J, phi0, pot, u = bench._problem(24, 12)
+    d_jax, _ = bench.jax_gradient(p, phi0, pot, u)
+    d = J.derivative(u)
+    assert np.max(np.abs(d - d_jax)) <= 1e-12 * np.max(np.abs(d))
+
+
 def test_first_order_remainder_of_a_wrong_derivative_is_caught():
     g = Grid(16, 16, 90.0, 82.51)
     p = TransportProblem(g, 1 / 6, 3, 6.0)
