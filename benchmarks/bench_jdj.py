@@ -2,14 +2,17 @@
 
 Run ``python benchmarks/bench_jdj.py [--n 256] [--part full|transport]``; it
 prints one JSON object. :func:`measure` runs it in a fresh interpreter, because
-the peak resident set size (``ru_maxrss``) of a process only ever grows: a
-clean process is the only way to see the peak of one evaluation.
+the peak resident set size (``VmHWM``) of a process only ever grows: a clean
+process is the only way to see the peak of one evaluation.
 
 * ``full``: ``doc_functional(Scenario(nx=n, ny=n))``, the paper's objective
   ``-P_t + eps * effort``;
 * ``transport``: the same problem with the detection term replaced by a
   terminal potential, so what remains is the transport, the adjoint sweep and
   the control effort (the detection part is measured by ``bench_detection``).
+
+``--serial`` runs the one-thread kernels (on a loaded 2-core machine the
+threaded ones wait for the busy core at every step and lose).
 
 The kernels are compiled (or loaded from the on-disk cache) on a small grid
 first; ``baseline_gb`` is the resident size after that, before the evaluation.
@@ -20,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
@@ -28,28 +30,43 @@ import time
 import numpy as np
 
 
+def _status_gb(field: str) -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) / 1e6  # kB
+    raise KeyError(field)
+
+
 def _rss_gb() -> float:
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e9
+    return _status_gb("VmRSS")
 
 
 def _peak_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+    # VmHWM, the high-water mark of this process's own memory map. Not ru_maxrss:
+    # Linux carries that over exec, so a child of a large parent reports the parent's
+    return _status_gb("VmHWM")
 
 
-def run(n: int = 256, part: str = "full", repeat: int = 2) -> dict:
+def run(n: int = 256, part: str = "full", repeat: int = 2, serial: bool = False) -> dict:
+    from dataclasses import replace
+
     from adjointdoc.adjoint import ReducedFunctional, backward_sweep
     from adjointdoc.doc import doc_functional
     from adjointdoc.objectives import ControlEffort, TerminalPotential
     from adjointdoc.scenario import Scenario
+    from adjointdoc.transport import TransportProblem
 
     def functional(sc):
         J = doc_functional(sc)
+        obj, p = J.objective, J.problem
         if part == "transport":
-            X, Y = J.problem.grid.mesh()
+            X, Y = p.grid.mesh()
             obj = TerminalPotential((X - 45.0) ** 2 / 1000) + ControlEffort(sc.control_effort)
-            J = ReducedFunctional(J.problem, J.phi0, obj)
-        return J
+        if serial:  # the threaded and serial kernels give the same numbers, bit for bit
+            p = TransportProblem(p.grid, p.interval, p.n_intervals, p.speed_bound,
+                                 discretization=replace(p.discretization, parallel=False))
+        return ReducedFunctional(p, J.phi0, obj)
 
     def control(J, sc):
         rng = np.random.default_rng(0)
@@ -92,16 +109,18 @@ def run(n: int = 256, part: str = "full", repeat: int = 2) -> dict:
         backward_sweep(p, phi, u, dphi, keep_costate=False)
         ts.append(time.perf_counter() - t)
     parts["backward_s"] = min(ts)
-    return {"grid": f"{n}x{n}", "part": part, "intervals": p.n_intervals,
+    return {"grid": f"{n}x{n}", "part": part, "serial": serial, "intervals": p.n_intervals,
             "substeps": p.substeps, "threaded": p.parallel, "seconds": min(times),
             "peak_gb": peak, "baseline_gb": baseline, "parts": parts}
 
 
-def measure(n: int = 256, part: str = "full", timeout: float = 1800) -> dict:
+def measure(n: int = 256, part: str = "full", serial: bool = False,
+            timeout: float = 1800) -> dict:
     """:func:`run` in a fresh interpreter (so that its peak memory is its own)."""
     env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
-    res = subprocess.run([sys.executable, __file__, "--n", str(n), "--part", part],
-                         capture_output=True, text=True, timeout=timeout, env=env)
+    cmd = [sys.executable, __file__, "--n", str(n), "--part", part] + (["--serial"] if serial
+                                                                         else [])
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
     return json.loads(res.stdout)
@@ -111,5 +130,6 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--part", choices=("full", "transport"), default="full")
+    ap.add_argument("--serial", action="store_true", help="one thread, whatever the grid")
     a = ap.parse_args()
-    print(json.dumps(run(a.n, a.part)))
+    print(json.dumps(run(a.n, a.part, serial=a.serial)))

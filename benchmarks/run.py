@@ -59,7 +59,8 @@ TARGETS = {
                                         "<=", 3.0),
     "effort_kernel_over_numpy": ("control effort + derivatives: NumPy twin time / kernel time",
                                  ">=", 1.0),
-    "jdj_256_seconds": ("one J + dJ of the DOC functional at 256^2, s", "<=", 4.0),
+    "jdj_256_seconds": ("one J + dJ of the DOC functional at 256^2, default threads, s",
+                        "<=", 4.0),
     "jdj_256_peak_gb": ("peak resident memory of that process, GB", "<=", 1.0),
     "numba_over_jax_gradient": ("jax.grad time / Numba gradient time, donor 256^2 x 100",
                                 ">=", 5.0),
@@ -383,7 +384,9 @@ def main(argv=None) -> int:
         res["jdj_256"] = {"skipped": "--quick: run without it for the 256^2 J + dJ"}
     else:
         res["jdj_256"] = bench_jdj.measure(256, "full")
+        res["jdj_256_serial"] = bench_jdj.measure(256, "full", serial=True)
         res["jdj_256_transport"] = bench_jdj.measure(256, "transport")
+        res["jdj_256_transport_serial"] = bench_jdj.measure(256, "transport", serial=True)
     res["jax"] = bench_jax.measure(n=128 if args.quick else 256)
     res["import"] = import_time()
     try:
@@ -426,7 +429,8 @@ def _print(res):
     print(f"\nP_t + derivative on {d['grid']} x {d['intervals']} intervals: "
           f"{d['P_t_and_derivative_s'] * 1e3:.0f} ms = {d['ratio']:.1f} forward solves "
           f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval)")
-    for key in ("jdj_256", "jdj_256_transport", "jax"):
+    for key in ("jdj_256", "jdj_256_serial", "jdj_256_transport", "jdj_256_transport_serial",
+                "jax"):
         print(f"\n{key}: {res.get(key)}")
     print(f"\nimport adjointdoc: {res['import']['import_adjointdoc_s'] * 1e3:.0f} ms")
     print(f"\nagents: {res['agents']}")
