@@ -97,16 +97,16 @@ class WeightedSum(Objective):
 
     def value_and_derivative(self, phi, u, problem):
         J = 0.0
-        dphi = np.zeros_like(phi)
-        du = np.zeros_like(u)
+        dphi = du = None
+        own_phi = own_u = False  # whether dphi/du are ours to add into
         for w, t in self.terms:
             j, gp, gu = t.value_and_derivative(phi, u, problem)
             J += w * j
-            if gp is not None:
-                dphi += w * gp
-            if gu is not None:
-                du += w * gu
-        return J, dphi, du
+            dphi, own_phi = _accumulate(dphi, own_phi, w, gp)
+            du, own_u = _accumulate(du, own_u, w, gu)
+            del gp, gu  # free a term's derivatives before the next term makes its own
+        return (J, np.zeros(phi.shape) if dphi is None else dphi,
+                np.zeros(u.shape) if du is None else du)
 
     def describe(self):
         return {"name": "sum", "terms": [{"weight": w, **t.describe()} for w, t in self.terms]}
@@ -142,6 +142,25 @@ def _target_on(target: np.ndarray, problem, per_interval: bool) -> np.ndarray:
             want += f" or (K, ny, nx) = {(problem.n_intervals, *g.shape)}"
         raise ShapeError(f"target has shape {target.shape}, expected {want}")
     return target
+
+
+def _accumulate(acc, own, w, g):
+    """``acc + w g`` with as few path-sized arrays as possible: ``(sum, owned)``.
+
+    A term's own derivative is used as it is when its weight is 1 and it is
+    the first (it is never written into: ``owned`` stays false until a second
+    term makes a new sum); ``w g`` is added one level at a time, so that no
+    path-sized temporary appears at the peak of the memory.
+    """
+    if g is None:
+        return acc, own
+    if acc is None:
+        return (g, False) if w == 1.0 else (w * g, True)
+    if not own:
+        acc = acc.copy()
+    for k in range(g.shape[0]):
+        acc[k] += w * g[k]
+    return acc, True
 
 
 class TrackingTerm(Objective):
@@ -217,6 +236,11 @@ class ControlEffort(Objective):
     The density of interval k is ``phi_k`` at its start, which is exact for one
     substep per interval and first-order in Dt otherwise; choose Dt so that
     ``problem.substeps == 1`` where the effort term decides the answer.
+
+    The value and both derivatives come from the Numba kernels of
+    :mod:`adjointdoc._kernels.effort`, one interval at a time (threaded over the
+    intervals when ``problem.parallel``); their NumPy twin is
+    ``adjointdoc._kernels.reference.control_effort``.
     """
 
     name = "control_effort"
@@ -233,26 +257,22 @@ class ControlEffort(Objective):
         return self.value_and_derivative(phi, u, problem)[1:]
 
     def value_and_derivative(self, phi, u, problem):
-        from adjointdoc._kernels import reference as R
-        from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
+        from adjointdoc._kernels import effort as ke
 
         c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
         sch, lim, _ = problem.discretization.codes()
-        frozen = problem.discretization.frozen_limiter
-        p = phi[:-1]
-        au_x, au_y = cell_to_face(u)
-        av_x, av_y = problem.faces(u)
-        sx, sy = R.upwind_states(p, av_x, av_y, sch, lim)
-        ax2 = au_x[..., 1:-1] ** 2
-        ay2 = au_y[..., 1:-1, :] ** 2
-        J = c * float(np.sum(sx * ax2) + np.sum(sy * ay2))
-        gphi = np.zeros_like(phi)
-        gphi[:-1] = c * R.upwind_states_adjoint(p, av_x, av_y, ax2, ay2, sch, lim, frozen)
-        gx = np.zeros_like(au_x)
-        gy = np.zeros_like(au_y)
-        gx[..., 1:-1] = 2 * c * sx * au_x[..., 1:-1]
-        gy[..., 1:-1, :] = 2 * c * sy * au_y[..., 1:-1, :]
-        return J, gphi, cell_to_face_adjoint(gx, gy)
+        K = problem.n_intervals
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        phi = np.ascontiguousarray(phi, dtype=np.float64)
+        w = problem.drift
+        w = np.empty((0,) + u.shape[1:]) if w is None else (w[None] if w.ndim == 3 else w)
+        gphi = np.empty_like(phi)
+        gphi[K:] = 0.0  # the density at the end of the horizon is not charged
+        du = np.empty_like(u)
+        energy = np.empty(K)
+        run = ke.effort_path_parallel if problem.parallel else ke.effort_path
+        run(phi, u, w, sch, lim, problem.discretization.frozen_limiter, c, gphi, du, energy)
+        return float(energy.sum()), gphi, du
 
     def describe(self):
         return {"name": self.name, "eps": self.eps}
@@ -276,6 +296,8 @@ class TerminalPotential(Objective):
         return problem.grid.cell_area * float(np.sum(phi[-1] * self.g))
 
     def derivative(self, phi, u, problem):
-        gphi = np.zeros_like(phi)
+        # np.zeros, not zeros_like: the untouched pages of a large calloc'd array cost
+        # nothing to make (zeros_like writes all K + 1 levels: a third of a forward solve)
+        gphi = np.zeros(phi.shape)
         gphi[-1] = problem.grid.cell_area * self.g
         return gphi, None

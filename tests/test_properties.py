@@ -80,7 +80,8 @@ def test_mass_conservation_and_positivity(scheme, limiter, stepper):
 # ------------------------------------------------------------ transpose
 PAIRS = ["donor", "donor_parallel", "muscl/minmod", "muscl/vanleer", "muscl/vanleer/frozen",
          "muscl_parallel/vanleer", "substep/ssprk2/donor", "substep/ssprk2/muscl",
-         "advance/euler/donor", "advance/ssprk2/muscl", "advance_threaded/ssprk2/muscl"]
+         "advance/euler/donor", "advance/ssprk2/muscl", "advance_threaded/ssprk2/muscl",
+         "advance/ssprk2/muscl/stages", "advance_threaded/ssprk2/donor/stages"]
 
 
 def _draw_inputs(rng, ny, nx, scale):
@@ -113,16 +114,16 @@ def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
         frozen = parts[-1] == "frozen"
         tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.MUSCL, lim, frozen)
         f = kt.muscl_step_adjoint_parallel if kind.endswith("parallel") else kt.muscl_step_adjoint
-        f(phi, ax, ay, lam, cx, cy, lim, frozen, pb, axb, ayb, np.empty((2,) + phi.shape))
+        f(phi, ax, ay, lam, cx, cy, lim, frozen, pb, axb, ayb)
     elif kind == "substep":
         sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
         tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, cx, cy, sch, kt.VANLEER, kt.SSPRK2)
         kt.substep_adjoint(phi, ax, ay, lam, cx, cy, sch, kt.VANLEER, kt.SSPRK2, False,
-                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi),
-                           np.empty_like(phi), np.empty((2,) + phi.shape))
+                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi))
     else:
         stp = kt.EULER if parts[1] == "euler" else kt.SSPRK2
         sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
+        stages = np.empty((nsub,) + phi.shape) if parts[-1] == "stages" else None
         p, tl = phi, dphi
         for _ in range(nsub):
             tl = R.substep_tlm(p, ax, ay, tl, dax, day, cx, cy, sch, kt.VANLEER, stp)
@@ -131,8 +132,8 @@ def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
         threaded = kind == "advance_threaded"
         fwd = kt.advance_threaded if threaded else kt.advance
         bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
-        fwd(phi, ax, ay, cx, cy, nsub, sch, kt.VANLEER, stp, np.empty_like(phi), store)
-        bwd(store, ax, ay, lam, cx, cy, sch, kt.VANLEER, stp, False, pb, axb, ayb)
+        fwd(phi, ax, ay, cx, cy, nsub, sch, kt.VANLEER, stp, np.empty_like(phi), store, stages)
+        bwd(store, ax, ay, lam, cx, cy, sch, kt.VANLEER, stp, False, pb, axb, ayb, stages)
     lhs = float(np.sum(tl * lam))
     rhs = float(np.sum(dphi * pb) + np.sum(dax * axb) + np.sum(day * ayb))
     return lhs, rhs
@@ -156,7 +157,10 @@ PROPERTY_OF = {"donor_step": "donor", "donor_step_parallel": "donor_parallel",
                "muscl_step": "muscl", "muscl_step_parallel": "muscl_parallel",
                "substep": "substep", "advance": "advance", "advance_threaded": "advance_threaded",
                "cell_to_face": "test_cell_to_face_transpose",
-               "faces_from_cells": "test_faces_from_cells_transpose"}
+               "faces_from_cells": "test_faces_from_cells_transpose",
+               "face_states": "test_face_states_transpose",
+               "effort_path": "test_effort_derivative_transpose",
+               "effort_path_parallel": "test_effort_derivative_transpose"}
 
 
 def test_every_registered_kernel_family_is_covered():
@@ -188,6 +192,29 @@ def test_faces_from_cells_transpose(ny, nx, drift, seed):
     kt.faces_from_cells_adjoint(bx, by, ub)
     lhs = float(np.sum(ax * bx) + np.sum(ay * by))
     assert abs(lhs - float(np.sum(u * ub))) <= 1e-12 * max(1.0, abs(lhs))
+
+
+@PROPS
+@given(ny=st.integers(1, 9), nx=st.integers(1, 9), which=st.integers(0, 3),
+       seed=st.integers(0, 2**32 - 1))
+def test_face_states_transpose(ny, nx, which, seed):
+    from adjointdoc._kernels.pairs import face_states_pair
+
+    scheme, limiter, frozen = [(kt.DONOR, kt.MINMOD, False), (kt.MUSCL, kt.MINMOD, False),
+                               (kt.MUSCL, kt.VANLEER, False), (kt.MUSCL, kt.VANLEER, True)][which]
+    lhs, rhs = face_states_pair(np.random.default_rng(seed), scheme, limiter, frozen, ny, nx)
+    assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
+
+
+@PROPS
+@given(K=st.integers(1, 3), ny=st.integers(1, 9), nx=st.integers(1, 9), muscl=st.booleans(),
+       drift=st.booleans(), parallel=st.booleans(), seed=st.integers(0, 2**32 - 1))
+def test_effort_derivative_transpose(K, ny, nx, muscl, drift, parallel, seed):
+    from adjointdoc._kernels.pairs import effort_pair
+
+    lhs, rhs = effort_pair(np.random.default_rng(seed), kt.MUSCL if muscl else kt.DONOR,
+                           parallel, drift, K, ny, nx)
+    assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
 
 
 @PROPS

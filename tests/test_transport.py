@@ -201,7 +201,7 @@ def test_numba_adjoint_matches_numpy_twin(rng, scheme, limiter, frozen, par):
         f(phi, ax, ay, lam, 0.1, 0.07, pb, axb, ayb)
     else:
         f = kt.muscl_step_adjoint_parallel if par else kt.muscl_step_adjoint
-        f(phi, ax, ay, lam, 0.1, 0.07, limiter, frozen, pb, axb, ayb, np.empty((2,) + phi.shape))
+        f(phi, ax, ay, lam, 0.1, 0.07, limiter, frozen, pb, axb, ayb)
     rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.07, scheme, limiter, frozen)
     for a, b in ((pb, rpb), (axb, raxb), (ayb, rayb)):
         assert np.max(np.abs(a - b)) <= 1e-14 * np.max(np.abs(b))
@@ -213,15 +213,49 @@ def test_interval_driver_matches_numpy_twin(rng, stepper, threaded):
     phi, ax, ay = random_step_inputs(rng)
     ax *= 0.5
     ay *= 0.5
+    run = kt.advance_threaded if threaded else kt.advance
     out = np.empty_like(phi)
     store = np.empty((3,) + phi.shape)
-    run = kt.advance_threaded if threaded else kt.advance
-    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out, store)
+    stages = np.full((3,) + phi.shape, np.nan)
+    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out, store, stages)
     ref = phi
     for s in range(3):
         assert np.max(np.abs(store[s] - ref)) <= 1e-14 * np.max(np.abs(ref))
+        if stepper == kt.SSPRK2:  # the kept stage is the Euler step of the substep's start
+            stage = R.euler_step(ref, ax, ay, 0.1, 0.07, 1, 1)
+            assert np.max(np.abs(stages[s] - stage)) <= 1e-14 * np.max(np.abs(stage))
         ref = R.substep(ref, ax, ay, 0.1, 0.07, 1, 1, stepper)
     assert np.max(np.abs(out - ref)) <= 1e-14 * np.max(np.abs(ref))
+    if stepper == kt.EULER:
+        assert np.all(np.isnan(stages))  # Euler has no stages to keep
+    # without a store the driver ping-pongs through scratch: the same numbers
+    out2 = np.empty_like(phi)
+    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out2, np.empty((0,) + phi.shape))
+    assert np.array_equal(out, out2)
+
+
+@pytest.mark.parametrize("scheme,stepper", [(0, 0), (1, 1)], ids=["donor-euler", "muscl-ssprk2"])
+@pytest.mark.parametrize("threaded", [False, True], ids=["serial", "threaded"])
+def test_fresh_face_cotangents_equal_accumulating_into_zeros(rng, scheme, stepper, threaded):
+    """``fresh`` overwrites the interior face cotangents: as if they had been zeroed."""
+    phi, ax, ay = random_step_inputs(rng)
+    ax *= 0.5
+    ay *= 0.5
+    lam, src = rng.standard_normal(phi.shape), rng.standard_normal(phi.shape)
+    store = np.empty((3,) + phi.shape)
+    fwd = kt.advance_threaded if threaded else kt.advance
+    bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
+    fwd(phi, ax, ay, 0.1, 0.07, 3, scheme, 1, stepper, np.empty_like(phi), store)
+    outs = []
+    for fresh in (False, True):
+        axb = np.zeros_like(ax) if not fresh else rng.standard_normal(ax.shape)
+        ayb = np.zeros_like(ay) if not fresh else rng.standard_normal(ay.shape)
+        lam0 = np.empty_like(phi)
+        bwd(store, ax, ay, lam, 0.1, 0.07, scheme, 1, stepper, False, lam0, axb, ayb, None, src,
+            fresh)
+        outs.append((lam0, axb[:, 1:-1], ayb[1:-1]))
+    for a, b in zip(*outs, strict=True):
+        assert np.array_equal(a, b)
 
 
 def test_face_kernel_matches_cell_to_face(rng):
@@ -382,8 +416,7 @@ def test_limiters_finite_in_denormal_tails(limiter, frozen):
     ax, ay = rng.standard_normal((n, n + 1)), rng.standard_normal((n + 1, n))
     lam = rng.standard_normal((n, n))
     pb, axb, ayb = np.empty_like(phi), np.zeros_like(ax), np.zeros_like(ay)
-    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb,
-                          np.empty((2, n, n)))
+    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb)
     assert np.isfinite(pb).all() and np.isfinite(axb).all() and np.isfinite(ayb).all()
     with np.errstate(invalid="raise", divide="raise", over="raise"):
         rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, limiter, frozen)

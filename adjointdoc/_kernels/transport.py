@@ -18,10 +18,13 @@ Every forward kernel is followed by its adjoint ("Transpose of ..."). The adjoin
 overwrites ``phi_bar`` and *accumulates* into ``ax_bar``/``ay_bar``, because the
 face velocities are shared by all substeps of one control interval.
 
-Performance notes (see shared NUMBA_NOTES): each face flux is computed once into
-a row buffer, one loop per direction, which lets LLVM vectorise; rows are split
-into chunks for ``prange`` so that each thread allocates its buffers once.
-Kernels are module-level functions (one per flag set) so the on-disk cache works.
+Performance notes (measured; see docs/performance.md): each face flux is computed
+once into a row buffer, one loop per direction, which lets LLVM vectorise (one
+loop doing all the work of a cell does not vectorise and was about 5x slower);
+rows are split into chunks for ``prange`` so that each thread allocates its
+buffers once. Kernels are module-level functions (one per flag set) so the
+on-disk cache works: the cache ignores a change of flags, and kernels made by a
+factory share one cache entry and evict each other.
 """
 
 from __future__ import annotations
@@ -151,17 +154,24 @@ def donor_step(phi, ax, ay, cx, cy, out):
 
 
 @njit(cache=True, parallel=True)
-def donor_step_parallel(phi, ax, ay, cx, cy, out):
-    """Thread-parallel twin of :func:`donor_step` (rows split into chunks)."""
+def donor_step_parallel(phi, ax, ay, cx, cy, out, base=None):
+    """Thread-parallel twin of :func:`donor_step` (rows split into chunks).
+
+    With ``base`` (ny, nx) it writes the SSP-RK2 average ``(base + E(phi)) / 2``.
+    """
     ny = phi.shape[0]
     nchunk = min(ny, 32)
+    blend = base is not None
+    b = phi if base is None else base
     for c in prange(nchunk):
         _donor_rows(phi, ax, ay, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk, out,
-                    phi, False)
+                    b, blend)
 
 
 @njit(cache=True, inline="always")
-def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar):
+def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar, extra, scale,
+                        fresh):
+    # with ``fresh`` the face cotangents are written, not added to (0 + x is x exactly)
     ny, nx = phi.shape
     gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
     gy0 = np.empty(nx)
@@ -173,7 +183,8 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
             g = cx * (lam[j, i] - lam[j, i - 1])
             gx[i] = g
             a = ax[j, i]
-            ax_bar[j, i] += g * (phi[j, i - 1] if a >= 0.0 else phi[j, i])
+            ax_bar[j, i] = (0.0 if fresh else ax_bar[j, i]) + g * (
+                phi[j, i - 1] if a >= 0.0 else phi[j, i])
         if j == 0:
             gy0[:] = 0.0
         else:
@@ -181,7 +192,8 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 g = cy * (lam[j, i] - lam[j - 1, i])
                 gy0[i] = g
                 a = ay[j, i]
-                ay_bar[j, i] += g * (phi[j - 1, i] if a >= 0.0 else phi[j, i])
+                ay_bar[j, i] = (0.0 if fresh else ay_bar[j, i]) + g * (
+                    phi[j - 1, i] if a >= 0.0 else phi[j, i])
         if j == ny - 1:
             gy1[:] = 0.0
         else:
@@ -195,10 +207,20 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 + (min(ay[j, i], 0.0) * gy0[i] if j > 0 else 0.0)
                 + (max(ay[j + 1, i], 0.0) * gy1[i] if j < ny - 1 else 0.0)
             )
+        if extra is not None:
+            _scale_add_row(phi_bar[j], extra[j], scale)
+
+
+@njit(cache=True, inline="always")
+def _scale_add_row(row, extra, scale):
+    # row = scale (row + extra): how the SSP-RK2 transpose folds in its lam/2 terms
+    for i in range(row.shape[0]):
+        row[i] = scale * (row[i] + extra[i])
 
 
 @njit(cache=True)
-def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
+def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
+                       scale=1.0, fresh=False):
     """Transpose of :func:`donor_step`, with the face-velocity derivative.
 
     Notes
@@ -206,13 +228,17 @@ def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
     With the flux cotangent ``g_{i+1/2} = cx (lam_{i+1} - lam_i)``:
     ``phi_bar_i = lam_i + max(a_{i+1/2}, 0) g_{i+1/2} + min(a_{i-1/2}, 0) g_{i-1/2}``
     (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
-    overwritten; ``ax_bar``/``ay_bar`` are accumulated.
+    overwritten; ``ax_bar``/``ay_bar`` are accumulated (with ``fresh``, their
+    interior faces overwritten: no zeroing pass). With ``extra`` (ny, nx) the
+    result is ``scale (phi_bar + extra)`` instead, in the same pass.
     """
-    _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar)
+    _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar,
+                        extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True)
-def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar):
+def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
+                                scale=1.0, fresh=False):
     """Thread-parallel twin of :func:`donor_step_adjoint`.
 
     Row j owns the x faces of row j and the y face between rows j-1 and j, so
@@ -223,7 +249,7 @@ def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_ba
     for c in prange(nchunk):
         _donor_adjoint_rows(
             phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
-            phi_bar, ax_bar, ay_bar,
+            phi_bar, ax_bar, ay_bar, extra, scale, fresh,
         )
 
 
@@ -319,124 +345,181 @@ def muscl_step(phi, ax, ay, cx, cy, limiter, out):
 
 
 @njit(cache=True, parallel=True)
-def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out):
-    """Thread-parallel twin of :func:`muscl_step`."""
+def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base=None):
+    """Thread-parallel twin of :func:`muscl_step`; ``base`` as in :func:`donor_step_parallel`."""
     ny = phi.shape[0]
     nchunk = min(ny, 32)
+    blend = base is not None
+    b = phi if base is None else base
     for c in prange(nchunk):
         _muscl_rows(phi, ax, ay, cx, cy, limiter, c * ny // nchunk, (c + 1) * ny // nchunk, out,
-                    phi, False)
+                    b, blend)
 
 
 @njit(cache=True, inline="always")
-def _partials(a, b, limiter, frozen):
+def _limiter_partials_row(prev, cur, nxt, sb, dm, dp, limiter, frozen):
+    # dm = sb ds/dd^-, dp = sb ds/dd^+ at d^- = cur - prev, d^+ = nxt - cur; the
+    # limiter is chosen outside the loops so that each loop vectorises
+    n = cur.shape[0]
     if limiter == MINMOD:
-        return _minmod_partials(a, b)
-    if frozen:
-        return _vanleer_frozen(a, b)
-    return _vanleer_partials(a, b)
-
-
-@njit(cache=True, inline="always")
-def _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax_bar):
-    # x-direction part: phi_bar += (flux and slope transposes), ax_bar += ...
-    nx = phi.shape[1]
-    sx = np.empty(nx)
-    g = np.empty(nx + 1)  # flux cotangent per x face
-    sb = np.empty(nx)  # slope cotangent per cell
-    dm = np.empty(nx)  # sb * d(slope)/d(backward difference)
-    dp = np.empty(nx)  # sb * d(slope)/d(forward difference)
-    g[0] = 0.0
-    g[nx] = 0.0
-    for j in range(j0, j1):
-        _slope_row_x(phi, j, limiter, sx)
-        for i in range(1, nx):
-            gi = cx * (lam[j, i] - lam[j, i - 1])
-            g[i] = gi
-            a = ax[j, i]
-            if a >= 0.0:
-                ax_bar[j, i] += gi * (phi[j, i - 1] + 0.5 * sx[i - 1])
-            else:
-                ax_bar[j, i] += gi * (phi[j, i] - 0.5 * sx[i])
-        for i in range(nx):
-            lb = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
-            rb = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
-            phi_bar[j, i] += lb + rb
-            sb[i] = 0.5 * (lb - rb)
-        dm[0] = 0.0
-        dp[0] = 0.0
-        dm[nx - 1] = 0.0
-        dp[nx - 1] = 0.0
-        for i in range(1, nx - 1):
-            p, q = _partials(phi[j, i] - phi[j, i - 1], phi[j, i + 1] - phi[j, i], limiter, frozen)
+        for i in range(n):
+            p, q = _minmod_partials(cur[i] - prev[i], nxt[i] - cur[i])
             dm[i] = sb[i] * p
             dp[i] = sb[i] * q
-        phi_bar[j, 0] += dm[0] - dp[0] - dm[1]
-        for i in range(1, nx - 1):
-            phi_bar[j, i] += dm[i] - dp[i] + dp[i - 1] - dm[i + 1]
-        phi_bar[j, nx - 1] += dm[nx - 1] - dp[nx - 1] + dp[nx - 2]
+    elif frozen:
+        for i in range(n):
+            p, q = _vanleer_frozen(cur[i] - prev[i], nxt[i] - cur[i])
+            dm[i] = sb[i] * p
+            dp[i] = sb[i] * q
+    else:
+        for i in range(n):
+            p, q = _vanleer_partials(cur[i] - prev[i], nxt[i] - cur[i])
+            dm[i] = sb[i] * p
+            dp[i] = sb[i] * q
 
 
 @njit(cache=True, inline="always")
-def _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, ay_bar, dm, dp):
-    # y faces j (between rows j-1 and j) owned by row j; store the slope
-    # cotangent products dm/dp per cell so pass 2 can gather across rows.
+def _slope_pullback_x(phi, j, limiter, frozen, lb, rb, acc, sb, dm, dp):
+    # acc = the cotangent of the cells of row j from lb/rb, the cotangents of their
+    # left/right face states in x, through the face states and the x slopes
+    # s_i = lim(phi_i - phi_{i-1}, phi_{i+1} - phi_i), which touch cells i-1, i, i+1.
+    # dm/dp are (nx + 2) with one zero pad on each side (wall cells have zero slope
+    # and keep zero entries), so the gather loop has no ends.
+    nx = phi.shape[1]
+    for i in range(nx):
+        acc[i] = lb[i] + rb[i]
+        sb[i] = 0.5 * (lb[i] - rb[i])
+    if nx > 2:
+        row = phi[j]
+        _limiter_partials_row(row[: nx - 2], row[1 : nx - 1], row[2:], sb[1 : nx - 1],
+                              dm[2:nx], dp[2:nx], limiter, frozen)
+    for i in range(nx):
+        acc[i] += dm[i + 1] - dp[i + 1] + dp[i] - dm[i + 2]
+
+
+@njit(cache=True, inline="always")
+def _cell_cotangents_y(phi, r, limiter, frozen, lb, rb, lr, dm, dp, sb):
+    # row r's share of its own cotangent through its y face states (lr = lb + rb) and
+    # its slope-cotangent products dm/dp (zero in the wall rows), which rows r-1 and
+    # r+1 also need: the caller gathers dm_r - dp_r + dp_{r-1} - dm_{r+1}
     ny, nx = phi.shape
-    sl = np.empty(nx)
-    s0 = np.empty(nx)
-    lb = np.empty(nx)
-    rb = np.empty(nx)
-    for j in range(j0, j1):
-        _slope_row_y(phi, j, limiter, s0)
-        if j > 0:
-            _slope_row_y(phi, j - 1, limiter, sl)
-            for i in range(nx):
-                gi = cy * (lam[j, i] - lam[j - 1, i])
-                a = ay[j, i]
-                ay_bar[j, i] += gi * ((phi[j - 1, i] + 0.5 * sl[i]) if a >= 0.0
-                                      else (phi[j, i] - 0.5 * s0[i]))
-                rb[i] = min(a, 0.0) * gi
-        else:
-            rb[:] = 0.0
-        if j < ny - 1:
-            for i in range(nx):
-                lb[i] = max(ay[j + 1, i], 0.0) * cy * (lam[j + 1, i] - lam[j, i])
-        else:
-            lb[:] = 0.0
-        for i in range(nx):
-            phi_bar[j, i] += lb[i] + rb[i]
-        if j == 0 or j == ny - 1:
-            dm[j, :] = 0.0
-            dp[j, :] = 0.0
-        else:
-            for i in range(nx):
-                sbi = 0.5 * (lb[i] - rb[i])
-                p, q = _partials(
-                    phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i], limiter, frozen
-                )
-                dm[j, i] = sbi * p
-                dp[j, i] = sbi * q
+    for i in range(nx):
+        lr[i] = lb[i] + rb[i]
+        sb[i] = 0.5 * (lb[i] - rb[i])
+    if 0 < r < ny - 1:
+        _limiter_partials_row(phi[r - 1], phi[r], phi[r + 1], sb, dm, dp, limiter, frozen)
+    else:
+        dm[:] = 0.0
+        dp[:] = 0.0
 
 
 @njit(cache=True, inline="always")
-def _muscl_adjoint_y_pass2(j0, j1, phi_bar, dm, dp):
-    ny, nx = phi_bar.shape
+def _pullback_buffers(nx):
+    # row buffers of the pull-back through the face states: lb, rb, acc, sb (nx);
+    # dmx, dpx (nx + 2, zero padded); the three-row ring lr, dmy, dpy; a zero row
+    return (np.empty(nx), np.empty(nx), np.empty(nx), np.empty(nx), np.zeros(nx + 2),
+            np.zeros(nx + 2), np.zeros((3, nx)), np.zeros((3, nx)), np.zeros((3, nx)),
+            np.zeros(nx))
+
+
+@njit(cache=True, inline="always")
+def _gather_row_y(j, ny, base, acc, lr, dmy, dpy, zero, out):
+    # row j: out = base + acc + lr_j + dm_j - dp_j + dp_{j-1} - dm_{j+1} from the ring
+    nx = acc.shape[0]
+    k = j % 3
+    lrj = lr[k]
+    dmj = dmy[k]
+    dpj = dpy[k]
+    dp_below = dpy[(j - 1) % 3] if j > 0 else zero
+    dm_above = dmy[(j + 1) % 3] if j < ny - 1 else zero
+    for i in range(nx):
+        out[i] = base[i] + acc[i] + lrj[i] + (dmj[i] - dpj[i] + dp_below[i] - dm_above[i])
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb, sb,
+                         dm, dp, fresh):
+    # x part of row j: ax_bar[j] += ..., acc = this row's x contribution to phi_bar
+    nx = phi.shape[1]
+    _slope_row_x(phi, j, limiter, sx)
+    for i in range(1, nx):
+        gi = cx * (lam[j, i] - lam[j, i - 1])
+        g[i] = gi
+        left = phi[j, i - 1] + 0.5 * sx[i - 1]
+        right = phi[j, i] - 0.5 * sx[i]
+        ax_bar[j, i] = (0.0 if fresh else ax_bar[j, i]) + gi * (
+            left if ax[j, i] >= 0.0 else right)
+    for i in range(nx):
+        lb[i] = max(ax[j, i + 1], 0.0) * g[i + 1]  # cell i is the left state of face i+1
+        rb[i] = min(ax[j, i], 0.0) * g[i]  # and the right state of face i
+    _slope_pullback_x(phi, j, limiter, frozen, lb, rb, acc, sb, dm, dp)
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy, lr, dmy, dpy,
+                         lb, rb, sb, fresh):
+    # row r into ring slot r % 3: its y slope (sy), lr and dm/dp of _cell_cotangents_y.
+    # With ``face`` the velocity cotangent of y face r (between rows r-1 and r, whose
+    # slope is in the ring) is accumulated; halo rows of a chunk leave it to the chunk
+    # that owns the face.
+    ny, nx = phi.shape
+    k = r % 3
+    s0 = sy[k]
+    _slope_row_y(phi, r, limiter, s0)
+    if r > 0:
+        if face:
+            sl = sy[(r - 1) % 3]
+            for i in range(nx):
+                gi = cy * (lam[r, i] - lam[r - 1, i])
+                lower = phi[r - 1, i] + 0.5 * sl[i]
+                upper = phi[r, i] - 0.5 * s0[i]
+                ay_bar[r, i] = (0.0 if fresh else ay_bar[r, i]) + gi * (
+                    lower if ay[r, i] >= 0.0 else upper)
+        for i in range(nx):
+            rb[i] = min(ay[r, i], 0.0) * (cy * (lam[r, i] - lam[r - 1, i]))
+    else:
+        rb[:] = 0.0
+    if r < ny - 1:
+        for i in range(nx):
+            lb[i] = max(ay[r + 1, i], 0.0) * (cy * (lam[r + 1, i] - lam[r, i]))
+    else:
+        lb[:] = 0.0
+    _cell_cotangents_y(phi, r, limiter, frozen, lb, rb, lr[k], dmy[k], dpy[k], sb)
+
+
+@njit(cache=True, inline="always")
+def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
+                        ay_bar, extra, scale, fresh):
+    # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
+    # three-row ring holds; each row of phi_bar is written once
+    ny, nx = phi.shape
+    sx = np.empty(nx)
+    g = np.empty(nx + 1)
+    g[0] = 0.0
+    g[nx] = 0.0
+    sy = np.empty((3, nx))
+    lb, rb, acc, sb, dmx, dpx, lr, dmy, dpy, zero = _pullback_buffers(nx)
+    if j0 > 0:
+        _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0 - 1, False, ay_bar, sy, lr,
+                             dmy, dpy, lb, rb, sb, fresh)
+    _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j0, True, ay_bar, sy, lr, dmy, dpy,
+                         lb, rb, sb, fresh)
     for j in range(j0, j1):
-        if 0 < j < ny - 1:
-            for i in range(nx):
-                phi_bar[j, i] += dm[j, i] - dp[j, i] + dp[j - 1, i] - dm[j + 1, i]
-        else:
-            for i in range(nx):
-                acc = dm[j, i] - dp[j, i]
-                if j > 0:
-                    acc += dp[j - 1, i]
-                if j < ny - 1:
-                    acc -= dm[j + 1, i]
-                phi_bar[j, i] += acc
+        if j + 1 < ny:
+            _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, j + 1, j + 1 < j1, ay_bar,
+                                 sy, lr, dmy, dpy, lb, rb, sb, fresh)
+        _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb,
+                             sb, dmx, dpx, fresh)
+        _gather_row_y(j, ny, lam[j], acc, lr, dmy, dpy, zero, phi_bar[j])
+        if extra is not None:
+            _scale_add_row(phi_bar[j], extra[j], scale)
 
 
-@njit(cache=True)
-def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar, work):
+# error_model="numpy": the python model guards every division with a zero test,
+# and that branch keeps LLVM from vectorising the limiter partials (3x slower)
+@njit(cache=True, error_model="numpy")
+def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar,
+                       extra=None, scale=1.0, fresh=False):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -446,35 +529,28 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     through the limiter ``s = lim(d^-, d^+)``. With ``frozen`` the limiter's
     derivative is replaced by its frozen weights (for van Leer
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
-    derivative already equals its frozen selection. ``work`` is (2, ny, nx)
-    scratch. ``phi_bar`` is overwritten, velocity cotangents accumulated.
+    derivative already equals its frozen selection. ``phi_bar`` is overwritten,
+    velocity cotangents accumulated; ``extra``/``scale``/``fresh`` as in
+    :func:`donor_step_adjoint`.
+    """
+    _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
+                        ax_bar, ay_bar, extra, scale, fresh)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
+                                ay_bar, extra=None, scale=1.0, fresh=False):
+    """Thread-parallel twin of :func:`muscl_step_adjoint`.
+
+    Each chunk of rows recomputes the y terms of the row on either side of it
+    (a halo, never written), so few chunks: two per thread.
     """
     ny = phi.shape[0]
-    phi_bar[:] = lam
-    _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, 0, ny, phi_bar, ax_bar)
-    _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, 0, ny, phi_bar, ay_bar,
-                           work[0], work[1])
-    _muscl_adjoint_y_pass2(0, ny, phi_bar, work[0], work[1])
-
-
-@njit(cache=True, parallel=True)
-def muscl_step_adjoint_parallel(
-    phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar, work
-):
-    """Thread-parallel twin of :func:`muscl_step_adjoint` (three row passes)."""
-    ny = phi.shape[0]
-    nchunk = min(ny, 32)
+    nchunk = max(1, min(ny // 16, 8))
     for c in prange(nchunk):
-        j0 = c * ny // nchunk
-        j1 = (c + 1) * ny // nchunk
-        for j in range(j0, j1):
-            phi_bar[j, :] = lam[j, :]
-        _muscl_adjoint_x_rows(phi, ax, lam, cx, limiter, frozen, j0, j1, phi_bar, ax_bar)
-        _muscl_adjoint_y_pass1(phi, ay, lam, cy, limiter, frozen, j0, j1, phi_bar, ay_bar,
-                               work[0], work[1])
-    for c in prange(nchunk):
-        _muscl_adjoint_y_pass2(c * ny // nchunk, (c + 1) * ny // nchunk, phi_bar,
-                               work[0], work[1])
+        _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, c * ny // nchunk,
+                            (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar, extra, scale,
+                            fresh)
 
 
 # ----------------------------------------------------------------------------
@@ -497,27 +573,20 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, work):
+                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False):
     if scheme == DONOR:
-        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
+        donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
+                           fresh)
     else:
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar, work)
-
-
-@njit(cache=True, parallel=True)
-def _average_parallel(a, b, out):
-    ny, nx = out.shape
-    for j in prange(ny):
-        for i in range(nx):
-            out[j, i] = 0.5 * (a[j, i] + b[j, i])
+                           phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 @njit(cache=True)
 def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
     """One substep: forward Euler, or SSP-RK2 ``out = phi/2 + E(E(phi))/2``.
 
-    ``stage`` is (ny, nx) scratch for the RK2 intermediate ``E(phi)``.
+    ``stage`` is (ny, nx) and receives the RK2 intermediate ``E(phi)``.
     """
     if stepper == EULER:
         _euler(phi, ax, ay, cx, cy, scheme, limiter, out)
@@ -530,37 +599,75 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
             _muscl_rows(stage, ax, ay, cx, cy, limiter, 0, ny, out, phi, True)
 
 
+@njit(cache=True, inline="always")
+def _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar, ax_bar,
+                         ay_bar, stage, stage_bar, fresh):
+    # SSP-RK2 transpose with both factors 1/2 of the face cotangents taken out: with
+    # S = E'(p1)^T lam (= 2 p1_bar), phi_bar = (S + E'(phi)^T-part(S) + lam) / 2, and
+    # ax_bar/ay_bar receive *twice* the true cotangent. Scaling by 2 is exact in
+    # binary floating point, so the numbers equal those of the halved form.
+    _euler_adjoint(stage, ax, ay, lam, cx, cy, scheme, limiter, frozen,
+                   stage_bar, ax_bar, ay_bar, None, 1.0, fresh)
+    _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
+                   phi_bar, ax_bar, ay_bar, lam, 0.5)
+
+
+@njit(cache=True, inline="always")
+def _scale(a, f):
+    ny, nx = a.shape
+    for j in range(ny):
+        for i in range(nx):
+            a[j, i] *= f
+
+
 @njit(cache=True)
 def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
-                    phi_bar, ax_bar, ay_bar, stage, stage_bar, half, work):
+                    phi_bar, ax_bar, ay_bar, stage, stage_bar, have_stage=False):
     """Transpose of :func:`substep` linearised at ``phi``.
 
     Notes
     -----
-    For SSP-RK2, with ``p1 = E(phi)`` recomputed here:
+    For SSP-RK2, with ``p1 = E(phi)`` (recomputed into ``stage`` unless
+    ``have_stage``, when ``stage`` already holds it):
     ``p1_bar = E'(p1)^T (lam/2)`` and ``phi_bar = lam/2 + E'(phi)^T p1_bar``;
     both stages add their velocity cotangents.
     """
     if stepper == EULER:
         _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar, work)
+                       phi_bar, ax_bar, ay_bar, None, 1.0)
     else:
-        ny, nx = phi.shape
-        _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
-        for j in range(ny):
-            for i in range(nx):
-                half[j, i] = 0.5 * lam[j, i]
-        _euler_adjoint(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
-                       stage_bar, ax_bar, ay_bar, work)
-        _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar, work)
-        for j in range(ny):
-            for i in range(nx):
-                phi_bar[j, i] += half[j, i]
+        if not have_stage:
+            _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
+        _scale(ax_bar, 2.0)
+        _scale(ay_bar, 2.0)
+        _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar,
+                             ax_bar, ay_bar, stage, stage_bar, False)
+        _scale(ax_bar, 0.5)
+        _scale(ay_bar, 0.5)
+
+
+@njit(cache=True, inline="always")
+def _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages):
+    ny, nx = phi0.shape
+    keep = store.shape[0] > 0
+    keep_stages = stages.shape[0] > 0 and stepper == SSPRK2
+    stage = np.empty((ny, nx)) if (stepper == SSPRK2 and not keep_stages) else np.empty((1, 1))
+    tmp = np.empty((ny, nx)) if (nsub > 1 and not keep) else out
+    if keep:
+        store[0] = phi0
+    src = store[0] if keep else phi0
+    for s in range(nsub):
+        if keep:  # the substeps write straight into the store: no copies
+            dst = store[s + 1] if s + 1 < nsub else out
+        else:  # ping-pong so that the last substep writes straight into ``out``
+            dst = out if (nsub - 1 - s) % 2 == 0 else tmp
+        substep(src, ax, ay, cx, cy, scheme, limiter, stepper, dst,
+                stages[s] if keep_stages else stage)
+        src = dst
 
 
 @njit(cache=True)
-def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
+def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages=None):
     """Advance ``nsub`` substeps with fixed face velocities (serial).
 
     Parameters
@@ -571,45 +678,75 @@ def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
     store : (nsub, ny, nx) or (0, ny, nx)
         If non-empty, receives the density at the start of every substep
         (what the backward sweep needs).
+    stages : (nsub, ny, nx), optional
+        With SSP-RK2, receives every intermediate ``E(phi)``, so that the
+        backward sweep need not recompute it.
     """
-    ny, nx = phi0.shape
-    stage = np.empty((ny, nx)) if stepper == SSPRK2 else np.empty((1, 1))
-    tmp = np.empty((ny, nx)) if nsub > 1 else out
-    keep = store.shape[0] > 0
-    src = phi0
-    for s in range(nsub):
-        # ping-pong so that the last substep writes straight into ``out``
-        dst = out if (nsub - 1 - s) % 2 == 0 else tmp
-        if keep:
-            store[s] = src
-        substep(src, ax, ay, cx, cy, scheme, limiter, stepper, dst, stage)
-        src = dst
+    if stages is None:
+        _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store,
+                 np.empty((0, 1, 1)))
+    else:
+        _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages)
 
 
-@njit(cache=True)
-def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                    lam_start, ax_bar, ay_bar):
-    """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
-
-    ``store`` holds the substep start states written by :func:`advance`.
-    ``lam_start`` is overwritten (it must not alias ``lam_end``);
-    ``ax_bar``/``ay_bar`` are accumulated.
-    """
+@njit(cache=True, inline="always")
+def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                     lam_start, ax_bar, ay_bar, stages, source, fresh):
     nsub = store.shape[0]
     ny, nx = lam_end.shape
     rk2 = stepper == SSPRK2
-    stage = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
+    have = stages.shape[0] > 0
+    stage = np.empty((ny, nx)) if (rk2 and not have) else np.empty((1, 1))
     stage_bar = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
-    half = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
-    work = np.empty((2, ny, nx)) if scheme == MUSCL else np.empty((2, 1, 1))
     tmp = np.empty((ny, nx)) if nsub > 1 else lam_start
+    if rk2 and not fresh:  # every substep halves its face cotangents: take the factor out
+        _scale(ax_bar, 2.0)
+        _scale(ay_bar, 2.0)
     src = lam_end
     for s in range(nsub - 1, -1, -1):
         # ping-pong so that the last pull-back (s = 0) writes into ``lam_start``
         dst = lam_start if s % 2 == 0 else tmp
-        substep_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, stepper, frozen,
-                        dst, ax_bar, ay_bar, stage, stage_bar, half, work)
+        first = fresh and s == nsub - 1  # the first pull-back writes the face cotangents
+        if rk2:
+            st = stages[s] if have else stage
+            if not have:
+                _euler(store[s], ax, ay, cx, cy, scheme, limiter, st)
+            _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen, dst,
+                                 ax_bar, ay_bar, st, stage_bar, first)
+        elif s == 0 and source is not None:  # add the source in the last write
+            _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                           dst, ax_bar, ay_bar, source, 1.0, first)
+        else:
+            _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                           dst, ax_bar, ay_bar, None, 1.0, first)
         src = dst
+    if rk2:
+        _scale(ax_bar, 0.5)
+        _scale(ay_bar, 0.5)
+        if source is not None:
+            for j in range(ny):
+                for i in range(nx):
+                    lam_start[j, i] += source[j, i]
+
+
+@njit(cache=True)
+def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                    lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False):
+    """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
+
+    ``store`` holds the substep start states written by :func:`advance`, and
+    ``stages`` (optional) its SSP-RK2 intermediates, which are recomputed
+    otherwise. ``lam_start`` is overwritten (it must not alias ``lam_end``),
+    plus ``source`` (ny, nx) if given (the adjoint source of the interval's
+    start); ``ax_bar``/``ay_bar`` are accumulated, or with ``fresh`` their
+    interior faces overwritten (the wall entries are left as they are).
+    """
+    if stages is None:
+        _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source, fresh)
+    else:
+        _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                         lam_start, ax_bar, ay_bar, stages, source, fresh)
 
 
 # Threaded drivers. They loop in Python on purpose: a cached serial @njit
@@ -618,63 +755,81 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
 # (> 200^2 cells, >= 40 us per step) the Python call overhead is below 3 %.
 
 
-def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out):
+def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out, base=None):
     if scheme == DONOR:
-        donor_step_parallel(phi, ax, ay, cx, cy, out)
+        donor_step_parallel(phi, ax, ay, cx, cy, out, base)
     else:
-        muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out)
+        muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base)
 
 
-def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store):
+def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store,
+                     stages=None):
     """Thread-parallel twin of :func:`advance`."""
-    a = phi0.copy()
-    b = np.empty_like(phi0)
-    stage = np.empty_like(phi0)
+    keep = store.shape[0] > 0
+    keep_stages = stages is not None and stages.shape[0] > 0 and stepper == SSPRK2
+    stage = None if (stepper == EULER or keep_stages) else np.empty_like(phi0)
+    tmp = np.empty_like(phi0) if (nsub > 1 and not keep) else out
+    if keep:
+        store[0] = phi0
+    src = store[0] if keep else phi0
     for s in range(nsub):
-        if store.shape[0] > 0:
-            store[s] = a
-        if stepper == EULER:
-            _euler_threaded(a, ax, ay, cx, cy, scheme, limiter, b)
+        if keep:
+            dst = store[s + 1] if s + 1 < nsub else out
         else:
-            _euler_threaded(a, ax, ay, cx, cy, scheme, limiter, stage)
-            _euler_threaded(stage, ax, ay, cx, cy, scheme, limiter, b)
-            _average_parallel(a, b, b)
-        a, b = b, a
-    out[:] = a
+            dst = out if (nsub - 1 - s) % 2 == 0 else tmp
+        if stepper == EULER:
+            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, dst)
+        else:
+            st = stages[s] if keep_stages else stage
+            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, st)
+            _euler_threaded(st, ax, ay, cx, cy, scheme, limiter, dst, src)  # fused average
+        src = dst
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar, work):
+                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False):
     if scheme == DONOR:
-        donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar)
+        donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
+                                    scale, fresh)
     else:
         muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar, work)
+                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                             lam_start, ax_bar, ay_bar):
+                             lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False):
     """Thread-parallel twin of :func:`advance_adjoint`."""
-    ny, nx = lam_end.shape
-    lam = lam_end.copy()
-    nxt = np.empty_like(lam)
-    stage = np.empty_like(lam)
-    stage_bar = np.empty_like(lam)
-    work = np.empty((2, ny, nx))
-    for s in range(store.shape[0] - 1, -1, -1):
-        if stepper == EULER:
-            _euler_adjoint_threaded(store[s], ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                                    nxt, ax_bar, ay_bar, work)
-        else:
-            _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, stage)
-            half = 0.5 * lam
-            _euler_adjoint_threaded(stage, ax, ay, half, cx, cy, scheme, limiter, frozen,
-                                    stage_bar, ax_bar, ay_bar, work)
+    nsub = store.shape[0]
+    rk2 = stepper == SSPRK2
+    have = stages is not None and stages.shape[0] > 0
+    stage = np.empty_like(lam_end) if (rk2 and not have) else None
+    stage_bar = np.empty_like(lam_end) if rk2 else None
+    tmp = np.empty_like(lam_end) if nsub > 1 else lam_start
+    if rk2 and not fresh:
+        ax_bar *= 2.0
+        ay_bar *= 2.0
+    src = lam_end
+    for s in range(nsub - 1, -1, -1):
+        dst = lam_start if s % 2 == 0 else tmp
+        first = fresh and s == nsub - 1
+        if rk2:
+            st = stages[s] if have else stage
+            if not have:
+                _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, st)
+            _euler_adjoint_threaded(st, ax, ay, src, cx, cy, scheme, limiter, frozen,
+                                    stage_bar, ax_bar, ay_bar, None, 1.0, first)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
-                                    frozen, nxt, ax_bar, ay_bar, work)
-            nxt += half
-        lam, nxt = nxt, lam
-    lam_start[:] = lam
+                                    frozen, dst, ax_bar, ay_bar, src, 0.5)
+        else:
+            _euler_adjoint_threaded(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                                    dst, ax_bar, ay_bar, source if s == 0 else None, 1.0,
+                                    first)
+        src = dst
+    if rk2:
+        ax_bar *= 0.5
+        ay_bar *= 0.5
+        if source is not None:
+            lam_start += source
 
 
 @njit(cache=True)
@@ -725,16 +880,30 @@ def faces_from_cells(u, w, ax, ay):
 
 @njit(cache=True)
 def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar):
-    """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten."""
+    """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten.
+
+    Returns the sum of ``u_bar``, which is finite when every entry is: a NaN/inf
+    check at no extra pass (one partial sum per column, so the loops vectorise).
+    """
     ny, nx = u_bar.shape[1], u_bar.shape[2]
+    acc = np.zeros(nx)
     for j in range(ny):
         u_bar[0, j, 0] = 0.5 * ax_bar[j, 1]
         for i in range(1, nx - 1):
-            u_bar[0, j, i] = 0.5 * (ax_bar[j, i] + ax_bar[j, i + 1])
+            v = 0.5 * (ax_bar[j, i] + ax_bar[j, i + 1])
+            u_bar[0, j, i] = v
+            acc[i] += v
         u_bar[0, j, nx - 1] = 0.5 * ax_bar[j, nx - 1]
+        acc[0] += u_bar[0, j, 0]
+        if nx > 1:
+            acc[nx - 1] += u_bar[0, j, nx - 1]
     for i in range(nx):
         u_bar[1, 0, i] = 0.5 * ay_bar[1, i]
         u_bar[1, ny - 1, i] = 0.5 * ay_bar[ny - 1, i]
+        acc[i] += u_bar[1, 0, i] + (u_bar[1, ny - 1, i] if ny > 1 else 0.0)
     for j in range(1, ny - 1):
         for i in range(nx):
-            u_bar[1, j, i] = 0.5 * (ay_bar[j, i] + ay_bar[j + 1, i])
+            v = 0.5 * (ay_bar[j, i] + ay_bar[j + 1, i])
+            u_bar[1, j, i] = v
+            acc[i] += v
+    return acc.sum()
