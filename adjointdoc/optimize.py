@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
-from adjointdoc.controls import check_kind, project, speed
+from adjointdoc.controls import check_kind, project
 from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError, did_you_mean
 from adjointdoc.objectives import ControlEffort, WeightedSum
 from adjointdoc.verification import optimality_residual
@@ -403,7 +403,9 @@ def _finish(run, rec, stop, u, Jv, maxiter, method):
 
 def _dot(w: float, a: np.ndarray, b: np.ndarray) -> float:
     """L2(A x [0, T]) inner product of two controls."""
-    return w * float(np.vdot(a, b))
+    from adjointdoc._kernels.linalg import dot
+
+    return w * dot(a.reshape(-1), b.reshape(-1))
 
 
 # ------------------------------------------------------------ projected L-BFGS
@@ -415,33 +417,52 @@ def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
     A cell is active when ``|u| >= u_max - eps`` and ``-g`` points out of the
     disk there; its free direction is the tangent of the rim.
     """
-    s = speed(u)
-    n = u / np.maximum(s, 1e-300)[:, None]
-    active = (s >= u_max - eps) & (np.sum(g * n, axis=1) < 0.0)
-    if not active.any():
-        return lambda v: v
-    n = n * active[:, None]
+    from adjointdoc._kernels.linalg import free_directions
+
+    K = u.shape[0]
+    cells = (K, 2, -1)
 
     def Z(v):
-        return v - np.sum(v * n, axis=1, keepdims=True) * n
+        out = np.empty_like(v)
+        free_directions(v.reshape(cells), u.reshape(cells), g.reshape(cells), u_max, eps,
+                        out.reshape(cells))
+        return out
 
     return Z
 
 
-def _two_loop(q: np.ndarray, S: list, Y: list, w: float, gamma0: float) -> np.ndarray:
-    """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4)."""
-    rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
-    alpha = []
+def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
+              gamma: float) -> np.ndarray:
+    """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4).
+
+    ``rho[i] = 1 / <s_i, y_i>``; ``gamma`` is the initial scaling of H. Each update
+    of q and the next inner product share one pass over memory.
+    """
+    from adjointdoc._kernels.linalg import axpy, axpy_dot, dot
+
     q = q.copy()
-    for s, y, r in zip(reversed(S), reversed(Y), reversed(rho), strict=True):
-        a = r * _dot(w, s, q)
-        alpha.append(a)
-        q -= a * y
-    gamma = _dot(w, S[-1], Y[-1]) / _dot(w, Y[-1], Y[-1]) if S else gamma0
-    q *= gamma
-    for s, y, r, a in zip(S, Y, rho, reversed(alpha), strict=True):
-        b = r * _dot(w, y, q)
-        q += (a - b) * s
+    f = q.reshape(-1)
+    m = len(S)
+    if m == 0:
+        return gamma * q
+    sf = [s.reshape(-1) for s in S]
+    yf = [y.reshape(-1) for y in Y]
+    alpha = [0.0] * m
+    d = dot(sf[-1], f)
+    for i in range(m - 1, -1, -1):
+        alpha[i] = rho[i] * w * d
+        if i > 0:
+            d = axpy_dot(f, -alpha[i], yf[i], sf[i - 1])
+        else:
+            axpy(f, -alpha[i], yf[i])
+    f *= gamma
+    d = dot(yf[0], f)
+    for i in range(m):
+        beta = rho[i] * w * d
+        if i < m - 1:
+            d = axpy_dot(f, alpha[i] - beta, sf[i], yf[i + 1])
+        else:
+            axpy(f, alpha[i] - beta, sf[i])
     return q
 
 
@@ -509,6 +530,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
     S: list[np.ndarray] = []
     Y: list[np.ndarray] = []
+    rho: list[float] = []  # 1 / <s, y> of each pair
+    yy = [1.0]  # <y, y> of the newest pair, for the initial scaling
 
     def keep(it, u, Jv):
         arrays = {f"s{i}": s for i, s in enumerate(S)} | {f"y{i}": y for i, y in enumerate(Y)}
@@ -517,8 +540,11 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     with run.guard():
         if resume is not None:
             ck, u, Jv, d = _resumed(run, resume, J, stop)
-            S = [np.asarray(ck.arrays[f"s{i}"]) for i in range(int(ck.state["pairs"]))]
-            Y = [np.asarray(ck.arrays[f"y{i}"]) for i in range(int(ck.state["pairs"]))]
+            S = [np.ascontiguousarray(ck.arrays[f"s{i}"]) for i in range(int(ck.state["pairs"]))]
+            Y = [np.ascontiguousarray(ck.arrays[f"y{i}"]) for i in range(int(ck.state["pairs"]))]
+            rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
+            if Y:
+                yy[0] = _dot(w, Y[-1], Y[-1])
             start = ck.iteration + 1
         else:
             u, Jv, d = _start(J, u0, u_max, "disk", rec, stop)
@@ -532,11 +558,13 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             r_rel = rec.history["residual"][-1] / max(stop.reference, 1e-300)
             Z = _free(u, g, u_max, u_max * min(1e-3, r_rel))
             gamma0 = 0.1 * u_max / max(float(np.max(np.abs(g))), 1e-300)
-            dirn = -Z(_two_loop(Z(g), S, Y, w, gamma0))
+            gamma = 1.0 / (rho[-1] * yy[0]) if S else gamma0
+            dirn = -Z(_two_loop(Z(g), S, Y, rho, w, gamma))
             if not _dot(w, g, dirn) < 0.0:
                 # the curvature model points uphill on the free directions: start afresh
                 S.clear()
                 Y.clear()
+                rho.clear()
                 dirn = -gamma0 * Z(g)
             t = 1.0
             for _ in range(_MAX_HALVINGS):
@@ -552,14 +580,17 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                     f"{_MAX_HALVINGS} halvings of the step (is the derivative consistent with "
                     f"J?)", method, stop.reference))
             s, y = un - u, (dn - d) / w
-            sy = _dot(w, s, y)
-            if sy > 1e-12 * np.sqrt(_dot(w, s, s) * _dot(w, y, y)):
+            sy, ss, y2 = _dot(w, s, y), _dot(w, s, s), _dot(w, y, y)
+            if sy > 1e-12 * np.sqrt(ss * y2):
                 S.append(s)
                 Y.append(y)
+                rho.append(1.0 / sy)
+                yy[0] = y2
                 if len(S) > m:
                     S.pop(0)
                     Y.pop(0)
-            step = np.sqrt(_dot(w, s, s))
+                    rho.pop(0)
+            step = np.sqrt(ss)
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step)
             keep(it, u, Jv)
