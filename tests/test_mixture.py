@@ -9,7 +9,6 @@ from adjointdoc.detection import TargetModel, probability
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.mixture import (
-    _KnotProblem,
     initial_mixture,
     knot_matrix,
     mixture_jvp,
@@ -19,6 +18,7 @@ from adjointdoc.mixture import (
     solve_mixture,
     transport_residual,
 )
+from adjointdoc.mixture.nlp import _KnotProblem
 from adjointdoc.scenario import Scenario, gaussian_mixture, random_mixture_density
 from adjointdoc.transport import cell_to_face
 from adjointdoc.verification import taylor_test

@@ -1,0 +1,50 @@
+"""DOC by the paper's Section IV NLP: a time-varying Gaussian mixture, eqs. (19)-(21).
+
+The sensor density of control interval k is an isotropic Gaussian mixture
+
+    phi_k = sum_j w_{j,k} f(mu_{j,k}) / sum_j w_{j,k},
+
+each component truncated to the region and renormalised there (the paper's
+"each density is completely within A"), exactly as
+:func:`adjointdoc.scenario.gaussian_mixture`. ``phi_0`` is the seeded random
+mixture of the "random" baseline and stays fixed. The means and weights of the
+later intervals maximise the track-detection probability P_t subject to (21)
+(weights on the simplex) and the speed bound on the means
+(``|mu_{j,k+1} - mu_{j,k}| <= u_max Dt``).
+
+The NLP is solved on knots every ``knot_every`` intervals with linear
+interpolation in between (see :func:`knot_matrix`), by SLSQP with analytic
+gradients (:func:`mixture_vjp` chained with
+:func:`adjointdoc.detection.probability_and_derivative`). Afterwards the velocity
+field that realises the density path is recovered by a weighted Poisson solve
+(:func:`recover_velocity`) and the transport residual (20) is reported
+(:func:`transport_residual`).
+
+Public entry points: :func:`initial_mixture`, :func:`mixture_series`,
+:func:`mixture_jvp`, :func:`mixture_vjp`, :func:`knot_matrix`,
+:func:`recover_velocity`, :func:`transport_residual`, :class:`VelocityRecovery`,
+:class:`MixtureResult`, :func:`solve_mixture`. See ``docs/mixture.md``.
+"""
+
+from adjointdoc.mixture.nlp import MixtureResult, solve_mixture
+from adjointdoc.mixture.recovery import VelocityRecovery, recover_velocity, transport_residual
+from adjointdoc.mixture.series import (
+    initial_mixture,
+    knot_matrix,
+    mixture_jvp,
+    mixture_series,
+    mixture_vjp,
+)
+
+__all__ = [
+    "initial_mixture",
+    "mixture_series",
+    "mixture_jvp",
+    "mixture_vjp",
+    "knot_matrix",
+    "VelocityRecovery",
+    "recover_velocity",
+    "transport_residual",
+    "MixtureResult",
+    "solve_mixture",
+]

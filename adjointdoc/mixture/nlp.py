@@ -1,0 +1,450 @@
+"""The paper's Section IV NLP (19)-(21) over the knots of a Gaussian-mixture path.
+
+The means and weights at knots every ``knot_every`` intervals maximise P_t
+subject to (21) and the speed bound on the means, by SLSQP with the exact
+derivative; see :func:`solve_mixture` and ``docs/mixture.md``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from adjointdoc.errors import ValidationError
+from adjointdoc.grid import Grid
+from adjointdoc.mixture.recovery import recover_velocity, transport_residual
+from adjointdoc.mixture.series import initial_mixture, knot_matrix, mixture_series, mixture_vjp
+
+if TYPE_CHECKING:  # pragma: no cover
+    from adjointdoc.detection import TargetModel
+    from adjointdoc.scenario import Scenario
+
+__all__ = ["MixtureResult", "solve_mixture"]
+
+
+# ================================================================ result
+@dataclass
+class MixtureResult:
+    """Solution of the mixture NLP, from :func:`solve_mixture`.
+
+    Attributes
+    ----------
+    density : ndarray, shape (K + 1, ny, nx)
+        phi_k for k = 0..K; P_t uses k = 0..K-1 (piecewise constant on the intervals).
+    means : ndarray, shape (K + 1, z, 2)
+        Component means, km.
+    weights : ndarray, shape (K + 1, z)
+        Mixing proportions (sum one per level).
+    P_t, P_t_initial : float
+        P_t of the solution and of the initial (constant random) mixture.
+    weight_sum_error : float
+        ``max_k |sum_j w_{j,k} - 1|`` (constraint (21)).
+    min_weight : float
+        ``min w`` (must be >= 0).
+    displacement_ratio : float
+        ``max_{j,k} |mu_{j,k+1} - mu_{j,k}| / (u_max Dt)`` (must be <= 1).
+    means_outside : float
+        Largest distance of a mean outside the region, km (0 when all inside).
+    residual_l1 : ndarray, shape (K,)
+        ``dA sum |R_k|`` of (20) with the face velocities of the Poisson solve
+        (the mass misplaced per interval; the density has unit mass).
+    residual_l1_cell : ndarray, shape (K,)
+        The same with the cell-centre velocity mapped to faces by
+        :func:`adjointdoc.transport.cell_to_face`.
+    residual_max : float
+        ``max |R_k|`` over all cells and intervals, 1/km^2 (face velocities).
+    velocity : ndarray, shape (K, 2, ny, nx)
+        Recovered cell-centre velocity, km/h.
+    max_speed : float
+        ``max |v|`` over all cells and intervals, km/h.
+    max_speed_bulk : float
+        ``max |v|`` over the cells that carry 99 % of the mass of each interval.
+    fast_mass_fraction : ndarray, shape (K,)
+        Mass fraction of each interval in cells with ``|v| > u_max``.
+    u_max : float
+        Speed bound, km/h.
+    knot_every : int
+        Intervals between optimisation knots.
+    success : bool
+    status : int
+    message : str
+        SLSQP's outcome, reported as is.
+    iterations, evaluations : int
+    seconds : float
+        Wall time of the whole solve.
+    seconds_velocity : float
+        Part of it spent recovering the velocity.
+    history : list of float
+        P_t after every SLSQP iteration.
+    """
+
+    density: np.ndarray
+    means: np.ndarray
+    weights: np.ndarray
+    P_t: float
+    P_t_initial: float
+    weight_sum_error: float
+    min_weight: float
+    displacement_ratio: float
+    means_outside: float
+    residual_l1: np.ndarray
+    residual_l1_cell: np.ndarray
+    residual_max: float
+    velocity: np.ndarray
+    max_speed: float
+    max_speed_bulk: float
+    fast_mass_fraction: np.ndarray
+    u_max: float
+    knot_every: int
+    success: bool
+    status: int
+    message: str
+    iterations: int
+    evaluations: int
+    seconds: float
+    seconds_velocity: float
+    history: list = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """Scalar numbers of the result, for ``summary.json`` and logs."""
+        return {
+            "P_t": self.P_t,
+            "P_t_initial": self.P_t_initial,
+            "weight_sum_error": self.weight_sum_error,
+            "min_weight": self.min_weight,
+            "displacement_ratio": self.displacement_ratio,
+            "means_outside_km": self.means_outside,
+            "residual_l1_max": float(self.residual_l1.max()),
+            "residual_l1_cell_max": float(self.residual_l1_cell.max()),
+            "residual_max": self.residual_max,
+            "max_speed_kmh": self.max_speed,
+            "max_speed_bulk_kmh": self.max_speed_bulk,
+            "fast_mass_fraction_max": float(self.fast_mass_fraction.max()),
+            "fast_mass_fraction_mean": float(self.fast_mass_fraction.mean()),
+            "u_max_kmh": self.u_max,
+            "knot_every": self.knot_every,
+            "success": self.success,
+            "status": self.status,
+            "message": self.message,
+            "iterations": self.iterations,
+            "evaluations": self.evaluations,
+            "seconds": self.seconds,
+            "seconds_velocity": self.seconds_velocity,
+        }
+
+
+# ================================================================= solver
+def _project_path(knots_mu: np.ndarray, knots_w: np.ndarray, step: np.ndarray, grid: Grid):
+    """Make the knots feasible to round-off.
+
+    SLSQP meets its constraints only to its tolerance. Shrinking each knot step
+    to the bound and then clipping to the box keeps the bound (the box
+    projection is non-expansive and the previous knot is inside), and
+    renormalising the weights leaves the density unchanged (it depends on the
+    direction of w only).
+    """
+    mu = knots_mu.copy()
+    lo, hi = np.zeros(2), np.array([grid.Lx, grid.Ly])
+    for n in range(1, mu.shape[0]):
+        d = mu[n] - mu[n - 1]
+        r = np.linalg.norm(d, axis=1)
+        scale = np.where(r > step[n - 1], step[n - 1] / np.maximum(r, 1e-300), 1.0)
+        mu[n] = np.clip(mu[n - 1] + d * scale[:, None], lo, hi)
+    w = np.clip(knots_w, 0.0, None)
+    w /= w.sum(axis=1, keepdims=True)
+    return mu, w
+
+
+class _KnotProblem:
+    """P_t as a function of the scaled knot variables, with its exact derivative.
+
+    ``x = [mu_{1..N} / sigma, w_{1..N} z]`` (knot 0 is the fixed initial
+    mixture). Means over sigma and weights times z are both O(1), which keeps
+    SLSQP's identity-started BFGS model balanced between the two blocks.
+    """
+
+    def __init__(self, grid, model, B, sigma, mu0, w0, workers=1):
+        self.grid, self.model, self.B, self.sigma = grid, model, B, float(sigma)
+        self.mu0, self.w0, self.workers = mu0, w0, int(workers)
+        self.z = mu0.shape[0]
+        self.N = B.shape[1] - 1
+        self.K = B.shape[0] - 1
+        self.s_mu, self.s_w = self.sigma, 1.0 / self.z
+        self.n_mu = self.N * self.z * 2
+        self.n_evaluations = 0
+        self._key: bytes | None = None
+
+    def x0(self) -> np.ndarray:
+        """The constant initial mixture at every knot."""
+        N = self.N
+        return np.concatenate(
+            [
+                np.tile(self.mu0, (N, 1, 1)).ravel() / self.s_mu,
+                np.tile(self.w0, (N, 1)).ravel() / self.s_w,
+            ]
+        )
+
+    def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Knot means (N + 1, z, 2) and weights (N + 1, z), knot 0 included."""
+        N, z = self.N, self.z
+        mu = np.concatenate([self.mu0[None], x[: self.n_mu].reshape(N, z, 2) * self.s_mu])
+        w = np.concatenate([self.w0[None], x[self.n_mu :].reshape(N, z) * self.s_w])
+        return mu, w
+
+    def levels(self, mu: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Means (K + 1, z, 2) and weights (K + 1, z) on every level."""
+        return np.einsum("kn,nzc->kzc", self.B, mu), self.B @ w
+
+    def value_and_derivative(self, x: np.ndarray) -> tuple[float, np.ndarray]:
+        """``P_t(x)`` and ``dP_t/dx`` (cached on the last x: SLSQP asks twice)."""
+        from adjointdoc.detection import probability_and_derivative
+
+        key = np.asarray(x, dtype=float).tobytes()
+        if self._key != key:
+            mus, ws = self.levels(*self.unpack(np.asarray(x, dtype=float)))
+            phi = mixture_series(self.grid, mus, ws, self.sigma)
+            K = self.K
+            P, dP = probability_and_derivative(phi[:K], self.model, self.grid, workers=self.workers)
+            phi_bar = np.zeros_like(phi)
+            phi_bar[:K] = dP
+            mb, wb = mixture_vjp(self.grid, mus, ws, self.sigma, phi_bar)
+            gmu = np.einsum("kn,kzc->nzc", self.B, mb)[1:] * self.s_mu
+            gw = (self.B.T @ wb)[1:] * self.s_w
+            self._val = (float(P), np.concatenate([gmu.ravel(), gw.ravel()]))
+            self._key = key
+            self.n_evaluations += 1
+        return self._val
+
+    def value(self, x: np.ndarray) -> float:
+        return self.value_and_derivative(x)[0]
+
+    def derivative(self, x: np.ndarray) -> np.ndarray:
+        return self.value_and_derivative(x)[1]
+
+
+
+def solve_mixture(
+    scenario: Scenario,
+    grid: Grid | None = None,
+    model: TargetModel | None = None,
+    quick: bool = False,
+    maxiter: int | None = None,
+    seed: int | None = None,
+    knot_every: int | None = None,
+    ftol: float = 1e-9,
+    floor_rel: float = 1e-8,
+    workers: int = 1,
+    callback: Any = None,
+) -> MixtureResult:
+    """Solve the Section IV mixture NLP (19)-(21) from the random initial mixture.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    grid : Grid, optional
+        Defaults to ``scenario.grid``.
+    model : TargetModel, optional
+        Defaults to ``TargetModel.from_scenario(scenario)``.
+    quick : bool
+        Fewer iterations (for ``Scenario.quick()`` smoke runs, well under 30 s).
+    maxiter : int, optional
+        SLSQP iterations; default 120 (quick: 60).
+    seed : int, optional
+        Seed of the initial random mixture; default ``scenario.seed`` (the
+        "random" baseline).
+    knot_every : int, optional
+        Intervals between knots; default 12 (2 h at Dt = 10 min), capped at K.
+        SLSQP's dense QP costs O(n^3) in the n = 3 z K / knot_every variables:
+        about 2 s per iteration at knot_every = 6 (720 variables) against
+        0.25 s at 12 (360 variables), next to 0.85 s for P_t and its derivative
+        on the 128 x 128 grid.
+    ftol : float
+        SLSQP tolerance on the objective ``-P_t / P_t_initial``.
+    floor_rel : float
+        Density floor of the velocity recovery, see :func:`recover_velocity`.
+    workers : int
+        Threads of scipy.fft.
+    callback : callable, optional
+        ``callback(iteration, P_t)`` after every SLSQP iteration (progress logs).
+
+    Returns
+    -------
+    MixtureResult
+
+    Notes
+    -----
+    Variables: the means and weights at the knots ``n = 1..N`` (knot 0 is the
+    fixed initial mixture), interpolated linearly to every level by
+    :func:`knot_matrix`. The NLP is
+
+        max P_t(phi_0, ..., phi_{K-1})
+        s.t. sum_j w_{j,n} = 1,  w_{j,n} >= 0,                         (21)
+             |mu_{j,n} - mu_{j,n-1}|^2 <= ((tau_n - tau_{n-1}) u_max Dt)^2,
+             0 <= mu_{j,n} <= (Lx, Ly),
+
+    whose displacement rows imply the bound on every interval. The gradient is
+    ``B^T mixture_vjp(dP/dphi)``; the displacement Jacobian has two non-zeros
+    per variable pair. After SLSQP the knots are projected onto the feasible set
+    (:func:`_project_path`) so that (21) holds to round-off, and P_t is
+    recomputed at the projected point.
+    """
+    from adjointdoc.detection import TargetModel, probability
+
+    t_start = time.perf_counter()
+    grid = grid or scenario.grid
+    model = model or TargetModel.from_scenario(scenario)
+    K = scenario.n_intervals
+    if model.n_intervals != K:
+        raise ValidationError(
+            f"model has n_intervals={model.n_intervals} but the scenario has K={K}; build "
+            f"the TargetModel from the same scenario"
+        )
+    if maxiter is None:
+        maxiter = 60 if quick else 120
+    if isinstance(maxiter, bool) or not isinstance(maxiter, int | np.integer) or maxiter < 1:
+        raise ValidationError(f"maxiter={maxiter!r} must be an integer >= 1; use e.g. 150")
+    if knot_every is None:
+        knot_every = min(12, K)
+    if not (np.isfinite(ftol) and ftol > 0):
+        raise ValidationError(f"ftol={ftol!r} must be positive and finite; use e.g. 1e-9")
+    B, levels = knot_matrix(K, knot_every)
+    sigma = scenario.component_sigma_km
+    dt = scenario.interval_hours
+    u_max = scenario.u_max_kmh
+    z = scenario.n_components
+    N = levels.size - 1
+    step = np.diff(levels) * u_max * dt  # (N,) bound per knot segment, km
+    mu0, w0 = initial_mixture(scenario, grid, seed)
+
+    prob = _KnotProblem(grid, model, B, sigma, mu0, w0, workers)
+    x0 = prob.x0()
+    N, n_mu = prob.N, prob.n_mu
+    s_mu, s_w = prob.s_mu, prob.s_w
+    unpack, levels_of = prob.unpack, prob.levels
+
+    def evaluate(x):
+        return prob.value_and_derivative(x)
+
+    P_init = evaluate(x0)[0]
+    scale = 1.0 / P_init
+
+    def fun(x):
+        P, g = evaluate(x)
+        return -P * scale, -g * scale
+
+    # Equality (21) per knot: linear, constant Jacobian.
+    A_eq = np.zeros((N, x0.size))
+    for n in range(N):
+        A_eq[n, n_mu + n * z : n_mu + (n + 1) * z] = s_w
+
+    def eq_fun(x):
+        return A_eq @ x - 1.0
+
+    # Displacement rows: 1 - |mu_n - mu_{n-1}|^2 / step_n^2 >= 0 for every (n, j).
+    rows = np.arange(N * z)
+
+    def ineq_fun(x):
+        mu, _ = unpack(x)
+        d = np.diff(mu, axis=0)  # (N, z, 2)
+        return (1.0 - np.sum(d * d, axis=2) / step[:, None] ** 2).ravel()
+
+    def ineq_jac(x):
+        mu, _ = unpack(x)
+        d = np.diff(mu, axis=0)
+        g = (-2.0 * d / step[:, None, None] ** 2 * s_mu).reshape(N * z, 2)
+        J = np.zeros((N * z, x0.size))
+        cols = 2 * rows  # variable index of mu_{n, j, x} in the means block
+        J[rows, cols] = g[:, 0]
+        J[rows, cols + 1] = g[:, 1]
+        # mu_{n-1} enters with the opposite sign for n >= 2 (mu_0 is fixed).
+        r2 = rows[z:]
+        J[r2, cols[z:] - 2 * z] = -g[z:, 0]
+        J[r2, cols[z:] - 2 * z + 1] = -g[z:, 1]
+        return J
+
+    bounds = [(0.0, grid.Lx / s_mu), (0.0, grid.Ly / s_mu)] * (N * z) + [(0.0, 1.0 / s_w)] * (
+        N * z
+    )
+    history: list[float] = []
+
+    def cb(xk):
+        history.append(float(evaluate(xk)[0]))
+        if callback is not None:
+            callback(len(history), history[-1])
+
+    res = minimize(
+        fun,
+        x0,
+        jac=True,
+        method="SLSQP",
+        bounds=bounds,
+        constraints=[
+            {"type": "eq", "fun": eq_fun, "jac": lambda x: A_eq},
+            {"type": "ineq", "fun": ineq_fun, "jac": ineq_jac},
+        ],
+        options={"maxiter": int(maxiter), "ftol": ftol},
+        callback=cb,
+    )
+
+    mu_k, w_k = unpack(res.x)
+    mu_k, w_k = _project_path(mu_k, w_k, step, grid)
+    means, weights = levels_of(mu_k, w_k)
+    weights = np.clip(weights, 0.0, None)
+    weights /= weights.sum(axis=1, keepdims=True)
+    density = mixture_series(grid, means, weights, sigma)
+    P_final = probability(density[:K], model, grid, workers=workers)
+
+    t_vel = time.perf_counter()
+    rec = recover_velocity(density, grid, dt, floor_rel=floor_rel)
+    from adjointdoc.transport import cell_to_face
+
+    R = transport_residual(density, rec.face_x, rec.face_y, grid, dt)
+    fx_c, fy_c = cell_to_face(rec.velocity)
+    R_cell = transport_residual(density, fx_c, fy_c, grid, dt)
+    speed = rec.speed()
+    mass = density[:K] * grid.cell_area
+    fast = np.sum(mass * (speed > u_max), axis=(1, 2))
+    bulk = []
+    for k in range(K):
+        # Cells sorted by density; those making up 99 % of the mass are the bulk.
+        order = np.argsort(mass[k].ravel())[::-1]
+        n99 = int(np.searchsorted(np.cumsum(mass[k].ravel()[order]), 0.99)) + 1
+        bulk.append(speed[k].ravel()[order[:n99]].max())
+    seconds_velocity = time.perf_counter() - t_vel
+
+    disp = np.linalg.norm(np.diff(means, axis=0), axis=2)
+    outside = np.maximum(
+        np.maximum(-means, means - np.array([grid.Lx, grid.Ly])), 0.0
+    ).max()
+    return MixtureResult(
+        density=density,
+        means=means,
+        weights=weights,
+        P_t=float(P_final),
+        P_t_initial=float(P_init),
+        weight_sum_error=float(np.abs(weights.sum(axis=1) - 1.0).max()),
+        min_weight=float(weights.min()),
+        displacement_ratio=float(disp.max() / (u_max * dt)),
+        means_outside=float(outside),
+        residual_l1=np.abs(R).sum(axis=(1, 2)) * grid.cell_area,
+        residual_l1_cell=np.abs(R_cell).sum(axis=(1, 2)) * grid.cell_area,
+        residual_max=float(np.abs(R).max()),
+        velocity=rec.velocity,
+        max_speed=float(speed.max()),
+        max_speed_bulk=float(max(bulk)),
+        fast_mass_fraction=fast,
+        u_max=u_max,
+        knot_every=int(knot_every),
+        success=bool(res.success),
+        status=int(res.status),
+        message=str(res.message),
+        iterations=int(res.nit),
+        evaluations=prob.n_evaluations,
+        seconds=time.perf_counter() - t_start,
+        seconds_velocity=seconds_velocity,
+        history=history,
+    )
