@@ -7,12 +7,13 @@ Stages, each timed and logged:
 3. DOC by the adjoint method from the random mixture, on the speed disk and
    coarse to fine: by projected L-BFGS (the main method) and by the
    forward–backward sweep of the control condition (17).
-4. DOC by the Section IV Gaussian-mixture NLP (19)–(21).
+4. DOC by the Section IV Gaussian-mixture NLP (19)–(21), and its flyable
+   variant: fixed component masses, flown on the speed disk (beyond the paper).
 5. The static optimum — the best stationary density, placed at t = 0.
 6. Agents — N AUVs (the scenario's top speed) fly each row's control as
-   feed-forward with the potential-field correction (22); the mixture row's
-   recovered velocity is not flyable, so its agents use the potential field
-   alone. A Monte Carlo over their real trajectories measures P_t.
+   feed-forward with the potential-field correction (22); the paper's mixture
+   row's recovered velocity is not flyable, so its agents use the potential
+   field alone. A Monte Carlo over their real trajectories measures P_t.
 7. Table I (CSV and Markdown), Fig. 3, the NetCDF datasets and ``summary.json``.
 
 Compute writes datasets; the figures are drawn from them.
@@ -39,11 +40,13 @@ __all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
 
 #: Table I of the paper; its DOC row was computed with the mixture NLP
 PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
-CASES = ["random", "uniform", "doc_mixture", "doc_adjoint", "doc_fbsm", "static_optimum"]
+CASES = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
+         "static_optimum"]
 LABELS = {
     "random": "Random distribution",
     "uniform": "Uniform distribution",
     "doc_mixture": "DOC (Gaussian-mixture NLP, Sec. IV)",
+    "doc_mixture_flyable": "DOC (Gaussian-mixture NLP, flyable)",
     "doc_adjoint": "DOC (adjoint method, projected L-BFGS)",
     "doc_fbsm": "DOC (adjoint method, forward-backward sweep)",
     "static_optimum": "Static optimum (beyond the paper)",
@@ -157,7 +160,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         solve_static_optimum,
         transport_problem,
     )
-    from adjointdoc.mixture import solve_mixture
+    from adjointdoc.mixture import solve_flyable_mixture, solve_mixture
     from adjointdoc.montecarlo import monte_carlo_probability
     from adjointdoc.plotting import plot_density_panels, plot_sensors_over_density
     from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
@@ -258,6 +261,23 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             "recovered_max_speed_bulk_kmh": float(mres.max_speed_bulk),
             "fast_mass_fraction_max": float(np.max(mres.fast_mass_fraction)),
         }
+
+    with log.stage("DOC, flyable Gaussian-mixture NLP"):
+        t = time.perf_counter()
+        fres = solve_flyable_mixture(
+            scenario, model=model,
+            callback=lambda stage, it, v: log(f"  {stage} {it}: {v:.4g}")
+            if it % (20 if stage == "nlp" else 12) == 0 else None)
+        series["doc_mixture_flyable"] = fres.density
+        controls["doc_mixture_flyable"] = fres.velocity
+        seconds["doc_mixture_flyable"] = time.perf_counter() - t
+        bound["doc_mixture_flyable"] = disk
+        status["doc_mixture_flyable"] = fres.status
+        log(f"  final: P_t = {fres.P_t:.4f} flown ({fres.P_t_path:.4f} planned), {fres.status}: "
+            f"{fres.message}")
+        # the row's P_t is the flown density's; the dataset takes it from the row
+        extra["doc_mixture_flyable"] = {k: v for k, v in fres.summary().items() if k != "P_t"}
+        extra["doc_mixture_flyable"]["levels"] = fres.levels
 
     with log.stage("static optimum"):
         t = time.perf_counter()
@@ -362,7 +382,7 @@ def effort_sensitivity(quick: bool, log=print) -> dict:
 def _ratios(rows) -> dict:
     p = {r["case"]: r["P_t"] for r in rows}
     out = {f"{c}/{base}": p[c] / p[base] for c in ("doc_adjoint", "doc_fbsm", "doc_mixture",
-                                                     "static_optimum")
+                                                     "doc_mixture_flyable", "static_optimum")
            for base in ("uniform", "random")}
     out["doc_fbsm/doc_adjoint"] = p["doc_fbsm"] / p["doc_adjoint"]
     out["paper doc/uniform"] = PAPER_TABLE["doc_mixture"] / PAPER_TABLE["uniform"]

@@ -26,9 +26,17 @@ Public entry points: :func:`initial_mixture`, :func:`mixture_series`,
 :class:`MixtureResult`, :func:`solve_mixture`. See ``docs/mixture.md``.
 """
 
+from adjointdoc.mixture.flyable import FlyableResult, solve_flyable_mixture
 from adjointdoc.mixture.nlp import MixtureResult, solve_mixture
-from adjointdoc.mixture.recovery import VelocityRecovery, recover_velocity, transport_residual
+from adjointdoc.mixture.recovery import (
+    RealisedPath,
+    VelocityRecovery,
+    realise_path,
+    recover_velocity,
+    transport_residual,
+)
 from adjointdoc.mixture.series import (
+    barycentric_velocity,
     initial_mixture,
     knot_matrix,
     mixture_jvp,
@@ -42,9 +50,14 @@ __all__ = [
     "mixture_jvp",
     "mixture_vjp",
     "knot_matrix",
+    "barycentric_velocity",
     "VelocityRecovery",
     "recover_velocity",
     "transport_residual",
     "MixtureResult",
     "solve_mixture",
+    "RealisedPath",
+    "realise_path",
+    "FlyableResult",
+    "solve_flyable_mixture",
 ]

@@ -164,12 +164,15 @@ class _KnotProblem:
 
     ``x = [mu_{1..N} / sigma, w_{1..N} z]`` (knot 0 is the fixed initial
     mixture). Means over sigma and weights times z are both O(1), which keeps
-    SLSQP's identity-started BFGS model balanced between the two blocks.
+    SLSQP's identity-started BFGS model balanced between the two blocks. With
+    ``free_weights=False`` the weights stay at ``w0`` on every knot and x holds
+    the means alone.
     """
 
-    def __init__(self, grid, model, B, sigma, mu0, w0, workers=1):
+    def __init__(self, grid, model, B, sigma, mu0, w0, workers=1, free_weights=True):
         self.grid, self.model, self.B, self.sigma = grid, model, B, float(sigma)
         self.mu0, self.w0, self.workers = mu0, w0, int(workers)
+        self.free_weights = bool(free_weights)
         self.z = mu0.shape[0]
         self.N = B.shape[1] - 1
         self.K = B.shape[0] - 1
@@ -181,17 +184,17 @@ class _KnotProblem:
     def x0(self) -> np.ndarray:
         """The constant initial mixture at every knot."""
         N = self.N
-        return np.concatenate(
-            [
-                np.tile(self.mu0, (N, 1, 1)).ravel() / self.s_mu,
-                np.tile(self.w0, (N, 1)).ravel() / self.s_w,
-            ]
-        )
+        x = [np.tile(self.mu0, (N, 1, 1)).ravel() / self.s_mu]
+        if self.free_weights:
+            x.append(np.tile(self.w0, (N, 1)).ravel() / self.s_w)
+        return np.concatenate(x)
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Knot means (N + 1, z, 2) and weights (N + 1, z), knot 0 included."""
         N, z = self.N, self.z
         mu = np.concatenate([self.mu0[None], x[: self.n_mu].reshape(N, z, 2) * self.s_mu])
+        if not self.free_weights:
+            return mu, np.tile(self.w0, (N + 1, 1))
         w = np.concatenate([self.w0[None], x[self.n_mu :].reshape(N, z) * self.s_w])
         return mu, w
 
@@ -212,9 +215,10 @@ class _KnotProblem:
             phi_bar = np.zeros_like(phi)
             phi_bar[:K] = dP
             mb, wb = mixture_vjp(self.grid, mus, ws, self.sigma, phi_bar)
-            gmu = np.einsum("kn,kzc->nzc", self.B, mb)[1:] * self.s_mu
-            gw = (self.B.T @ wb)[1:] * self.s_w
-            self._val = (float(P), np.concatenate([gmu.ravel(), gw.ravel()]))
+            grad = [(np.einsum("kn,kzc->nzc", self.B, mb)[1:] * self.s_mu).ravel()]
+            if self.free_weights:
+                grad.append(((self.B.T @ wb)[1:] * self.s_w).ravel())
+            self._val = (float(P), np.concatenate(grad))
             self._key = key
             self.n_evaluations += 1
         return self._val
@@ -225,6 +229,124 @@ class _KnotProblem:
     def derivative(self, x: np.ndarray) -> np.ndarray:
         return self.value_and_derivative(x)[1]
 
+
+@dataclass
+class _KnotSolve:
+    """What :func:`_knot_slsqp` found: the last iterate and how SLSQP stopped."""
+
+    x: np.ndarray
+    P_start: float
+    success: bool
+    status: int
+    message: str
+    iterations: int
+    history: list
+
+
+class _Flat(Exception):
+    """Raised by the SLSQP callback when P_t stopped improving (a tolerance, not a fault)."""
+
+
+def _knot_slsqp(prob: _KnotProblem, step: np.ndarray, x0: np.ndarray, maxiter: int,
+                ftol: float, callback: Any = None,
+                flat: tuple[float, int] | None = None) -> _KnotSolve:
+    """Maximise P_t over the knots by SLSQP under the NLP's constraints.
+
+    Parameters
+    ----------
+    step : ndarray, shape (N,)
+        Displacement bound of every knot segment, km.
+    ftol : float
+        SLSQP's own tolerance on the objective ``-P_t / P_t(x0)``.
+    flat : (rel, window), optional
+        Also stop, as converged, when the best P_t improved by at most
+        ``rel |P_t|`` over the last ``window`` iterations.
+
+    Notes
+    -----
+    The equality (21), when the weights are free, is one linear row per knot;
+    the displacement rows are ``1 - |mu_n - mu_{n-1}|^2 / step_n^2 >= 0`` with
+    their analytic Jacobian (two non-zero pairs per row); the region is a
+    bound on the means, ``[0, 1/z]`` ... ``[0, z]`` on the scaled weights.
+    """
+    grid, N, z, n_mu = prob.grid, prob.N, prob.z, prob.n_mu
+    s_mu, s_w = prob.s_mu, prob.s_w
+    P_start = prob.value(x0)
+    scale = 1.0 / P_start
+
+    def fun(x):
+        P, g = prob.value_and_derivative(x)
+        return -P * scale, -g * scale
+
+    rows = np.arange(N * z)
+
+    def ineq_fun(x):
+        d = np.diff(prob.unpack(x)[0], axis=0)  # (N, z, 2)
+        return (1.0 - np.sum(d * d, axis=2) / step[:, None] ** 2).ravel()
+
+    def ineq_jac(x):
+        d = np.diff(prob.unpack(x)[0], axis=0)
+        g = (-2.0 * d / step[:, None, None] ** 2 * s_mu).reshape(N * z, 2)
+        J = np.zeros((N * z, x0.size))
+        cols = 2 * rows  # variable index of mu_{n, j, x} in the means block
+        J[rows, cols] = g[:, 0]
+        J[rows, cols + 1] = g[:, 1]
+        # mu_{n-1} enters with the opposite sign for n >= 2 (mu_0 is fixed).
+        r2 = rows[z:]
+        J[r2, cols[z:] - 2 * z] = -g[z:, 0]
+        J[r2, cols[z:] - 2 * z + 1] = -g[z:, 1]
+        return J
+
+    constraints = [{"type": "ineq", "fun": ineq_fun, "jac": ineq_jac}]
+    bounds = [(0.0, grid.Lx / s_mu), (0.0, grid.Ly / s_mu)] * (N * z)
+    if prob.free_weights:
+        # Equality (21) per knot: linear, constant Jacobian.
+        A_eq = np.zeros((N, x0.size))
+        for n in range(N):
+            A_eq[n, n_mu + n * z : n_mu + (n + 1) * z] = s_w
+        constraints.insert(0, {"type": "eq", "fun": lambda x: A_eq @ x - 1.0,
+                               "jac": lambda x: A_eq})
+        bounds += [(0.0, 1.0 / s_w)] * (N * z)
+    history: list[float] = []
+    last = {"x": x0}
+
+    def cb(xk):
+        history.append(prob.value(xk))
+        last["x"] = np.array(xk)
+        if callback is not None:
+            callback(len(history), history[-1])
+        if flat is not None and len(history) > flat[1]:
+            gain = max(history) - max(history[: -flat[1]])
+            if gain <= flat[0] * abs(history[-1]):
+                raise _Flat(f"P_t improved by {gain / abs(history[-1]):.2e} (relative) over the "
+                            f"last {flat[1]} iterations, <= ftol {flat[0]:g}")
+
+    try:
+        res = minimize(fun, x0, jac=True, method="SLSQP", bounds=bounds, constraints=constraints,
+                       options={"maxiter": int(maxiter), "ftol": ftol}, callback=cb)
+    except _Flat as stop:
+        return _KnotSolve(last["x"], P_start, True, 0, str(stop), len(history), history)
+    return _KnotSolve(res.x, P_start, bool(res.success), int(res.status), str(res.message),
+                      int(res.nit), history)
+
+
+def _check_solve_args(model, K: int, maxiter, ftol) -> None:
+    if model.n_intervals != K:
+        raise ValidationError(
+            f"model has n_intervals={model.n_intervals} but the scenario has K={K}; build "
+            f"the TargetModel from the same scenario"
+        )
+    if isinstance(maxiter, bool) or not isinstance(maxiter, int | np.integer) or maxiter < 1:
+        raise ValidationError(f"maxiter={maxiter!r} must be an integer >= 1; use e.g. 150")
+    if not (np.isfinite(ftol) and ftol > 0):
+        raise ValidationError(f"ftol={ftol!r} must be positive and finite; use e.g. 1e-9")
+
+
+def _means_checks(means: np.ndarray, grid: Grid, u_max: float, dt: float) -> tuple[float, float]:
+    """``max |mu_{k+1} - mu_k| / (u_max Dt)`` and the largest distance of a mean outside A."""
+    disp = np.linalg.norm(np.diff(means, axis=0), axis=2)
+    outside = np.maximum(np.maximum(-means, means - np.array([grid.Lx, grid.Ly])), 0.0).max()
+    return float(disp.max() / (u_max * dt)), float(outside)
 
 
 def solve_mixture(
@@ -298,101 +420,25 @@ def solve_mixture(
     grid = grid or scenario.grid
     model = model or TargetModel.from_scenario(scenario)
     K = scenario.n_intervals
-    if model.n_intervals != K:
-        raise ValidationError(
-            f"model has n_intervals={model.n_intervals} but the scenario has K={K}; build "
-            f"the TargetModel from the same scenario"
-        )
     if maxiter is None:
         maxiter = 60 if quick else 120
-    if isinstance(maxiter, bool) or not isinstance(maxiter, int | np.integer) or maxiter < 1:
-        raise ValidationError(f"maxiter={maxiter!r} must be an integer >= 1; use e.g. 150")
+    _check_solve_args(model, K, maxiter, ftol)
     if knot_every is None:
         knot_every = min(12, K)
-    if not (np.isfinite(ftol) and ftol > 0):
-        raise ValidationError(f"ftol={ftol!r} must be positive and finite; use e.g. 1e-9")
     B, levels = knot_matrix(K, knot_every)
     sigma = scenario.component_sigma_km
     dt = scenario.interval_hours
     u_max = scenario.u_max_kmh
-    z = scenario.n_components
-    N = levels.size - 1
     step = np.diff(levels) * u_max * dt  # (N,) bound per knot segment, km
     mu0, w0 = initial_mixture(scenario, grid, seed)
 
     prob = _KnotProblem(grid, model, B, sigma, mu0, w0, workers)
-    x0 = prob.x0()
-    N, n_mu = prob.N, prob.n_mu
-    s_mu, s_w = prob.s_mu, prob.s_w
-    unpack, levels_of = prob.unpack, prob.levels
+    res = _knot_slsqp(prob, step, prob.x0(), maxiter, ftol, callback)
+    P_init = res.P_start
 
-    def evaluate(x):
-        return prob.value_and_derivative(x)
-
-    P_init = evaluate(x0)[0]
-    scale = 1.0 / P_init
-
-    def fun(x):
-        P, g = evaluate(x)
-        return -P * scale, -g * scale
-
-    # Equality (21) per knot: linear, constant Jacobian.
-    A_eq = np.zeros((N, x0.size))
-    for n in range(N):
-        A_eq[n, n_mu + n * z : n_mu + (n + 1) * z] = s_w
-
-    def eq_fun(x):
-        return A_eq @ x - 1.0
-
-    # Displacement rows: 1 - |mu_n - mu_{n-1}|^2 / step_n^2 >= 0 for every (n, j).
-    rows = np.arange(N * z)
-
-    def ineq_fun(x):
-        mu, _ = unpack(x)
-        d = np.diff(mu, axis=0)  # (N, z, 2)
-        return (1.0 - np.sum(d * d, axis=2) / step[:, None] ** 2).ravel()
-
-    def ineq_jac(x):
-        mu, _ = unpack(x)
-        d = np.diff(mu, axis=0)
-        g = (-2.0 * d / step[:, None, None] ** 2 * s_mu).reshape(N * z, 2)
-        J = np.zeros((N * z, x0.size))
-        cols = 2 * rows  # variable index of mu_{n, j, x} in the means block
-        J[rows, cols] = g[:, 0]
-        J[rows, cols + 1] = g[:, 1]
-        # mu_{n-1} enters with the opposite sign for n >= 2 (mu_0 is fixed).
-        r2 = rows[z:]
-        J[r2, cols[z:] - 2 * z] = -g[z:, 0]
-        J[r2, cols[z:] - 2 * z + 1] = -g[z:, 1]
-        return J
-
-    bounds = [(0.0, grid.Lx / s_mu), (0.0, grid.Ly / s_mu)] * (N * z) + [(0.0, 1.0 / s_w)] * (
-        N * z
-    )
-    history: list[float] = []
-
-    def cb(xk):
-        history.append(float(evaluate(xk)[0]))
-        if callback is not None:
-            callback(len(history), history[-1])
-
-    res = minimize(
-        fun,
-        x0,
-        jac=True,
-        method="SLSQP",
-        bounds=bounds,
-        constraints=[
-            {"type": "eq", "fun": eq_fun, "jac": lambda x: A_eq},
-            {"type": "ineq", "fun": ineq_fun, "jac": ineq_jac},
-        ],
-        options={"maxiter": int(maxiter), "ftol": ftol},
-        callback=cb,
-    )
-
-    mu_k, w_k = unpack(res.x)
+    mu_k, w_k = prob.unpack(res.x)
     mu_k, w_k = _project_path(mu_k, w_k, step, grid)
-    means, weights = levels_of(mu_k, w_k)
+    means, weights = prob.levels(mu_k, w_k)
     weights = np.clip(weights, 0.0, None)
     weights /= weights.sum(axis=1, keepdims=True)
     density = mixture_series(grid, means, weights, sigma)
@@ -416,10 +462,7 @@ def solve_mixture(
         bulk.append(speed[k].ravel()[order[:n99]].max())
     seconds_velocity = time.perf_counter() - t_vel
 
-    disp = np.linalg.norm(np.diff(means, axis=0), axis=2)
-    outside = np.maximum(
-        np.maximum(-means, means - np.array([grid.Lx, grid.Ly])), 0.0
-    ).max()
+    displacement_ratio, outside = _means_checks(means, grid, u_max, dt)
     return MixtureResult(
         density=density,
         means=means,
@@ -428,8 +471,8 @@ def solve_mixture(
         P_t_initial=float(P_init),
         weight_sum_error=float(np.abs(weights.sum(axis=1) - 1.0).max()),
         min_weight=float(weights.min()),
-        displacement_ratio=float(disp.max() / (u_max * dt)),
-        means_outside=float(outside),
+        displacement_ratio=displacement_ratio,
+        means_outside=outside,
         residual_l1=np.abs(R).sum(axis=(1, 2)) * grid.cell_area,
         residual_l1_cell=np.abs(R_cell).sum(axis=(1, 2)) * grid.cell_area,
         residual_max=float(np.abs(R).max()),
@@ -439,12 +482,12 @@ def solve_mixture(
         fast_mass_fraction=fast,
         u_max=u_max,
         knot_every=int(knot_every),
-        success=bool(res.success),
-        status=int(res.status),
-        message=str(res.message),
-        iterations=int(res.nit),
+        success=res.success,
+        status=res.status,
+        message=res.message,
+        iterations=res.iterations,
         evaluations=prob.n_evaluations,
         seconds=time.perf_counter() - t_start,
         seconds_velocity=seconds_velocity,
-        history=history,
+        history=res.history,
     )

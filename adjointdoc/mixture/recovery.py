@@ -3,13 +3,17 @@
 :func:`recover_velocity` is the unconstrained minimum-energy velocity of each
 interval by a weighted Poisson solve (what the paper's NLP path needs, at any
 speed); :func:`transport_residual` measures how well a velocity realises a path.
+:func:`realise_path` flies a path: per interval, the least-energy control on the
+speed disk that carries the density flown so far to the next level, so that the
+flown density is the real transport of the first level.
 See ``docs/mixture.md``.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -18,7 +22,11 @@ from scipy.sparse.linalg import spsolve
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 
-__all__ = ["VelocityRecovery", "recover_velocity", "transport_residual"]
+if TYPE_CHECKING:  # pragma: no cover
+    from adjointdoc.transport import TransportProblem
+
+__all__ = ["VelocityRecovery", "recover_velocity", "transport_residual", "RealisedPath",
+           "realise_path"]
 
 
 # ====================================================== velocity recovery
@@ -192,3 +200,175 @@ def transport_residual(
     Fy[:, 1:-1, :] = 0.5 * (p[:, :-1, :] + p[:, 1:, :]) * ay[:, 1:-1, :]
     div = np.diff(Fx, axis=2) / grid.dx + np.diff(Fy, axis=1) / grid.dy
     return phi[1:] - phi[:-1] + interval * div
+
+
+# ============================================= the flown path, on the disk
+@dataclass
+class RealisedPath:
+    """A control on the speed disk and the density it really transports, from :func:`realise_path`.
+
+    Attributes
+    ----------
+    velocity : ndarray, shape (K, 2, ny, nx)
+        The control of every interval, ``|u| <= u_max`` in every cell, km/h: the
+        feed-forward law the agents fly.
+    density : ndarray, shape (K + 1, ny, nx)
+        The flown density: ``density[0]`` is the path's first level and
+        ``density[k + 1]`` is ``density[k]`` transported over interval k by
+        ``velocity[k]`` (the problem's own scheme and substeps).
+    gap_l1 : ndarray, shape (K + 1,)
+        ``dA sum |density_k - path_k|``: the mass fraction the flown path misplaces
+        with respect to the planned path at every level (0 at level 0).
+    rms_speed : ndarray, shape (K,)
+        Mass-weighted RMS speed of each interval, ``sqrt(E_k / Dt)`` with ``E_k``
+        the kinetic energy charged by :class:`adjointdoc.objectives.ControlEffort`, km/h.
+    status : list of str
+        The optimiser's status per interval.
+    iterations : ndarray of int, shape (K,)
+    converged : bool
+        Every interval's solve passed its stopping test.
+    message : str
+    seconds : float
+    """
+
+    velocity: np.ndarray
+    density: np.ndarray
+    gap_l1: np.ndarray
+    rms_speed: np.ndarray
+    status: list
+    iterations: np.ndarray
+    converged: bool
+    message: str
+    seconds: float
+
+
+def realise_path(
+    path: Any,
+    problem: TransportProblem,
+    *,
+    start: Any = None,
+    path_tol: float = 1e-2,
+    maxiter: int = 300,
+    rtol: float = 1e-2,
+    ftol: float = 1e-4,
+    window: int = 10,
+    callback: Any = None,
+) -> RealisedPath:
+    """Fly a density path: per interval, the least-energy control on the disk that follows it.
+
+    Parameters
+    ----------
+    path : ndarray, shape (K + 1, ny, nx)
+        Planned densities at the interval boundaries; ``path[0]`` is where the
+        flight starts (unit mass, non-negative).
+    problem : TransportProblem
+        K intervals of length Dt on the path's grid; its speed bound is the
+        disk's radius u_max, its scheme and substeps transport the density.
+        A drift must be static (one field for every interval).
+    start : ndarray, shape (K, 2, ny, nx), optional
+        First guess of every interval's control (projected onto the disk);
+        default: the unconstrained minimum-energy velocity from the flown
+        density to the next level (:func:`recover_velocity`), projected onto
+        the disk.
+    path_tol : float
+        The relative L2 error of a level that costs as much as flying all the
+        mass at u_max for a whole interval (see Notes); 0 < path_tol < 1.
+    maxiter, rtol, ftol, window
+        Stopping rule of each interval's :func:`adjointdoc.optimize.projected_lbfgs`.
+    callback : callable, optional
+        ``callback(k, K, result)`` after interval k's solve.
+
+    Returns
+    -------
+    RealisedPath
+
+    Notes
+    -----
+    With psi_0 = path_0, interval k minimises over ``|u| <= u_max``
+
+        J_k(u) = |T_k(u) psi_k - path_{k+1}|^2 / (2 path_tol^2 |path_{k+1}|^2)
+                 + E_k(psi_k, u) / (2 u_max^2 Dt),
+
+    with ``T_k(u)`` the discrete transport over the interval and ``E_k`` the
+    kinetic energy ``int_k int psi |u|^2`` of the mass that moves (L2 norms on
+    the grid). Then ``psi_{k+1} = T_k(u_k) psi_k``. The energy term is at most
+    1/2, so the tracking term dominates until the relative error is of order
+    path_tol; among controls that follow the path equally well, the least
+    kinetic energy wins: a penalty form of the minimum-energy (Benamou-Brenier)
+    transport from psi_k to path_{k+1} with the velocity constant on the
+    interval and confined to the disk. Each interval starts from the density
+    really flown so far, so ``density`` is by construction the transport of
+    ``path[0]`` by ``velocity`` and the errors do not accumulate unseen: they
+    are ``gap_l1``.
+    """
+    from adjointdoc.adjoint import ReducedFunctional
+    from adjointdoc.controls import project
+    from adjointdoc.objectives import ControlEffort, TerminalTrackingTerm
+    from adjointdoc.optimize import projected_lbfgs
+    from adjointdoc.transport import TransportProblem
+
+    t0 = time.perf_counter()
+    grid, K, dt, u_max = problem.grid, problem.n_intervals, problem.interval, problem.speed_bound
+    path = grid.check_field("path", path, lead=(K + 1,))
+    if not np.all(np.isfinite(path)) or path.min() < 0:
+        raise ValidationError(
+            "path must be finite and non-negative (a density per level); clip round-off "
+            "negatives with np.clip(path, 0, None)"
+        )
+    if not (isinstance(path_tol, int | float) and 0 < path_tol < 1):
+        raise ValidationError(
+            f"path_tol={path_tol!r} must lie in 0 < path_tol < 1 (a relative L2 error of a "
+            f"level); use e.g. path_tol=1e-2"
+        )
+    if problem.drift is not None and problem.drift.ndim != 3:
+        raise ValidationError(
+            "realise_path needs a static drift (2, ny, nx): with one drift per interval, "
+            "one interval alone would be sized for other substeps than the whole horizon"
+        )
+    if start is not None:
+        start = np.asarray(start, dtype=float)
+        if start.shape != problem.control_shape:
+            raise ShapeError(
+                f"start has shape {start.shape}, expected (K, 2, ny, nx) = "
+                f"{problem.control_shape}"
+            )
+    one = TransportProblem(grid, dt, 1, u_max, drift=problem.drift,
+                           discretization=problem.discretization)
+    effort = ControlEffort(1.0 / (u_max**2 * dt))
+    velocity = np.zeros(problem.control_shape)
+    density = np.empty_like(path)
+    density[0] = problem.check_density(path[0], "path[0]")
+    rms = np.zeros(K)
+    status: list[str] = []
+    iterations = np.zeros(K, dtype=int)
+    for k in range(K):
+        target = path[k + 1]
+        scale = 1.0 / (path_tol**2 * grid.integrate(target**2))
+        # a transported density may carry round-off negatives in its far tails (~1e-90):
+        # the next interval starts from the flown density with those set to zero
+        psi = np.maximum(density[k], 0.0)
+        J = ReducedFunctional(one, psi, scale * TerminalTrackingTerm(target) + effort)
+        if start is None:
+            # the weighted Poisson solve is the exact minimum-energy field without the disk:
+            # a first guess that L-BFGS alone would take hundreds of iterations to find
+            u = project(recover_velocity(np.stack([psi, target]), grid, dt).velocity, u_max)
+        else:
+            u = project(start[k : k + 1], u_max)
+        res = projected_lbfgs(J, u, u_max=u_max, maxiter=maxiter, rtol=rtol, ftol=ftol,
+                              window=window)
+        u = res.u
+        velocity[k] = u[0]
+        phi = J.state(u)
+        density[k + 1] = phi[-1]
+        rms[k] = np.sqrt(2.0 * effort.value(phi, u, one) * u_max**2)
+        status.append(res.status)
+        iterations[k] = res.n_iter
+        if callback is not None:
+            callback(k, K, res)
+    gap = np.abs(density - path).sum(axis=(1, 2)) * grid.cell_area
+    n_conv = status.count("converged")
+    message = (f"{n_conv} of {K} intervals converged ({int(iterations.sum())} iterations); "
+               f"largest gap to the path {gap.max():.3g} of the mass")
+    return RealisedPath(velocity=velocity, density=density, gap_l1=gap, rms_speed=rms,
+                        status=status, iterations=iterations, converged=n_conv == K,
+                        message=message, seconds=time.perf_counter() - t0)

@@ -3,8 +3,9 @@
 ``phi_k = sum_j w_{j,k} f(mu_{j,k}) / sum_j w_{j,k}``, each component the cell
 average of ``N(mu, sigma^2 I)`` truncated to the region and renormalised there,
 with its exact directional derivative (:func:`mixture_jvp`) and transpose
-(:func:`mixture_vjp`), the seeded initial mixture, and the knot interpolation
-of the NLP's variables. See ``docs/mixture.md``.
+(:func:`mixture_vjp`), the seeded initial mixture, the knot interpolation of
+the NLP's variables, and the barycentric velocity that carries every component
+with its mean (:func:`barycentric_velocity`). See ``docs/mixture.md``.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from adjointdoc.grid import Grid
 if TYPE_CHECKING:  # pragma: no cover
     from adjointdoc.scenario import Scenario
 
-__all__ = ["initial_mixture", "mixture_series", "mixture_jvp", "mixture_vjp", "knot_matrix"]
+__all__ = ["initial_mixture", "mixture_series", "mixture_jvp", "mixture_vjp", "knot_matrix",
+           "barycentric_velocity"]
 
 _SQRT2 = np.sqrt(2.0)
 _SQRT2PI = np.sqrt(2.0 * np.pi)
@@ -287,3 +289,61 @@ def knot_matrix(n_intervals: int, knot_every: int) -> tuple[np.ndarray, np.ndarr
         B[k, n] = 1.0 - s
         B[k, n + 1] = s
     return B, levels
+
+
+# ======================================================= barycentric velocity
+def barycentric_velocity(
+    grid: Grid, means: Any, weights: Any, sigma: float, interval: float
+) -> np.ndarray:
+    """Velocity that carries each component with its mean: the mixture's own transport.
+
+    Parameters
+    ----------
+    grid : Grid
+    means : ndarray, shape (K + 1, z, 2)
+        Component means per level, km.
+    weights : ndarray, shape (K + 1, z)
+        Mixing proportions per level; those of level k weigh interval k.
+    sigma : float
+        Common standard deviation, km.
+    interval : float
+        Dt, h.
+
+    Returns
+    -------
+    ndarray, shape (K, 2, ny, nx)
+        Cell-centre velocity of each interval, km/h; zero where ``phi_k`` is zero.
+
+    Notes
+    -----
+    With ``c_{j,k} = (mu_{j,k+1} - mu_{j,k}) / Dt`` the velocity of component j,
+
+        v_k(x) = sum_j w_{j,k} f_{j,k}(x) c_{j,k} / sum_j w_{j,k} f_{j,k}(x),
+
+    the mass-weighted mean of the components' velocities at x. For fixed
+    weights and untruncated components, ``d phi/dt = -sum_j w_j c_j . grad f_j
+    = -div(phi v)``: v transports the mixture path exactly. It is a convex
+    combination of the ``c_j``, so ``|v| <= max_j |c_j|``: when every mean moves
+    at most ``u_max Dt`` per interval, v lies in the speed disk. Two effects
+    escape it: the renormalisation of a component truncated by a wall (mass
+    that reappears inside instead of leaving), and any change of the weights
+    (mass exchanged between components is not moved by v). On the grid,
+    ``dA sum_x phi_k v_k = sum_j w_{j,k} c_{j,k} / W_k`` exactly, because every
+    component has unit mass on the grid.
+    """
+    means, weights = _check_params(grid, means, weights, sigma)
+    if means.shape[0] < 2:
+        raise ShapeError(
+            f"means has {means.shape[0]} level(s); the velocity of K intervals needs K + 1 >= 2"
+        )
+    if not (np.isfinite(interval) and interval > 0):
+        raise ValidationError(f"interval Dt={interval!r} h must be positive and finite")
+    K = means.shape[0] - 1
+    px, _, py, _ = _factors(grid, means[:K], sigma)
+    wn = weights[:K] / weights[:K].sum(axis=1, keepdims=True)
+    c = np.diff(means, axis=0) / interval  # (K, z, 2)
+    pyT = np.swapaxes(py, 1, 2)
+    phi = np.matmul(pyT * wn[:, None, :], px)
+    flux = [np.matmul(pyT * (wn * c[..., i])[:, None, :], px) for i in range(2)]
+    safe = np.where(phi > 0, phi, 1.0)
+    return np.stack([np.where(phi > 0, f / safe, 0.0) for f in flux], axis=1)
