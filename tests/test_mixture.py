@@ -307,8 +307,7 @@ def test_realised_path_is_the_transport_of_phi0_on_the_disk(flight_problem, rng)
     problem = flight_problem
     grid, K, u_max = problem.grid, problem.n_intervals, problem.speed_bound
     mu, w, path = _two_component_path(problem, rng, jump=False)
-    start = barycentric_velocity(grid, mu, w, 9.0, problem.interval)
-    fl = realise_path(path, problem, start=start)
+    fl = realise_path(path, problem)
     # the disk holds exactly
     assert np.hypot(fl.velocity[:, 0], fl.velocity[:, 1]).max() <= u_max * (1 + 1e-12)
     # the flown density is the transport of phi_0 by the returned velocity
@@ -370,6 +369,8 @@ def test_flyable_mixture_satisfies_its_constraints(flyable):
     step = np.linalg.norm(np.diff(res.means, axis=0), axis=2)
     assert step.max() <= sc.u_max_kmh * sc.interval_hours * (1 + 1e-8)
     assert res.displacement_ratio <= 1 + 1e-8 and res.means_outside == 0.0
+    # the certificate: the plan's own (barycentric) transport lies in the disk
+    assert res.plan_speed_over_bound <= res.displacement_ratio * (1 + 1e-12)
     np.testing.assert_allclose(res.weights, np.tile(w0, (K + 1, 1)), rtol=0, atol=1e-15)
     np.testing.assert_allclose(res.means[0], mu0, rtol=0, atol=1e-12)
     ref = mixture_series(grid, res.means, res.weights, sc.component_sigma_km)

@@ -73,6 +73,10 @@ class FlyableResult:
         Mass of the flown density moving faster than u_max (worst interval, mean).
     displacement_ratio : float
         ``max |mu_{j,k+1} - mu_{j,k}| / (u_max Dt)`` (at most 1).
+    plan_speed_over_bound : float
+        ``max |v| / u_max`` of the path's barycentric velocity
+        (:func:`adjointdoc.mixture.barycentric_velocity`), at most the
+        displacement ratio: the certificate that the plan can be flown.
     means_outside : float
         Largest distance of a mean outside the region, km.
     weight_change : float
@@ -110,6 +114,7 @@ class FlyableResult:
     fast_mass_fraction_max: float
     fast_mass_fraction_mean: float
     displacement_ratio: float
+    plan_speed_over_bound: float
     means_outside: float
     weight_change: float
     u_max: float
@@ -139,6 +144,7 @@ class FlyableResult:
             "fast_mass_fraction_max": self.fast_mass_fraction_max,
             "fast_mass_fraction_mean": self.fast_mass_fraction_mean,
             "displacement_ratio": self.displacement_ratio,
+            "plan_speed_over_bound": self.plan_speed_over_bound,
             "means_outside_km": self.means_outside,
             "weight_change": self.weight_change,
             "u_max_kmh": self.u_max,
@@ -167,7 +173,7 @@ def solve_flyable_mixture(
     window: int | None = None,
     seed: int | None = None,
     path_tol: float = 1e-2,
-    transport_maxiter: int = 300,
+    transport_maxiter: int = 500,
     workers: int = 1,
     callback: Any = None,
 ) -> FlyableResult:
@@ -217,10 +223,10 @@ def solve_flyable_mixture(
     moves at most at u_max, so the barycentric velocity of the path lies in the
     disk. The variables are independent of the grid, so the NLP is solved
     coarse to fine on :func:`adjointdoc.doc.continuation_grids`, each level
-    starting from the previous one's knots. The flight starts from the
-    barycentric velocity (projected onto the disk to remove round-off).
+    starting from the previous one's knots. The path is then flown by
+    :func:`realise_path` on the scenario's transport problem.
     """
-    from adjointdoc.controls import admissibility
+    from adjointdoc.controls import admissibility, speed
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import DOC_TOLERANCE, continuation_grids, transport_problem
 
@@ -268,15 +274,14 @@ def solve_flyable_mixture(
 
     t = time.perf_counter()
     problem = transport_problem(scenario)
-    # the path's own transport: in the disk, and a far better first guess than the
-    # Poisson field for a mixture path (measured: a third of the iterations)
-    start = barycentric_velocity(grid, means, weights, sigma, dt)
+    # the certificate of the model: the path's own transport lies in the disk
+    plan_speed = float(np.max(speed(barycentric_velocity(grid, means, weights, sigma, dt))))
 
     def flight_callback(k, n, r):
         if callback is not None:
             callback("flight", k, r.n_iter)
 
-    flight = realise_path(path, problem, start=start, path_tol=path_tol,
+    flight = realise_path(path, problem, path_tol=path_tol,
                           maxiter=transport_maxiter, callback=flight_callback)
     seconds_transport = time.perf_counter() - t
     P_flown = probability(flight.density[:K], model, grid, workers=workers)
@@ -293,7 +298,8 @@ def solve_flyable_mixture(
         max_speed_over_bound=adm["max_speed_over_bound"],
         fast_mass_fraction_max=adm["fast_mass_fraction_max"],
         fast_mass_fraction_mean=adm["fast_mass_fraction_mean"],
-        displacement_ratio=displacement_ratio, means_outside=outside,
+        displacement_ratio=displacement_ratio, plan_speed_over_bound=plan_speed / u_max,
+        means_outside=outside,
         weight_change=float(np.abs(weights - w0).max()), u_max=u_max,
         knot_every=int(knot_every), status="converged" if converged else "max_iterations",
         message=message, nlp_status=nlp["status"], nlp_message=nlp["message"], levels=records,

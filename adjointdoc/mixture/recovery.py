@@ -222,6 +222,8 @@ class RealisedPath:
     rms_speed : ndarray, shape (K,)
         Mass-weighted RMS speed of each interval, ``sqrt(E_k / Dt)`` with ``E_k``
         the kinetic energy charged by :class:`adjointdoc.objectives.ControlEffort`, km/h.
+    objective : ndarray, shape (K,)
+        ``J_k`` at each interval's solution (see :func:`realise_path`).
     status : list of str
         The optimiser's status per interval.
     iterations : ndarray of int, shape (K,)
@@ -235,11 +237,21 @@ class RealisedPath:
     density: np.ndarray
     gap_l1: np.ndarray
     rms_speed: np.ndarray
+    objective: np.ndarray
     status: list
     iterations: np.ndarray
     converged: bool
     message: str
     seconds: float
+
+
+def _zero_residual(J, u_max: float) -> float:
+    """The projected residual of J at the zero control, in the L2 norm of the optimisers."""
+    from adjointdoc.verification import optimality_residual
+
+    w = J.problem.grid.cell_area * J.problem.interval
+    zero = np.zeros(J.shape)
+    return optimality_residual(J.derivative(zero) / w, zero, u_max, weight=w)
 
 
 def realise_path(
@@ -248,9 +260,9 @@ def realise_path(
     *,
     start: Any = None,
     path_tol: float = 1e-2,
-    maxiter: int = 300,
+    maxiter: int = 500,
     rtol: float = 1e-2,
-    ftol: float = 1e-4,
+    ftol: float = 1e-3,
     window: int = 10,
     callback: Any = None,
 ) -> RealisedPath:
@@ -274,7 +286,11 @@ def realise_path(
         The relative L2 error of a level that costs as much as flying all the
         mass at u_max for a whole interval (see Notes); 0 < path_tol < 1.
     maxiter, rtol, ftol, window
-        Stopping rule of each interval's :func:`adjointdoc.optimize.projected_lbfgs`.
+        Stopping rule of each interval's :func:`adjointdoc.optimize.projected_lbfgs`:
+        converged when the projected residual is at most ``rtol`` times its
+        value at the zero control (the interval's own scale, whatever the
+        start), or when J_k improved by at most ``ftol`` (relative) over the
+        last ``window`` iterations; see ``docs/mixture.md`` for the values.
     callback : callable, optional
         ``callback(k, K, result)`` after interval k's solve.
 
@@ -339,6 +355,7 @@ def realise_path(
     density = np.empty_like(path)
     density[0] = problem.check_density(path[0], "path[0]")
     rms = np.zeros(K)
+    objective = np.zeros(K)
     status: list[str] = []
     iterations = np.zeros(K, dtype=int)
     for k in range(K):
@@ -355,12 +372,13 @@ def realise_path(
         else:
             u = project(start[k : k + 1], u_max)
         res = projected_lbfgs(J, u, u_max=u_max, maxiter=maxiter, rtol=rtol, ftol=ftol,
-                              window=window)
+                              window=window, reference_residual=_zero_residual(J, u_max))
         u = res.u
         velocity[k] = u[0]
         phi = J.state(u)
         density[k + 1] = phi[-1]
         rms[k] = np.sqrt(2.0 * effort.value(phi, u, one) * u_max**2)
+        objective[k] = res.J
         status.append(res.status)
         iterations[k] = res.n_iter
         if callback is not None:
@@ -370,5 +388,6 @@ def realise_path(
     message = (f"{n_conv} of {K} intervals converged ({int(iterations.sum())} iterations); "
                f"largest gap to the path {gap.max():.3g} of the mass")
     return RealisedPath(velocity=velocity, density=density, gap_l1=gap, rms_speed=rms,
-                        status=status, iterations=iterations, converged=n_conv == K,
-                        message=message, seconds=time.perf_counter() - t0)
+                        objective=objective, status=status, iterations=iterations,
+                        converged=n_conv == K, message=message,
+                        seconds=time.perf_counter() - t0)
