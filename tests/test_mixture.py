@@ -413,10 +413,14 @@ def test_flyable_inputs_raise_with_messages(flight_problem, small):
         realise_path(path[:-1], problem)
     bad = path.copy()
     bad[2, 0, 0] = -1.0
-    with pytest.raises(ValidationError, match="path must be finite and non-negative"):
+    with pytest.raises(ValidationError, match=r"path\[2\] has negative values \(min -1\)"):
         realise_path(bad, problem)
     with pytest.raises(ValidationError, match=r"path\[0\] integrates to 2, not 1"):
         realise_path(2 * path, problem)
+    bad = path.copy()
+    bad[3] *= 1.5
+    with pytest.raises(ValidationError, match=r"path\[3\] integrates to 1.5, not 1"):
+        realise_path(bad, problem)
     with pytest.raises(ShapeError, match=r"start has shape \(1, 2, 22, 24\), expected"):
         realise_path(path, problem, start=np.zeros((1, 2, *grid.shape)))
     drifting = TransportProblem(grid, 1 / 6, K, 6.5, drift=np.zeros((K, 2, *grid.shape)))

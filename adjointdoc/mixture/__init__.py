@@ -20,10 +20,22 @@ field that realises the density path is recovered by a weighted Poisson solve
 (:func:`recover_velocity`) and the transport residual (20) is reported
 (:func:`transport_residual`).
 
+That path moves mass faster than u_max. :func:`solve_flyable_mixture` (beyond the
+paper) holds every component's mass fixed, so that the path is transported by a
+velocity inside the speed disk (:func:`barycentric_velocity`), and flies it with
+:func:`realise_path`: the least-energy control on the disk, interval by interval,
+whose density is the real transport of phi_0.
+
+Modules: :mod:`~adjointdoc.mixture.series` (the map and its derivatives),
+:mod:`~adjointdoc.mixture.recovery` (velocities and the flight),
+:mod:`~adjointdoc.mixture.nlp` (the paper's NLP), :mod:`~adjointdoc.mixture.flyable`.
+
 Public entry points: :func:`initial_mixture`, :func:`mixture_series`,
 :func:`mixture_jvp`, :func:`mixture_vjp`, :func:`knot_matrix`,
-:func:`recover_velocity`, :func:`transport_residual`, :class:`VelocityRecovery`,
-:class:`MixtureResult`, :func:`solve_mixture`. See ``docs/mixture.md``.
+:func:`barycentric_velocity`, :func:`recover_velocity`, :func:`transport_residual`,
+:class:`VelocityRecovery`, :func:`realise_path`, :class:`RealisedPath`,
+:class:`MixtureResult`, :func:`solve_mixture`, :class:`FlyableResult`,
+:func:`solve_flyable_mixture`. See ``docs/mixture.md``.
 """
 
 from adjointdoc.mixture.flyable import FlyableResult, solve_flyable_mixture

@@ -238,7 +238,8 @@ def solve_flyable_mixture(
     window = DOC_TOLERANCE["window"] if window is None else window
     _check_solve_args(model, K, maxiter, ftol)
     if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
-        raise ValidationError(f"window={window!r} must be an integer >= 1 (SLSQP iterations)")
+        raise ValidationError(f"window={window!r} must be an integer >= 1 (SLSQP iterations); "
+                              f"use e.g. window=10")
     knot_every = min(12, K) if knot_every is None else knot_every
     B, knots = knot_matrix(K, knot_every)
     sigma, dt, u_max = scenario.component_sigma_km, scenario.interval_hours, scenario.u_max_kmh

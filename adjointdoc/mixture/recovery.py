@@ -271,8 +271,8 @@ def realise_path(
     Parameters
     ----------
     path : ndarray, shape (K + 1, ny, nx)
-        Planned densities at the interval boundaries; ``path[0]`` is where the
-        flight starts (unit mass, non-negative).
+        Planned densities at the interval boundaries, each of unit mass and
+        non-negative; ``path[0]`` is where the flight starts.
     problem : TransportProblem
         K intervals of length Dt on the path's grid; its speed bound is the
         disk's radius u_max, its scheme and substeps transport the density.
@@ -326,11 +326,10 @@ def realise_path(
     t0 = time.perf_counter()
     grid, K, dt, u_max = problem.grid, problem.n_intervals, problem.interval, problem.speed_bound
     path = grid.check_field("path", path, lead=(K + 1,))
-    if not np.all(np.isfinite(path)) or path.min() < 0:
-        raise ValidationError(
-            "path must be finite and non-negative (a density per level); clip round-off "
-            "negatives with np.clip(path, 0, None)"
-        )
+    for k in range(K + 1):
+        # every level is a density: finite, non-negative, unit mass (the Poisson first
+        # guess needs equal masses, and the tracking scale a non-zero level)
+        problem.check_density(path[k], f"path[{k}]")
     if not (isinstance(path_tol, int | float) and 0 < path_tol < 1):
         raise ValidationError(
             f"path_tol={path_tol!r} must lie in 0 < path_tol < 1 (a relative L2 error of a "
@@ -338,8 +337,10 @@ def realise_path(
         )
     if problem.drift is not None and problem.drift.ndim != 3:
         raise ValidationError(
-            "realise_path needs a static drift (2, ny, nx): with one drift per interval, "
-            "one interval alone would be sized for other substeps than the whole horizon"
+            f"realise_path needs a static drift of shape (2, ny, nx), not "
+            f"{problem.drift.shape}: a one-interval problem sizes its substeps from its own "
+            f"drift, so the flight would not be the horizon's transport; pass one drift "
+            f"field for every interval"
         )
     if start is not None:
         start = np.asarray(start, dtype=float)
@@ -353,7 +354,7 @@ def realise_path(
     effort = ControlEffort(1.0 / (u_max**2 * dt))
     velocity = np.zeros(problem.control_shape)
     density = np.empty_like(path)
-    density[0] = problem.check_density(path[0], "path[0]")
+    density[0] = path[0]
     rms = np.zeros(K)
     objective = np.zeros(K)
     status: list[str] = []
@@ -366,8 +367,9 @@ def realise_path(
         psi = np.maximum(density[k], 0.0)
         J = ReducedFunctional(one, psi, scale * TerminalTrackingTerm(target) + effort)
         if start is None:
-            # the weighted Poisson solve is the exact minimum-energy field without the disk:
-            # a first guess that L-BFGS alone would take hundreds of iterations to find
+            # the weighted Poisson solve is the exact minimum-energy field without the disk;
+            # from it L-BFGS ends lower than from a mixture's own barycentric velocity
+            # (measured in docs/mixture.md)
             u = project(recover_velocity(np.stack([psi, target]), grid, dt).velocity, u_max)
         else:
             u = project(start[k : k + 1], u_max)
