@@ -29,13 +29,16 @@ from adjointdoc.optimize import OptimizeResult, method_name, minimize
 from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
 from adjointdoc.transport import Discretization, TransportProblem
 
-__all__ = ["DOC_TOLERANCE", "transport_problem", "doc_functional", "continuation_grids",
-           "solve_adjoint_doc", "StaticResult", "solve_static_optimum"]
+__all__ = ["DOC_TOLERANCE", "COARSE_FTOL_FACTOR", "transport_problem", "doc_functional",
+           "continuation_grids", "solve_adjoint_doc", "StaticResult", "solve_static_optimum"]
 
 #: The documented tolerance of a converged DOC solve (see ``docs/optimisation.md``):
 #: the best J improved by at most ``ftol`` (relative) over the last ``window``
 #: iterations, or the projected residual fell to ``rtol`` of the coarsest grid's start.
 DOC_TOLERANCE = {"ftol": 1e-4, "window": 10, "rtol": 1e-3}
+#: The coarser levels of a continuation only supply a start for the next grid: they
+#: stop at this multiple of the finest level's ``ftol`` (the finest meets it exactly).
+COARSE_FTOL_FACTOR = 10.0
 #: the coarsest continuation grid has at least this many cells on its shorter side
 MIN_CELLS = 10
 
@@ -125,9 +128,10 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         Number of grids (1: the scenario grid only); default down to
         :data:`MIN_CELLS` cells (see :func:`continuation_grids`).
     rtol, ftol, window : optional
-        Stopping tests (default :data:`DOC_TOLERANCE`); ``rtol`` refers to the
-        projected residual at the start of the coarsest level, so every level
-        meets the same mesh-independent tolerance.
+        Stopping tests of the finest level (default :data:`DOC_TOLERANCE`);
+        ``rtol`` refers to the projected residual at the start of the coarsest
+        level (mesh-independent). The coarser levels stop at
+        :data:`COARSE_FTOL_FACTOR` times ``ftol``: they only start the next grid.
     eps : float, optional
         Effort weight; default ``scenario.control_effort``.
     u0 : ndarray, optional
@@ -188,8 +192,10 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         if on_level is not None:
             on_level(i, len(grids), J)
         t = time.perf_counter()
+        finest = i == len(grids) - 1
+        ftol_level = tol["ftol"] * (1.0 if finest else COARSE_FTOL_FACTOR)
         res = minimize(J, start, method=method, maxiter=maxiter, rtol=tol["rtol"],
-                       ftol=tol["ftol"], window=tol["window"], reference_residual=reference,
+                       ftol=ftol_level, window=tol["window"], reference_residual=reference,
                        callback=callback, checkpoint=checkpoint,
                        checkpoint_every=checkpoint_every,
                        resume=ck if i == first else None, scenario=sc.to_dict(), **options)
@@ -321,7 +327,8 @@ def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None
         else:
             s = grid.normalize(np.maximum(prolong(phi, prev, grid), 0.0))
         t = time.perf_counter()
-        phi, P, hist, status, msg, n = _static_level(grid, model, s, maxiter, ftol, window,
+        f = ftol * (1.0 if i == len(grids) - 1 else COARSE_FTOL_FACTOR)
+        phi, P, hist, status, msg, n = _static_level(grid, model, s, maxiter, f, window,
                                                      workers)
         evals += n
         records.append({"nx": nx, "ny": ny, "P_t": P, "iterations": len(hist),
