@@ -61,7 +61,7 @@ def test_crossing_an_upwind_switch_is_diagnosed_not_failed():
     r = taylor_test(J, u, d, h0=0.05, n=20)
     assert r.diagnosis == "kink crossed", (r.diagnosis, r.local_rates)
     assert r.passed()
-    assert 1.9 <= r.rate <= 2.1
+    assert 2.1 >= r.rate >= 1.9
     # the switch sits at h = 1e-4 * u_max = 6.5e-4: the regime starts below it
     assert r.kink_h >= 6.5e-4 > r.h[r.used].max()
     assert "crossed a kink" in r.summary()
