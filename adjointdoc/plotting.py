@@ -314,7 +314,7 @@ def plot_random_row(rows, path, *, seeded: float | None = None, uniform: float |
         The paper's random row, 0.2122 (a reference line).
     """
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8.5, 0.55 * len(rows) + 1.6), layout="constrained")
+    fig, ax = plt.subplots(figsize=(10.5, 0.55 * len(rows) + 1.8), layout="constrained")
     for i, r in enumerate(rows):
         ax.scatter(r.P_t, np.full(r.P_t.size, i), s=14, color="tab:blue", alpha=0.7,
                    label="one seed" if i == 0 else None)
@@ -330,8 +330,9 @@ def plot_random_row(rows, path, *, seeded: float | None = None, uniform: float |
     ax.invert_yaxis()
     ax.set_xlabel("P$_t$ of the random mixture (1)")
     n = rows[0].P_t.size if rows else 0
-    ax.set_title(f"The random baseline over {n} seeds, per reading of \"random initial values\"")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(f"The random baseline over {n} seeds, per reading of\n\"random initial "
+                 f"values\"", fontsize=11)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return save_figure(fig, path)
 
 
