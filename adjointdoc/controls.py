@@ -52,9 +52,13 @@ def project(u: np.ndarray, u_max: float, kind: str = "disk") -> np.ndarray:
     if kind == "box":
         return np.clip(u, -u_max, u_max)
     check_kind(kind)
-    s = speed(u)
-    scale = np.minimum(1.0, u_max / np.maximum(s, 1e-300))
-    return u * scale[:, None]
+    from adjointdoc._kernels.linalg import project_disk
+
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    out = np.empty_like(u)
+    cells = (u.shape[0], 2, -1)
+    project_disk(u.reshape(cells), float(u_max), out.reshape(cells))
+    return out
 
 
 def admissibility(u: np.ndarray, u_max: float, density: np.ndarray | None = None,

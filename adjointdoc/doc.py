@@ -29,16 +29,21 @@ from adjointdoc.optimize import OptimizeResult, method_name, minimize
 from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
 from adjointdoc.transport import Discretization, TransportProblem
 
-__all__ = ["DOC_TOLERANCE", "COARSE_FTOL_FACTOR", "transport_problem", "doc_functional",
+__all__ = ["DOC_TOLERANCE", "SWEEP_WINDOW", "COARSE_FTOL_FACTOR", "transport_problem",
+           "doc_functional",
            "continuation_grids", "solve_adjoint_doc", "StaticResult", "solve_static_optimum"]
 
 #: The documented tolerance of a converged DOC solve (see ``docs/optimisation.md``):
 #: the best J improved by at most ``ftol`` (relative) over the last ``window``
 #: iterations, or the projected residual fell to ``rtol`` of the coarsest grid's start.
 DOC_TOLERANCE = {"ftol": 1e-4, "window": 10, "rtol": 1e-3}
+#: The forward-backward sweep is a first-order method: its gain per iteration is small
+#: and decays slowly, so its J-change test looks over a longer window (measured: with 10
+#: iterations it stopped at 0.53 % below the quasi-Newton optimum, with 25 at 0.35 %).
+SWEEP_WINDOW = 25
 #: The coarser levels of a continuation only supply a start for the next grid: they
 #: stop at this multiple of the finest level's ``ftol`` (the finest meets it exactly).
-COARSE_FTOL_FACTOR = 10.0
+COARSE_FTOL_FACTOR = 1.0
 #: the coarsest continuation grid has at least this many cells on its shorter side
 MIN_CELLS = 10
 
@@ -53,7 +58,7 @@ def transport_problem(scenario: Scenario, grid: Grid | None = None) -> Transport
 
 def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
                    phi0: np.ndarray | None = None, eps: float | None = None,
-                   workers: int = 1) -> ReducedFunctional:
+                   workers: int = 1, precision: str = "double") -> ReducedFunctional:
     """Reduced functional ``J(u) = -P_t(phi(u)) + eps * effort(u)``.
 
     Parameters
@@ -61,12 +66,16 @@ def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
     eps : float, optional
         Weight of the control effort ``(eps/2) int phi |u|^2``; default
         ``scenario.control_effort``.
+    workers : int
+        Threads of the P_t transforms and loops.
+    precision : {"double", "single"}
+        Of the P_t transforms (see :class:`TrackDetectionObjective`).
     """
     problem = transport_problem(scenario)
     model = TargetModel.from_scenario(scenario) if model is None else model
     phi0 = random_mixture_density(scenario, problem.grid) if phi0 is None else phi0
     eps = scenario.control_effort if eps is None else eps
-    objective = TrackDetectionObjective(model, workers=workers)
+    objective = TrackDetectionObjective(model, workers=workers, precision=precision)
     if eps > 0:
         objective = objective + ControlEffort(eps)
     return ReducedFunctional(problem, phi0, objective)
@@ -112,7 +121,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
                       workers: int = 1, callback=None, on_level=None, checkpoint=None,
-                      checkpoint_every: int = 5, resume=None,
+                      checkpoint_every: int = 5, resume=None, carry_pairs: bool = True,
+                      precision: str = "double",
                       **options) -> tuple[OptimizeResult, ReducedFunctional]:
     """Maximise P_t by the adjoint method, coarse to fine.
 
@@ -128,7 +138,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         Number of grids (1: the scenario grid only); default down to
         :data:`MIN_CELLS` cells (see :func:`continuation_grids`).
     rtol, ftol, window : optional
-        Stopping tests of the finest level (default :data:`DOC_TOLERANCE`);
+        Stopping tests of the finest level (default :data:`DOC_TOLERANCE`, with
+        the window :data:`SWEEP_WINDOW` for ``method="fbsm"``);
         ``rtol`` refers to the projected residual at the start of the coarsest
         level (mesh-independent). The coarser levels stop at
         :data:`COARSE_FTOL_FACTOR` times ``ftol``: they only start the next grid.
@@ -144,6 +155,13 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     checkpoint, checkpoint_every, resume
         A checkpoint file for the level in progress; on resume the levels before
         the checkpoint's grid are skipped.
+    carry_pairs : bool
+        Projected L-BFGS: start each finer level's memory with the coarser
+        level's curvature pairs, interpolated.
+    precision : {"double", "single"}
+        Of the P_t transforms during the solve; the returned functional is the
+        one of the solve (evaluate the final P_t with
+        :func:`adjointdoc.detection.probability` for double precision).
     **options
         Passed to the optimiser (e.g. ``m`` for the L-BFGS memory).
 
@@ -155,11 +173,11 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     functional : ReducedFunctional
         Of the scenario grid, for the density path and the dataset.
     """
-    tol = dict(DOC_TOLERANCE)
+    method = method_name(method)
+    tol = dict(DOC_TOLERANCE, **({"window": SWEEP_WINDOW} if method == "fbsm" else {}))
     for k, v in (("rtol", rtol), ("ftol", ftol), ("window", window)):
         if v is not None:
             tol[k] = v
-    method = method_name(method)
     model = TargetModel.from_scenario(scenario) if model is None else model
     grids = continuation_grids(scenario, levels)
     first = 0
@@ -183,12 +201,17 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         if i < first:
             continue
         sc = scenario.replace(nx=nx, ny=ny)
-        J = doc_functional(sc, model=model, eps=eps, workers=workers)
+        J = doc_functional(sc, model=model, eps=eps, workers=workers, precision=precision)
         g = J.problem.grid
+        extra = dict(options)
         if i == first:
             start = J.problem.zero_control() if u is None else np.asarray(u, dtype=float)
         else:
             start = project(prolong(res.u, prev, g), sc.u_max_kmh)
+            if method == "projected_lbfgs" and carry_pairs and res.pairs:
+                # the coarse grid's curvature, interpolated: the L2 metric is
+                # mesh-independent, so (P s, P y) is a pair of the fine problem to first order
+                extra["pairs"] = [(prolong(a, prev, g), prolong(b, prev, g)) for a, b in res.pairs]
         if on_level is not None:
             on_level(i, len(grids), J)
         t = time.perf_counter()
@@ -198,7 +221,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                        ftol=ftol_level, window=tol["window"], reference_residual=reference,
                        callback=callback, checkpoint=checkpoint,
                        checkpoint_every=checkpoint_every,
-                       resume=ck if i == first else None, scenario=sc.to_dict(), **options)
+                       resume=ck if i == first else None, scenario=sc.to_dict(), **extra)
         reference = res.reference_residual
         records.append(LevelRecord(nx=nx, ny=ny, J=res.J, iterations=res.n_iter,
                                    status=res.status, message=res.message,

@@ -70,6 +70,8 @@ class OptimizeResult:
         given, e.g. by a coarse-to-fine continuation).
     levels : list
         Per-level records of a coarse-to-fine solve (empty for a single grid).
+    pairs : list of (s, y)
+        The final curvature pairs of a quasi-Newton run (empty otherwise).
     """
 
     u: np.ndarray
@@ -83,6 +85,7 @@ class OptimizeResult:
     seconds: float = 0.0
     reference_residual: float = float("nan")
     levels: list = field(default_factory=list)
+    pairs: list = field(default_factory=list, repr=False)
 
     @property
     def success(self) -> bool:
@@ -472,7 +475,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                     reference_residual: float | None = None, m: int = 10, callback=None,
                     checkpoint=None, checkpoint_every: int = 5, resume=None,
                     scenario: dict | None = None,
-                    rng: np.random.Generator | None = None) -> OptimizeResult:
+                    rng: np.random.Generator | None = None,
+                    pairs: list | None = None) -> OptimizeResult:
     """Projected L-BFGS on the speed disk ``|u| <= u_max`` (the default optimiser).
 
     Parameters
@@ -494,17 +498,23 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         continuation passes the coarsest level's start residual, so that every
         level meets the same mesh-independent tolerance.
     m : int
-        Curvature pairs kept.
+        Curvature pairs kept (in single precision: they shape the metric only,
+        and the two-loop recursion over them is bound by memory traffic).
     callback : callable, optional
         ``callback(iteration, u, J, residual)`` after every accepted iterate.
     checkpoint, checkpoint_every, resume, scenario, rng
         As for :func:`projected_gradient`; the checkpoint also holds the
         curvature pairs, so a resumed run takes exactly the iterates of an
         uninterrupted one.
+    pairs : list of (s, y), optional
+        Curvature pairs to start the memory with (oldest first), e.g. those of
+        a coarser grid interpolated to this one; pairs without ``<s, y> > 0``
+        are dropped.
 
     Returns
     -------
     OptimizeResult
+        ``result.pairs`` holds the final curvature pairs (oldest first).
 
     Notes
     -----
@@ -540,8 +550,9 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     with run.guard():
         if resume is not None:
             ck, u, Jv, d = _resumed(run, resume, J, stop)
-            S = [np.ascontiguousarray(ck.arrays[f"s{i}"]) for i in range(int(ck.state["pairs"]))]
-            Y = [np.ascontiguousarray(ck.arrays[f"y{i}"]) for i in range(int(ck.state["pairs"]))]
+            n_pairs = int(ck.state["pairs"])
+            S = [np.ascontiguousarray(ck.arrays[f"s{i}"], np.float32) for i in range(n_pairs)]
+            Y = [np.ascontiguousarray(ck.arrays[f"y{i}"], np.float32) for i in range(n_pairs)]
             rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
             if Y:
                 yy[0] = _dot(w, Y[-1], Y[-1])
@@ -549,12 +560,26 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         else:
             u, Jv, d = _start(J, u0, u_max, "disk", rec, stop)
             start = 1
+            for s_, y_ in (pairs or [])[-m:]:
+                s_ = np.ascontiguousarray(s_, np.float32)
+                y_ = np.ascontiguousarray(y_, np.float32)
+                if s_.shape != J.shape or y_.shape != J.shape:
+                    raise ShapeError(f"pairs hold arrays of shape {s_.shape}, {y_.shape}; "
+                                     f"they must be controls of this problem, {J.shape}")
+                sy = _dot(w, s_, y_)
+                if sy > 0:
+                    S.append(s_)
+                    Y.append(y_)
+                    rho.append(1.0 / sy)
+                    yy[0] = _dot(w, y_, y_)
         keep(start - 1, u, Jv)
         g = d / w
         for it in range(start, maxiter + 1):
             why = stop.reason()
             if why:
-                return run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
+                out = run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
+                out.pairs = list(zip(S, Y, strict=True))
+                return out
             r_rel = rec.history["residual"][-1] / max(stop.reference, 1e-300)
             Z = _free(u, g, u_max, u_max * min(1e-3, r_rel))
             gamma0 = 0.1 * u_max / max(float(np.max(np.abs(g))), 1e-300)
@@ -580,10 +605,14 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                     f"{_MAX_HALVINGS} halvings of the step (is the derivative consistent with "
                     f"J?)", method, stop.reference))
             s, y = un - u, (dn - d) / w
-            sy, ss, y2 = _dot(w, s, y), _dot(w, s, s), _dot(w, y, y)
-            if sy > 1e-12 * np.sqrt(ss * y2):
-                S.append(s)
-                Y.append(y)
+            ss = _dot(w, s, s)
+            # the pairs are kept in single precision: they only shape the metric, and
+            # the two-loop recursion over them is bound by memory traffic
+            s32, y32 = s.astype(np.float32), y.astype(np.float32)
+            sy, y2 = _dot(w, s32, y32), _dot(w, y32, y32)
+            if sy > 1e-12 * np.sqrt(_dot(w, s32, s32) * y2):
+                S.append(s32)
+                Y.append(y32)
                 rho.append(1.0 / sy)
                 yy[0] = y2
                 if len(S) > m:
@@ -594,7 +623,9 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step)
             keep(it, u, Jv)
-    return _finish(run, rec, stop, u, Jv, maxiter, method)
+    out = _finish(run, rec, stop, u, Jv, maxiter, method)
+    out.pairs = list(zip(S, Y, strict=True))
+    return out
 
 
 # ---------------------------------------------------------- projected gradient

@@ -316,9 +316,16 @@ def optimality_residual(gradient: np.ndarray, u: np.ndarray, u_max: float | None
         Zero exactly at a first-order stationary point of the constrained problem.
     """
     if u_max is None:
-        r = gradient
-    else:
-        r = project(u - gradient, u_max, kind) - u
+        return float(np.sqrt(weight * np.sum(gradient * gradient)))
+    if kind == "disk":
+        from adjointdoc._kernels.linalg import disk_residual_squared
+
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        g = np.ascontiguousarray(gradient, dtype=np.float64)
+        cells = (u.shape[0], 2, -1)
+        return float(np.sqrt(weight * disk_residual_squared(u.reshape(cells), g.reshape(cells),
+                                                             float(u_max))))
+    r = project(u - gradient, u_max, kind) - u
     return float(np.sqrt(weight * np.sum(r * r)))
 
 

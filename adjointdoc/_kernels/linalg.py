@@ -73,3 +73,34 @@ def free_directions(v, u, g, u_max, eps, out):
             out[k, 0, c] = vx
             out[k, 1, c] = vy
     return n_active
+
+
+@njit(cache=True)
+def project_disk(u, u_max, out):
+    """``out = u min(1, u_max / |u|)`` per cell: the projection onto the disk; u, out (K, 2, C)."""
+    K, _, C = u.shape
+    for k in range(K):
+        for c in range(C):
+            ux = u[k, 0, c]
+            uy = u[k, 1, c]
+            s = np.sqrt(ux * ux + uy * uy)
+            f = u_max / s if s > u_max else 1.0
+            out[k, 0, c] = ux * f
+            out[k, 1, c] = uy * f
+
+
+@njit(cache=True)
+def disk_residual_squared(u, g, u_max):
+    """``sum |P(u - g) - u|^2`` over the cells, P the disk projection; u, g (K, 2, C)."""
+    K, _, C = u.shape
+    acc = 0.0
+    for k in range(K):
+        for c in range(C):
+            vx = u[k, 0, c] - g[k, 0, c]
+            vy = u[k, 1, c] - g[k, 1, c]
+            s = np.sqrt(vx * vx + vy * vy)
+            f = u_max / s if s > u_max else 1.0
+            rx = vx * f - u[k, 0, c]
+            ry = vy * f - u[k, 1, c]
+            acc += rx * rx + ry * ry
+    return acc
