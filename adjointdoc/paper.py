@@ -53,6 +53,9 @@ LABELS = {
 }
 #: Monte Carlo target tracks per Table I row (standard error <= 0.002)
 MC_TARGETS = 60_000
+#: Iterations of the forward-backward sweep per L-BFGS iteration of the budget
+#: (a sweep iteration is one J + dJ evaluation; the sweep converges linearly).
+SWEEP_ITERATION_FACTOR = 5
 
 
 # ---------------------------------------------------------------------- Fig. 1
@@ -143,7 +146,8 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         Replace existing outputs; otherwise an existing ``table1.csv`` is an error.
     maxiter : int, optional
         Iteration limit per continuation level of the DOC solves (default 200:
-        they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count).
+        they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count); the
+        forward-backward sweep gets :data:`SWEEP_ITERATION_FACTOR` times as many.
 
     Returns
     -------
@@ -213,7 +217,10 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         summary["random_row"] = _random_row_stage(out, scenario, model, series["random"][0],
                                                   series["uniform"][0], quick, log)
 
-    for case, method in (("doc_adjoint", "projected_lbfgs"), ("doc_fbsm", "fbsm")):
+    # the sweep is a first-order method: one forward-backward pass per iteration
+    # (no line search), and gains that decay slowly, so it gets 5x the iterations
+    for case, method, budget in (("doc_adjoint", "projected_lbfgs", iters),
+                                 ("doc_fbsm", "fbsm", SWEEP_ITERATION_FACTOR * iters)):
         with log.stage(f"DOC, adjoint method ({method})"):
             t = time.perf_counter()
 
@@ -222,7 +229,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                     log(f"  {u.shape[-1]} x {u.shape[-2]}, iteration {it}: J = {J:.5f}, "
                         f"projected residual {r:.3g}")
 
-            res, J = solve_adjoint_doc(scenario, method=method, model=model, maxiter=iters,
+            res, J = solve_adjoint_doc(scenario, method=method, model=model, maxiter=budget,
                                        callback=cb)
             series[case] = J.state(res.u)
             controls[case] = res.u
