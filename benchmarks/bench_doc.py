@@ -12,6 +12,8 @@ Usage::
 * ``doc_status``, ``doc_P_t``, ``doc_levels`` (per level: grid, iterations, seconds);
 * ``doc_forward_solves`` — the same time in forward solves of the finest grid,
   measured side by side (robust to the machine's load);
+* ``jdj_over_forward`` — one J + dJ (``value_and_derivative``) at the optimum
+  against one forward solve, interleaved, best of 5 (``jdj_seconds`` its time);
 * ``static_optimum_seconds``, ``static_optimum_P_t``, ``static_optimum_evaluations``,
   ``static_optimum_status``;
 * ``load_avg`` — the 1-minute load average at the start.
@@ -56,6 +58,18 @@ def measure(quick: bool = False) -> dict:
         best = min(best, time.perf_counter() - t0)
     out["forward_seconds"] = best
     out["doc_forward_solves"] = out["doc_converged_seconds"] / best
+    # one J + dJ at the optimum against one forward solve, interleaved, best of 5 each
+    jdj = fwd = np.inf
+    Jf.value_and_derivative(u)  # warm (spectra, buffers)
+    for _ in range(5):
+        t0 = time.perf_counter()
+        Jf.problem.forward(Jf.phi0, u, validate=False)
+        fwd = min(fwd, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        Jf.value_and_derivative(u)
+        jdj = min(jdj, time.perf_counter() - t0)
+    out["jdj_seconds"] = jdj
+    out["jdj_over_forward"] = jdj / fwd
     t = time.perf_counter()
     st = solve_static_optimum(sc, model=model)
     out["static_optimum_seconds"] = time.perf_counter() - t

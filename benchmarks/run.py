@@ -26,7 +26,10 @@ recorded with the results.
 * the Numba gradient against ``jax.grad`` of the same discretisation
   (benchmarks/bench_jax.py; skipped with a message when JAX is not installed);
 * agents: cost per agent-step from 10^3 to 10^5 (benchmarks/bench_agents.py);
-* the import time of the package with a warm Numba cache.
+* the import time of the package with a warm Numba cache;
+* the converged DOC solve of the paper's scenario: wall time, the same in forward
+  solves, one J + dJ against one forward solve, and the static optimum
+  (benchmarks/bench_doc.py; ``--quick`` solves ``Scenario.quick()``).
 
 ``targets`` in the output holds one figure per target under a stable key;
 :data:`TARGETS` gives each key's meaning and limit.
@@ -64,6 +67,12 @@ TARGETS = {
     "jdj_256_peak_gb": ("peak resident memory of that process, GB", "<=", 1.0),
     "numba_over_jax_gradient": ("jax.grad time / Numba gradient time, donor 256^2 x 100",
                                 ">=", 5.0),
+    "doc_converged_seconds": ("wall time of the paper's converged adjoint DOC (projected "
+                              "L-BFGS on the disk, coarse to fine), s", "<=", 60.0),
+    "jdj_128_over_forward": ("one J + dJ of the DOC functional / one forward solve, 128^2",
+                             "<=", 6.0),
+    "pt_derivative_over_forward": ("P_t + derivative / one forward solve, scenario grid",
+                                   "<=", 5.0),
 }
 
 
@@ -341,6 +350,8 @@ def targets(res: dict) -> dict:
     big = "512x512"  # in both the quick and the full table
     jdj = res.get("jdj_256", {})
     jax = res.get("jax", {})
+    doc = res.get("doc", {})
+    quick = doc.get("grid") != [128, 128]
     return {
         "gradient_over_forward_donor_100x1": g("donor/euler 100x1"),
         "gradient_over_forward_donor_10x10": g("donor/euler 10x10"),
@@ -352,6 +363,10 @@ def targets(res: dict) -> dict:
         "jdj_256_seconds": jdj.get("seconds"),
         "jdj_256_peak_gb": jdj.get("peak_gb"),
         "numba_over_jax_gradient": jax.get("numba_over_jax_gradient"),
+        # the quick run solves Scenario.quick(), not the paper's grid: no figure
+        "doc_converged_seconds": doc.get("doc_converged_seconds") if not quick else None,
+        "jdj_128_over_forward": doc.get("jdj_over_forward") if not quick else None,
+        "pt_derivative_over_forward": res["detection"].get("pt_derivative_over_forward"),
     }
 
 
@@ -361,6 +376,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import bench_doc
     import bench_jax
     import bench_jdj
     import numba
@@ -383,6 +399,7 @@ def main(argv=None) -> int:
         res["jdj_256_transport_serial"] = bench_jdj.measure(256, "transport", serial=True)
     res["jax"] = bench_jax.measure(n=128 if args.quick else 256)
     res["import"] = import_time()
+    res["doc"] = bench_doc.measure(args.quick)
     try:
         import bench_agents
 
@@ -428,6 +445,11 @@ def _print(res):
         print(f"\n{key}: {res.get(key)}")
     print(f"\nimport adjointdoc: {res['import']['import_adjointdoc_s'] * 1e3:.0f} ms")
     print(f"\nagents: {res['agents']}")
+    dc = res["doc"]
+    print(f"\nconverged DOC on {dc['grid']}: {dc['doc_converged_seconds']:.1f} s = "
+          f"{dc['doc_forward_solves']:.0f} forward solves, {dc['doc_status']}, "
+          f"P_t {dc['doc_P_t']:.4f}; one J + dJ = {dc['jdj_over_forward']:.1f} forward solves; "
+          f"static optimum {dc['static_optimum_seconds']:.1f} s, {dc['static_optimum_status']}")
     print("\ntargets:")
     for k, (what, op, lim) in TARGETS.items():
         v = res["targets"][k]
