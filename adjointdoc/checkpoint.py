@@ -27,8 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from adjointdoc._version import __version__
+from adjointdoc.atomic import publish_mode
 from adjointdoc.errors import OutputError, ValidationError
-from adjointdoc.io import jsonable, publish_mode
+from adjointdoc.io import jsonable
 
 __all__ = ["FORMAT", "Checkpoint", "save_checkpoint", "load_checkpoint", "rng_state",
            "restore_rng"]

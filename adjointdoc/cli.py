@@ -265,7 +265,8 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
 def cmd_evaluate(args) -> int:
     from adjointdoc import resources
     from adjointdoc.detection import evaluate_dataset
-    from adjointdoc.io import read_netcdf, validate_solution
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.solution_check import validate_solution
 
     ds = read_netcdf(args.file, require=("density", "heading_pdf"))
     sizes = validate_solution(ds, args.file)

@@ -41,8 +41,8 @@ from scipy import special
 from adjointdoc._kernels import detection as kd
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
-from adjointdoc.io import validate_solution
 from adjointdoc.objectives import Objective
+from adjointdoc.solution_check import validate_solution
 
 if TYPE_CHECKING:  # pragma: no cover
     import xarray as xr

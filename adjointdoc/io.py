@@ -6,6 +6,9 @@ optimiser history. Every dimension has a coordinate, and every variable
 ``units`` and ``long_name``. Dict-valued metadata is stored as JSON strings,
 because netCDF rejects dict attributes.
 
+The atomic writers (:mod:`adjointdoc.atomic`) and the check of a loaded
+solution (:mod:`adjointdoc.solution_check`) are re-exported here.
+
 Every file :func:`write_netcdf` writes follows the CF conventions (CF-1.10):
 
 * global attributes ``Conventions``, ``title``, ``history`` (the time and the
@@ -21,19 +24,18 @@ Every file :func:`write_netcdf` writes follows the CF conventions (CF-1.10):
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import json
-import os
 import shlex
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from adjointdoc._version import __version__
-from adjointdoc.errors import OutputError, ValidationError
+from adjointdoc.atomic import atomic_path, atomic_write_text, publish_mode
+from adjointdoc.errors import ValidationError
+from adjointdoc.solution_check import validate_solution
 
 __all__ = [
     "solution_dataset",
@@ -265,65 +267,6 @@ def _encoding(ds) -> dict:
     return enc
 
 
-def _check_target(path: Path, overwrite: bool) -> None:
-    parent = path.parent
-    if path.exists() and not overwrite:
-        raise OutputError(
-            f"output {str(path)!r} exists; pass overwrite=True (--overwrite) or choose another path"
-        )
-    if not parent.exists():
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise OutputError(f"cannot create output folder {str(parent)!r}: {e.strerror}") from e
-    if not os.access(parent, os.W_OK):
-        raise OutputError(
-            f"output folder {str(parent)!r} is not writable; choose a folder you can write to"
-        )
-
-
-def _umask() -> int:
-    try:  # Linux reports it without changing it
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    old = os.umask(0o022)  # elsewhere: read it by setting it, and restore it at once
-    os.umask(old)
-    return old
-
-
-def publish_mode(path) -> None:
-    """Give a finished temporary file the mode a plain ``open`` would: 0666 less the umask.
-
-    ``tempfile.mkstemp`` creates files 0600, so results renamed from one would be
-    readable by their owner only (0644 is expected under the usual umask 022).
-    """
-    os.chmod(path, 0o666 & ~_umask())
-
-
-@contextlib.contextmanager
-def atomic_path(path, *, overwrite: bool = True):
-    """Yield a temporary path in the target's folder; rename it over ``path`` on success.
-
-    On any exception, KeyboardInterrupt included, the temporary file is removed
-    and ``path`` is left as it was: a reader sees the old file or the new one.
-    """
-    path = Path(path)
-    _check_target(path, overwrite)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        publish_mode(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def write_netcdf(ds, path, *, overwrite: bool = True, title: str | None = None,
                  history: str | None = None) -> Path:
     """Write ``ds`` to ``path`` atomically (temporary file in the same folder, then rename).
@@ -336,13 +279,6 @@ def write_netcdf(ds, path, *, overwrite: bool = True, title: str | None = None,
     out = cf_dataset(ds, path, title=title, history=history)
     with atomic_path(path, overwrite=overwrite) as tmp:
         out.to_netcdf(tmp, engine=ENGINE, encoding=_encoding(out))
-    return Path(path)
-
-
-def atomic_write_text(path, text: str, *, overwrite: bool = True) -> Path:
-    """Write a text file atomically."""
-    with atomic_path(path, overwrite=overwrite) as tmp, open(tmp, "w") as f:
-        f.write(text)
     return Path(path)
 
 
@@ -374,216 +310,3 @@ def read_netcdf(path, *, require: tuple[str, ...] = ()):
             f"adjointdoc solution file (variables found: {sorted(ds.data_vars)})"
         )
     return ds
-
-
-# ------------------------------------------------------- loaded solutions
-#: attributes of a solution file and the type each must have
-_INT_ATTRS = ("n_agents", "gamma", "n_intervals", "kernel_supersample")
-_FLOAT_ATTRS = ("sensor_range_km", "window_hours", "speed_min_kmh", "speed_max_kmh",
-                "interval_hours")
-_MODEL_ATTRS = ("n_agents", "sensor_range_km", "gamma", "window_hours", "speed_min_kmh",
-                "speed_max_kmh")
-_MODEL_VARS = ("heading_pdf", "speed_weight", "heading", "speed", "window_start")
-
-
-def _plain(v):
-    """A NumPy scalar as the Python value it holds, for messages."""
-    return v.item() if isinstance(v, np.generic) else v
-
-
-def _attr_types(attrs: dict, where: str) -> None:
-    from adjointdoc.errors import ConfigError
-
-    for name in _INT_ATTRS:
-        v = attrs.get(name)
-        if v is not None and (isinstance(v, bool | np.bool_)
-                              or not isinstance(v, int | np.integer) or v < 0):
-            raise ConfigError(
-                f"{where}: attribute {name}={_plain(v)!r} has type {type(v).__name__}; expected "
-                f"a non-negative integer (the file was not written by adjointdoc, or was edited)"
-            )
-    for name in _FLOAT_ATTRS:
-        v = attrs.get(name)
-        if v is not None and (isinstance(v, bool | np.bool_)
-                              or not isinstance(v, int | float | np.integer | np.floating)
-                              or not np.isfinite(v)):
-            raise ConfigError(
-                f"{where}: attribute {name}={_plain(v)!r} has type {type(v).__name__}; expected "
-                f"a finite number (the file was not written by adjointdoc, or was edited)"
-            )
-    form = attrs.get("detection_form")
-    if form is not None and not isinstance(form, str):
-        raise ConfigError(f"{where}: attribute detection_form={form!r} must be a string "
-                          f"('poisson' or 'binomial')")
-
-
-def _json_attr(attrs: dict, name: str, where: str):
-    from adjointdoc.errors import ConfigError
-
-    text = attrs.get(name)
-    if text is None:
-        return None
-    try:
-        value = json.loads(text) if isinstance(text, str) else None
-    except ValueError:
-        value = None
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: attribute {name} is not a JSON object (found "
-                          f"{str(text)[:60]!r}); the file was not written by adjointdoc")
-    return value
-
-
-def _file_grid(ds, where: str) -> tuple[int, int, float, float]:
-    """(nx, ny, Lx, Ly) from the scenario, the problem or the coordinates, each checked."""
-    from adjointdoc.errors import AdjointdocError, ConfigError, ShapeError
-    from adjointdoc.scenario import Scenario
-
-    for name in ("x", "y"):
-        if name not in ds.coords or ds[name].ndim != 1 or ds[name].dtype.kind not in "fiu":
-            raise ShapeError(f"{where}: density needs a numeric 1-d coordinate {name!r} (cell "
-                             f"centres, km); give a file written by adjointdoc")
-        c = ds[name].values
-        if c.size < 2 or not np.all(np.isfinite(c)):
-            raise ShapeError(f"{where}: coordinate {name} must hold at least 2 finite cell "
-                             f"centres")
-    nx, ny = ds.sizes["x"], ds.sizes["y"]
-    scenario = _json_attr(ds.attrs, "scenario", where)
-    problem = _json_attr(ds.attrs, "problem", where)
-    if scenario is not None:
-        try:
-            sc = Scenario.from_dict(scenario)
-        except AdjointdocError as e:
-            raise ConfigError(f"{where}: its scenario attribute is not valid: {e}") from None
-        grid, origin = (sc.nx, sc.ny, sc.Lx, sc.Ly), "its scenario"
-        for name in _MODEL_ATTRS + ("kernel_supersample", "detection_form", "interval_hours",
-                                    "n_intervals"):
-            if name in ds.attrs and ds.attrs[name] != getattr(sc, name):
-                raise ConfigError(
-                    f"{where}: attribute {name}={_plain(ds.attrs[name])!r} disagrees with its "
-                    f"scenario ({name}={getattr(sc, name)!r}); the file was edited or mixed "
-                    f"from two runs"
-                )
-    elif problem is not None and isinstance(problem.get("grid"), dict):
-        g = problem["grid"]
-        grid, origin = (g.get("nx"), g.get("ny"), g.get("Lx"), g.get("Ly")), "its problem"
-    else:
-        dx = float(ds["x"].values[1] - ds["x"].values[0])
-        dy = float(ds["y"].values[1] - ds["y"].values[0])
-        Lx = float(ds.attrs.get("Lx", nx * dx))
-        Ly = float(ds.attrs.get("Ly", ny * dy))
-        grid, origin = (nx, ny, Lx, Ly), "the cell-centred grid of its coordinates"
-    gnx, gny, Lx, Ly = grid
-    if not all(isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in grid):
-        raise ConfigError(f"{where}: the grid of {origin} is not valid: {grid}")
-    for name, n, L in (("x", gnx, Lx), ("y", gny, Ly)):
-        c = ds[name].values.astype(float)
-        want = (np.arange(n) + 0.5) * (L / n)
-        if c.size != n or not np.allclose(c, want, rtol=0.0, atol=1e-9 * L):
-            raise ConfigError(
-                f"{where}: coordinate {name} ({c.size} cells, {c[0]:.6g} .. {c[-1]:.6g} km) "
-                f"disagrees with {origin} ({n} cells of {L / n:.6g} km, centres "
-                f"{want[0]:.6g} .. {want[-1]:.6g} km); the file was edited or mixed from two "
-                f"runs"
-            )
-    return int(gnx), int(gny), float(Lx), float(Ly)
-
-
-def validate_solution(ds, source: str = "the dataset", *, rtol: float = 1e-8) -> dict:
-    """Check a loaded solution as strictly as the API checks ``phi0``; return its sizes.
-
-    Parameters
-    ----------
-    ds : xarray.Dataset
-        A solution: ``density`` on (time, y, x), coordinates ``x``, ``y``, ``time``
-        and the target model (variables and attributes of
-        :meth:`adjointdoc.detection.TargetModel.to_dataset_vars` / ``to_attrs``).
-    source : str
-        The file name, for the messages.
-    rtol : float
-        Allowed ``|mass - 1|`` of every density level.
-
-    Returns
-    -------
-    dict
-        Scenario-named sizes of the evaluation (``nx``, ``ny``, ``Lx``, ``Ly``,
-        ``interval_minutes``, ``horizon_hours``, ``window_hours``, ``n_windows``,
-        ``n_headings``, ``n_speeds``, ``kernel_supersample``, ``gamma``,
-        ``sensor_range_km``, ``speed_max_kmh``) for
-        :func:`adjointdoc.resources.estimate_evaluation`.
-
-    Raises
-    ------
-    ConfigError
-        A missing target-model entry, an attribute of the wrong type, or
-        coordinates or attributes that disagree with the file's scenario.
-    ShapeError
-        A density that is not on (time, y, x), or not numeric.
-    ValidationError
-        A density with NaN, inf or negative values, or a level whose mass is not 1.
-    """
-    from adjointdoc.errors import ConfigError, ShapeError
-
-    where = str(source)
-    if "density" not in ds.variables:
-        raise ConfigError(f"{where}: dataset has no 'density' variable on (time, y, x)")
-    dens = ds["density"]
-    if set(dens.dims) != {"time", "y", "x"}:
-        raise ShapeError(
-            f"{where}: density has dimensions {tuple(dens.dims)}; a solution density lies on "
-            f"(time, y, x) (a missing time dimension means this is not a solution file)"
-        )
-    if dens.dtype.kind not in "fiu":
-        raise ShapeError(f"{where}: density has dtype {dens.dtype}; expected real numbers")
-    missing = [v for v in _MODEL_VARS if v not in ds.variables]
-    missing += [a for a in _MODEL_ATTRS if a not in ds.attrs]
-    if missing:
-        raise ConfigError(
-            f"{where}: dataset lacks the target model entries {missing}; write it with "
-            f"TargetModel.to_dataset_vars() and to_attrs()"
-        )
-    _attr_types(ds.attrs, where)
-    for name in _MODEL_VARS:
-        a = ds[name].values
-        if a.dtype.kind not in "fiu" or not np.all(np.isfinite(a)):
-            raise ConfigError(f"{where}: variable {name} must hold finite numbers")
-    nx, ny, Lx, Ly = _file_grid(ds, where)
-    phi = dens.transpose("time", "y", "x").values
-    bad = int(np.sum(~np.isfinite(phi)))
-    if bad:
-        k = int(np.argwhere(~np.isfinite(phi))[0][0])
-        raise ValidationError(f"{where}: density has {bad} NaN or inf values (first at time "
-                              f"level {k}); a density must be finite everywhere")
-    if phi.size and phi.min() < 0:
-        k = int(np.argmin(phi.min(axis=(1, 2))))
-        raise ValidationError(f"{where}: density has negative values (min {phi.min():.3g} at "
-                              f"time level {k}); a density must be >= 0")
-    mass = phi.sum(axis=(1, 2)) * (Lx / nx) * (Ly / ny)
-    off = np.abs(mass - 1.0)
-    if off.size and off.max() > rtol:
-        k = int(np.argmax(off))
-        raise ValidationError(
-            f"{where}: density level {k} integrates to {mass[k]:.12g}, not 1 (allowed |mass - "
-            f"1| <= {rtol:g}); a solution's density has unit mass at every time"
-        )
-    t = ds["time"].values if "time" in ds.coords else None
-    if t is None or t.dtype.kind not in "fiu" or not np.all(np.isfinite(t)) \
-            or np.any(np.diff(t) <= 0):
-        raise ShapeError(f"{where}: the time coordinate must hold increasing finite hours")
-    dt = ds.attrs.get("interval_hours")
-    if dt is None:
-        dt = float(t[1] - t[0]) if t.size > 1 else None
-    elif not np.allclose(np.diff(t), dt, rtol=1e-9, atol=0.0):
-        raise ConfigError(f"{where}: the time coordinate is not spaced by the attribute "
-                          f"interval_hours={dt!r}")
-    if dt is None:
-        raise ConfigError(f"{where}: dataset has neither an interval_hours attribute nor a "
-                          f"time axis")
-    K = ds.attrs.get("n_intervals", round(float(t[-1] - t[0]) / dt))
-    a = ds.attrs
-    return {"nx": nx, "ny": ny, "Lx": Lx, "Ly": Ly, "interval_minutes": 60.0 * float(dt),
-            "horizon_hours": float(K) * float(dt), "window_hours": float(a["window_hours"]),
-            "n_windows": int(ds.sizes.get("window_start", 1)),
-            "n_headings": int(ds["heading"].size), "n_speeds": int(ds["speed"].size),
-            "kernel_supersample": int(a.get("kernel_supersample", 6)), "gamma": int(a["gamma"]),
-            "sensor_range_km": float(a["sensor_range_km"]),
-            "speed_max_kmh": float(a["speed_max_kmh"])}

@@ -53,7 +53,7 @@ def atomic_output(path):
     ffmpeg) need the real suffix; :func:`adjointdoc.io.atomic_path` supplies
     the temporary file in the target's folder and the rename.
     """
-    from adjointdoc.io import atomic_path
+    from adjointdoc.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path) as tmp:

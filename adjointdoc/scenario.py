@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from adjointdoc.atomic import atomic_write_text
 from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
 
@@ -334,8 +335,6 @@ class Scenario:
     def to_toml(self, path: str | Path) -> None:
         """Write all fields to a TOML file (a flat table)."""
         import tomli_w
-
-        from adjointdoc.io import atomic_write_text
 
         atomic_write_text(path, tomli_w.dumps(self.to_dict()))
 

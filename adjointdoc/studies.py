@@ -643,7 +643,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
         every retry; rerunning retries those cases only.
     """
     from adjointdoc import resources
-    from adjointdoc.io import atomic_write_text
+    from adjointdoc.atomic import atomic_write_text
     from adjointdoc.locking import check_owner, prepare_folder
 
     if scheduler is not None and workers is not None:
