@@ -1,19 +1,43 @@
-"""Forward/adjoint pairs of the transport kernels, registered for the dot test.
+"""Forward/adjoint pairs of the kernels, registered for the dot test.
 
-Each entry draws random inputs and returns ``(<J dx, y>, <dx, J^T y>)``, where
-``J dx`` is the tangent-linear map (the NumPy twin, itself checked against
-finite differences in the tests) and ``J^T y`` is the Numba adjoint. A new
-forward kernel without an entry here fails ``tests/test_adjoint.py``.
+:data:`PAIRS` maps a name to a function of a random generator that returns
+``(<J dx, y>, <dx, J^T y>)``, where ``J dx`` is the tangent-linear map (the
+NumPy twin, itself checked against finite differences in the tests) and
+``J^T y`` is the Numba adjoint. :func:`adjointdoc.verification.dot_test` runs
+them all. A new forward kernel without an entry in :data:`COVERS` fails
+``tests/test_adjoint.py``.
+
+The registry sits outside :mod:`adjointdoc._kernels` because it draws on the
+package (the twins, the public face maps), and the kernels import nothing
+from it.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
 from adjointdoc._kernels import effort as ke
 from adjointdoc._kernels import reference as R
 from adjointdoc._kernels import transport as kt
-from adjointdoc.verification import register_pair
+from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
+
+__all__ = ["PAIRS", "COVERS", "register_pair", "face_states_pair", "effort_pair"]
+
+#: name -> function(rng) returning (<A x, y>, <x, A^T y>)
+PAIRS: dict[str, Callable[[np.random.Generator], tuple[float, float]]] = {}
+
+
+def register_pair(name: str):
+    """Decorator: register a forward/adjoint pair for :func:`adjointdoc.verification.dot_test`."""
+
+    def wrap(fn):
+        PAIRS[name] = fn
+        return fn
+
+    return wrap
+
 
 #: forward kernels of ``adjointdoc._kernels.transport`` and ``.effort`` and the pairs covering them
 COVERS = {
@@ -139,8 +163,6 @@ register_pair("advance_threaded/ssprk2/donor/stages")(_advance_pair(kt.DONOR, kt
 
 @register_pair("cell_to_face")
 def _cell_to_face_pair(rng):
-    from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
-
     u = rng.standard_normal((2, 2, 9, 11))
     ax, ay = cell_to_face(u)
     bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
@@ -184,8 +206,6 @@ def effort_pair(rng, scheme, parallel, drift=True, K=3, ny=9, nx=11):
     the cell-to-face average, with the upwind side fixed); the derivatives are
     the Numba ones of ``effort_path``.
     """
-    from adjointdoc.transport import cell_to_face
-
     phi = rng.random((K, ny, nx)) + 0.1
     u = rng.standard_normal((K, 2, ny, nx))
     w = rng.standard_normal((1, 2, ny, nx)) if drift else np.empty((0, 2, ny, nx))

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
 from adjointdoc.errors import CFLError, ShapeError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
 
@@ -108,56 +109,6 @@ class Discretization:
             "cfl": self.cfl,
             "frozen_limiter": self.frozen_limiter,
         }
-
-
-def cell_to_face(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Map cell-centred velocities to face-normal velocities.
-
-    Parameters
-    ----------
-    u : ndarray, shape (..., 2, ny, nx)
-
-    Returns
-    -------
-    ax : ndarray, shape (..., ny, nx + 1)
-    ay : ndarray, shape (..., ny + 1, nx)
-
-    Notes
-    -----
-    ``a_{i-1/2} = (u_{i-1} + u_i) / 2`` on interior faces, zero on the walls.
-    """
-    ux, uy = u[..., 0, :, :], u[..., 1, :, :]
-    lead = ux.shape[:-2]
-    ny, nx = ux.shape[-2:]
-    ax = np.zeros(lead + (ny, nx + 1))
-    ay = np.zeros(lead + (ny + 1, nx))
-    ax[..., :, 1:-1] = 0.5 * (ux[..., :, :-1] + ux[..., :, 1:])
-    ay[..., 1:-1, :] = 0.5 * (uy[..., :-1, :] + uy[..., 1:, :])
-    return ax, ay
-
-
-def cell_to_face_adjoint(ax_bar: np.ndarray, ay_bar: np.ndarray) -> np.ndarray:
-    """Transpose of :func:`cell_to_face`.
-
-    Parameters
-    ----------
-    ax_bar : ndarray, shape (..., ny, nx + 1)
-    ay_bar : ndarray, shape (..., ny + 1, nx)
-
-    Returns
-    -------
-    ndarray, shape (..., 2, ny, nx)
-    """
-    lead = ax_bar.shape[:-2]
-    ny, nx = ay_bar.shape[-2] - 1, ay_bar.shape[-1]
-    u_bar = np.zeros(lead + (2, ny, nx))
-    gx = ax_bar[..., :, 1:-1]
-    u_bar[..., 0, :, :-1] += 0.5 * gx
-    u_bar[..., 0, :, 1:] += 0.5 * gx
-    gy = ay_bar[..., 1:-1, :]
-    u_bar[..., 1, :-1, :] += 0.5 * gy
-    u_bar[..., 1, 1:, :] += 0.5 * gy
-    return u_bar
 
 
 def cfl_number(ax: np.ndarray, ay: np.ndarray, dt: float, grid: Grid) -> float:

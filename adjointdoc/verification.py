@@ -6,7 +6,7 @@ whole battery on built-in problems.
 * :func:`taylor_test` — the remainder ``|J(u + h d) - J(u) - h <dJ, d>|`` of an
   exact derivative falls as ``h^2``; the rate is fitted above round-off.
 * :func:`dot_test` — ``<A x, y> = <x, A^T y>`` for every registered
-  forward/adjoint pair (:data:`PAIRS`).
+  forward/adjoint pair (:data:`adjointdoc.pairs.PAIRS`).
 * :func:`optimality_residual` — the norm of the projected gradient.
 * :func:`fit_order` — least-squares convergence order.
 """
@@ -23,8 +23,6 @@ from adjointdoc.controls import project
 __all__ = [
     "TaylorResult",
     "taylor_test",
-    "PAIRS",
-    "register_pair",
     "dot_test",
     "optimality_residual",
     "fit_order",
@@ -257,23 +255,16 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 # ------------------------------------------------------------------ dot tests
 
-#: name -> function(rng) returning (<A x, y>, <x, A^T y>)
-PAIRS: dict[str, Callable[[np.random.Generator], tuple[float, float]]] = {}
-
-
-def register_pair(name: str):
-    """Decorator: register a forward/adjoint pair for :func:`dot_test`."""
-
-    def wrap(fn):
-        PAIRS[name] = fn
-        return fn
-
-    return wrap
-
-
 def dot_test(names: list[str] | None = None, seed: int = 0) -> dict[str, float]:
-    """Relative transpose error ``|<A x, y> - <x, A^T y>| / |<A x, y>|`` per pair."""
-    _load_builtin_pairs()
+    """Relative transpose error ``|<A x, y> - <x, A^T y>| / |<A x, y>|`` per pair.
+
+    The pairs are those of :data:`adjointdoc.pairs.PAIRS` (the built-in kernel
+    pairs and any registered with :func:`adjointdoc.pairs.register_pair`).
+    """
+    # lazy: the pairs load the Numba kernels, which the optimisers importing this
+    # module (for optimality_residual) do not need
+    from adjointdoc.pairs import PAIRS
+
     rng = np.random.default_rng(seed)
     out = {}
     for name in names or sorted(PAIRS):
@@ -282,14 +273,14 @@ def dot_test(names: list[str] | None = None, seed: int = 0) -> dict[str, float]:
     return out
 
 
-def _load_builtin_pairs() -> None:
-    # importing the module registers its pairs
-    import adjointdoc._kernels.pairs  # noqa: F401
+def __getattr__(name: str):
+    # ``verification.PAIRS`` and ``register_pair`` are the registry of adjointdoc.pairs,
+    # loaded on first use for the reason given in dot_test
+    if name in ("PAIRS", "register_pair"):
+        from adjointdoc import pairs
 
-    try:
-        import adjointdoc.detection  # noqa: F401
-    except ImportError:  # the detection objective is optional for the kernel pairs
-        pass
+        return getattr(pairs, name)
+    raise AttributeError(f"module 'adjointdoc.verification' has no attribute {name!r}")
 
 
 # ------------------------------------------------------------------ residual

@@ -110,6 +110,7 @@ def best_times(fs: dict, repeat: int = 5, clock=WALL) -> dict:
 def kernel_table(sizes, repeat):
     """ns per cell update for each kernel at each size."""
     import numba
+    from stream import stream_3in_1out, stream_3in_1out_parallel
 
     from adjointdoc._kernels import reference as R
     from adjointdoc._kernels import transport as kt
@@ -135,9 +136,9 @@ def kernel_table(sizes, repeat):
             clock = WALL if "parallel" in name else CPU
             ns[name] = 1e9 * best_time(f, rep, clock=clock) / cells
 
-        t("stream_serial", lambda: kt.stream_3in_1out(a, b, c, out))
+        t("stream_serial", lambda: stream_3in_1out(a, b, c, out))
         numba.set_num_threads(threads)
-        t("stream_parallel", lambda: kt.stream_3in_1out_parallel(a, b, c, out))
+        t("stream_parallel", lambda: stream_3in_1out_parallel(a, b, c, out))
         t("donor_numpy", lambda: R.euler_step(phi, ax, ay, 0.1, 0.1, 0, 0))
         t("donor_serial", lambda: kt.donor_step(phi, ax, ay, 0.1, 0.1, out))
         t("donor_parallel", lambda: kt.donor_step_parallel(phi, ax, ay, 0.1, 0.1, out))

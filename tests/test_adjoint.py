@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import DISC_IDS, DISCS, fitted_order
 
+from adjointdoc import pairs
 from adjointdoc._kernels import effort as ke
-from adjointdoc._kernels import pairs
 from adjointdoc._kernels import transport as kt
 from adjointdoc.adjoint import ReducedFunctional, backward_sweep
 from adjointdoc.battery import contraction_problem, lq_problem, smooth_control, taylor_point

@@ -165,7 +165,7 @@ PROPERTY_OF = {"donor_step": "donor", "donor_step_parallel": "donor_parallel",
 
 def test_every_registered_kernel_family_is_covered():
     """A forward kernel registered for the dot test also needs a property here."""
-    from adjointdoc._kernels.pairs import COVERS
+    from adjointdoc.pairs import COVERS
 
     covered = {p.split("/")[0] for p in PAIRS} | {k for k in PROPERTY_OF.values()
                                                    if k.startswith("test_")}
@@ -198,7 +198,7 @@ def test_faces_from_cells_transpose(ny, nx, drift, seed):
 @given(ny=st.integers(1, 9), nx=st.integers(1, 9), which=st.integers(0, 3),
        seed=st.integers(0, 2**32 - 1))
 def test_face_states_transpose(ny, nx, which, seed):
-    from adjointdoc._kernels.pairs import face_states_pair
+    from adjointdoc.pairs import face_states_pair
 
     scheme, limiter, frozen = [(kt.DONOR, kt.MINMOD, False), (kt.MUSCL, kt.MINMOD, False),
                                (kt.MUSCL, kt.VANLEER, False), (kt.MUSCL, kt.VANLEER, True)][which]
@@ -210,7 +210,7 @@ def test_face_states_transpose(ny, nx, which, seed):
 @given(K=st.integers(1, 3), ny=st.integers(1, 9), nx=st.integers(1, 9), muscl=st.booleans(),
        drift=st.booleans(), parallel=st.booleans(), seed=st.integers(0, 2**32 - 1))
 def test_effort_derivative_transpose(K, ny, nx, muscl, drift, parallel, seed):
-    from adjointdoc._kernels.pairs import effort_pair
+    from adjointdoc.pairs import effort_pair
 
     lhs, rhs = effort_pair(np.random.default_rng(seed), kt.MUSCL if muscl else kt.DONOR,
                            parallel, drift, K, ny, nx)

@@ -272,12 +272,21 @@ def test_face_kernel_matches_cell_to_face(rng):
 
 
 def test_stream_kernel_matches_numpy(rng):
+    """The bandwidth probe of the benchmarks computes what its NumPy twin does."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "stream.py"
+    spec = importlib.util.spec_from_file_location("stream", path)
+    stream = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stream)
     a, b, c = (rng.random((9, 11)) for _ in range(3))
-    out = np.empty_like(a)
-    kt.stream_3in_1out(a, b, c, out)
     ref = np.empty_like(a)
-    R.stream_3in_1out(a, b, c, ref)
-    assert np.array_equal(out, ref)
+    stream.stream_3in_1out_numpy(a, b, c, ref)
+    for kernel in (stream.stream_3in_1out, stream.stream_3in_1out_parallel):
+        out = np.empty_like(a)
+        kernel(a, b, c, out)
+        assert np.array_equal(out, ref)
 
 
 def test_cell_to_face_transpose(rng):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
 from adjointdoc._kernels.transport import DONOR, EULER, MINMOD
 
 # ------------------------------------------------------------------ limiters
@@ -173,8 +174,6 @@ def control_effort(phi, u, w, c, scheme=DONOR, limiter=MINMOD, frozen=False):
     ``phi`` (K, ny, nx) are the densities at the interval starts, ``u`` (K, 2, ny, nx)
     the control, ``w`` None, (2, ny, nx) or (K, 2, ny, nx) the drift and ``c = eps Dt dA / 2``.
     """
-    from adjointdoc.transport import cell_to_face, cell_to_face_adjoint
-
     au_x, au_y = cell_to_face(u)
     av_x, av_y = cell_to_face(u if w is None else u + w)
     sx, sy = upwind_states(phi, av_x, av_y, scheme, limiter)
@@ -245,9 +244,3 @@ def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme=DONOR, limiter=MINMOD, step
     eb, axb2, ayb2 = euler_step_adjoint(e, ax, ay, 0.5 * lam, cx, cy, scheme, limiter, frozen)
     pb, axb1, ayb1 = euler_step_adjoint(phi, ax, ay, eb, cx, cy, scheme, limiter, frozen)
     return pb + 0.5 * lam, axb1 + axb2, ayb1 + ayb2
-
-
-def stream_3in_1out(a, b, c, out):
-    """NumPy bandwidth pass ``out = a + b + c`` (preallocated)."""
-    np.add(a, b, out=out)
-    np.add(out, c, out=out)

@@ -833,24 +833,6 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
 
 
 @njit(cache=True)
-def stream_3in_1out(a, b, c, out):
-    """Bandwidth reference: ``out = a + b + c`` over (ny, nx) arrays, serial."""
-    ny, nx = out.shape
-    for j in range(ny):
-        for i in range(nx):
-            out[j, i] = a[j, i] + b[j, i] + c[j, i]
-
-
-@njit(cache=True, parallel=True)
-def stream_3in_1out_parallel(a, b, c, out):
-    """Thread-parallel twin of :func:`stream_3in_1out`."""
-    ny, nx = out.shape
-    for j in prange(ny):
-        for i in range(nx):
-            out[j, i] = a[j, i] + b[j, i] + c[j, i]
-
-
-@njit(cache=True)
 def faces_from_cells(u, w, ax, ay):
     """Face-normal velocities of the cell field ``u + w`` (twin: ``transport.cell_to_face``).
 

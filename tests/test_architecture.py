@@ -1,0 +1,115 @@
+"""The shape of the package: an acyclic import graph and a kernel package that is a leaf.
+
+The graph is read from the source with :mod:`ast`, function-local imports
+included (a lazy import still makes one module depend on another); imports
+under ``if TYPE_CHECKING:`` are annotations only and do not count.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "adjointdoc"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, name: str, modules: set[str]) -> set[str]:
+    """The package modules that ``path`` imports, anywhere in the file."""
+    is_package = path.name == "__init__.py"
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                continue
+            if isinstance(child, ast.Import):
+                targets = [a.name for a in child.names]
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    parts = name.split(".") if is_package else name.split(".")[:-1]
+                    parts = parts[: len(parts) - child.level + 1]
+                    base = ".".join([*parts, base] if base else parts)
+                targets = [base] + [f"{base}.{a.name}" for a in child.names]
+            else:
+                visit(child)
+                continue
+            for t in targets:
+                # "from a.b import c" names a function c, or a module a.b.c: the deepest
+                # module of the package that the name reaches is the one imported
+                while t and t not in modules:
+                    t = t.rpartition(".")[0]
+                # importing a.b.c runs the __init__ of every package above it, unless
+                # the importer sits inside that package (its __init__ already ran)
+                while t and t != name and not name.startswith(t + "."):
+                    found.add(t)
+                    t = t.rpartition(".")[0]
+
+    visit(ast.parse(path.read_text(encoding="utf-8")))
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the package modules it imports (the package root itself left out).
+
+    ``adjointdoc/__init__.py`` re-exports names lazily and every module imports
+    it implicitly, so it is not a node.
+    """
+    paths = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    modules = set(paths)
+    graph = {m: _imports(p, m, modules) for m, p in paths.items()}
+    graph.pop("adjointdoc")
+    return {m: {d for d in deps if d != "adjointdoc"} for m, deps in graph.items()}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One import cycle as a list of modules (first == last), or [] if there is none."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str]:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph.get(m, ())):
+            if state.get(d) == 1:
+                return stack[stack.index(d):] + [d]
+            if d not in state and (found := visit(d)):
+                return found
+        stack.pop()
+        state[m] = 2
+        return []
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return []
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": set()}) == []
+
+
+def test_the_graph_sees_lazy_imports():
+    graph = import_graph()
+    # verification loads the pair registry inside dot_test only
+    assert "adjointdoc.pairs" in graph["adjointdoc.verification"]
+    assert "adjointdoc._kernels.transport" in graph["adjointdoc.pairs"]
+
+
+def test_the_import_graph_is_acyclic():
+    cycle = _cycle(import_graph())
+    assert not cycle, " -> ".join(cycle)
+
+
+def test_the_kernel_package_is_a_leaf():
+    """``adjointdoc._kernels`` imports nothing from the rest of the package."""
+    graph = import_graph()
+    kernels = {m for m in graph if m.startswith("adjointdoc._kernels")}
+    outside = {m: sorted(d for d in graph[m] if d not in kernels) for m in kernels}
+    assert kernels and not any(outside.values()), outside
