@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.choices import SCHEMES
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import (
     ControlEffort,
@@ -315,7 +316,7 @@ def _detection_rows() -> list[dict]:
 
     rows = []
     rng = np.random.default_rng(3)
-    for scheme in ("donor", "muscl"):
+    for scheme in SCHEMES:
         sc = Scenario.quick(nx=32, ny=30, horizon_hours=4.0, window_hours=1.0, scheme=scheme)
         J = doc_functional(sc, eps=1e-4)
         phi0, u = taylor_point(J.problem, rng, J.phi0)

@@ -74,6 +74,7 @@ from typing import Any
 
 import numpy as np
 
+from adjointdoc.choices import DETECTION_FORMS
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.scenario import Scenario
 
@@ -296,8 +297,8 @@ def solve_classical(
     N, r, gamma = scenario.n_agents, scenario.sensor_range_km, scenario.gamma
     K = scenario.n_intervals
     form = scenario.detection_form if form is None else form
-    if form not in ("poisson", "binomial"):
-        raise ConfigError(f"form={form!r} is not one of ['poisson', 'binomial']")
+    if form not in DETECTION_FORMS:
+        raise ConfigError(f"form={form!r} is not one of {list(DETECTION_FORMS)}")
     if isinstance(coarsen, bool) or not isinstance(coarsen, int) or coarsen < 1 or K % coarsen:
         divisors = [d for d in range(1, K + 1) if K % d == 0]
         raise ConfigError(

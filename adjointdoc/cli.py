@@ -362,6 +362,12 @@ def cmd_study(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # the parser's choices come from their one definition; imported here, not at the
+    # top, so that importing the command line module stays free of NumPy
+    from adjointdoc import animation
+    from adjointdoc.choices import DETECTION_FORMS
+    from adjointdoc.optimize import METHODS as OPTIMISERS
+
     p = _Parser(
         prog="adjointdoc",
         description="Distributed optimal control of agent densities by the adjoint method.",
@@ -393,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True,
                    help="output folder for solution.nc and summary.json (required, no default)")
     s.add_argument("--method", default="projected_lbfgs",
-                   choices=["projected_lbfgs", "fbsm", "projected_gradient", "lbfgsb"],
+                   choices=list(OPTIMISERS),
                    help="optimiser: projected_lbfgs on the speed disk, fbsm (needs "
                         "control_effort > 0), projected_gradient, or lbfgsb on the "
                         "non-admissible box (default projected_lbfgs)")
@@ -432,8 +438,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
     s.set_defaults(func=cmd_plot)
 
-    from adjointdoc import animation
-
     s = sub.add_parser("animate", help="animate a solution file, its agents moving over it")
     s.add_argument("file", help="solution NetCDF file (density on time, y, x)")
     s.add_argument("--agents", metavar="AGENTS.nc",
@@ -450,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("evaluate", help="P_t of a stored density")
     s.add_argument("file", help="solution NetCDF file written by run or paper")
-    s.add_argument("--form", choices=["poisson", "binomial"], default=None,
+    s.add_argument("--form", choices=list(DETECTION_FORMS), default=None,
                    help="detection form (default: the one stored in the file)")
     s.add_argument("--json", action="store_true",
                    help="print JSON (default: off, one line per value)")

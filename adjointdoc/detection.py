@@ -39,6 +39,7 @@ import scipy.fft as sfft
 from scipy import special
 
 from adjointdoc._kernels import detection as kd
+from adjointdoc.choices import DETECTION_FORMS, PRECISIONS
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import Objective
@@ -62,8 +63,6 @@ __all__ = [
     "main",
 ]
 
-DETECTION_FORMS = ("poisson", "binomial")
-PRECISIONS = ("double", "single")
 
 
 # =========================================================== target model

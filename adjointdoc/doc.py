@@ -27,7 +27,7 @@ from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort
 from adjointdoc.optimize import OptimizeResult, method_name, minimize
 from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
-from adjointdoc.transport import Discretization, TransportProblem
+from adjointdoc.transport import TransportProblem
 
 __all__ = ["DOC_TOLERANCE", "transport_problem", "doc_functional", "continuation_grids",
            "solve_adjoint_doc", "StaticResult", "solve_static_optimum"]
@@ -43,9 +43,8 @@ MIN_CELLS = 10
 def transport_problem(scenario: Scenario, grid: Grid | None = None) -> TransportProblem:
     """The continuity-equation problem of a scenario (grid, Dt, K, u_max, scheme)."""
     grid = scenario.grid if grid is None else grid
-    disc = Discretization(scenario.scheme, scenario.limiter, scenario.stepper)
     return TransportProblem(grid, scenario.interval_hours, scenario.n_intervals,
-                            scenario.u_max_kmh, discretization=disc)
+                            scenario.u_max_kmh, discretization=scenario.discretization)
 
 
 def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,

@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 
 from adjointdoc.atomic import atomic_write_text
+from adjointdoc.choices import DETECTION_FORMS, LIMITERS, SCHEMES, STEPPERS, check_choice
+from adjointdoc.discretization import Discretization
 from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
 
@@ -39,18 +41,6 @@ __all__ = [
     "random_mixture_density",
     "uniform_mixture_density",
 ]
-
-SCHEMES = ("donor", "muscl")
-LIMITERS = ("minmod", "vanleer")
-STEPPERS = ("euler", "ssprk2")
-DETECTION_FORMS = ("poisson", "binomial")
-
-_CHOICES = {
-    "scheme": SCHEMES,
-    "limiter": LIMITERS,
-    "stepper": STEPPERS,
-    "detection_form": DETECTION_FORMS,
-}
 
 #: largest integer that NumPy's int64 and a NetCDF attribute hold
 INT64_MAX = 2**63 - 1
@@ -214,11 +204,12 @@ class Scenario:
             object.__setattr__(self, f.name, _coerce(f.name, v, want, ValidationError))
         _check_bounds(self)
         _check_combinations(self)
-        for name, allowed in _CHOICES.items():
-            v = getattr(self, name)
-            if v not in allowed:
-                extra = did_you_mean(v, allowed)
-                raise ConfigError(f"{name}={_show(v)} is not one of {list(allowed)}{extra}")
+        # the transport names are the Discretization's to check; a scenario file names them
+        try:
+            self.discretization  # noqa: B018 (built for its check)
+        except ValidationError as e:
+            raise ConfigError(str(e)) from None
+        check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
 
     # ------------------------------------------------------------ properties
     @property
@@ -240,6 +231,11 @@ class Scenario:
     def window_stride(self) -> int:
         """Intervals between window starts (the resolved ``window_stride_intervals``)."""
         return self.window_stride_intervals or self.window_intervals
+
+    @property
+    def discretization(self) -> Discretization:
+        """The transport :class:`~adjointdoc.discretization.Discretization` of the scenario."""
+        return Discretization(self.scheme, self.limiter, self.stepper)
 
     @property
     def grid(self) -> Grid:

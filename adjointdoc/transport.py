@@ -7,7 +7,8 @@ substeps is taken, computed from the admissible speed bound ``u_max + max|w|``
 and never from the current control, so the discrete problem is the same for
 every optimiser iterate.
 
-Public pieces: :class:`Discretization` (scheme, limiter, stepper, CFL),
+Public pieces: :class:`Discretization` (scheme, limiter, stepper, CFL; from
+:mod:`adjointdoc.discretization`),
 :class:`TransportProblem` (grid, horizon, speed bound, drift) with
 :meth:`TransportProblem.forward` and :meth:`TransportProblem.solve`.
 """
@@ -20,8 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
-from adjointdoc.errors import CFLError, ShapeError, ValidationError, did_you_mean
+from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS
+from adjointdoc.discretization import PARALLEL_MIN_CELLS, POSITIVITY_LIMIT, Discretization
+from adjointdoc.errors import CFLError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
+
+#: the kernels' "no drift" array
+_NO_DRIFT = np.empty((0, 0, 0))
 
 __all__ = [
     "SCHEMES",
@@ -34,81 +40,6 @@ __all__ = [
     "cell_to_face_adjoint",
     "cfl_number",
 ]
-
-SCHEMES = {"donor": 0, "muscl": 1}
-LIMITERS = {"minmod": 0, "vanleer": 1}
-STEPPERS = {"euler": 0, "ssprk2": 1}
-#: largest CFL number (outflow rate times dt) that keeps phi >= 0
-POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
-_NO_DRIFT = np.empty((0, 0, 0))
-#: cells above which the threaded kernels pay (at 128^2 the serial kernels were faster)
-PARALLEL_MIN_CELLS = 200 * 200
-
-
-def _choice(kind: str, value: str, allowed: dict) -> str:
-    if value not in allowed:
-        hint = did_you_mean(value, allowed)
-        raise ValidationError(
-            f"unknown {kind} {value!r}: allowed values are {sorted(allowed)}{hint}"
-        )
-    return value
-
-
-@dataclass(frozen=True)
-class Discretization:
-    """How the continuity equation is discretised.
-
-    Parameters
-    ----------
-    scheme : {"donor", "muscl"}
-        Donor cell (first-order upwind) or MUSCL (limited piecewise-linear).
-    limiter : {"minmod", "vanleer"}
-        Slope limiter of MUSCL (ignored by donor cell).
-    stepper : {"euler", "ssprk2"}
-        Forward Euler or the two-stage strong-stability-preserving Runge–Kutta.
-    cfl : float
-        Target CFL number as a fraction of the scheme's positivity limit, in (0, 1].
-    frozen_limiter : bool
-        If true, the adjoint freezes the limiter weights instead of
-        differentiating them (an approximate gradient of MUSCL; exact for donor).
-    parallel : bool or None
-        Threaded kernels; ``None`` picks them above ``PARALLEL_MIN_CELLS`` cells.
-    """
-
-    scheme: str = "donor"
-    limiter: str = "vanleer"
-    stepper: str = "euler"
-    cfl: float = 0.9
-    frozen_limiter: bool = False
-    parallel: bool | None = None
-
-    def __post_init__(self) -> None:
-        _choice("scheme", self.scheme, SCHEMES)
-        _choice("limiter", self.limiter, LIMITERS)
-        _choice("stepper", self.stepper, STEPPERS)
-        if not (isinstance(self.cfl, int | float) and 0 < self.cfl <= 1):
-            raise ValidationError(
-                f"cfl={self.cfl!r} is the fraction of the positivity limit to use and must "
-                f"lie in (0, 1]; use e.g. cfl=0.9"
-            )
-
-    @property
-    def limit(self) -> float:
-        """Positivity limit of the CFL number for this scheme."""
-        return POSITIVITY_LIMIT[self.scheme]
-
-    def codes(self) -> tuple[int, int, int]:
-        """Integer codes ``(scheme, limiter, stepper)`` for the kernels."""
-        return SCHEMES[self.scheme], LIMITERS[self.limiter], STEPPERS[self.stepper]
-
-    def to_dict(self) -> dict:
-        return {
-            "scheme": self.scheme,
-            "limiter": self.limiter,
-            "stepper": self.stepper,
-            "cfl": self.cfl,
-            "frozen_limiter": self.frozen_limiter,
-        }
 
 
 def cfl_number(ax: np.ndarray, ay: np.ndarray, dt: float, grid: Grid) -> float:

@@ -160,7 +160,8 @@ ROWS = [
     ("unknown-scheme", lambda t: Discretization(scheme="donr"), ValidationError,
      r"unknown scheme 'donr': allowed values are \['donor', 'muscl'\]; did you mean 'donor'"),
     ("unknown-limiter", lambda t: Scenario(limiter="vanler"), ConfigError,
-     r"limiter='vanler' is not one of \['minmod', 'vanleer'\]; did you mean 'vanleer'"),
+     r"unknown limiter 'vanler': allowed values are \['minmod', 'vanleer'\]; did you mean "
+     r"'vanleer'"),
     ("unknown-stepper", lambda t: Discretization(stepper="rk4"), ValidationError,
      r"unknown stepper 'rk4': allowed values are \['euler', 'ssprk2'\]"),
     ("misspelled-key", lambda t: Scenario.from_dict({"gama": 3}), ConfigError,
@@ -672,7 +673,7 @@ def test_no_eval_exec_or_pickle_on_user_input():
 def test_scenario_toml_values_are_never_evaluated(tmp_path):
     marker = tmp_path / "pwned"
     text = f'scheme = "__import__(\'os\').system(\'touch {marker}\')"\n'
-    with pytest.raises(ConfigError, match=r"scheme=.__import__.* is not one of"):
+    with pytest.raises(ConfigError, match=r"unknown scheme .__import__.*allowed values are"):
         Scenario.from_toml(_toml(tmp_path, text))
     assert not marker.exists()
 

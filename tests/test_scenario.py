@@ -102,9 +102,10 @@ def test_validation_messages(kw, match):
 
 
 def test_unknown_strategy_name_is_a_config_error_with_suggestion():
-    with pytest.raises(ConfigError, match=r"scheme='muscle' is not one of.*did you mean 'muscl'"):
+    with pytest.raises(ConfigError, match=r"unknown scheme 'muscle': .*did you mean 'muscl'"):
         Scenario(scheme="muscle")
-    with pytest.raises(ConfigError, match="detection_form='gauss'"):
+    with pytest.raises(ConfigError, match=r"unknown detection_form 'gauss': allowed values are "
+                                          r"\['poisson', 'binomial'\]"):
         Scenario(detection_form="gauss")
 
 

@@ -87,7 +87,7 @@ def test_scenario_file_and_overrides(tmp_path):
         ("[sweep]\nn_agents = [10, 'many']", r"sweep key n_agents: .*'many'.*expected int"),
         ("[sweep]\nn_agents = [0, 10]", r"sweep point \{'n_agents': 0\}.*n_agents=0 must be >= 1"),
         ("[sweep]\ngamma = [2, 60]", r"sweep point \{'gamma': 60\}.*1 <= gamma <= n_agents=50"),
-        ("[sweep]\nscheme = ['donor', 'upwind']", r"scheme='upwind' is not one of"),
+        ("[sweep]\nscheme = ['donor', 'upwind']", r"unknown scheme 'upwind'"),
         ("[scenario]\nn_agnts = 3", r"unknown scenario key 'n_agnts'.*'n_agents'"),
         ("[scenario]\nnx = 2.5", r"nx=2.5 has type float; expected int"),
         ("scenario = 3", r"scenario=3 must be a table"),

@@ -32,8 +32,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-MINMOD = 0
-VANLEER = 1
+from adjointdoc._kernels.codes import DONOR, EULER, MINMOD, MUSCL, SSPRK2, VANLEER
+
+__all__ = ["DONOR", "MUSCL", "EULER", "SSPRK2", "MINMOD", "VANLEER"]
 
 # ----------------------------------------------------------------------------
 # limiters
@@ -556,11 +557,6 @@ def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_b
 # ----------------------------------------------------------------------------
 # time steppers over one control interval
 # ----------------------------------------------------------------------------
-
-DONOR = 0
-MUSCL = 1
-EULER = 0
-SSPRK2 = 1
 
 
 @njit(cache=True)
