@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -13,7 +15,6 @@ from adjointdoc.detection import (
     detection_function,
     direct_coverage,
     evaluate_dataset,
-    main,
     probability,
     probability_and_derivative,
     subcell_points,
@@ -481,8 +482,11 @@ def test_dataset_round_trip_and_cli(small, tmp_path, capsys):
     assert res["P_t_binomial"] == pytest.approx(
         probability(phi[:K], model, grid, form="binomial"), rel=1e-12
     )
-    assert main([str(path)]) == 0
-    assert "P_t =" in capsys.readouterr().out
+    # the command line reads the same file and prints the same number
+    from adjointdoc.cli import main
+
+    assert main(["evaluate", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["P_t"] == pytest.approx(res["P_t"], rel=1e-12)
     with pytest.raises(ConfigError, match="lacks the target model"):
         evaluate_dataset(ds.drop_vars("heading_pdf"))
     with pytest.raises(ShapeError, match="time levels"):

@@ -1,0 +1,57 @@
+"""Cooperative track-detection probability P_t (paper eqs. 26-29) and its derivative.
+
+A target appears at a window start ``t_s`` at ``x0`` (uniform in the region A),
+moves in a straight line at speed ``V`` and heading ``theta`` and is observed for
+``tau`` hours, i.e. over the ``M = tau / Dt`` control intervals ``s .. s+M-1``. A
+sensor within ``r`` of the target detects it; a track is detected when at least
+``gamma`` distinct sensors detect it.
+
+The detection region of the track is the stadium of half-width ``r`` around the
+segment ``x0 + [0, V tau] e_theta``. It is split by the lines perpendicular to
+the track at the interval boundaries into ``M`` pieces; piece ``m`` is what the
+sensors present during interval ``s + m`` can detect (piece 0 keeps the rear cap
+and piece ``M - 1`` the front cap). The coverage factor (28) is
+
+    c(s, x0, theta, V) = sum_m sum_x phi_{s+m}(x) K_{theta,V,m}(x - x0) dA,
+
+where ``K_{theta,V,m}`` is the fraction of each cell (sampled on a regular
+``S x S`` sub-grid) lying in piece ``m``. This is a sum of cross-correlations,
+evaluated with zero-padded real FFTs; the derivative is the transposed sum of
+convolutions with the same kernel spectra.
+
+Public entry points: :class:`TargetModel`, :func:`coverage`,
+:func:`direct_coverage`, :func:`detection_function`, :func:`probability`,
+:func:`probability_and_derivative`, :class:`TrackDetectionObjective` and
+:func:`evaluate_dataset` (the command line's ``adjointdoc evaluate FILE.nc``).
+
+Modules: :mod:`~adjointdoc.detection.model` (the target law as data),
+:mod:`~adjointdoc.detection.kernels` (piece kernels and their spectra, cached
+per model and grid), :mod:`~adjointdoc.detection.function` (F),
+:mod:`~adjointdoc.detection.sweep` (the one FFT sweep of the coverage, P_t and
+its derivative), :mod:`~adjointdoc.detection.objective` (``-P_t`` for the
+adjoint solvers) and :mod:`~adjointdoc.detection.dataset` (stored solutions).
+"""
+
+from adjointdoc.detection.dataset import evaluate_dataset
+from adjointdoc.detection.function import detection_function
+from adjointdoc.detection.kernels import subcell_points
+from adjointdoc.detection.model import TargetModel
+from adjointdoc.detection.objective import TrackDetectionObjective
+from adjointdoc.detection.sweep import (
+    coverage,
+    direct_coverage,
+    probability,
+    probability_and_derivative,
+)
+
+__all__ = [
+    "TargetModel",
+    "coverage",
+    "direct_coverage",
+    "detection_function",
+    "subcell_points",
+    "probability",
+    "probability_and_derivative",
+    "TrackDetectionObjective",
+    "evaluate_dataset",
+]

@@ -1,0 +1,208 @@
+"""The piece kernels of the track stadium, and their spectra cached per (model, grid).
+
+``K_{theta,V,m}`` is the fraction of each cell (sampled on a jittered ``S x S``
+sub-grid, :func:`subcell_points`) lying in piece ``m`` of the stadium of a
+track of heading theta and speed V. :func:`spectra` gives the zero-padded real
+FFTs the detection sweep runs on, computed once per (target model, grid) and
+kept while the model lives.
+"""
+
+from __future__ import annotations
+
+import weakref
+from functools import lru_cache
+from typing import TYPE_CHECKING
+
+import numpy as np
+import scipy.fft as sfft
+
+from adjointdoc.grid import Grid
+
+if TYPE_CHECKING:  # pragma: no cover
+    from adjointdoc.detection.model import TargetModel
+
+__all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra"]
+
+
+@lru_cache(maxsize=16)
+def subcell_points(S: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-sample pattern of one cell: ``S*S`` jittered points, point-symmetric.
+
+    Returns
+    -------
+    u, v : ndarray, shape (S*S,)
+        Offsets from the cell centre in units of dx and dy, in (-1/2, 1/2).
+
+    Notes
+    -----
+    The cell is split into ``S x S`` sub-cells; each sub-cell of the first half
+    (row-major) gets one point uniformly at random (fixed seed), and the
+    opposite sub-cell its reflection ``(u, v) -> (-u, -v)`` (the centre sub-cell
+    of an odd S keeps its centre). The symmetry makes the kernels of opposite
+    headings exact reflections of each other. A regular tensor pattern would
+    alias straight stadium edges at 0, 45 and 90 degrees (errors of 2% at
+    r = 2 dx); jittering turns that bias into a small random error that
+    averages out along an edge.
+    """
+    n = S * S
+    rng = np.random.default_rng(20240611 + S)
+    cu = (np.arange(n) % S + 0.5) / S - 0.5
+    cv = (np.arange(n) // S + 0.5) / S - 0.5
+    ju = (rng.random(n) - 0.5) / S
+    jv = (rng.random(n) - 0.5) / S
+    half = np.arange(n) < n // 2
+    ju[~half] = -ju[::-1][~half]
+    jv[~half] = -jv[::-1][~half]
+    if n % 2:
+        ju[n // 2] = jv[n // 2] = 0.0
+    return cu + ju, cv + jv
+
+
+def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
+    """Rasterise the M stadium pieces on the cell offsets (see :func:`piece_kernels`)."""
+    c, s = np.cos(theta), np.sin(theta)
+    L = V * dt * M
+    ex, ey = L * c, L * s
+    lo_x, hi_x = min(0.0, ex) - r, max(0.0, ex) + r
+    lo_y, hi_y = min(0.0, ey) - r, max(0.0, ey) + r
+    ix = np.arange(int(np.floor(lo_x / dx + 0.5)), int(np.ceil(hi_x / dx - 0.5)) + 1)
+    iy = np.arange(int(np.floor(lo_y / dy + 0.5)), int(np.ceil(hi_y / dy - 0.5)) + 1)
+    su, sv = subcell_points(S)
+    X = (ix[None, :, None] + su[None, None, :]) * dx  # (1, bx, n)
+    Y = (iy[:, None, None] + sv[None, None, :]) * dy  # (by, 1, n)
+    a = Y * s + X * c
+    b = Y * c - X * s
+    inside = (a - np.clip(a, 0.0, L)) ** 2 + b**2 <= r * r
+    piece = np.clip(np.floor(a / (V * dt)), 0, M - 1).astype(np.int64)
+    by, bx, n = iy.size, ix.size, su.size
+    cell = np.broadcast_to(
+        (np.arange(by)[:, None] * bx + np.arange(bx)[None, :])[..., None], (by, bx, n)
+    )
+    key = piece * (by * bx) + cell
+    counts = np.bincount(key[inside], minlength=M * by * bx).astype(float)
+    return counts.reshape(M, by, bx) / n, (int(iy[0]), int(ix[0]))
+
+
+class KernelSpectra:
+    """Zero-padded real FFTs of the piece kernels for one (model, grid) pair.
+
+    Attributes
+    ----------
+    shape : (int, int)
+        Padded FFT size ``(Py, Px)``.
+    re, im : ndarray, shape (n_headings // 2, n_speeds, M, Py * (Px // 2 + 1))
+        Real and imaginary planes of the piece spectra of the headings
+        ``j < n_headings / 2``; the opposite heading's spectrum is the complex
+        conjugate (a real kernel reflected through the origin of the periodic
+        padded domain). Planes, not complex numbers, because the compiled
+        frequency loops vectorise on contiguous real rows.
+    """
+
+    def __init__(self, model: TargetModel, grid: Grid):
+        nh, nv, M = model.heading.size, model.speed.size, model.window_intervals
+        raw = {(j, v): model.kernels(grid, j, v) for j in range(nh // 2) for v in range(nv)}
+        # Circular correlation is exact for |offset| < n when P >= n + max|offset|.
+        ext_y = ext_x = 0
+        for K, (oy, ox) in raw.values():
+            by, bx = K.shape[1:]
+            ext_y = max(ext_y, min(grid.ny - 1, max(-oy, oy + by - 1)))
+            ext_x = max(ext_x, min(grid.nx - 1, max(-ox, ox + bx - 1)))
+        self.shape = (
+            sfft.next_fast_len(grid.ny + ext_y, real=True),
+            sfft.next_fast_len(grid.nx + ext_x, real=True),
+        )
+        Py, Px = self.shape
+        F = Py * (Px // 2 + 1)
+        self.re = np.empty((nh // 2, nv, M, F))
+        self.im = np.empty((nh // 2, nv, M, F))
+        pad = np.zeros((M, Py, Px))
+        for (j, v), (K, (oy, ox)) in raw.items():
+            pad[:] = 0.0
+            _place(pad, K, oy, ox, grid.ny, grid.nx)
+            spec = sfft.rfft2(pad, workers=1).reshape(M, F)
+            self.re[j, v] = spec.real
+            self.im[j, v] = spec.imag
+        self._planes: dict[tuple[bool, str], tuple[np.ndarray, np.ndarray]] = {}
+
+    def planes(self, static: bool, precision: str) -> tuple[np.ndarray, np.ndarray]:
+        """The (re, im) planes a sweep runs on, cached per (static, precision).
+
+        ``static`` gives the spectra of the whole stadia ``sum_m K_m``, shape
+        (n_headings // 2, n_speeds, 1, F): a static density meets the same
+        kernel in every interval of a window, so its coverage is one
+        correlation with the summed pieces. ``precision="single"`` gives float32
+        copies (summed in float64 first).
+        """
+        key = (static, precision)
+        if key not in self._planes:
+            re, im = self.re, self.im
+            if static:
+                re, im = re.sum(axis=2, keepdims=True), im.sum(axis=2, keepdims=True)
+            if precision == "single":
+                re, im = re.astype(np.float32), im.astype(np.float32)
+            self._planes[key] = (re, im)
+        return self._planes[key]
+
+
+def _place(pad: np.ndarray, K: np.ndarray, oy: int, ox: int, ny: int, nx: int) -> None:
+    """Write kernel offsets d (clipped to |d| < n) at index d mod P of ``pad``."""
+    Py, Px = pad.shape[-2:]
+    by, bx = K.shape[1:]
+    jy = np.arange(by) + oy
+    jx = np.arange(bx) + ox
+    ky, kx = np.abs(jy) < ny, np.abs(jx) < nx
+    sub = K[:, ky][:, :, kx]
+    pad[:, (jy[ky] % Py)[:, None], (jx[kx] % Px)[None, :]] += sub
+
+
+def piece_kernels(model: TargetModel, grid: Grid, i_heading: int,
+                  i_speed: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """Piece kernels ``K_{theta,V,m}`` of one heading and speed node of ``model``.
+
+    Returns
+    -------
+    K : ndarray, shape (M, by, bx)
+        Fraction of the cell at offset ``(oy + j, ox + i)`` cells from x0
+        lying in piece m.
+    origin : (int, int)
+        Cell offset ``(oy, ox)`` of ``K[:, 0, 0]``.
+
+    Notes
+    -----
+    Headings ``j >= n_headings / 2`` are the point reflections of heading
+    ``j - n_headings / 2`` (``K_{theta+pi,m}(d) = K_{theta,m}(-d)``, exact for
+    the stadium and for the symmetric sub-sample pattern).
+    """
+    nh = model.heading.size
+    if i_heading >= nh // 2:
+        K, (oy, ox) = piece_kernels(model, grid, i_heading - nh // 2, i_speed)
+        by, bx = K.shape[1:]
+        return K[:, ::-1, ::-1].copy(), (-(oy + by - 1), -(ox + bx - 1))
+    return _piece_kernels(
+        float(model.heading[i_heading]),
+        float(model.speed[i_speed]),
+        model.sensor_range_km,
+        model.interval_hours,
+        model.window_intervals,
+        grid.dx,
+        grid.dy,
+        model.kernel_supersample,
+    )
+
+
+#: spectra per live target model, then per grid: the model is frozen data, so its
+#: spectra on a grid never change; they go when the model does
+_SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def spectra(model: TargetModel, grid: Grid) -> KernelSpectra:
+    """The kernel spectra of ``model`` on ``grid``, computed on first use and cached.
+
+    The cache is keyed on the model (by identity, while it lives) and on the
+    grid's size and extent; a new grid (a refinement study) adds an entry.
+    """
+    per_grid = _SPECTRA.setdefault(model, {})
+    key = (grid.nx, grid.ny, grid.Lx, grid.Ly)
+    if key not in per_grid:
+        per_grid[key] = KernelSpectra(model, grid)
+    return per_grid[key]

@@ -1,0 +1,78 @@
+"""``J = -P_t`` of the density path, as an objective term of the reduced functional."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc.detection.function import check_form
+from adjointdoc.detection.model import TargetModel
+from adjointdoc.detection.sweep import check_precision, probability, probability_and_derivative
+from adjointdoc.errors import ValidationError
+from adjointdoc.objectives import Objective
+
+__all__ = ["TrackDetectionObjective"]
+
+
+# ========================================================= objective
+class TrackDetectionObjective(Objective):
+    """``J = -P_t`` of the density path, for the adjoint solvers.
+
+    Parameters
+    ----------
+    model : TargetModel
+    form : {"poisson", "binomial"}, optional
+        Defaults to ``model.detection_form``.
+    workers : int
+        Threads of scipy.fft and of the compiled frequency loops.
+    precision : {"double", "single"}
+        See :func:`probability`.
+
+    Notes
+    -----
+    With the path convention of :mod:`adjointdoc.objectives`, the density of
+    interval k is the left endpoint ``phi[k]``, k < K, so ``dJ/dphi[:K] =
+    -dP/dphi_k`` and ``dJ/dphi[K] = 0``; the term does not depend on u.
+    """
+
+    name = "track_detection"
+
+    def __init__(self, model: TargetModel, form: str | None = None, workers: int = 1,
+                 precision: str = "double"):
+        form = form or model.detection_form
+        check_form(form)
+        check_precision(precision)
+        self.model, self.form, self.workers = model, form, int(workers)
+        self.precision = precision
+
+    def _check(self, phi, problem):
+        K = self.model.n_intervals
+        if problem.n_intervals != K or abs(problem.interval - self.model.interval_hours) > 1e-12:
+            raise ValidationError(
+                f"problem has {problem.n_intervals} intervals of {problem.interval} h but the "
+                f"target model expects {K} of {self.model.interval_hours} h; build the "
+                f"TargetModel from the same scenario"
+            )
+        return problem.grid.check_field("phi", phi, lead=(K + 1,))
+
+    def value(self, phi, u, problem):
+        phi = self._check(phi, problem)
+        K = self.model.n_intervals
+        return -probability(phi[:K], self.model, problem.grid, self.form, self.workers,
+                            self.precision)
+
+    def derivative(self, phi, u, problem):
+        return self.value_and_derivative(phi, u, problem)[1:]
+
+    def value_and_derivative(self, phi, u, problem):
+        phi = self._check(phi, problem)
+        K = self.model.n_intervals
+        P, dP = probability_and_derivative(
+            phi[:K], self.model, problem.grid, self.form, self.workers, self.precision
+        )
+        g = np.zeros_like(phi)
+        g[:K] = -dP
+        return -P, g, None
+
+    def describe(self):
+        return {"name": self.name, "form": self.form, "precision": self.precision,
+                **self.model.to_attrs()}
