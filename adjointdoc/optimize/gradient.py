@@ -1,0 +1,114 @@
+"""Spectral (Barzilai-Borwein) projected gradient on the speed disk or the box."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.controls import check_kind, project
+from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
+from adjointdoc.optimize.run import (
+    _ARMIJO,
+    _common,
+    _evaluate,
+    _finish,
+    _Recorder,
+    _resumed,
+    _Run,
+    _start,
+    _Stop,
+    _weight,
+)
+
+__all__ = ["projected_gradient"]
+
+
+def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
+                       kind: str = "disk", maxiter: int = 200, rtol: float = 1e-6,
+                       atol: float = 0.0, ftol: float = 0.0, window: int = 10,
+                       reference_residual: float | None = None, callback=None,
+                       checkpoint=None, checkpoint_every: int = 5, resume=None,
+                       scenario: dict | None = None,
+                       rng: np.random.Generator | None = None) -> OptimizeResult:
+    """Spectral projected gradient on ``|u| <= u_max``.
+
+    Parameters
+    ----------
+    J : ReducedFunctional
+    u0 : ndarray, shape (K, 2, ny, nx)
+        Start (ignored when resuming).
+    u_max : float, optional
+        Speed bound; default ``J.problem.speed_bound``.
+    kind : {"disk", "box"}
+    rtol, atol, ftol, window, reference_residual
+        Stopping tests, as for :func:`projected_lbfgs`.
+    checkpoint : path, optional
+        Checkpoint file (see :mod:`adjointdoc.checkpoint`), written atomically
+        every ``checkpoint_every`` iterations, on an interrupt, on a numerical
+        fault and at the end.
+    resume : path or Checkpoint, optional
+        Continue from a checkpoint: its control, history and BB step. The
+        resumed run takes exactly the iterates of an uninterrupted one.
+    scenario : dict, optional
+        Stored in the checkpoint, and checked against it on resume.
+    rng : numpy.random.Generator, optional
+        Its state is stored in the checkpoint and restored on resume.
+
+    Raises
+    ------
+    NumericalError
+        If a sweep or J is NaN/inf; the message names the iteration and
+        ``err.last_good`` holds ``{"u", "iteration", "J", "history"}``.
+
+    Notes
+    -----
+    The step works in the L2 metric: ``u+ = P(u - alpha g)`` with the L2 gradient
+    ``g``. ``alpha`` starts from the Barzilai–Borwein value
+    ``<s, s> / <s, y>`` and is halved until the Armijo condition
+    ``J(u+) <= J(u) + 1e-4 <dJ, u+ - u>`` holds. After 40 halvings the run
+    stops with status ``"line_search_failed"``.
+    """
+    method = "projected_gradient"
+    u_max, maxiter = _common(J, u_max, maxiter)
+    check_kind(kind)
+    w = _weight(J)
+    rec = _Recorder(J, u_max, kind, callback)
+    stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
+    run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
+    start = 1
+    with run.guard():
+        if resume is not None:
+            ck, u, Jv, d = _resumed(run, resume, J, stop)
+            alpha = float(ck.state["alpha"])
+            start = ck.iteration + 1
+        else:
+            u, Jv, d = _start(J, u0, u_max, kind, rec, stop)
+            alpha = 1.0 / max(float(np.max(np.abs(d / w))), 1e-300) * 0.1 * u_max
+        run.good(start - 1, u, Jv, alpha=alpha, reference=stop.reference)
+        g = d / w
+        for it in range(start, maxiter + 1):
+            why = stop.reason()
+            if why:
+                return run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
+            for _ in range(40):
+                un = project(u - alpha * g, u_max, kind)
+                Jn, _d = _evaluate(J, un, derivative=False)
+                if Jn <= Jv + _ARMIJO * float(np.sum(d * (un - u))):
+                    break
+                alpha *= 0.5
+            else:
+                return run.finish(rec.result(
+                    u, Jv, LINE_SEARCH,
+                    f"iteration {it}: the line search could not decrease J in 40 halvings "
+                    f"of the step (is the derivative consistent with J?)", method,
+                    stop.reference))
+            Jn, dn = _evaluate(J, un)
+            s = un - u
+            y = (dn - d) / w
+            sy = w * float(np.sum(s * y))
+            step = float(np.sqrt(w * np.sum(s * s)))
+            alpha = (w * float(np.sum(s * s)) / sy) if sy > 0 else 2 * alpha
+            u, Jv, d, g = un, Jn, dn, dn / w
+            rec(u, Jv, d, step)
+            run.good(it, u, Jv, alpha=alpha, reference=stop.reference)
+    return _finish(run, rec, stop, u, Jv, maxiter, method)

@@ -1,0 +1,216 @@
+"""Projected L-BFGS on the speed disk, the default optimiser."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.controls import project
+from adjointdoc.errors import ValidationError
+from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
+from adjointdoc.optimize.run import (
+    _ARMIJO,
+    _MAX_HALVINGS,
+    _common,
+    _dot,
+    _evaluate,
+    _finish,
+    _Recorder,
+    _resumed,
+    _Run,
+    _start,
+    _Stop,
+    _weight,
+)
+
+__all__ = ["projected_lbfgs"]
+
+
+def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
+    """The map onto the free directions: radial parts removed on the active rim.
+
+    A cell is active when ``|u| >= u_max - eps`` and ``-g`` points out of the
+    disk there; its free direction is the tangent of the rim.
+    """
+    # lazy: the Numba kernels load on the first iteration, so that importing the
+    # optimisers (the command line's --method choices) stays free of Numba
+    from adjointdoc._kernels.linalg import free_directions
+
+    K = u.shape[0]
+    cells = (K, 2, -1)
+
+    def Z(v):
+        out = np.empty_like(v)
+        free_directions(v.reshape(cells), u.reshape(cells), g.reshape(cells), u_max, eps,
+                        out.reshape(cells))
+        return out
+
+    return Z
+
+
+def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
+              gamma: float) -> np.ndarray:
+    """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4).
+
+    ``rho[i] = 1 / <s_i, y_i>``; ``gamma`` is the initial scaling of H. Each update
+    of q and the next inner product share one pass over memory.
+    """
+    # lazy: the Numba kernels load on first use, so that importing the
+    # optimisers (the command line's --method choices) stays free of Numba
+    from adjointdoc._kernels.linalg import axpy, axpy_dot, dot
+
+    q = q.copy()
+    f = q.reshape(-1)
+    m = len(S)
+    if m == 0:
+        return gamma * q
+    sf = [s.reshape(-1) for s in S]
+    yf = [y.reshape(-1) for y in Y]
+    alpha = [0.0] * m
+    d = dot(sf[-1], f)
+    for i in range(m - 1, -1, -1):
+        alpha[i] = rho[i] * w * d
+        if i > 0:
+            d = axpy_dot(f, -alpha[i], yf[i], sf[i - 1])
+        else:
+            axpy(f, -alpha[i], yf[i])
+    f *= gamma
+    d = dot(yf[0], f)
+    for i in range(m):
+        beta = rho[i] * w * d
+        if i < m - 1:
+            d = axpy_dot(f, alpha[i] - beta, sf[i], yf[i + 1])
+        else:
+            axpy(f, alpha[i] - beta, sf[i])
+    return q
+
+
+def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
+                    maxiter: int = 200, rtol: float = 1e-6, atol: float = 0.0,
+                    ftol: float = 0.0, window: int = 10,
+                    reference_residual: float | None = None, m: int = 10, callback=None,
+                    checkpoint=None, checkpoint_every: int = 5, resume=None,
+                    scenario: dict | None = None,
+                    rng: np.random.Generator | None = None) -> OptimizeResult:
+    """Projected L-BFGS on the speed disk ``|u| <= u_max`` (the default optimiser).
+
+    Parameters
+    ----------
+    J : ReducedFunctional
+    u0 : ndarray, shape (K, 2, ny, nx)
+        Start (projected onto the disk; ignored when resuming).
+    u_max : float, optional
+        Speed bound; default ``J.problem.speed_bound``.
+    maxiter : int
+    rtol, atol : float
+        Converged when the projected residual (L2 norm of ``P(u - g) - u``, g
+        the L2 gradient) is at most ``atol + rtol * r_ref``.
+    ftol, window : float, int
+        Also converged when the best J improved by at most ``ftol |J|`` over
+        the last ``window`` iterations (off for ``ftol = 0``).
+    reference_residual : float, optional
+        ``r_ref``; default the residual at the start. A coarse-to-fine
+        continuation passes the coarsest level's start residual, so that every
+        level meets the same mesh-independent tolerance.
+    m : int
+        Curvature pairs kept.
+    callback : callable, optional
+        ``callback(iteration, u, J, residual)`` after every accepted iterate.
+    checkpoint, checkpoint_every, resume, scenario, rng
+        As for :func:`projected_gradient`; the checkpoint also holds the
+        curvature pairs, so a resumed run takes exactly the iterates of an
+        uninterrupted one.
+
+    Returns
+    -------
+    OptimizeResult
+
+    Notes
+    -----
+    Every iterate is on the disk. The direction is ``d = -Z H Z g`` where H is
+    the L-BFGS inverse Hessian of the L2 metric (initial scaling
+    ``<s, y> / <y, y>``) and Z removes the radial component in the cells of
+    the epsilon-active set: ``|u| >= u_max - eps`` with ``-g`` pointing out of
+    the disk, ``eps = u_max min(1e-3, r / r_ref)`` (Bertsekas' two-metric
+    projection, with the disk's normal in place of a coordinate axis). The step
+    ``u+ = P(u + t d)`` is accepted when
+    ``J(u+) <= J(u) + 1e-4 <g, u+ - u>`` (t halved from 1 otherwise, at most
+    30 times); a pair (s, y) enters the memory when ``<s, y>`` is positive. If
+    d is not a descent direction the memory is dropped and d = -g (scaled so
+    that the largest change is 0.1 u_max).
+    """
+    method = "projected_lbfgs"
+    u_max, maxiter = _common(J, u_max, maxiter)
+    if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
+        raise ValidationError(f"m={m!r} curvature pairs must be an integer >= 1 (e.g. m=10)")
+    w = _weight(J)
+    rec = _Recorder(J, u_max, "disk", callback)
+    stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
+    run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
+    S: list[np.ndarray] = []
+    Y: list[np.ndarray] = []
+    rho: list[float] = []  # 1 / <s, y> of each pair
+    yy = [1.0]  # <y, y> of the newest pair, for the initial scaling
+
+    def keep(it, u, Jv):
+        arrays = {f"s{i}": s for i, s in enumerate(S)} | {f"y{i}": y for i, y in enumerate(Y)}
+        run.good(it, u, Jv, arrays=arrays, reference=stop.reference, pairs=len(S))
+
+    with run.guard():
+        if resume is not None:
+            ck, u, Jv, d = _resumed(run, resume, J, stop)
+            S = [np.ascontiguousarray(ck.arrays[f"s{i}"]) for i in range(int(ck.state["pairs"]))]
+            Y = [np.ascontiguousarray(ck.arrays[f"y{i}"]) for i in range(int(ck.state["pairs"]))]
+            rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
+            if Y:
+                yy[0] = _dot(w, Y[-1], Y[-1])
+            start = ck.iteration + 1
+        else:
+            u, Jv, d = _start(J, u0, u_max, "disk", rec, stop)
+            start = 1
+        keep(start - 1, u, Jv)
+        g = d / w
+        for it in range(start, maxiter + 1):
+            why = stop.reason()
+            if why:
+                return run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
+            r_rel = rec.history["residual"][-1] / max(stop.reference, 1e-300)
+            Z = _free(u, g, u_max, u_max * min(1e-3, r_rel))
+            gamma0 = 0.1 * u_max / max(float(np.max(np.abs(g))), 1e-300)
+            gamma = 1.0 / (rho[-1] * yy[0]) if S else gamma0
+            dirn = -Z(_two_loop(Z(g), S, Y, rho, w, gamma))
+            if not _dot(w, g, dirn) < 0.0:
+                # the curvature model points uphill on the free directions: start afresh
+                S.clear()
+                Y.clear()
+                rho.clear()
+                dirn = -gamma0 * Z(g)
+            t = 1.0
+            for _ in range(_MAX_HALVINGS):
+                un = project(u + t * dirn, u_max)
+                Jn, dn = _evaluate(J, un)
+                if Jn <= Jv + _ARMIJO * _dot(w, g, un - u):
+                    break
+                t *= 0.5
+            else:
+                return run.finish(rec.result(
+                    u, Jv, LINE_SEARCH,
+                    f"iteration {it}: the projected line search could not decrease J in "
+                    f"{_MAX_HALVINGS} halvings of the step (is the derivative consistent with "
+                    f"J?)", method, stop.reference))
+            s, y = un - u, (dn - d) / w
+            sy, ss, y2 = _dot(w, s, y), _dot(w, s, s), _dot(w, y, y)
+            if sy > 1e-12 * np.sqrt(ss * y2):
+                S.append(s)
+                Y.append(y)
+                rho.append(1.0 / sy)
+                yy[0] = y2
+                if len(S) > m:
+                    S.pop(0)
+                    Y.pop(0)
+                    rho.pop(0)
+            step = np.sqrt(ss)
+            u, Jv, d, g = un, Jn, dn, dn / w
+            rec(u, Jv, d, step)
+            keep(it, u, Jv)
+    return _finish(run, rec, stop, u, Jv, maxiter, method)

@@ -1,0 +1,87 @@
+"""What an optimiser returns: :class:`OptimizeResult`, and the status names."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.io import solution_dataset
+
+__all__ = ["OptimizeResult", "CONVERGED", "MAXITER", "LINE_SEARCH"]
+
+
+CONVERGED = "converged"
+
+
+MAXITER = "max_iterations"
+
+
+LINE_SEARCH = "line_search_failed"
+
+
+@dataclass
+class OptimizeResult:
+    """What an optimiser found, and how it stopped.
+
+    Attributes
+    ----------
+    u : ndarray, shape (K, 2, ny, nx)
+        Best control found (the last good iterate).
+    J : float
+    status : str
+        ``"converged"``, ``"max_iterations"``, ``"line_search_failed"`` or
+        ``"numerical_error"``. Only ``"converged"`` means a stopping test passed.
+    message : str
+        Which test stopped the run, with its numbers.
+    history : dict of lists
+        ``objective``, ``residual``, ``step`` and ``seconds`` (wall time since
+        the start) per iteration; iteration 0 is the start.
+    reference_residual : float
+        The residual the relative tolerance refers to (the start's, unless
+        given, e.g. by a coarse-to-fine continuation).
+    levels : list
+        Per-level records of a coarse-to-fine solve (empty for a single grid).
+    """
+
+    u: np.ndarray
+    J: float
+    status: str
+    message: str
+    method: str
+    history: dict = field(default_factory=dict)
+    n_forward: int = 0
+    n_backward: int = 0
+    seconds: float = 0.0
+    reference_residual: float = float("nan")
+    levels: list = field(default_factory=list)
+
+    @property
+    def success(self) -> bool:
+        return self.status == CONVERGED
+
+    @property
+    def n_iter(self) -> int:
+        return max(0, len(self.history.get("objective", [])) - 1)
+
+    @property
+    def residual(self) -> float:
+        r = self.history.get("residual", [])
+        return float(r[-1]) if r else float("nan")
+
+    @property
+    def relative_residual(self) -> float:
+        """Final projected residual over :attr:`reference_residual`."""
+        return self.residual / self.reference_residual
+
+    def to_dataset(self, functional: ReducedFunctional, **attrs):
+        """Solution Dataset with density, costate, control and the history."""
+        phi = functional.state(self.u)
+        lam = functional.costate(self.u)
+        return solution_dataset(
+            functional.problem, phi, self.u, costate=lam, history=self.history,
+            method=self.method, status=self.status, objective_value=self.J,
+            optimality_residual=self.residual, objective=functional.objective.describe(),
+            **attrs,
+        )

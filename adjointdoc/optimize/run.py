@@ -1,0 +1,322 @@
+"""The bookkeeping every optimiser shares: history, stopping tests, faults and checkpoints.
+
+:class:`_Recorder` keeps J, the projected residual, the step and the wall time
+per iteration; :class:`_Stop` holds the stopping tests; :class:`_Run` keeps
+the last good iterate, writes checkpoints and names the iteration of a fault.
+The helpers below start, resume and finish a run the same way in every
+optimiser.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import time
+from pathlib import Path
+
+import numpy as np
+
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.checkpoint import (
+    Checkpoint,
+    load_checkpoint,
+    restore_rng,
+    rng_state,
+    save_checkpoint,
+)
+from adjointdoc.controls import project
+from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError
+from adjointdoc.optimize.result import CONVERGED, MAXITER, OptimizeResult
+from adjointdoc.verification import optimality_residual
+
+
+def _weight(J: ReducedFunctional) -> float:
+    return J.problem.grid.cell_area * J.problem.interval
+
+
+def _residual(J, u, d, u_max, kind):
+    w = _weight(J)
+    return optimality_residual(d / w, u, u_max, kind, weight=w)
+
+
+def _check_iterations(maxiter) -> int:
+    if isinstance(maxiter, bool) or not isinstance(maxiter, int | np.integer) or maxiter < 0:
+        raise ValidationError(
+            f"maxiter={maxiter!r} must be an integer >= 0 (the largest number of iterations); "
+            f"use e.g. maxiter=200"
+        )
+    return int(maxiter)
+
+
+def _check_tolerances(rtol, atol, ftol, window) -> None:
+    for name, v in (("rtol", rtol), ("atol", atol), ("ftol", ftol)):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not (np.isfinite(v) and v >= 0):
+            raise ValidationError(f"{name}={v!r} must be a finite number >= 0")
+    if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
+        raise ValidationError(f"window={window!r} must be an integer >= 1 (iterations)")
+
+
+class _Recorder:
+    def __init__(self, J, u_max, kind, callback):
+        self.J, self.u_max, self.kind, self.callback = J, u_max, kind, callback
+        self.history = {"objective": [], "residual": [], "step": [], "seconds": []}
+        self.t0 = time.perf_counter()
+        self.offset = 0.0  # seconds already spent before a resume
+
+    def __call__(self, u, Jv, d, step):
+        r = _residual(self.J, u, d, self.u_max, self.kind)
+        self.history["objective"].append(float(Jv))
+        self.history["residual"].append(r)
+        self.history["step"].append(float(step))
+        self.history["seconds"].append(self.offset + time.perf_counter() - self.t0)
+        if self.callback is not None:
+            self.callback(len(self.history["objective"]) - 1, u, Jv, r)
+        return r
+
+    def result(self, u, Jv, status, message, method, reference):
+        return OptimizeResult(
+            u=u, J=float(Jv), status=status, message=message, method=method,
+            history=self.history, n_forward=self.J.n_forward, n_backward=self.J.n_backward,
+            seconds=time.perf_counter() - self.t0, reference_residual=float(reference),
+        )
+
+
+class _Stop:
+    """The stopping tests shared by the optimisers.
+
+    Converged when the projected residual is at most ``atol + rtol * r_ref``,
+    or when the best J improved by at most ``ftol * |J|`` over the last
+    ``window`` iterations. ``r_ref`` is the residual at the start unless
+    ``reference_residual`` is given.
+    """
+
+    def __init__(self, rec: _Recorder, rtol, atol, ftol, window, reference):
+        _check_tolerances(rtol, atol, ftol, window)
+        self.rec, self.rtol, self.atol, self.ftol, self.window = rec, rtol, atol, ftol, window
+        self.reference = reference
+
+    def start(self) -> None:
+        if self.reference is None:
+            self.reference = self.rec.history["residual"][0]
+        self.tol = self.atol + self.rtol * self.reference
+
+    def reason(self) -> str | None:
+        h = self.rec.history
+        r = h["residual"][-1]
+        if r <= self.tol:
+            return (f"projected residual {r:.3g} <= {self.tol:.3g} (rtol {self.rtol:g} of "
+                    f"{self.reference:.3g})")
+        J = h["objective"]
+        if self.ftol > 0 and len(J) > self.window:
+            best_before = min(J[: len(J) - self.window])
+            gain = best_before - min(J)
+            if gain <= self.ftol * max(abs(J[-1]), 1e-300):
+                return (f"J improved by {gain / max(abs(J[-1]), 1e-300):.2e} (relative) over the "
+                        f"last {self.window} iterations, <= ftol {self.ftol:g}")
+        return None
+
+
+class _Run:
+    """Fault, interrupt and checkpoint bookkeeping shared by the optimisers.
+
+    It remembers the last good (accepted) iterate, writes it to ``checkpoint``
+    every ``checkpoint_every`` iterations, on an interrupt, on a numerical
+    fault and at the end, and turns a :class:`NumericalError` raised inside an
+    iteration into one that names the iteration and carries ``last_good``.
+    """
+
+    def __init__(self, method: str, rec: _Recorder, checkpoint, checkpoint_every: int,
+                 scenario: dict | None, rng):
+        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or (
+            checkpoint_every < 1
+        ):
+            raise ValidationError(
+                f"checkpoint_every={checkpoint_every!r} must be an integer >= 1 (iterations "
+                f"between checkpoints); use e.g. checkpoint_every=5"
+            )
+        self.method, self.rec = method, rec
+        self.path = None if checkpoint is None else Path(checkpoint)
+        self.every = checkpoint_every
+        self.scenario, self.rng = scenario, rng
+        self.u: np.ndarray | None = None
+        self.J = float("nan")
+        self.it = 0
+        self.state: dict = {}
+        self.arrays: dict = {}
+
+    def good(self, it: int, u: np.ndarray, Jv: float, arrays: dict | None = None,
+             **state) -> None:
+        """Record an accepted iterate; checkpoint it every ``checkpoint_every`` iterations.
+
+        ``state`` holds JSON-safe scalars, ``arrays`` optimiser state arrays (both
+        go into the checkpoint, so that a resumed run continues exactly).
+        """
+        self.it, self.u, self.J, self.state = it, u, float(Jv), state
+        self.arrays = {} if arrays is None else arrays
+        if it > 0 and it % self.every == 0:
+            self.save("periodic")
+
+    def history(self) -> dict:
+        """History up to the last good iterate (an interrupted callback may have added one)."""
+        return {k: list(v[: self.it + 1]) for k, v in self.rec.history.items()}
+
+    def save(self, reason: str) -> None:
+        if self.path is None or self.u is None:
+            return
+        save_checkpoint(self.path, Checkpoint(
+            control=self.u, iteration=self.it, method=self.method, J=self.J,
+            history=self.history(), scenario=self.scenario,
+            rng_state=rng_state(self.rng), state=dict(self.state), arrays=dict(self.arrays),
+            reason=reason,
+        ))
+
+    def fault(self, err: NumericalError) -> NumericalError:
+        """The error to raise for a fault in the iteration after the last good one."""
+        it = self.it + 1 if self.rec.history["objective"] else 0
+        where = ""
+        if self.u is not None:
+            self.save("numerical_error")
+            where = (f"; the last good iterate (iteration {self.it}, J = {self.J:.10g}) is "
+                     f"on err.last_good")
+            if self.path is not None:
+                where += f" and in the checkpoint {str(self.path)!r}"
+        new = NumericalError(f"{self.method} iteration {it}: {err}{where}")
+        new.iteration = it
+        new.last_good = None if self.u is None else {
+            "u": self.u.copy(), "iteration": self.it, "J": self.J,
+            "history": self.history(),
+        }
+        return new
+
+    def interrupted(self) -> None:
+        self.save("interrupted")
+
+    @contextlib.contextmanager
+    def guard(self):
+        """Around an optimiser's loop: name the iteration of a fault, checkpoint on Ctrl-C."""
+        try:
+            yield
+        except NumericalError as e:
+            raise self.fault(e) from e
+        except KeyboardInterrupt:
+            self.interrupted()
+            raise
+
+    def finish(self, result: OptimizeResult) -> OptimizeResult:
+        self.save("final")
+        return result
+
+    def resume(self, resume, J: ReducedFunctional):
+        """Load and check a checkpoint (path or :class:`Checkpoint`) for this run."""
+        ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
+        if ck.method != self.method:
+            raise ValidationError(
+                f"the checkpoint was written by {ck.method!r}, not {self.method!r}; resume "
+                f"with method={ck.method!r} or start again without resume"
+            )
+        if tuple(ck.control.shape) != tuple(J.shape):
+            raise ShapeError(
+                f"the checkpoint control has shape {tuple(ck.control.shape)}, but this problem "
+                f"needs (K, 2, ny, nx) = {J.shape}; the checkpoint belongs to another grid or "
+                f"horizon, so start again without resume"
+            )
+        if self.scenario is not None and ck.scenario is not None and ck.scenario != self.scenario:
+            diff = sorted(k for k in set(ck.scenario) | set(self.scenario)
+                          if ck.scenario.get(k) != self.scenario.get(k))
+            raise ConfigError(
+                f"the checkpoint belongs to another scenario (keys that differ: {diff}); "
+                f"resume with the scenario it was written for, or start again without resume"
+            )
+        restore_rng(self.rng, ck.rng_state)
+        self.rec.history = copy.deepcopy(ck.history)
+        return ck
+
+
+def _restart(run: _Run, resume, J: ReducedFunctional):
+    """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
+    ck = run.resume(resume, J)
+    u = np.array(ck.control, dtype=float)
+    Jv, d = _evaluate(J, u)
+    _check_resumed(ck, Jv)
+    return ck, u, Jv, d
+
+
+def _evaluate(J: ReducedFunctional, u: np.ndarray, derivative: bool = True):
+    """``J(u)`` (and dJ/du); a NaN or inf objective value is a fault, like a NaN sweep."""
+    if derivative:
+        Jv, d = J.value_and_derivative(u)
+    else:
+        Jv, d = J.value(u), None
+    if not np.isfinite(Jv):
+        raise NumericalError(
+            f"the objective value is {Jv} at this control (forward sweep finite); the "
+            f"objective is not finite here"
+        )
+    return float(Jv), d
+
+
+def _check_resumed(ck, Jv: float) -> None:
+    # the checkpoint's J must be reproduced at its control, or it belongs to another problem
+    if not abs(Jv - ck.J) <= 1e-9 * max(1.0, abs(ck.J)):
+        raise ValidationError(
+            f"the checkpoint's J = {ck.J:.12g} at its control, but this problem gives "
+            f"J = {Jv:.12g} there; the checkpoint belongs to another problem (initial "
+            f"density, objective or scenario), so start again without resume"
+        )
+
+
+#: Armijo constant of every line search
+_ARMIJO = 1e-4
+
+
+#: halvings of the step before a line search gives up
+_MAX_HALVINGS = 30
+
+
+def _common(J, u_max, maxiter):
+    maxiter = _check_iterations(maxiter)
+    u_max = J.problem.speed_bound if u_max is None else float(u_max)
+    if not (np.isfinite(u_max) and u_max > 0):
+        raise ValidationError(f"u_max={u_max!r} km/h must be positive and finite")
+    if u_max > J.problem.speed_bound * (1 + 1e-12):
+        raise ValidationError(
+            f"u_max={u_max:g} km/h exceeds the speed bound {J.problem.speed_bound:g} km/h the "
+            f"transport substeps were sized for; lower u_max or build the problem with a "
+            f"larger speed_bound"
+        )
+    return u_max, maxiter
+
+
+def _start(J, u0, u_max, kind, rec, stop):
+    u = project(np.asarray(u0, dtype=float).copy(), u_max, kind)
+    Jv, d = _evaluate(J, u)
+    rec(u, Jv, d, 0.0)
+    stop.start()
+    return u, Jv, d
+
+
+def _resumed(run, resume, J, stop):
+    ck, u, Jv, d = _restart(run, resume, J)
+    h = run.rec.history
+    h.setdefault("seconds", [float("nan")] * len(h["objective"]))
+    stop.reference = float(ck.state.get("reference", run.rec.history["residual"][0]))
+    stop.start()
+    run.rec.offset = float(run.rec.history["seconds"][-1]) if run.rec.history.get(
+        "seconds") else 0.0
+    return ck, u, Jv, d
+
+
+def _finish(run, rec, stop, u, Jv, maxiter, method):
+    why = stop.reason()
+    status = CONVERGED if why else MAXITER
+    return run.finish(rec.result(u, Jv, status, why or f"stopped after {maxiter} iterations",
+                                 method, stop.reference))
+
+
+def _dot(w: float, a: np.ndarray, b: np.ndarray) -> float:
+    """L2(A x [0, T]) inner product of two controls."""
+    # lazy: the Numba kernels load on first use, so that importing the
+    # optimisers (the command line's --method choices) stays free of Numba
+    from adjointdoc._kernels.linalg import dot
+
+    return w * dot(a.reshape(-1), b.reshape(-1))
