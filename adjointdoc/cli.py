@@ -227,6 +227,7 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import solve_adjoint_doc
     from adjointdoc.io import atomic_write_text, write_netcdf
+    from adjointdoc.optimize import Checkpointing
     from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
 
     model = TargetModel.from_scenario(sc)
@@ -240,8 +241,9 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
     try:
         res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
                                    levels=args.levels, callback=progress, on_level=level,
-                                   checkpoint=ckpt, checkpoint_every=args.checkpoint_every,
-                                   resume=ckpt if args.resume else None)
+                                   checkpointing=Checkpointing(
+                                       ckpt, every=args.checkpoint_every,
+                                       resume=ckpt if args.resume else None))
     finally:
         progress.close()
     phi = J.state(res.u)

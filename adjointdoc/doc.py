@@ -15,17 +15,18 @@ time-varying control adds.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.checkpoint import Checkpoint, load_checkpoint
 from adjointdoc.controls import project, prolong
 from adjointdoc.detection import TargetModel, TrackDetectionObjective, probability_and_derivative
 from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort
-from adjointdoc.optimize import OptimizeResult, method_name, minimize
+from adjointdoc.optimize import Checkpointing, OptimizeResult, method_name, minimize
 from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
 from adjointdoc.transport import TransportProblem
 
@@ -107,8 +108,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       rtol: float | None = None, ftol: float | None = None,
                       window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
-                      workers: int = 1, callback=None, on_level=None, checkpoint=None,
-                      checkpoint_every: int = 5, resume=None,
+                      workers: int = 1, callback=None, on_level=None,
+                      checkpointing: Checkpointing | None = None,
                       **options) -> tuple[OptimizeResult, ReducedFunctional]:
     """Maximise P_t by the adjoint method, coarse to fine.
 
@@ -136,9 +137,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     on_level : callable, optional
         ``on_level(index, n_levels, functional)`` before each level is solved
         (e.g. to reset a progress display).
-    checkpoint, checkpoint_every, resume
-        A checkpoint file for the level in progress; on resume the levels before
-        the checkpoint's grid are skipped.
+    checkpointing : Checkpointing, optional
+        A checkpoint file for the level in progress (its ``scenario`` is set per
+        level); on resume the levels before the checkpoint's grid are skipped.
     **options
         Passed to the optimiser (e.g. ``m`` for the L-BFGS memory).
 
@@ -159,9 +160,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     grids = continuation_grids(scenario, levels)
     first = 0
     ck = None
+    checkpointing = Checkpointing() if checkpointing is None else checkpointing
+    resume = checkpointing.resume
     if resume is not None:
-        from adjointdoc.checkpoint import Checkpoint, load_checkpoint
-
         ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
         shape = tuple(ck.control.shape[-2:])
         match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
@@ -189,9 +190,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         t = time.perf_counter()
         res = minimize(J, start, method=method, maxiter=maxiter, rtol=tol["rtol"],
                        ftol=tol["ftol"], window=tol["window"], reference_residual=reference,
-                       callback=callback, checkpoint=checkpoint,
-                       checkpoint_every=checkpoint_every,
-                       resume=ck if i == first else None, scenario=sc.to_dict(), **options)
+                       callback=callback,
+                       checkpointing=replace(checkpointing, resume=ck if i == first else None,
+                                             scenario=sc.to_dict()), **options)
         reference = res.reference_residual
         records.append(LevelRecord(nx=nx, ny=ny, J=res.J, iterations=res.n_iter,
                                    status=res.status, message=res.message,

@@ -37,7 +37,15 @@ from adjointdoc.grid import Grid
 from adjointdoc.io import read_netcdf, write_netcdf
 from adjointdoc.montecarlo import detect_tracks
 from adjointdoc.objectives import Objective
-from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient, projected_lbfgs
+from adjointdoc.optimize import (
+    Checkpointing,
+    LineSearch,
+    fbsm,
+    lbfgsb,
+    minimize,
+    projected_gradient,
+    projected_lbfgs,
+)
 from adjointdoc.scenario import Scenario
 from adjointdoc.transport import Discretization, TransportProblem
 
@@ -94,7 +102,7 @@ def _resume_wrong_shape(tmp_path):
                                    method="projected_gradient", J=0.0,
                                    history={"objective": [0.0], "residual": [1.0],
                                             "step": [0.0]}, state={"alpha": 1.0}))
-    projected_gradient(J, np.zeros(J.shape), resume=ck)
+    projected_gradient(J, np.zeros(J.shape), checkpointing=Checkpointing(resume=ck))
 
 
 def _existing_output(tmp_path):
@@ -200,11 +208,11 @@ ROWS = [
     ("unknown-optimiser", lambda t: minimize(lq_problem(8)[0], None, method="newton"),
      ValidationError, r"unknown optimiser 'newton': allowed values are"),
     ("checkpoint-every-zero",
-     lambda t: projected_gradient(lq_problem(8)[0], np.zeros(lq_problem(8)[0].shape),
-                                  checkpoint_every=0),
-     ValidationError, r"checkpoint_every=0 must be an integer >= 1"),
+     lambda t: Checkpointing(t / "ck.npz", every=0),
+     ValidationError, r"checkpoint every=0 must be an integer >= 1"),
     ("resume-missing-checkpoint",
-     lambda t: projected_gradient(lq_problem(8)[0], None, resume=t / "none.npz"),
+     lambda t: projected_gradient(lq_problem(8)[0], None,
+                                  checkpointing=Checkpointing(resume=t / "none.npz")),
      ValidationError, r"checkpoint .*none\.npz' does not exist"),
     ("resume-corrupt-checkpoint",
      lambda t: load_checkpoint(_corrupt_nc(t)), ValidationError,
@@ -355,8 +363,8 @@ def test_nan_fault_names_iteration_and_keeps_last_good(tmp_path, solver, where):
     J = _faulty(6, where)
     ck = tmp_path / "ck.npz"
     with pytest.raises(NumericalError, match=r"iteration [1-9]\d*: .*last good iterate") as e:
-        solver(J, np.zeros(J.shape), maxiter=50, rtol=1e-12, checkpoint=ck,
-               checkpoint_every=100)
+        solver(J, np.zeros(J.shape), maxiter=50, rtol=1e-12,
+               checkpointing=Checkpointing(ck, every=100))
     err = e.value
     good = err.last_good
     assert good is not None and err.iteration == good["iteration"] + 1
@@ -417,6 +425,32 @@ def test_line_search_failure_is_reported_honestly(solver):
     assert res.history["objective"][-1] <= res.history["objective"][0]
 
 
+@pytest.mark.parametrize("solver", [projected_lbfgs, projected_gradient])
+def test_line_search_object_sets_the_halvings(solver):
+    """A wrong-sign derivative never decreases J: the search stops after exactly its halvings."""
+    J = _wrong_sign()
+    res = solver(J, np.zeros(J.shape), maxiter=5, line_search=LineSearch(max_halvings=3))
+    assert res.status == "line_search_failed" and "in 3 halvings" in res.message
+    # one evaluation at the start, then one per halving of the first iteration
+    assert J.n_forward == 1 + 3
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"armijo": 0.0}, r"LineSearch armijo=0.0 must lie in \(0, 1\)"),
+    ({"armijo": 1.5}, r"LineSearch armijo=1.5 must lie in \(0, 1\)"),
+    ({"max_halvings": 0}, r"LineSearch max_halvings=0 must be an integer >= 1"),
+])
+def test_line_search_rejects_bad_constants(kw, match):
+    with pytest.raises(ValidationError, match=match):
+        LineSearch(**kw)
+
+
+def test_checkpointing_must_be_the_strategy_object():
+    J = lq_problem(8)[0]
+    with pytest.raises(ValidationError, match=r"checkpointing must be a Checkpointing"):
+        projected_gradient(J, np.zeros(J.shape), checkpointing="ck.npz")
+
+
 # ------------------------------------------------------- checkpoint, resume
 def test_checkpoint_roundtrip_without_pickle(tmp_path):
     rng = np.random.default_rng(7)
@@ -458,13 +492,14 @@ def _interrupt_and_resume(optimiser, tmp_path, interrupt_at, **kw):
 
     J2 = lq_problem(12)[0]
     with pytest.raises(KeyboardInterrupt):
-        optimiser(J2, np.zeros(J2.shape), callback=stop, checkpoint=ck,
-                  checkpoint_every=2, **kw)
+        optimiser(J2, np.zeros(J2.shape), callback=stop,
+                  checkpointing=Checkpointing(ck, every=2), **kw)
     saved = load_checkpoint(ck)
     # the callback of iteration k interrupts before k is accepted: k - 1 is the last good one
     assert saved.reason == "interrupted" and saved.iteration == interrupt_at - 1
     assert len(saved.history["objective"]) == interrupt_at
-    resumed = optimiser(lq_problem(12)[0], None, resume=ck, checkpoint=ck, **kw)
+    resumed = optimiser(lq_problem(12)[0], None, checkpointing=Checkpointing(ck, resume=ck),
+                        **kw)
     return full, saved, resumed
 
 
@@ -509,14 +544,16 @@ def test_resume_rejects_another_scenario_and_method(tmp_path):
     J, _, _ = lq_problem(8)
     ck = tmp_path / "ck.npz"
     sc = Scenario.quick().to_dict()
-    projected_gradient(J, np.zeros(J.shape), maxiter=2, checkpoint=ck, scenario=sc)
+    projected_gradient(J, np.zeros(J.shape), maxiter=2,
+                       checkpointing=Checkpointing(ck, scenario=sc))
     with pytest.raises(ConfigError, match=r"another scenario \(keys that differ: \['gamma'\]\)"):
-        projected_gradient(J, None, resume=ck, scenario={**sc, "gamma": 2})
+        projected_gradient(J, None,
+                           checkpointing=Checkpointing(resume=ck, scenario={**sc, "gamma": 2}))
     with pytest.raises(ValidationError, match=r"written by 'projected_gradient', not 'lbfgsb'"):
-        lbfgsb(J, None, resume=ck)
+        lbfgsb(J, None, checkpointing=Checkpointing(resume=ck))
     J4, _, _ = lq_problem(8, beta=2.0)
     with pytest.raises(ValidationError, match=r"the checkpoint belongs to another problem"):
-        projected_gradient(J4, None, resume=ck)
+        projected_gradient(J4, None, checkpointing=Checkpointing(resume=ck))
 
 
 def _run_cli_interrupted(out: Path, method: str, sig: int, every: int = 2):

@@ -34,7 +34,8 @@ from adjointdoc.optimize.gradient import projected_gradient
 from adjointdoc.optimize.lbfgs import projected_lbfgs
 from adjointdoc.optimize.registry import ALIASES, METHODS, method_name, minimize
 from adjointdoc.optimize.result import OptimizeResult
+from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 from adjointdoc.optimize.sweep import fbsm
 
-__all__ = ["OptimizeResult", "METHODS", "ALIASES", "method_name", "projected_lbfgs",
-           "projected_gradient", "fbsm", "lbfgsb", "minimize"]
+__all__ = ["OptimizeResult", "Checkpointing", "LineSearch", "METHODS", "ALIASES", "method_name",
+           "projected_lbfgs", "projected_gradient", "fbsm", "lbfgsb", "minimize"]

@@ -18,6 +18,7 @@ from adjointdoc.optimize.run import (
     _Stop,
     _weight,
 )
+from adjointdoc.optimize.strategies import Checkpointing
 
 __all__ = ["lbfgsb"]
 
@@ -25,9 +26,7 @@ __all__ = ["lbfgsb"]
 def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
            maxiter: int = 200, rtol: float = 1e-6, atol: float = 0.0, ftol: float = 0.0,
            window: int = 10, reference_residual: float | None = None, m: int = 10,
-           callback=None, checkpoint=None, checkpoint_every: int = 5, resume=None,
-           scenario: dict | None = None,
-           rng: np.random.Generator | None = None) -> OptimizeResult:
+           callback=None, checkpointing: Checkpointing | None = None) -> OptimizeResult:
     """L-BFGS-B (scipy) on the box ``|u_x|, |u_y| <= u_max`` — an explicit opt-in.
 
     The box contains the speed disk but is *not* admissible: a control at its
@@ -38,7 +37,7 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
     ----------
     rtol, atol, ftol, window, reference_residual
         Stopping tests, as for :func:`projected_lbfgs` (with the box residual).
-    checkpoint, checkpoint_every, resume, scenario, rng
+    checkpointing : Checkpointing, optional
         As for :func:`projected_gradient`. ``maxiter`` counts the iterations
         before the checkpoint too.
 
@@ -66,15 +65,15 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
     shape = J.shape
     rec = _Recorder(J, u_max, "box", callback)
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
+    run = _Run(method, rec, checkpointing)
     w = _weight(J)
 
     class _Done(Exception):
         pass
 
     with run.guard():
-        if resume is not None:
-            ck, u0, J0, d0 = _resumed(run, resume, J, stop)
+        if run.resume_from is not None:
+            ck, u0, J0, d0 = _resumed(run, J, stop)
             done = ck.iteration
         else:
             u0, J0, d0 = _start(J, u0, u_max, "box", rec, stop)

@@ -8,7 +8,6 @@ from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.controls import check_kind, project
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
-    _ARMIJO,
     _common,
     _evaluate,
     _finish,
@@ -19,6 +18,7 @@ from adjointdoc.optimize.run import (
     _Stop,
     _weight,
 )
+from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
 __all__ = ["projected_gradient"]
 
@@ -27,9 +27,8 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
                        kind: str = "disk", maxiter: int = 200, rtol: float = 1e-6,
                        atol: float = 0.0, ftol: float = 0.0, window: int = 10,
                        reference_residual: float | None = None, callback=None,
-                       checkpoint=None, checkpoint_every: int = 5, resume=None,
-                       scenario: dict | None = None,
-                       rng: np.random.Generator | None = None) -> OptimizeResult:
+                       checkpointing: Checkpointing | None = None,
+                    line_search: LineSearch | None = None) -> OptimizeResult:
     """Spectral projected gradient on ``|u| <= u_max``.
 
     Parameters
@@ -42,17 +41,13 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     kind : {"disk", "box"}
     rtol, atol, ftol, window, reference_residual
         Stopping tests, as for :func:`projected_lbfgs`.
-    checkpoint : path, optional
-        Checkpoint file (see :mod:`adjointdoc.checkpoint`), written atomically
-        every ``checkpoint_every`` iterations, on an interrupt, on a numerical
-        fault and at the end.
-    resume : path or Checkpoint, optional
-        Continue from a checkpoint: its control, history and BB step. The
-        resumed run takes exactly the iterates of an uninterrupted one.
-    scenario : dict, optional
-        Stored in the checkpoint, and checked against it on resume.
-    rng : numpy.random.Generator, optional
-        Its state is stored in the checkpoint and restored on resume.
+    checkpointing : Checkpointing, optional
+        The checkpoint file, its period and the checkpoint to resume from
+        (:class:`~adjointdoc.optimize.strategies.Checkpointing`); the checkpoint
+        holds the control, the history and the BB step, so a resumed run takes
+        exactly the iterates of an uninterrupted one. Default: none.
+    line_search : LineSearch, optional
+        Armijo constant and halvings (default ``LineSearch(max_halvings=40)``).
 
     Raises
     ------
@@ -65,7 +60,8 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     The step works in the L2 metric: ``u+ = P(u - alpha g)`` with the L2 gradient
     ``g``. ``alpha`` starts from the Barzilai–Borwein value
     ``<s, s> / <s, y>`` and is halved until the Armijo condition
-    ``J(u+) <= J(u) + 1e-4 <dJ, u+ - u>`` holds. After 40 halvings the run
+    ``J(u+) <= J(u) + c <dJ, u+ - u>`` holds (``c = line_search.armijo``).
+    After ``line_search.max_halvings`` halvings the run
     stops with status ``"line_search_failed"``.
     """
     method = "projected_gradient"
@@ -74,11 +70,12 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     w = _weight(J)
     rec = _Recorder(J, u_max, kind, callback)
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
+    run = _Run(method, rec, checkpointing)
+    ls = LineSearch(max_halvings=40) if line_search is None else line_search
     start = 1
     with run.guard():
-        if resume is not None:
-            ck, u, Jv, d = _resumed(run, resume, J, stop)
+        if run.resume_from is not None:
+            ck, u, Jv, d = _resumed(run, J, stop)
             alpha = float(ck.state["alpha"])
             start = ck.iteration + 1
         else:
@@ -90,18 +87,18 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
             why = stop.reason()
             if why:
                 return run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
-            for _ in range(40):
+            for _ in range(ls.max_halvings):
                 un = project(u - alpha * g, u_max, kind)
                 Jn, _d = _evaluate(J, un, derivative=False)
-                if Jn <= Jv + _ARMIJO * float(np.sum(d * (un - u))):
+                if Jn <= Jv + ls.armijo * float(np.sum(d * (un - u))):
                     break
                 alpha *= 0.5
             else:
                 return run.finish(rec.result(
                     u, Jv, LINE_SEARCH,
-                    f"iteration {it}: the line search could not decrease J in 40 halvings "
-                    f"of the step (is the derivative consistent with J?)", method,
-                    stop.reference))
+                    f"iteration {it}: the line search could not decrease J in "
+                    f"{ls.max_halvings} halvings of the step (is the derivative consistent with "
+                    f"J?)", method, stop.reference))
             Jn, dn = _evaluate(J, un)
             s = un - u
             y = (dn - d) / w

@@ -9,8 +9,6 @@ from adjointdoc.controls import project
 from adjointdoc.errors import ValidationError
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
-    _ARMIJO,
-    _MAX_HALVINGS,
     _common,
     _dot,
     _evaluate,
@@ -22,6 +20,7 @@ from adjointdoc.optimize.run import (
     _Stop,
     _weight,
 )
+from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
 __all__ = ["projected_lbfgs"]
 
@@ -89,9 +88,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                     maxiter: int = 200, rtol: float = 1e-6, atol: float = 0.0,
                     ftol: float = 0.0, window: int = 10,
                     reference_residual: float | None = None, m: int = 10, callback=None,
-                    checkpoint=None, checkpoint_every: int = 5, resume=None,
-                    scenario: dict | None = None,
-                    rng: np.random.Generator | None = None) -> OptimizeResult:
+                    checkpointing: Checkpointing | None = None,
+                    line_search: LineSearch | None = None) -> OptimizeResult:
     """Projected L-BFGS on the speed disk ``|u| <= u_max`` (the default optimiser).
 
     Parameters
@@ -116,10 +114,12 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         Curvature pairs kept.
     callback : callable, optional
         ``callback(iteration, u, J, residual)`` after every accepted iterate.
-    checkpoint, checkpoint_every, resume, scenario, rng
+    checkpointing : Checkpointing, optional
         As for :func:`projected_gradient`; the checkpoint also holds the
         curvature pairs, so a resumed run takes exactly the iterates of an
         uninterrupted one.
+    line_search : LineSearch, optional
+        Armijo constant and halvings (default ``LineSearch()``: 1e-4, 30).
 
     Returns
     -------
@@ -134,9 +134,10 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     the disk, ``eps = u_max min(1e-3, r / r_ref)`` (Bertsekas' two-metric
     projection, with the disk's normal in place of a coordinate axis). The step
     ``u+ = P(u + t d)`` is accepted when
-    ``J(u+) <= J(u) + 1e-4 <g, u+ - u>`` (t halved from 1 otherwise, at most
-    30 times); a pair (s, y) enters the memory when ``<s, y>`` is positive. If
-    d is not a descent direction the memory is dropped and d = -g (scaled so
+    ``J(u+) <= J(u) + c <g, u+ - u>`` (``c = line_search.armijo``; t halved from 1
+    otherwise, at most ``line_search.max_halvings`` times); a pair (s, y) enters
+    the memory when ``<s, y>`` is positive. If d is not a descent direction the
+    memory is dropped and d = -g (scaled so
     that the largest change is 0.1 u_max).
     """
     method = "projected_lbfgs"
@@ -146,7 +147,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     w = _weight(J)
     rec = _Recorder(J, u_max, "disk", callback)
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
+    run = _Run(method, rec, checkpointing)
+    ls = LineSearch() if line_search is None else line_search
     S: list[np.ndarray] = []
     Y: list[np.ndarray] = []
     rho: list[float] = []  # 1 / <s, y> of each pair
@@ -157,8 +159,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         run.good(it, u, Jv, arrays=arrays, reference=stop.reference, pairs=len(S))
 
     with run.guard():
-        if resume is not None:
-            ck, u, Jv, d = _resumed(run, resume, J, stop)
+        if run.resume_from is not None:
+            ck, u, Jv, d = _resumed(run, J, stop)
             S = [np.ascontiguousarray(ck.arrays[f"s{i}"]) for i in range(int(ck.state["pairs"]))]
             Y = [np.ascontiguousarray(ck.arrays[f"y{i}"]) for i in range(int(ck.state["pairs"]))]
             rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
@@ -186,17 +188,17 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 rho.clear()
                 dirn = -gamma0 * Z(g)
             t = 1.0
-            for _ in range(_MAX_HALVINGS):
+            for _ in range(ls.max_halvings):
                 un = project(u + t * dirn, u_max)
                 Jn, dn = _evaluate(J, un)
-                if Jn <= Jv + _ARMIJO * _dot(w, g, un - u):
+                if Jn <= Jv + ls.armijo * _dot(w, g, un - u):
                     break
                 t *= 0.5
             else:
                 return run.finish(rec.result(
                     u, Jv, LINE_SEARCH,
                     f"iteration {it}: the projected line search could not decrease J in "
-                    f"{_MAX_HALVINGS} halvings of the step (is the derivative consistent with "
+                    f"{ls.max_halvings} halvings of the step (is the derivative consistent with "
                     f"J?)", method, stop.reference))
             s, y = un - u, (dn - d) / w
             sy, ss, y2 = _dot(w, s, y), _dot(w, s, s), _dot(w, y, y)

@@ -15,8 +15,8 @@ __all__ = ["METHODS", "ALIASES", "method_name", "minimize"]
 
 
 #: optimiser names -> functions
-METHODS = {"projected_lbfgs": projected_lbfgs, "projected_gradient": projected_gradient,
-           "fbsm": fbsm, "lbfgsb": lbfgsb}
+METHODS = {"projected_lbfgs": projected_lbfgs, "fbsm": fbsm,
+           "projected_gradient": projected_gradient, "lbfgsb": lbfgsb}
 
 
 #: other spellings, scipy's among them -> names

@@ -27,6 +27,7 @@ from adjointdoc.checkpoint import (
 from adjointdoc.controls import project
 from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError
 from adjointdoc.optimize.result import CONVERGED, MAXITER, OptimizeResult
+from adjointdoc.optimize.strategies import Checkpointing
 from adjointdoc.verification import optimality_residual
 
 
@@ -119,25 +120,25 @@ class _Stop:
 class _Run:
     """Fault, interrupt and checkpoint bookkeeping shared by the optimisers.
 
-    It remembers the last good (accepted) iterate, writes it to ``checkpoint``
-    every ``checkpoint_every`` iterations, on an interrupt, on a numerical
+    It remembers the last good (accepted) iterate, writes it to the
+    checkpoint file of its :class:`Checkpointing` every ``every`` iterations,
+    on an interrupt, on a numerical
     fault and at the end, and turns a :class:`NumericalError` raised inside an
     iteration into one that names the iteration and carries ``last_good``.
     """
 
-    def __init__(self, method: str, rec: _Recorder, checkpoint, checkpoint_every: int,
-                 scenario: dict | None, rng):
-        if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or (
-            checkpoint_every < 1
-        ):
+    def __init__(self, method: str, rec: _Recorder, checkpointing: Checkpointing | None):
+        ck = Checkpointing() if checkpointing is None else checkpointing
+        if not isinstance(ck, Checkpointing):
             raise ValidationError(
-                f"checkpoint_every={checkpoint_every!r} must be an integer >= 1 (iterations "
-                f"between checkpoints); use e.g. checkpoint_every=5"
+                f"checkpointing must be a Checkpointing(path, every, resume), got "
+                f"{type(ck).__name__}"
             )
         self.method, self.rec = method, rec
-        self.path = None if checkpoint is None else Path(checkpoint)
-        self.every = checkpoint_every
-        self.scenario, self.rng = scenario, rng
+        self.path = None if ck.path is None else Path(ck.path)
+        self.every = int(ck.every)
+        self.scenario, self.rng = ck.scenario, ck.rng
+        self.resume_from = ck.resume
         self.u: np.ndarray | None = None
         self.J = float("nan")
         self.it = 0
@@ -146,7 +147,7 @@ class _Run:
 
     def good(self, it: int, u: np.ndarray, Jv: float, arrays: dict | None = None,
              **state) -> None:
-        """Record an accepted iterate; checkpoint it every ``checkpoint_every`` iterations.
+        """Record an accepted iterate; checkpoint it every ``every`` iterations.
 
         ``state`` holds JSON-safe scalars, ``arrays`` optimiser state arrays (both
         go into the checkpoint, so that a resumed run continues exactly).
@@ -232,9 +233,9 @@ class _Run:
         return ck
 
 
-def _restart(run: _Run, resume, J: ReducedFunctional):
+def _restart(run: _Run, J: ReducedFunctional):
     """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
-    ck = run.resume(resume, J)
+    ck = run.resume(run.resume_from, J)
     u = np.array(ck.control, dtype=float)
     Jv, d = _evaluate(J, u)
     _check_resumed(ck, Jv)
@@ -265,12 +266,8 @@ def _check_resumed(ck, Jv: float) -> None:
         )
 
 
-#: Armijo constant of every line search
-_ARMIJO = 1e-4
 
 
-#: halvings of the step before a line search gives up
-_MAX_HALVINGS = 30
 
 
 def _common(J, u_max, maxiter):
@@ -295,8 +292,8 @@ def _start(J, u0, u_max, kind, rec, stop):
     return u, Jv, d
 
 
-def _resumed(run, resume, J, stop):
-    ck, u, Jv, d = _restart(run, resume, J)
+def _resumed(run, J, stop):
+    ck, u, Jv, d = _restart(run, J)
     h = run.rec.history
     h.setdefault("seconds", [float("nan")] * len(h["objective"]))
     stop.reference = float(ck.state.get("reference", run.rec.history["residual"][0]))

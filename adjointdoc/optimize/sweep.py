@@ -10,8 +10,6 @@ from adjointdoc.errors import ValidationError
 from adjointdoc.objectives import ControlEffort, WeightedSum
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
-    _ARMIJO,
-    _MAX_HALVINGS,
     _common,
     _dot,
     _evaluate,
@@ -23,6 +21,7 @@ from adjointdoc.optimize.run import (
     _Stop,
     _weight,
 )
+from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
 __all__ = ["fbsm"]
 
@@ -37,8 +36,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
          u_max: float | None = None, maxiter: int = 200, rtol: float = 1e-6,
          atol: float = 0.0, ftol: float = 0.0, window: int = 10,
          reference_residual: float | None = None, memory: int = 5, callback=None,
-         checkpoint=None, checkpoint_every: int = 5, resume=None, scenario: dict | None = None,
-         rng: np.random.Generator | None = None) -> OptimizeResult:
+         checkpointing: Checkpointing | None = None,
+                    line_search: LineSearch | None = None) -> OptimizeResult:
     """Forward–backward sweep: forward state, backward costate, control from dH/du = 0.
 
     Parameters
@@ -50,10 +49,12 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
         Sweeps kept by the Anderson acceleration (0 turns it off).
     rtol, atol, ftol, window, reference_residual
         Stopping tests, as for :func:`projected_lbfgs`.
-    checkpoint, checkpoint_every, resume, scenario, rng
+    checkpointing : Checkpointing, optional
         As for :func:`projected_gradient`; the checkpoint also holds the
         proximal step and the Anderson memory, so a resumed sweep takes exactly
         the iterates of an uninterrupted one.
+    line_search : LineSearch, optional
+        Armijo constant and halvings of the relaxation (default ``LineSearch()``).
 
     Notes
     -----
@@ -78,7 +79,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     discrete problem on the disk, the optimum the quasi-Newton solver finds.
     The sequence of sweeps is accelerated by Anderson mixing (type II, the last
     ``memory`` residuals ``f = v - u``): the extrapolated control is accepted
-    when it decreases J by at least ``1e-4 <g, u - v>``; otherwise the plain
+    when it decreases J by at least ``c <g, u - v>`` (``c = line_search.armijo``);
+    otherwise the plain
     update ``u + omega (v - u)`` is taken, omega halved from 1 until the
     Armijo test on J passes, and the Anderson memory is cleared. The memory is
     also cleared when alpha changes by more than a factor 2 (the map changed).
@@ -97,7 +99,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     w = _weight(J)
     rec = _Recorder(J, u_max, "disk", callback)
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpoint, checkpoint_every, scenario, rng)
+    run = _Run(method, rec, checkpointing)
+    ls = LineSearch() if line_search is None else line_search
     U: list[np.ndarray] = []  # past controls and their sweep residuals
     F: list[np.ndarray] = []
 
@@ -112,8 +115,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
         run.good(it, u, Jv, arrays=arrays, alpha=alpha, reference=stop.reference, kept=len(U))
 
     with run.guard():
-        if resume is not None:
-            ck, u, Jv, d = _resumed(run, resume, J, stop)
+        if run.resume_from is not None:
+            ck, u, Jv, d = _resumed(run, J, stop)
             alpha = float(ck.state["alpha"])
             U = [np.asarray(ck.arrays[f"u{i}"]) for i in range(int(ck.state["kept"]))]
             F = [np.asarray(ck.arrays[f"f{i}"]) for i in range(int(ck.state["kept"]))]
@@ -140,16 +143,16 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 gam = np.linalg.solve(G, A @ f.ravel())
                 cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max)
                 Jn, dn = _evaluate(J, cand)
-                if Jn <= Jv + _ARMIJO * _dot(w, g, f):
+                if Jn <= Jv + ls.armijo * _dot(w, g, f):
                     un, accepted = cand, True
             if not accepted:
                 U.clear()
                 F.clear()
                 omega = 1.0
-                for _ in range(_MAX_HALVINGS):
+                for _ in range(ls.max_halvings):
                     un = u + omega * f
                     Jn, dn = _evaluate(J, un)
-                    if Jn <= Jv + _ARMIJO * omega * _dot(w, g, f):
+                    if Jn <= Jv + ls.armijo * omega * _dot(w, g, f):
                         break
                     omega *= 0.5
                 else:
