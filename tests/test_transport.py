@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import DISC_IDS, DISCS, fitted_order
@@ -271,15 +275,13 @@ def test_face_kernel_matches_cell_to_face(rng):
     assert np.max(np.abs(ub - cell_to_face_adjoint(bx, by))) <= 1e-15
 
 
-def test_stream_kernel_matches_numpy(rng):
+def test_stream_kernel_matches_numpy(rng, monkeypatch):
     """The bandwidth probe of the benchmarks computes what its NumPy twin does."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "stream.py"
-    spec = importlib.util.spec_from_file_location("stream", path)
-    stream = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(stream)
+    # imported by name from the benchmarks folder: Numba's cache of the threaded kernel
+    # reloads it through its module, which must therefore be importable
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    monkeypatch.delitem(sys.modules, "stream", raising=False)
+    stream = importlib.import_module("stream")
     a, b, c = (rng.random((9, 11)) for _ in range(3))
     ref = np.empty_like(a)
     stream.stream_3in_1out_numpy(a, b, c, ref)
