@@ -69,7 +69,7 @@ def segment_segment_distance(p0, p1, q0, q1) -> float:
     endpoint of one of them, so the result is the least of the four
     endpoint-to-segment distances.
     """
-    from adjointdoc._kernels.agents import segment_segment_distance as kern
+    from adjointdoc._kernels.montecarlo import segment_segment_distance as kern
 
     return float(kern(*_pt("p0", p0), *_pt("p1", p1), *_pt("q0", q0), *_pt("q1", q1)))
 
@@ -95,7 +95,7 @@ def closest_approach(a0, a1, b0, b1) -> float:
     segment, so the minimum is the distance from the origin to that segment.
     It is never below :func:`segment_segment_distance` of the two paths.
     """
-    from adjointdoc._kernels.agents import closest_approach as kern
+    from adjointdoc._kernels.montecarlo import closest_approach as kern
 
     return float(kern(*_pt("a0", a0), *_pt("a1", a1), *_pt("b0", b0), *_pt("b1", b1)))
 
@@ -145,7 +145,7 @@ def detect_tracks(
     :func:`closest_approach` of the two simultaneous motions is ``<= r``. Parts
     of a window outside ``[times[0], times[-1]]`` see no sensors.
     """
-    from adjointdoc._kernels.agents import detect_counts
+    from adjointdoc._kernels.montecarlo import detect_counts
 
     ax = np.ascontiguousarray(agent_x, dtype=float)
     ay = np.ascontiguousarray(agent_y, dtype=float)

@@ -25,6 +25,11 @@ rows are split into chunks for ``prange`` so that each thread allocates its
 buffers once. Kernels are module-level functions (one per flag set) so the
 on-disk cache works: the cache ignores a change of flags, and kernels made by a
 factory share one cache entry and evict each other.
+
+The module is longer than the package's other modules on purpose: every forward
+kernel has its transpose right below it, and the serial and threaded variants
+(one function per flag set, for the cache) sit together, so that a change of a
+forward step is made next to its adjoint.
 """
 
 from __future__ import annotations

@@ -1,0 +1,168 @@
+"""Convex obstacles (discs and polygons), packed for the kernels, and distances to them.
+
+Each obstacle is physical at all times (an agent never enters it) and is seen
+by the controller from its ``known_from`` time on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from adjointdoc._kernels import agents as kern
+from adjointdoc.agents.checks import check_positive
+from adjointdoc.errors import ValidationError
+
+__all__ = ["Disc", "ConvexPolygon", "Obstacle", "obstacle_distance"]
+
+
+def _known_from(val: float | None) -> float:
+    if val is None:
+        return -math.inf
+    if not np.isfinite(val):
+        raise ValidationError(
+            f"obstacle known_from={val!r} must be a finite time in hours, or None for "
+            "'known from the start'"
+        )
+    return float(val)
+
+
+@dataclass(frozen=True)
+class Disc:
+    """Circular obstacle.
+
+    Parameters
+    ----------
+    centre : (2,) km
+    radius : float
+        km, positive.
+    known_from : float or None
+        Time (hours) from which the controller sees it; None means from the start.
+        The obstacle is physical at all times: an agent never enters it.
+    """
+
+    centre: tuple[float, float]
+    radius: float
+    known_from: float | None = None
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.centre, dtype=float)
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise ValidationError(f"Disc centre={self.centre!r} must be two finite numbers (km)")
+        check_positive("Disc", "radius", self.radius, 2.0)
+        _known_from(self.known_from)
+        object.__setattr__(self, "centre", (float(c[0]), float(c[1])))
+
+    def to_dict(self) -> dict:
+        return {"kind": "disc", **asdict(self)}
+
+
+@dataclass(frozen=True)
+class ConvexPolygon:
+    """Convex polygonal obstacle.
+
+    Parameters
+    ----------
+    vertices : (m, 2) km, m >= 3
+        Strictly convex, either orientation (stored counter-clockwise).
+    known_from : float or None
+        As for :class:`Disc`.
+    """
+
+    vertices: tuple
+    known_from: float | None = None
+    _v: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.vertices, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
+            raise ValidationError(
+                f"ConvexPolygon vertices has shape {v.shape}; it must be (m, 2) with m >= 3 "
+                "finite points (km)"
+            )
+        e = np.roll(v, -1, axis=0) - v
+        cross = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+        if not (np.all(cross > 0) or np.all(cross < 0)):
+            raise ValidationError(
+                "ConvexPolygon vertices are not strictly convex (turns of mixed sign or "
+                "collinear points); list the hull vertices in order, without repeats"
+            )
+        if cross[0] < 0:
+            v = v[::-1].copy()
+        _known_from(self.known_from)
+        object.__setattr__(self, "vertices", tuple(map(tuple, v.tolist())))
+        object.__setattr__(self, "_v", v)
+
+    def to_dict(self) -> dict:
+        return {
+            "kind": "polygon",
+            "vertices": [list(p) for p in self.vertices],
+            "known_from": self.known_from,
+        }
+
+
+Obstacle = Disc | ConvexPolygon
+
+
+def _pack_obstacles(obstacles: Sequence[Obstacle]):
+    """Flatten obstacles into the table ``obs`` (n, 8) and vertex arrays of the kernels."""
+    m = len(obstacles)
+    obs = np.zeros((m, 8))
+    vstart = np.zeros(m + 1, np.int64)
+    px: list[float] = []
+    py: list[float] = []
+    for o, ob in enumerate(obstacles):
+        obs[o, kern.O_KNOWN] = _known_from(ob.known_from)
+        if isinstance(ob, Disc):
+            obs[o, kern.O_KIND] = kern.DISC
+            obs[o, kern.O_CX], obs[o, kern.O_CY] = ob.centre
+            obs[o, kern.O_RAD] = ob.radius
+            obs[o, kern.O_BCX], obs[o, kern.O_BCY] = ob.centre
+            obs[o, kern.O_BRAD] = ob.radius
+        elif isinstance(ob, ConvexPolygon):
+            obs[o, kern.O_KIND] = kern.POLYGON
+            v = ob._v
+            px.extend(v[:, 0])
+            py.extend(v[:, 1])
+            c = v.mean(axis=0)
+            obs[o, kern.O_BCX], obs[o, kern.O_BCY] = c
+            obs[o, kern.O_BRAD] = float(np.max(np.hypot(v[:, 0] - c[0], v[:, 1] - c[1])))
+        else:
+            raise ValidationError(
+                f"obstacles[{o}] is a {type(ob).__name__}; allowed: Disc or ConvexPolygon"
+            )
+        vstart[o + 1] = len(px)
+    return obs, vstart, np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+
+
+def obstacle_distance(
+    x: np.ndarray, y: np.ndarray, obstacles: Sequence[Obstacle]
+) -> np.ndarray:
+    """Signed distance of points to each obstacle boundary (positive outside).
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (n,)
+        km.
+    obstacles : sequence of Disc or ConvexPolygon
+
+    Returns
+    -------
+    ndarray, shape (len(obstacles), n)
+        km; negative inside.
+    """
+    x = np.ascontiguousarray(x, dtype=float).ravel()
+    y = np.ascontiguousarray(y, dtype=float).ravel()
+    obs, vstart, pvx, pvy = _pack_obstacles(obstacles)
+    out = np.empty((len(obstacles), x.size))
+    kern.obstacle_distances(x, y, obs, vstart, pvx, pvy, out)
+    return out
+
+
+def _inside_any(x, y, obstacles) -> np.ndarray:
+    if not obstacles:
+        return np.zeros(np.shape(x), bool)
+    return np.any(obstacle_distance(x, y, obstacles) <= 0.0, axis=0)
