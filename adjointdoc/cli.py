@@ -224,9 +224,10 @@ def cmd_run(args) -> int:
 
 
 def _solve(args, sc, out: Path, ckpt: Path) -> int:
-    from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import solve_adjoint_doc
-    from adjointdoc.io import atomic_write_text, write_netcdf
+    from adjointdoc.atomic import atomic_write_text
+    from adjointdoc.detection import TargetModel
+    from adjointdoc.io import write_netcdf
+    from adjointdoc.methods import Budget, Case, get_method
     from adjointdoc.optimize import Checkpointing
     from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
 
@@ -238,16 +239,16 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
         progress.new_level(f"grid {i + 1}/{n}: {J.problem.grid.nx} x {J.problem.grid.ny}")
         progress.probability = probability_tracker(J)
 
+    checkpointing = Checkpointing(ckpt, every=args.checkpoint_every,
+                                  resume=ckpt if args.resume else None)
     try:
-        res, J = solve_adjoint_doc(sc, method=args.method, maxiter=args.maxiter, model=model,
-                                   levels=args.levels, callback=progress, on_level=level,
-                                   checkpointing=Checkpointing(
-                                       ckpt, every=args.checkpoint_every,
-                                       resume=ckpt if args.resume else None))
+        found = get_method("doc_adjoint")(Case(
+            sc, model, Budget(iterations=args.maxiter),
+            options={"method": args.method, "levels": args.levels, "callback": progress,
+                     "on_level": level, "checkpointing": checkpointing}))
     finally:
         progress.close()
-    phi = J.state(res.u)
-    P = probability(phi[:-1], model, sc.grid)
+    res, J, P = found.solution, found.functional, found.P_t
     ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P, title=_run_title(args))
     ds = ds.assign(model.to_dataset_vars())
     ds.attrs.update(model.to_attrs())

@@ -24,37 +24,40 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import itertools
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from adjointdoc._version import __version__
+from adjointdoc.agents import ControllerParams, simulate_agents
+from adjointdoc.animation import write_animation
+from adjointdoc.baselines import PAPER_RANDOM, random_row
+from adjointdoc.detection import TargetModel, probability
+from adjointdoc.doc import DOC_TOLERANCE, solve_adjoint_doc, transport_problem
 from adjointdoc.errors import OutputError
 from adjointdoc.grid import Grid
-from adjointdoc.io import atomic_write_text, json_attr, write_netcdf
+from adjointdoc.io import atomic_write_text, json_attr, solution_dataset, write_netcdf
+from adjointdoc.methods import METHODS, Budget, Case, MethodResult, table_methods
+from adjointdoc.montecarlo import monte_carlo_probability
+from adjointdoc.plotting import (
+    plot_density_panels,
+    plot_heading_map,
+    plot_random_row,
+    plot_sensors_over_density,
+)
+from adjointdoc.scenario import Scenario, read_toml
+from adjointdoc.studies import Study, run_study
 from adjointdoc.transport import Discretization, TransportProblem
+from adjointdoc.vehicle import VehicleParams
 
 __all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
 
 #: Table I of the paper; its DOC row was computed with the mixture NLP
 PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
-CASES = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
-         "static_optimum"]
-LABELS = {
-    "random": "Random distribution",
-    "uniform": "Uniform distribution",
-    "doc_mixture": "DOC (Gaussian-mixture NLP, Sec. IV)",
-    "doc_mixture_flyable": "DOC (Gaussian-mixture NLP, flyable)",
-    "doc_adjoint": "DOC (adjoint method, projected L-BFGS)",
-    "doc_fbsm": "DOC (adjoint method, forward-backward sweep)",
-    "static_optimum": "Static optimum (beyond the paper)",
-}
-#: Monte Carlo target tracks per Table I row (standard error <= 0.002)
-MC_TARGETS = 60_000
-
-
 # ---------------------------------------------------------------------- Fig. 1
 
 
@@ -116,8 +119,6 @@ class _Log:
 
 
 def _series_dataset(problem, phi, u, model, scenario, method, P_t, **attrs):
-    from adjointdoc.io import solution_dataset
-
     ds = solution_dataset(problem, phi, u, method=method, P_t=P_t,
                           scenario=scenario.to_dict(), seed=scenario.seed, **attrs)
     ds = ds.assign(model.to_dataset_vars())
@@ -125,12 +126,8 @@ def _series_dataset(problem, phi, u, model, scenario, method, P_t, **attrs):
     return ds
 
 
-def _constant_series(phi, K):
-    return np.repeat(phi[None], K + 1, axis=0)
-
-
 def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = True,
-              maxiter: int | None = None) -> dict:
+              maxiter: int | None = None, budget: Budget | None = None) -> dict:
     """Run every stage and write the outputs into ``out``.
 
     Parameters
@@ -138,48 +135,36 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     out : path
         Output folder (created if missing).
     quick : bool
-        Reduced grid, quadrature and Monte Carlo (a smoke run, a few minutes).
+        The smoke run: :meth:`Budget.quick` (reduced grid, quadrature and Monte
+        Carlo, a few minutes) instead of :meth:`Budget.full`.
     overwrite : bool
         Replace existing outputs; otherwise an existing ``table1.csv`` is an error.
     maxiter : int, optional
         Iteration limit per continuation level of the DOC solves (default 200:
         they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count).
+    budget : Budget, optional
+        Every iteration limit and sample size of the run; overrides ``quick``.
 
     Returns
     -------
     dict
         The summary also written to ``summary.json``.
     """
-    from adjointdoc.agents import ControllerParams, simulate_agents
-    from adjointdoc.animation import write_animation
-    from adjointdoc.controls import admissibility
-    from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import (
-        DOC_TOLERANCE,
-        solve_adjoint_doc,
-        solve_static_optimum,
-        transport_problem,
-    )
-    from adjointdoc.mixture import solve_flyable_mixture, solve_mixture
-    from adjointdoc.montecarlo import monte_carlo_probability
-    from adjointdoc.plotting import plot_density_panels, plot_sensors_over_density
-    from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
-    from adjointdoc.vehicle import VehicleParams
-
+    budget = budget or (Budget.quick() if quick else Budget.full())
+    if maxiter is not None:
+        budget = replace(budget, iterations=maxiter)
     out = Path(out)
     if (out / "table1.csv").exists() and not overwrite:
         raise OutputError(f"{str(out)!r} already holds a table1.csv; pass --overwrite")
     out.mkdir(parents=True, exist_ok=True)
     log = _Log(echo)
-    scenario = Scenario.quick() if quick else Scenario()
+    scenario = budget.scenario()
     grid = scenario.grid
-    n_targets = 12_000 if quick else MC_TARGETS
-    iters = maxiter if maxiter is not None else 200
     summary: dict = {"adjointdoc_version": __version__, "quick": quick,
                      "scenario": scenario.to_dict(), "tolerance": DOC_TOLERANCE, "rows": {}}
 
     with log.stage("Fig. 1 (transport demo)"):
-        ds1 = fig1_dataset(n=96 if quick else 192)
+        ds1 = fig1_dataset(n=budget.fig1_cells)
         write_netcdf(ds1, out / "fig1.nc")
         plot_density_panels(ds1, [0, 4, 6], out / "fig1.png",
                             title="PDF moved in a circle at constant speed (Fig. 1)")
@@ -189,147 +174,58 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     problem = transport_problem(scenario)
     model = TargetModel.from_scenario(scenario)
     K = problem.n_intervals
-    u_max = scenario.u_max_kmh
-    disk = f"|u| <= {u_max:g} km/h (disk)"
-    series: dict[str, np.ndarray] = {}
-    controls: dict[str, np.ndarray] = {}
+    found: dict[str, MethodResult] = {}
     seconds: dict[str, float] = {}
-    extra: dict[str, dict] = {}
-    bound: dict[str, str] = {}
-    status: dict[str, str] = {}
-
-    with log.stage("baselines"):
-        for case, phi in (("random", random_mixture_density(scenario, grid)),
-                          ("uniform", uniform_mixture_density(scenario, grid))):
-            t = time.perf_counter()
-            series[case] = _constant_series(phi, K)
-            controls[case] = problem.zero_control()
-            p = probability(series[case][:K], model, grid)
-            seconds[case] = time.perf_counter() - t
-            bound[case], status[case] = "static", "n/a"
-            log(f"  {case}: P_t = {p:.4f}")
+    methods = table_methods()
+    # consecutive methods of one stage (the two baselines) are timed together
+    for stage, group in itertools.groupby(methods, key=lambda m: m.stage):
+        with log.stage(stage):
+            for method in group:
+                t = time.perf_counter()
+                found[method.name] = method(Case(scenario, model, budget, log))
+                seconds[method.name] = time.perf_counter() - t
 
     with log.stage("random row over seeds and readings"):
-        summary["random_row"] = _random_row_stage(out, scenario, model, series["random"][0],
-                                                  series["uniform"][0], quick, log)
-
-    for case, method in (("doc_adjoint", "projected_lbfgs"), ("doc_fbsm", "fbsm")):
-        with log.stage(f"DOC, adjoint method ({method})"):
-            t = time.perf_counter()
-
-            def cb(it, u, J, r, method=method):
-                if it % 10 == 0:
-                    log(f"  {u.shape[-1]} x {u.shape[-2]}, iteration {it}: J = {J:.5f}, "
-                        f"projected residual {r:.3g}")
-
-            res, J = solve_adjoint_doc(scenario, method=method, model=model, maxiter=iters,
-                                       callback=cb)
-            series[case] = J.state(res.u)
-            controls[case] = res.u
-            seconds[case] = time.perf_counter() - t
-            bound[case], status[case] = disk, res.status
-            for lv in res.levels:
-                log(f"  level {lv.nx} x {lv.ny}: J = {lv.J:.5f} after {lv.iterations} "
-                    f"iterations, {lv.status} ({lv.seconds:.1f} s)")
-            log(f"  final: {res.status}, {res.message}")
-            extra[case] = {
-                "status": res.status, "message": res.message, "iterations": res.n_iter,
-                "projected_residual": res.residual,
-                "relative_residual": res.relative_residual,
-                "objective_history": res.history["objective"],
-                "control_effort_weight": scenario.control_effort,
-                "levels": [vars(lv) for lv in res.levels],
-                **admissibility(res.u, u_max, series[case], grid),
-            }
-
-    with log.stage("DOC, Gaussian-mixture NLP"):
-        t = time.perf_counter()
-        mres = solve_mixture(scenario, grid=grid, model=model, quick=quick,
-                             callback=lambda it, p: log(f"  SLSQP iteration {it}: P_t = {p:.4f}")
-                             if it % 10 == 0 else None)
-        series["doc_mixture"] = mres.density
-        controls["doc_mixture"] = mres.velocity
-        seconds["doc_mixture"] = time.perf_counter() - t
-        bound["doc_mixture"] = (f"means <= {u_max:g} km/h x Dt; recovered velocity up to "
-                                f"{mres.max_speed:.0f} km/h")
-        status["doc_mixture"] = "converged" if mres.success else "max_iterations"
-        log(f"  final: SLSQP {mres.message} after {mres.iterations} iterations")
-        extra["doc_mixture"] = {
-            "status": mres.message, "success": bool(mres.success),
-            "iterations": int(mres.iterations),
-            "weight_sum_error": float(mres.weight_sum_error),
-            "min_weight": float(mres.min_weight),
-            "displacement_ratio": float(mres.displacement_ratio),
-            "transport_residual_l1_max": float(np.max(mres.residual_l1)),
-            "recovered_max_speed_kmh": float(mres.max_speed),
-            "recovered_max_speed_bulk_kmh": float(mres.max_speed_bulk),
-            "fast_mass_fraction_max": float(np.max(mres.fast_mass_fraction)),
-        }
-
-    with log.stage("DOC, flyable Gaussian-mixture NLP"):
-        t = time.perf_counter()
-        fres = solve_flyable_mixture(
-            scenario, model=model,
-            callback=lambda stage, it, v: log(f"  {stage} {it}: {v:.4g}")
-            if it % (20 if stage == "nlp" else 12) == 0 else None)
-        series["doc_mixture_flyable"] = fres.density
-        controls["doc_mixture_flyable"] = fres.velocity
-        seconds["doc_mixture_flyable"] = time.perf_counter() - t
-        bound["doc_mixture_flyable"] = disk
-        status["doc_mixture_flyable"] = fres.status
-        log(f"  final: P_t = {fres.P_t:.4f} flown ({fres.P_t_path:.4f} planned), {fres.status}: "
-            f"{fres.message}")
-        # the row's P_t is the flown density's; the dataset takes it from the row
-        extra["doc_mixture_flyable"] = {k: v for k, v in fres.summary().items() if k != "P_t"}
-        extra["doc_mixture_flyable"]["levels"] = fres.levels
-
-    with log.stage("static optimum"):
-        t = time.perf_counter()
-        st = solve_static_optimum(scenario, model=model)
-        series["static_optimum"] = _constant_series(st.density, K)
-        controls["static_optimum"] = problem.zero_control()
-        seconds["static_optimum"] = time.perf_counter() - t
-        bound["static_optimum"], status["static_optimum"] = "static", st.status
-        log(f"  final: P_t = {st.P_t:.4f}, {st.status} ({st.message}); levels "
-            + ", ".join(f"{lv['nx']} x {lv['ny']}: {lv['P_t']:.4f} in {lv['iterations']} it"
-                        for lv in st.levels))
-        extra["static_optimum"] = {"status": st.status, "message": st.message,
-                                   "iterations": len(st.history), "levels": st.levels,
-                                   "evaluations": st.evaluations}
+        summary["random_row"] = _random_row_stage(out, scenario, model,
+                                                  found["random"].density[0],
+                                                  found["uniform"].density[0], budget, log)
 
     with log.stage("control-effort sensitivity (reduced scenario)"):
-        summary["effort_sensitivity"] = effort_sensitivity(quick, log)
+        summary["effort_sensitivity"] = effort_sensitivity(budget, log)
 
     with log.stage("heading map (study)"):
-        summary["heading_map"] = _heading_map_stage(out, quick, log)
+        summary["heading_map"] = _heading_map_stage(out, budget, log)
 
     rows = []
     agents_all = {}
     vehicle = VehicleParams.for_scenario(scenario)
     with log.stage("agents and Monte Carlo"):
         times = problem.times
-        for i, case in enumerate(CASES):
+        for i, method in enumerate(methods):
+            case, res = method.name, found[method.name]
             t = time.perf_counter()
-            P = probability(series[case][:K], model, grid)
-            # every row flies its control as feed-forward, except the mixture NLP, whose
-            # recovered velocity is not flyable: its agents use the paper's potential field
-            flyable = case != "doc_mixture"
+            P = probability(res.density[:K], model, grid)
+            # every row flies its control as feed-forward, except a method whose velocity
+            # is not flyable (the mixture NLP's): its agents use the paper's potential field
             agents = simulate_agents(
-                series[case], times, grid, scenario.n_agents, vehicle=vehicle,
-                controller=ControllerParams(mode="feedforward" if flyable else "potential"),
-                control=controls[case] if flyable else None, initial="stratified",
+                res.density, times, grid, scenario.n_agents, vehicle=vehicle,
+                controller=ControllerParams(
+                    mode="feedforward" if method.flyable else "potential"),
+                control=res.control if method.flyable else None, initial="stratified",
                 seed=scenario.seed + i, sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
                 record_every=6)
             agents_all[case] = agents
-            mc = monte_carlo_probability(agents, model, n_targets, seed=scenario.seed + 100 + i)
+            mc = monte_carlo_probability(agents, model, budget.mc_targets,
+                                         seed=scenario.seed + 100 + i)
             seconds[case] += time.perf_counter() - t
             rows.append({
-                "case": case, "label": LABELS[case], "P_t": P,
+                "case": case, "label": method.label, "P_t": P,
                 "P_t_monte_carlo": float(mc["p_hat"]),
                 "P_t_monte_carlo_stderr": float(mc["stderr"]),
                 "agents_over_density": float(mc["p_hat"]) / P,
                 "agents_controller": agents.attrs["controller_mode"],
-                "speed_bound": bound[case], "status": status[case],
+                "speed_bound": res.speed_bound,
+                "status": res.status if res.status != "evaluated" else "n/a",
                 "paper_P_t": PAPER_TABLE.get(case, float("nan")),
                 "seconds": seconds[case],
             })
@@ -338,24 +234,27 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
 
     with log.stage("outputs"):
         by_case = {r["case"]: r for r in rows}
-        for case in CASES:
-            ds = _series_dataset(problem, series[case], controls[case], model, scenario,
-                                 LABELS[case], by_case[case]["P_t"], case=case, **{
-                                     k: v for k, v in extra.get(case, {}).items()
+        for method in methods:
+            case, res = method.name, found[method.name]
+            ds = _series_dataset(problem, res.density, res.control, model, scenario,
+                                 method.label, by_case[case]["P_t"], case=case, **{
+                                     k: v for k, v in res.extras.items()
                                      if not isinstance(v, list | dict)})
             write_netcdf(ds, out / f"solution_{case}.nc")
             ag = agents_all[case]
             ag.attrs.update({"adjointdoc_version": __version__, "case": case,
                              "scenario": json_attr(scenario.to_dict()), "seed": scenario.seed})
             write_netcdf(ag, out / f"agents_{case}.nc")
-        doc = _series_dataset(problem, series["doc_adjoint"], controls["doc_adjoint"], model,
-                              scenario, LABELS["doc_adjoint"], by_case["doc_adjoint"]["P_t"])
+        doc_res = found["doc_adjoint"]
+        doc = _series_dataset(problem, doc_res.density, doc_res.control, model, scenario,
+                              METHODS["doc_adjoint"].label, by_case["doc_adjoint"]["P_t"])
         plot_sensors_over_density(doc, agents_all["doc_adjoint"], [0, 6, 12], out / "fig3.png",
                                   title="Sensors over the optimal PDF (DOC, adjoint)")
         write_animation(doc, agents_all["doc_adjoint"], out / "swarm_doc.gif")
         _write_table(out, rows)
         summary["rows"] = by_case
-        summary["details"] = extra
+        summary["details"] = {m.name: found[m.name].extras for m in methods
+                              if found[m.name].extras}
         summary["ratios"] = _ratios(rows)
         summary["stage_seconds"] = log.stages
         summary["total_seconds"] = time.perf_counter() - log.t0
@@ -364,14 +263,10 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     return summary
 
 
-def _random_row_stage(out: Path, scenario, model, random_phi, uniform_phi, quick: bool,
+def _random_row_stage(out: Path, scenario, model, random_phi, uniform_phi, budget: Budget,
                       log) -> dict:
-    """P_t of the random baseline over 20 seeds for every reading; random_row.csv and .png."""
-    from adjointdoc.baselines import PAPER_RANDOM, random_row
-    from adjointdoc.detection import probability
-    from adjointdoc.plotting import plot_random_row
-
-    rows = random_row(scenario, range(5 if quick else 20), model=model)
+    """P_t of the random baseline over the budget's seeds, every reading; random_row.csv, .png."""
+    rows = random_row(scenario, range(budget.random_seeds), model=model)
     seeded = probability(random_phi, model, scenario.grid)
     uniform = probability(uniform_phi, model, scenario.grid)
     buf = io.StringIO()
@@ -395,21 +290,17 @@ def _random_row_stage(out: Path, scenario, model, random_phi, uniform_phi, quick
 HEADING_MAP_STUDY = Path(__file__).resolve().parents[1] / "studies" / "heading_map.toml"
 
 
-def _heading_map_stage(out: Path, quick: bool, log) -> dict:
-    """Run ``studies/heading_map.toml`` (reduced in a quick run); heading_map.nc and .png."""
-    from adjointdoc.plotting import plot_heading_map
-    from adjointdoc.scenario import read_toml
-    from adjointdoc.studies import Study, run_study
-
+def _heading_map_stage(out: Path, budget: Budget, log) -> dict:
+    """Run ``studies/heading_map.toml`` (reduced by the budget); heading_map.nc and .png."""
     if not HEADING_MAP_STUDY.is_file():
         log(f"  skipped: {HEADING_MAP_STUDY} is not here (run from a source checkout)")
         return {"skipped": True}
     d = read_toml(HEADING_MAP_STUDY, "study file")
-    if quick:
-        # the pipeline on two kappas, two heading laws and a small grid
-        d = {**d, "sweep": {"heading_kappa": [0.0, 8.0]}, "maxiter": 30,
-             "variants": {k: d["variants"][k] for k in ("constant", "turn_180")},
-             "scenario": {**d["scenario"], "nx": 16, "ny": 15, "n_headings": 8}}
+    hm = budget.heading_map
+    if hm:
+        d = {**d, **{k: hm[k] for k in ("sweep", "maxiter") if k in hm},
+             "variants": {k: d["variants"][k] for k in hm.get("variants", d["variants"])},
+             "scenario": {**d["scenario"], **hm.get("scenario", {})}}
     study = Study.from_dict(d, root=HEADING_MAP_STUDY.parent, default_name="heading_map")
     ds = run_study(study, out=out / "heading_map", workers=2, progress=False,
                    plan=lambda line: log(f"  {line}"))
@@ -428,20 +319,18 @@ def _heading_map_stage(out: Path, quick: bool, log) -> dict:
     return {"ratios": ratios, "file": str(out / "heading_map" / "heading_map.nc")}
 
 
-def effort_sensitivity(quick: bool, log=print) -> dict:
+def effort_sensitivity(budget: Budget, log=print) -> dict:
     """P_t of the adjoint DOC against the effort weight eps, on the reduced scenario.
 
-    Run on ``Scenario.quick()`` (the reduced grid; 24 x 22 in a quick run) so
-    that it stays cheap: it shows that the small effort term does not decide P_t.
+    Run on ``Scenario.quick()`` (the reduced grid, or the budget's
+    ``effort_grid``) so that it stays cheap: it shows that the small effort
+    term does not decide P_t.
     """
-    from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import solve_adjoint_doc
-    from adjointdoc.scenario import Scenario
-
-    sc = Scenario.quick(nx=24, ny=22) if quick else Scenario.quick()
+    nx_ny = budget.effort_grid
+    sc = Scenario.quick(nx=nx_ny[0], ny=nx_ny[1]) if nx_ny else Scenario.quick()
     model = TargetModel.from_scenario(sc)
     out: dict = {"scenario": f"Scenario.quick(nx={sc.nx}, ny={sc.ny})", "projected_lbfgs": {}}
-    for eps in (0.0, 1e-4) if quick else (0.0, 1e-5, 1e-4, 1e-3):
+    for eps in budget.effort_weights:
         res, J = solve_adjoint_doc(sc, eps=eps, model=model)
         out["projected_lbfgs"][f"{eps:g}"] = {
             "P_t": probability(J.state(res.u)[:-1], model, sc.grid), "status": res.status}

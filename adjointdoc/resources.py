@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from adjointdoc.errors import ResourceError, ValidationError
+from adjointdoc.methods import COSTS, get_method
 
 __all__ = [
     "DEFAULT_MAX_WORK",
@@ -437,37 +438,59 @@ def estimate_run(scenario: Any, method: str = "projected_lbfgs", maxiter: int = 
     return estimate_case(scenario, "doc_adjoint", maxiter, optimiser=method)
 
 
+def _nlp_items(z: _Sizes, it: float, unknowns_per_component: int
+               ) -> tuple[list[Item], list[Item]]:
+    """A knot NLP on the mixture: SLSQP's dense matrices and the mixture series."""
+    # SLSQP on (2 or 3) z unknowns per knot (a knot every 12 intervals): dense n x n matrices
+    n = unknowns_per_component * z.z * max(1.0, math.ceil(z.K / min(12.0, z.K)))
+    ev = 1 + 1.5 * it
+    mem, work = _detection_items(z, ev, True, ("maxiter",))
+    mem = mem + [Item(f"mixture NLP ({n:.4g} unknowns, dense SLSQP matrices)",
+                      4 * _F8 * n * n, ("n_components", "horizon_hours")),
+                 Item(f"mixture series ({z.K:.4g} levels x {z.z:.4g} components)",
+                      4 * _F8 * z.K * z.z * (z.nx + z.ny) + 4 * _F8 * z.K * z.C,
+                      ("n_components", "horizon_hours", "nx", "ny"))]
+    work = work + [Item(f"mixture NLP ({ev:.4g} iterations x {n:.4g}^3)", ev * n**3,
+                        ("n_components", "horizon_hours", "maxiter"), NS_SIMPLE),
+                   Item("mixture series and derivatives", 6 * ev * z.K * z.z * z.C,
+                        ("n_components", "horizon_hours", "nx", "ny", "maxiter"), NS_SIMPLE)]
+    return mem, work
+
+
+def _cost_items(z: _Sizes, cost: str, it: float, optimiser: str
+                ) -> tuple[list[Item], list[Item]]:
+    """The items of one cost model of :data:`adjointdoc.methods.COSTS`."""
+    if cost == "adjoint":
+        return _optimisation_items(z, optimiser, it)
+    if cost == "evaluation":
+        return _detection_items(z, 1.0, False)
+    if cost == "static":
+        return _detection_items(z, 1 + 1.5 * it, True, ("maxiter",))
+    if cost == "mixture":
+        return _nlp_items(z, it, 3)
+    if cost == "flyable":
+        # the fixed-weight NLP (2 z unknowns per knot), then the path flown on the disk: an
+        # upper estimate by one adjoint solve of the same iteration limit
+        m1, w1 = _nlp_items(z, it, 2)
+        m2, w2 = _optimisation_items(z, "projected_lbfgs", it)
+        return m1 + m2, w1 + w2
+    raise ValidationError(f"no cost model {cost!r}; allowed: {list(COSTS)}")
+
+
 def estimate_case(scenario: Any, method: str, maxiter: int = 30, *,
-                  optimiser: str = "projected_lbfgs") -> Estimate:
-    """Peak memory and work of one study case (see :data:`adjointdoc.studies.METHODS`)."""
+                  optimiser: str | None = None) -> Estimate:
+    """Peak memory and work of one study case by a registered method.
+
+    The method's ``cost`` (:func:`adjointdoc.methods.register`) picks the cost
+    model; ``optimiser`` overrides the optimiser of the ``adjoint`` model
+    (default the method's own).
+    """
+    m = get_method(method)
     z = _Sizes(_as_dict(scenario))
     mem, work = _model_items(z)
     m2, w2 = _mixture_items(z)
     mem, work = mem + m2, work + w2
-    it = float(maxiter)
-    if method == "doc_adjoint":
-        m2, w2 = _optimisation_items(z, optimiser, it)
-    elif method in ("uniform", "random"):
-        m2, w2 = _detection_items(z, 1.0, False)
-    elif method == "static_optimum":
-        m2, w2 = _detection_items(z, 1 + 1.5 * it, True, ("maxiter",))
-    elif method == "doc_mixture":
-        # SLSQP on 3 z unknowns per knot (a knot every 12 intervals): dense n x n matrices
-        n = 3 * z.z * max(1.0, math.ceil(z.K / min(12.0, z.K)))
-        ev = 1 + 1.5 * it
-        m2, w2 = _detection_items(z, ev, True, ("maxiter",))
-        m2 = m2 + [Item(f"mixture NLP ({n:.4g} unknowns, dense SLSQP matrices)",
-                        4 * _F8 * n * n, ("n_components", "horizon_hours")),
-                   Item(f"mixture series ({z.K:.4g} levels x {z.z:.4g} components)",
-                        4 * _F8 * z.K * z.z * (z.nx + z.ny) + 4 * _F8 * z.K * z.C,
-                        ("n_components", "horizon_hours", "nx", "ny"))]
-        w2 = w2 + [Item(f"mixture NLP ({ev:.4g} iterations x {n:.4g}^3)", ev * n**3,
-                        ("n_components", "horizon_hours", "maxiter"), NS_SIMPLE),
-                   Item("mixture series and derivatives", 6 * ev * z.K * z.z * z.C,
-                        ("n_components", "horizon_hours", "nx", "ny", "maxiter"),
-                        NS_SIMPLE)]
-    else:
-        raise ValidationError(f"no cost model for method {method!r}")
+    m2, w2 = _cost_items(z, m.cost, float(maxiter), optimiser or m.optimiser)
     return Estimate(tuple(mem + m2), tuple(work + w2),
                     "the run" if method == "doc_adjoint" else f"the {method} case")
 

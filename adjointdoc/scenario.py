@@ -57,6 +57,9 @@ _POISSON_LOG_MAX = 700.0
 #: nodes keeps a value above e^-600 at them, so the tabulated heading PDF has mass
 _KAPPA_EXPONENT_MAX = 600.0
 
+#: the reduced grid and quadrature of :meth:`Scenario.quick` (and of ``Budget.quick()``)
+QUICK_RESOLUTION = {"nx": 48, "ny": 44, "n_headings": 8, "n_speeds": 2, "kernel_supersample": 4}
+
 #: The range of every numeric key on its own: ``(low, low included, high, unit)``.
 #: Bounds that tie two keys together (``gamma <= n_agents``, ``window_hours <=
 #: horizon_hours``, ...) are checked after these.
@@ -250,9 +253,7 @@ class Scenario:
         The physics (N, r, gamma, region, horizon, Dt, tau, V) is unchanged; only
         the resolution drops, so P_t of the baselines stays within a few per cent.
         """
-        base = dict(nx=48, ny=44, n_headings=8, n_speeds=2, kernel_supersample=4)
-        base.update(overrides)
-        return cls(**base)
+        return cls(**{**QUICK_RESOLUTION, **overrides})
 
     @classmethod
     def two_lanes(cls, **overrides: Any) -> Scenario:

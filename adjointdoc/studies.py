@@ -56,6 +56,7 @@ import numpy as np
 
 from adjointdoc._version import __version__
 from adjointdoc.errors import AdjointdocError, ConfigError, ValidationError, did_you_mean
+from adjointdoc.methods import METHODS, Budget, Case, get_method
 from adjointdoc.scenario import Scenario, read_toml
 
 __all__ = [
@@ -72,7 +73,6 @@ __all__ = [
     "summary_table",
 ]
 
-METHODS = ("doc_adjoint", "uniform", "random", "doc_mixture", "static_optimum")
 
 _STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "variants", "calibrate", "methods",
                "maxiter", "output", "quick")
@@ -114,15 +114,14 @@ class Study:
         scores P (:func:`adjointdoc.baselines.calibrate`), so that every point of
         the study is compared at the same baseline.
     methods : tuple of str
-        Among :data:`METHODS`.
+        Among the registered methods, :data:`adjointdoc.methods.METHODS`.
     maxiter : int
         Iterations of the optimising methods (``doc_adjoint``, ``doc_mixture``,
         ``static_optimum``); ignored by the baselines.
     output : str
         Output folder.
     quick : bool
-        Whether ``base`` was built from :meth:`Scenario.quick` (also passed to
-        :func:`adjointdoc.mixture.solve_mixture`).
+        Whether ``base`` was built from :meth:`Scenario.quick`.
     limits : adjointdoc.resources.Limits, optional
         Memory and work bounds (default: the machine's); the number of cases is
         checked against them before the sweep's points are built.
@@ -377,7 +376,7 @@ def _check_methods(methods: Any) -> tuple[str, ...]:
         )
     for m in methods:
         if m not in METHODS:
-            extra = did_you_mean(m, METHODS)
+            extra = did_you_mean(m, list(METHODS))
             raise ConfigError(f"study key methods: {m!r} is not one of {list(METHODS)}{extra}")
     if len(set(methods)) != len(methods):
         raise ConfigError(f"study key methods={list(methods)!r} lists a method twice")
@@ -511,8 +510,7 @@ def case_key(scenario: dict[str, Any], method: str, maxiter: int, quick: bool) -
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
-def run_case(scenario: dict[str, Any], method: str, maxiter: int = 30,
-             quick: bool = False) -> dict[str, Any]:
+def run_case(scenario: dict[str, Any], method: str, maxiter: int = 30) -> dict[str, Any]:
     """Solve one case; a pure function of plain data (the Dask task).
 
     Parameters
@@ -520,11 +518,9 @@ def run_case(scenario: dict[str, Any], method: str, maxiter: int = 30,
     scenario : dict
         :meth:`Scenario.to_dict` of the case.
     method : str
-        One of :data:`METHODS`.
+        A registered method (:data:`adjointdoc.methods.METHODS`).
     maxiter : int
-        Iterations of the optimising methods.
-    quick : bool
-        Passed to :func:`adjointdoc.mixture.solve_mixture`.
+        Iterations of the optimising methods (:meth:`Budget.for_study`).
 
     Returns
     -------
@@ -534,44 +530,19 @@ def run_case(scenario: dict[str, Any], method: str, maxiter: int = 30,
 
     Notes
     -----
-    P_t is always the analytic :func:`adjointdoc.detection.probability` of the
-    density series the method produced (constant for the baselines and the
-    static optimum), with the scenario's detection form.
+    P_t is the method's :attr:`~adjointdoc.methods.MethodResult.P_t`: the
+    analytic P_t of the density series it produced, with the scenario's
+    detection form.
     """
-    from adjointdoc.detection import TargetModel, probability
+    # lazy: the target model loads Numba; loading, checking and planning a study stay light
+    from adjointdoc.detection import TargetModel
 
     t0 = time.perf_counter()
+    solve = get_method(method)
     sc = Scenario.from_dict(scenario)
-    grid = sc.grid
-    model = TargetModel.from_scenario(sc)
-    K = sc.n_intervals
-    if method in ("uniform", "random"):
-        from adjointdoc.scenario import random_mixture_density, uniform_mixture_density
-
-        phi = (uniform_mixture_density(sc, grid) if method == "uniform"
-               else random_mixture_density(sc, grid))
-        P, n_iter, status = probability(phi, model, grid), 0, "evaluated"
-    elif method == "doc_adjoint":
-        from adjointdoc.doc import solve_adjoint_doc
-
-        res, J = solve_adjoint_doc(sc, maxiter=maxiter, model=model)
-        P = probability(J.state(res.u)[:K], model, grid)
-        n_iter, status = res.n_iter, res.status
-    elif method == "doc_mixture":
-        from adjointdoc.mixture import solve_mixture
-
-        mres = solve_mixture(sc, grid=grid, model=model, quick=quick, maxiter=maxiter)
-        P, n_iter = mres.P_t, int(mres.iterations)
-        status = "converged" if mres.success else f"slsqp: {mres.message}"
-    elif method == "static_optimum":
-        from adjointdoc.doc import solve_static_optimum
-
-        st = solve_static_optimum(sc, model=model, maxiter=maxiter)
-        P, n_iter, status = st.P_t, len(st.history), st.status
-    else:
-        raise ConfigError(f"method {method!r} is not one of {list(METHODS)}")
-    return {"P_t": float(P), "iterations": int(n_iter),
-            "seconds": time.perf_counter() - t0, "status": str(status)}
+    res = solve(Case(sc, TargetModel.from_scenario(sc), Budget.for_study(maxiter)))
+    return {"P_t": float(res.P_t), "iterations": int(res.iterations),
+            "seconds": time.perf_counter() - t0, "status": str(res.status)}
 
 
 # =================================================================== runner
@@ -874,7 +845,7 @@ def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n
     try:
         futures = {}
         for c in todo:
-            f = client.submit(run_case, c["scenario"], c["method"], study.maxiter, study.quick,
+            f = client.submit(run_case, c["scenario"], c["method"], study.maxiter,
                               key=f"adjointdoc-case-{c['key']}", retries=_RETRIES, pure=False)
             futures[f] = c
         bar = tqdm(total=n_total, initial=n_total - len(todo), desc=study.name, unit="case",

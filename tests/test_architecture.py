@@ -113,3 +113,35 @@ def test_the_kernel_package_is_a_leaf():
     kernels = {m for m in graph if m.startswith("adjointdoc._kernels")}
     outside = {m: sorted(d for d in graph[m] if d not in kernels) for m in kernels}
     assert kernels and not any(outside.values()), outside
+
+
+def test_a_new_study_method_is_one_decorated_function():
+    """Register a toy method; run_case, a Study and the resource estimate all take it."""
+    import numpy as np
+
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.methods import METHODS, MethodResult, register
+    from adjointdoc.resources import estimate_case
+    from adjointdoc.scenario import Scenario
+    from adjointdoc.studies import Study, run_case
+
+    @register("toy_uniform", label="Toy: the uniform density", cost="evaluation")
+    def toy(case):
+        phi = case.scenario.grid.uniform()
+        K = case.scenario.n_intervals
+        return MethodResult(density=np.repeat(phi[None], K + 1, axis=0),
+                            control=np.zeros((K, 2, *phi.shape)),
+                            P_t=probability(phi, case.model, case.scenario.grid),
+                            iterations=case.budget.iterations, status="toy")
+
+    try:
+        sc = Scenario.quick(nx=12, ny=12, horizon_hours=2.0, n_headings=4, n_speeds=1)
+        rec = run_case(sc.to_dict(), "toy_uniform", maxiter=3)
+        # an independent evaluation of the same density
+        want = probability(sc.grid.uniform(), TargetModel.from_scenario(sc), sc.grid)
+        assert rec["P_t"] == want and rec["iterations"] == 3 and rec["status"] == "toy"
+        assert Study(name="toy", base=sc, methods=("toy_uniform",)).methods == ("toy_uniform",)
+        assert estimate_case(sc, "toy_uniform").operations > 0
+    finally:
+        METHODS.pop("toy_uniform")
+

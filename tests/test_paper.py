@@ -10,8 +10,12 @@ import pytest
 
 from adjointdoc.doc import solve_adjoint_doc
 from adjointdoc.io import read_netcdf
-from adjointdoc.paper import CASES, TABLE_COLUMNS, run_paper
+from adjointdoc.methods import table_methods
+from adjointdoc.paper import TABLE_COLUMNS, run_paper
 from adjointdoc.scenario import Scenario
+
+#: the rows of Table I
+CASES = [m.name for m in table_methods()]
 
 
 @pytest.fixture(scope="module")

@@ -674,14 +674,15 @@ def test_agents_are_bitwise_reproducible():
 
 def test_paper_series_dataset_carries_version_scenario_seed():
     from adjointdoc.detection import TargetModel
-    from adjointdoc.paper import _constant_series, _series_dataset
+    from adjointdoc.methods.builtin import constant_series
+    from adjointdoc.paper import _series_dataset
 
     sc = Scenario.quick().with_overrides(TINY)
     model = TargetModel.from_scenario(sc)
     from adjointdoc.doc import transport_problem
 
     p = transport_problem(sc)
-    phi = _constant_series(sc.grid.uniform(), p.K)
+    phi = constant_series(sc.grid.uniform(), p.K)
     ds = _series_dataset(p, phi, p.zero_control(), model, sc, "uniform", 0.3)
     assert ds.attrs["adjointdoc_version"]
     assert json.loads(ds.attrs["scenario"]) == sc.to_dict()

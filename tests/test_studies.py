@@ -204,10 +204,10 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
     out = tmp_path / "out"
     real = studies.run_case
 
-    def flaky(scenario, method, maxiter=30, quick=False):
+    def flaky(scenario, method, maxiter=30):
         if method == "random" and scenario["n_agents"] == 50 and scenario["sensor_range_km"] == 4:
             raise FloatingPointError("boom")
-        return real(scenario, method, maxiter, quick)
+        return real(scenario, method, maxiter)
 
     # processes=False: the workers live in this process and see the patched function
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
@@ -268,7 +268,7 @@ def test_killed_worker_case_is_retried(tmp_path):
 
 def test_run_case_doc_adjoint_two_iterations():
     sc = load_study_text_base()
-    rec = studies.run_case(sc, "doc_adjoint", maxiter=2, quick=True)
+    rec = studies.run_case(sc, "doc_adjoint", maxiter=2)
     assert rec["iterations"] == 2 and 0 < rec["P_t"] < 1
     assert set(rec) == {"P_t", "iterations", "seconds", "status"}
 

@@ -353,8 +353,7 @@ def solve_mixture(
     scenario: Scenario,
     grid: Grid | None = None,
     model: TargetModel | None = None,
-    quick: bool = False,
-    maxiter: int | None = None,
+    maxiter: int = 120,
     seed: int | None = None,
     knot_every: int | None = None,
     ftol: float = 1e-9,
@@ -371,10 +370,8 @@ def solve_mixture(
         Defaults to ``scenario.grid``.
     model : TargetModel, optional
         Defaults to ``TargetModel.from_scenario(scenario)``.
-    quick : bool
-        Fewer iterations (for ``Scenario.quick()`` smoke runs, well under 30 s).
-    maxiter : int, optional
-        SLSQP iterations; default 120 (quick: 60).
+    maxiter : int
+        SLSQP iterations (``Budget.quick()`` of a smoke run takes 60).
     seed : int, optional
         Seed of the initial random mixture; default ``scenario.seed`` (the
         "random" baseline).
@@ -420,8 +417,6 @@ def solve_mixture(
     grid = grid or scenario.grid
     model = model or TargetModel.from_scenario(scenario)
     K = scenario.n_intervals
-    if maxiter is None:
-        maxiter = 60 if quick else 120
     _check_solve_args(model, K, maxiter, ftol)
     if knot_every is None:
         knot_every = min(12, K)

@@ -1,0 +1,190 @@
+"""The built-in methods: the rows of Table I and the study methods, registered in row order.
+
+Each is one decorated function of a :class:`~adjointdoc.methods.registry.Case`.
+P_t is the analytic :func:`adjointdoc.detection.probability` of the density
+series the method produced, with the scenario's detection form.
+
+The solvers are imported inside the methods: they load Numba, and the
+registry is read by the resource check of every command before any work
+starts (``adjointdoc.resources`` promises microseconds and no numerics).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from adjointdoc.controls import admissibility
+from adjointdoc.methods.registry import Case, MethodResult, register
+from adjointdoc.scenario import random_mixture_density, uniform_mixture_density
+
+__all__ = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
+           "static_optimum", "constant_series"]
+
+
+def constant_series(phi: np.ndarray, K: int) -> np.ndarray:
+    """A static density as a path: ``phi`` at every one of the K + 1 interval boundaries."""
+    return np.repeat(phi[None], K + 1, axis=0)
+
+
+def _static(case: Case, phi: np.ndarray, **fields) -> MethodResult:
+    """The result of a static density: the constant path, no control."""
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.doc import transport_problem
+
+    problem = transport_problem(case.scenario)
+    return MethodResult(density=constant_series(phi, problem.n_intervals),
+                        control=problem.zero_control(), speed_bound="static", **fields)
+
+
+def _baseline(case: Case, phi: np.ndarray, name: str) -> MethodResult:
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.detection import probability
+
+    P = probability(phi, case.model, case.scenario.grid)
+    case.log(f"  {name}: P_t = {P:.4f}")
+    return _static(case, phi, P_t=float(P), iterations=0, status="evaluated",
+                   message="a constant density, evaluated")
+
+
+@register("random", label="Random distribution", stage="baselines")
+def random(case: Case) -> MethodResult:
+    """The random constant mixture of Section VI (seeded means and weights)."""
+    return _baseline(case, random_mixture_density(case.scenario, case.scenario.grid), "random")
+
+
+@register("uniform", label="Uniform distribution", stage="baselines")
+def uniform(case: Case) -> MethodResult:
+    """Equal mixture components on a 5 x 4 grid of the region."""
+    return _baseline(case, uniform_mixture_density(case.scenario, case.scenario.grid),
+                     "uniform")
+
+
+@register("doc_mixture", label="DOC (Gaussian-mixture NLP, Sec. IV)", cost="mixture",
+          stage="DOC, Gaussian-mixture NLP", flyable=False)
+def doc_mixture(case: Case) -> MethodResult:
+    """The paper's Section IV mixture NLP (19)-(21); its recovered velocity is not flyable."""
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.mixture import solve_mixture
+
+    sc, log = case.scenario, case.log
+    mres = solve_mixture(sc, grid=sc.grid, model=case.model, maxiter=case.budget.nlp_iterations,
+                         callback=lambda it, p: log(f"  SLSQP iteration {it}: P_t = {p:.4f}")
+                         if it % 10 == 0 else None, **case.options)
+    log(f"  final: SLSQP {mres.message} after {mres.iterations} iterations")
+    return MethodResult(
+        density=mres.density, control=mres.velocity, P_t=float(mres.P_t),
+        iterations=int(mres.iterations),
+        status="converged" if mres.success else f"slsqp: {mres.message}",
+        message=str(mres.message),
+        speed_bound=(f"means <= {sc.u_max_kmh:g} km/h x Dt; recovered velocity up to "
+                     f"{mres.max_speed:.0f} km/h"),
+        extras={
+            "status": mres.message, "success": bool(mres.success),
+            "iterations": int(mres.iterations),
+            "weight_sum_error": float(mres.weight_sum_error),
+            "min_weight": float(mres.min_weight),
+            "displacement_ratio": float(mres.displacement_ratio),
+            "transport_residual_l1_max": float(np.max(mres.residual_l1)),
+            "recovered_max_speed_kmh": float(mres.max_speed),
+            "recovered_max_speed_bulk_kmh": float(mres.max_speed_bulk),
+            "fast_mass_fraction_max": float(np.max(mres.fast_mass_fraction)),
+        })
+
+
+@register("doc_mixture_flyable", label="DOC (Gaussian-mixture NLP, flyable)", cost="flyable",
+          stage="DOC, flyable Gaussian-mixture NLP")
+def doc_mixture_flyable(case: Case) -> MethodResult:
+    """Fixed-mass mixture components, flown on the speed disk (beyond the paper)."""
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.mixture import solve_flyable_mixture
+
+    sc, log = case.scenario, case.log
+    fres = solve_flyable_mixture(
+        sc, model=case.model, maxiter=case.budget.flyable_iterations,
+        callback=lambda stage, it, v: log(f"  {stage} {it}: {v:.4g}")
+        if it % (20 if stage == "nlp" else 12) == 0 else None, **case.options)
+    log(f"  final: P_t = {fres.P_t:.4f} flown ({fres.P_t_path:.4f} planned), {fres.status}: "
+        f"{fres.message}")
+    summary = fres.summary()
+    # the row's P_t is the flown density's; a dataset takes it from the row
+    extras = {k: v for k, v in summary.items() if k != "P_t"}
+    extras["levels"] = fres.levels
+    return MethodResult(density=fres.density, control=fres.velocity, P_t=float(fres.P_t),
+                        iterations=int(summary["nlp_iterations"]), status=fres.status,
+                        message=fres.message, speed_bound=f"|u| <= {sc.u_max_kmh:g} km/h (disk)",
+                        extras=extras)
+
+
+def _adjoint(case: Case, optimiser: str) -> MethodResult:
+    """DOC by the adjoint method with ``optimiser``, coarse to fine on the speed disk."""
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.detection import probability
+    from adjointdoc.doc import solve_adjoint_doc
+
+    sc, log, model = case.scenario, case.log, case.model
+
+    def cb(it, u, J, r):
+        if it % 10 == 0:
+            log(f"  {u.shape[-1]} x {u.shape[-2]}, iteration {it}: J = {J:.5f}, "
+                f"projected residual {r:.3g}")
+
+    options = {"callback": cb, "maxiter": case.budget.iterations, **case.options}
+    res, J = solve_adjoint_doc(sc, method=optimiser, model=model, **options)
+    phi = J.state(res.u)
+    for lv in res.levels:
+        log(f"  level {lv.nx} x {lv.ny}: J = {lv.J:.5f} after {lv.iterations} "
+            f"iterations, {lv.status} ({lv.seconds:.1f} s)")
+    log(f"  final: {res.status}, {res.message}")
+    extras = {
+        "status": res.status, "message": res.message, "iterations": res.n_iter,
+        "projected_residual": res.residual, "relative_residual": res.relative_residual,
+        "objective_history": res.history["objective"],
+        "control_effort_weight": sc.control_effort,
+        "levels": [vars(lv) for lv in res.levels],
+        **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
+    }
+    return MethodResult(density=phi, control=res.u,
+                        P_t=float(probability(phi[:sc.n_intervals], model, sc.grid)),
+                        iterations=res.n_iter, status=res.status, message=res.message,
+                        speed_bound=f"|u| <= {sc.u_max_kmh:g} km/h (disk)", extras=extras,
+                        solution=res, functional=J)
+
+
+@register("doc_adjoint", label="DOC (adjoint method, projected L-BFGS)", cost="adjoint",
+          stage="DOC, adjoint method (projected_lbfgs)")
+def doc_adjoint(case: Case) -> MethodResult:
+    """DOC by the adjoint method: projected L-BFGS on the speed disk, coarse to fine.
+
+    ``case.options`` may set the optimiser (``method``), ``levels``,
+    ``callback``, ``on_level`` and ``checkpointing`` of
+    :func:`adjointdoc.doc.solve_adjoint_doc`.
+    """
+    options = dict(case.options)
+    optimiser = options.pop("method", "projected_lbfgs")
+    return _adjoint(Case(case.scenario, case.model, case.budget, case.log, options), optimiser)
+
+
+@register("doc_fbsm", label="DOC (adjoint method, forward-backward sweep)", cost="adjoint",
+          stage="DOC, adjoint method (fbsm)", optimiser="fbsm")
+def doc_fbsm(case: Case) -> MethodResult:
+    """DOC by the forward-backward sweep of the control condition (17)."""
+    return _adjoint(case, "fbsm")
+
+
+@register("static_optimum", label="Static optimum (beyond the paper)", cost="static",
+          stage="static optimum")
+def static_optimum(case: Case) -> MethodResult:
+    """The best stationary density, placed at t = 0 (no dynamics)."""
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.doc import solve_static_optimum
+
+    st = solve_static_optimum(case.scenario, model=case.model,
+                              maxiter=case.budget.static_iterations, **case.options)
+    case.log(f"  final: P_t = {st.P_t:.4f}, {st.status} ({st.message}); levels "
+             + ", ".join(f"{lv['nx']} x {lv['ny']}: {lv['P_t']:.4f} in {lv['iterations']} it"
+                         for lv in st.levels))
+    return _static(case, st.density, P_t=float(st.P_t), iterations=len(st.history),
+                   status=st.status, message=st.message,
+                   extras={"status": st.status, "message": st.message,
+                           "iterations": len(st.history), "levels": st.levels,
+                           "evaluations": st.evaluations})
