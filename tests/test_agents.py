@@ -1,4 +1,4 @@
-"""Tests of the vehicle model and the potential-field agents (issue 5)."""
+"""Tests of the vehicle model and the potential-field agents."""
 
 from __future__ import annotations
 

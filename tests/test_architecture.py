@@ -8,6 +8,8 @@ under ``if TYPE_CHECKING:`` are annotations only and do not count.
 from __future__ import annotations
 
 import ast
+import re
+import subprocess
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "adjointdoc"
@@ -145,3 +147,45 @@ def test_a_new_study_method_is_one_decorated_function():
     finally:
         METHODS.pop("toy_uniform")
 
+
+#: words that point at files outside the repository (notes, issue trackers, shared folders)
+_OUTSIDE = re.compile(r"\.\./shared|\bshared/|\bDESIGN\b|STYLE\.md|NUMBA_NOTES|\bissues? \d+"
+                      r"|\bissue item|\bthe issue\b|\bissue's\b")
+
+
+def _tracked_text_files() -> list[Path]:
+    root = PACKAGE.parent
+    try:
+        out = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                             check=True).stdout.split()
+        files = [root / f for f in out]
+    except (OSError, subprocess.CalledProcessError):  # not a checkout: every file below
+        files = [p for p in root.rglob("*") if p.is_file() and ".git" not in p.parts
+                 and ".venv" not in p.parts]
+    text = []
+    for p in files:
+        if p.suffix in {".png", ".gif", ".nc", ".npz", ".zarr"} or not p.is_file():
+            continue
+        try:
+            p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        text.append(p)
+    return text
+
+
+def test_the_pattern_finds_outside_references():
+    for text in ("see ../shared/x.md", "DESIGN section 2", "STYLE.md", "NUMBA_NOTES pitfall",
+                 "(issue 5)", "as the issue asks"):
+        assert _OUTSIDE.search(text), text
+    for text in ("the design of the solver", "an issue of scale", "shared by all substeps"):
+        assert not _OUTSIDE.search(text), text
+
+
+def test_no_text_refers_to_files_outside_the_repository():
+    here = Path(__file__).resolve()
+    hits = [f"{p.relative_to(PACKAGE.parent)}:{i}: {line.strip()}"
+            for p in _tracked_text_files() if p.resolve() != here
+            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+            if _OUTSIDE.search(line)]
+    assert not hits, "\n".join(hits)

@@ -1,4 +1,4 @@
-"""Tests of Monte Carlo track detection on trajectories (issue 5)."""
+"""Tests of Monte Carlo track detection on trajectories."""
 
 from __future__ import annotations
 
