@@ -42,6 +42,7 @@ from adjointdoc.errors import OutputError
 from adjointdoc.grid import Grid
 from adjointdoc.io import atomic_write_text, json_attr, solution_dataset, write_netcdf
 from adjointdoc.methods import METHODS, Budget, Case, MethodResult, table_methods
+from adjointdoc.methods.budget import SWEEP_ITERATION_FACTOR
 from adjointdoc.montecarlo import monte_carlo_probability
 from adjointdoc.plotting import (
     plot_density_panels,
@@ -54,10 +55,12 @@ from adjointdoc.studies import Study, run_study
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.vehicle import VehicleParams
 
-__all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
+__all__ = ["PAPER_TABLE", "SWEEP_ITERATION_FACTOR", "fig1_dataset", "run_paper"]
 
 #: Table I of the paper; its DOC row was computed with the mixture NLP
 PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
+
+
 # ---------------------------------------------------------------------- Fig. 1
 
 
@@ -141,7 +144,8 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         Replace existing outputs; otherwise an existing ``table1.csv`` is an error.
     maxiter : int, optional
         Iteration limit per continuation level of the DOC solves (default 200:
-        they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count).
+        they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count); the
+        forward-backward sweep gets :data:`SWEEP_ITERATION_FACTOR` times as many.
     budget : Budget, optional
         Every iteration limit and sample size of the run; overrides ``quick``.
 
@@ -225,7 +229,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                 "agents_over_density": float(mc["p_hat"]) / P,
                 "agents_controller": agents.attrs["controller_mode"],
                 "speed_bound": res.speed_bound,
-                "status": res.status if res.status != "evaluated" else "n/a",
+                "status": res.table_status,
                 "paper_P_t": PAPER_TABLE.get(case, float("nan")),
                 "seconds": seconds[case],
             })

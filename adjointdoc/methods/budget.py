@@ -14,7 +14,11 @@ from typing import Any
 from adjointdoc.errors import ValidationError
 from adjointdoc.scenario import QUICK_RESOLUTION, Scenario
 
-__all__ = ["Budget"]
+__all__ = ["Budget", "SWEEP_ITERATION_FACTOR"]
+
+#: Iterations of the forward-backward sweep per L-BFGS iteration of the budget
+#: (a sweep iteration is one J + dJ evaluation; the sweep converges linearly).
+SWEEP_ITERATION_FACTOR = 5
 
 
 @dataclass(frozen=True)
@@ -25,7 +29,8 @@ class Budget:
     ----------
     iterations : int
         Iterations per continuation level of the adjoint DOC solves (they stop
-        on their tolerance first).
+        on their tolerance first); the forward-backward sweep gets
+        :data:`SWEEP_ITERATION_FACTOR` times as many (:attr:`sweep_iterations`).
     nlp_iterations : int
         SLSQP iterations of the Gaussian-mixture NLP.
     flyable_iterations : int
@@ -67,6 +72,13 @@ class Budget:
             v = getattr(self, f.name)
             if f.type == "int" and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise ValidationError(f"Budget {f.name}={v!r} must be an integer >= 1")
+
+    @property
+    def sweep_iterations(self) -> int:
+        """Iterations per level of the forward-backward sweep."""
+        # a first-order method: one forward-backward pass per iteration (no line
+        # search) and gains that decay slowly
+        return SWEEP_ITERATION_FACTOR * self.iterations
 
     @classmethod
     def full(cls) -> Budget:

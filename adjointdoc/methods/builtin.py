@@ -75,6 +75,7 @@ def doc_mixture(case: Case) -> MethodResult:
         density=mres.density, control=mres.velocity, P_t=float(mres.P_t),
         iterations=int(mres.iterations),
         status="converged" if mres.success else f"slsqp: {mres.message}",
+        row_status="converged" if mres.success else "max_iterations",
         message=str(mres.message),
         speed_bound=(f"means <= {sc.u_max_kmh:g} km/h x Dt; recovered velocity up to "
                      f"{mres.max_speed:.0f} km/h"),
@@ -115,7 +116,7 @@ def doc_mixture_flyable(case: Case) -> MethodResult:
                         extras=extras)
 
 
-def _adjoint(case: Case, optimiser: str) -> MethodResult:
+def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
     """DOC by the adjoint method with ``optimiser``, coarse to fine on the speed disk."""
     # lazy: the solvers load Numba (see the module docstring)
     from adjointdoc.detection import probability
@@ -128,7 +129,7 @@ def _adjoint(case: Case, optimiser: str) -> MethodResult:
             log(f"  {u.shape[-1]} x {u.shape[-2]}, iteration {it}: J = {J:.5f}, "
                 f"projected residual {r:.3g}")
 
-    options = {"callback": cb, "maxiter": case.budget.iterations, **case.options}
+    options = {"callback": cb, "maxiter": maxiter, **case.options}
     res, J = solve_adjoint_doc(sc, method=optimiser, model=model, **options)
     phi = J.state(res.u)
     for lv in res.levels:
@@ -161,14 +162,18 @@ def doc_adjoint(case: Case) -> MethodResult:
     """
     options = dict(case.options)
     optimiser = options.pop("method", "projected_lbfgs")
-    return _adjoint(Case(case.scenario, case.model, case.budget, case.log, options), optimiser)
+    return _adjoint(Case(case.scenario, case.model, case.budget, case.log, options), optimiser,
+                    case.budget.iterations)
 
 
 @register("doc_fbsm", label="DOC (adjoint method, forward-backward sweep)", cost="adjoint",
           stage="DOC, adjoint method (fbsm)", optimiser="fbsm")
 def doc_fbsm(case: Case) -> MethodResult:
-    """DOC by the forward-backward sweep of the control condition (17)."""
-    return _adjoint(case, "fbsm")
+    """DOC by the forward-backward sweep of the control condition (17).
+
+    It gets :attr:`Budget.sweep_iterations` per level (a first-order method).
+    """
+    return _adjoint(case, "fbsm", case.budget.sweep_iterations)
 
 
 @register("static_optimum", label="Static optimum (beyond the paper)", cost="static",

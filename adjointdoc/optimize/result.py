@@ -43,6 +43,8 @@ class OptimizeResult:
         given, e.g. by a coarse-to-fine continuation).
     levels : list
         Per-level records of a coarse-to-fine solve (empty for a single grid).
+    pairs : list of (s, y)
+        The final curvature pairs of a quasi-Newton run (empty otherwise).
     """
 
     u: np.ndarray
@@ -56,6 +58,7 @@ class OptimizeResult:
     seconds: float = 0.0
     reference_residual: float = float("nan")
     levels: list = field(default_factory=list)
+    pairs: list = field(default_factory=list, repr=False)
 
     @property
     def success(self) -> bool:
