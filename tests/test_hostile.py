@@ -384,7 +384,7 @@ def test_the_key_that_drives_the_cost_is_named(key):
 
 def test_study_plan_and_guard_are_fast_for_a_million_cases():
     """A 10^6-case study is refused (or planned) from its sweep structure, in well under 10 s."""
-    from adjointdoc.studies import _cost_groups, check_study
+    from adjointdoc.studies.runner import _cost_groups, check_study
 
     t0 = time.perf_counter()
     st = _study(1000, 1000, Limits(100e9, 5e12))

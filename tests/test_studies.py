@@ -12,7 +12,7 @@ from conftest import assert_cf_file
 from adjointdoc import studies
 from adjointdoc.errors import ConfigError
 from adjointdoc.io import read_netcdf
-from adjointdoc.studies import Study, StudyError, load_study, run_study
+from adjointdoc.studies import Study, StudyError, load_study, run_study, runner
 
 TINY = """
 name = "tiny"
@@ -182,7 +182,7 @@ def test_large_study_gets_a_zarr_copy(tiny_file, tmp_path, monkeypatch):
     import xarray as xr
     from distributed import Client, LocalCluster
 
-    monkeypatch.setattr(studies, "ZARR_MIN_CASES", 8)
+    monkeypatch.setattr(runner, "ZARR_MIN_CASES", 8)
     st = load_study(tiny_file)
     out = tmp_path / "out"
     with Client(LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
@@ -210,9 +210,10 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
         return real(scenario, method, maxiter)
 
     # processes=False: the workers live in this process and see the patched function
+    # (patched where the runner submits it)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster:
-        monkeypatch.setattr(studies, "run_case", flaky)
+        monkeypatch.setattr(runner, "run_case", flaky)
         with pytest.raises(StudyError, match=r"1 of 8 cases failed.*FloatingPointError: boom"):
             run_study(st, scheduler=cluster.scheduler_address, out=out, progress=False)
         partial = read_netcdf(out / "tiny.nc")
@@ -220,7 +221,7 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
         assert np.isnan(bad.P_t) and str(bad.status.values) == "failed"
         assert int(np.isfinite(partial.P_t).sum()) == 7
         assert len(list((out / "cases").glob("*.json"))) == 7
-        monkeypatch.setattr(studies, "run_case", real)
+        monkeypatch.setattr(runner, "run_case", real)
         with Client(cluster) as client:
             ds = run_study(st, client=client, out=out, progress=False)
     assert ds.attrs["n_computed"] == 1

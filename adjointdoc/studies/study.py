@@ -1,0 +1,331 @@
+"""A study as data: :class:`Study`, the study file (:func:`load_study`) and the
+checks of its size against the machine's limits.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from adjointdoc.errors import ConfigError, did_you_mean
+from adjointdoc.scenario import Scenario, read_toml
+from adjointdoc.studies.cases import case_key
+from adjointdoc.studies.checks import (
+    _check_calibrate,
+    _check_methods,
+    _check_points,
+    _check_values,
+    _check_variants,
+)
+
+__all__ = ["Study", "load_study"]
+
+
+_STUDY_KEYS = ("name", "scenario_file", "scenario", "sweep", "variants", "calibrate", "methods",
+               "maxiter", "output", "quick")
+#: sweeps of at most this many points are checked point by point when loaded; larger
+#: ones after the resource check, so that an oversized study is refused at once
+VALIDATE_AT_LOAD = 100_000
+
+
+# ==================================================================== study
+@dataclass(frozen=True)
+class Study:
+    """A validated parameter study.
+
+    Parameters
+    ----------
+    name : str
+        Label, stored in the Dataset attributes and used for the NetCDF name.
+    base : Scenario
+        The scenario every case starts from.
+    sweep : dict of str to tuple
+        Scenario key -> values, in file order; one dimension per key, and the
+        cases are the full product.
+    variants : dict of str to dict
+        Optional: name -> scenario overrides; one more dimension, ``variant``,
+        after the swept keys (for changes that set several keys together).
+    calibrate : dict, optional
+        ``{"key": KEY, "uniform": P}``: every sweep point's scenario gets the value
+        of the float key KEY (e.g. ``speed_max_kmh``) at which the uniform baseline
+        scores P (:func:`adjointdoc.baselines.calibrate`), so that every point of
+        the study is compared at the same baseline.
+    methods : tuple of str
+        Among the registered methods, :data:`adjointdoc.methods.METHODS`.
+    maxiter : int
+        Iterations of the optimising methods (``doc_adjoint``, ``doc_mixture``,
+        ``static_optimum``); ignored by the baselines.
+    output : str
+        Output folder.
+    quick : bool
+        Whether ``base`` was built from :meth:`Scenario.quick`.
+    limits : adjointdoc.resources.Limits, optional
+        Memory and work bounds (default: the machine's); the number of cases is
+        checked against them before the sweep's points are built.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown method or scenario key, a wrong type, an empty or
+        repeated sweep list, or a sweep point that makes an invalid scenario
+        (sweeps of more than :data:`VALIDATE_AT_LOAD` points are checked point by
+        point in :func:`run_study`, after the resource check).
+    ResourceError
+        If the study has more cases than its records or their scheduling can
+        afford under ``limits``.
+    """
+
+    name: str
+    base: Scenario
+    sweep: dict = field(default_factory=dict)
+    variants: dict = field(default_factory=dict)
+    calibrate: dict | None = None
+    methods: tuple = ("uniform", "random", "doc_adjoint")
+    maxiter: int = 30
+    output: str = "study_output/study"
+    quick: bool = False
+    limits: Any = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ConfigError(f"study key name={self.name!r} must be a non-empty string")
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name) or ".." in self.name:
+            # the name becomes OUT/<name>.nc: it must not leave the output folder
+            raise ConfigError(
+                f"study key name={self.name!r} must be a plain file name (letters, digits, "
+                f"'_', '-', '.', no '/' or '..'); use e.g. name = \"pt_vs_n\""
+            )
+        if not isinstance(self.base, Scenario):
+            raise ConfigError(f"study base must be a Scenario, got {type(self.base).__name__}")
+        methods = _check_methods(self.methods)
+        object.__setattr__(self, "methods", methods)
+        if isinstance(self.maxiter, bool) or not isinstance(self.maxiter, int) \
+                or self.maxiter < 1:
+            raise ConfigError(
+                f"study key maxiter={self.maxiter!r} must be an integer >= 1 (allowed: 1 <= "
+                f"maxiter); use e.g. maxiter = 30"
+            )
+        if not isinstance(self.output, str) or not self.output:
+            raise ConfigError(
+                f"study key output={self.output!r} must be a folder name (a non-empty string)"
+            )
+        if not isinstance(self.quick, bool):
+            raise ConfigError(f"study key quick={self.quick!r} must be true or false")
+        sweep = _check_values(self.sweep, self.base)
+        object.__setattr__(self, "sweep", sweep)
+        object.__setattr__(self, "variants", _check_variants(self.variants, self.base))
+        object.__setattr__(self, "calibrate", _check_calibrate(self.calibrate, self.base))
+        _check_size(self)
+        checked = math.prod(len(v) for v in sweep.values()) <= VALIDATE_AT_LOAD
+        if checked:
+            _check_points(sweep, self.base, self.variants)
+        object.__setattr__(self, "_points_checked", checked)
+
+    # --------------------------------------------------------------- cases
+    @property
+    def dims(self) -> tuple[str, ...]:
+        """Swept keys in file order, then ``variant`` if any (the dimensions before ``case``)."""
+        return tuple(self.sweep) + (("variant",) if self.variants else ())
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Number of values per swept key (and variants), then the number of methods."""
+        variants = (len(self.variants),) if self.variants else ()
+        return tuple(len(v) for v in self.sweep.values()) + variants + (len(self.methods),)
+
+    @property
+    def n_cases(self) -> int:
+        return math.prod(self.shape)
+
+    def points(self) -> list[tuple[tuple[int, ...], dict[str, Any]]]:
+        """Every sweep point as (index tuple, {key: value}), C order.
+
+        With variants, the point also holds ``"variant": name``.
+        """
+        values = {**self.sweep, **({"variant": tuple(self.variants)} if self.variants else {})}
+        keys = self.dims
+        ranges = [range(len(values[k])) for k in keys]
+        return [(idx, {k: values[k][i] for k, i in zip(keys, idx, strict=True)})
+                for idx in itertools.product(*ranges)]
+
+    def point_scenario(self, point: dict[str, Any]) -> dict[str, Any]:
+        """The scenario (plain data) of a sweep point, variant overrides applied, uncalibrated."""
+        sc = {**self.base.to_dict(), **{k: v for k, v in point.items() if k != "variant"}}
+        if "variant" in point:
+            sc.update(self.variants[point["variant"]])
+        return sc
+
+    def validate_points(self) -> None:
+        """Check every sweep point (done at load time for sweeps up to VALIDATE_AT_LOAD)."""
+        if not self._points_checked:
+            _check_points(self.sweep, self.base, self.variants)
+            object.__setattr__(self, "_points_checked", True)
+
+    def sweep_text(self) -> str:
+        """The sweep for messages: ``"n_agents (3 values) x gamma (2 values) x 2 methods"``."""
+        parts = [f"{k} ({len(v)} values)" for k, v in self.sweep.items()]
+        if self.variants:
+            parts.append(f"variant ({len(self.variants)} values)")
+        n = len(self.methods)
+        return " x ".join([*parts, f"{n} method{'s' if n > 1 else ''}"])
+
+    def cases(self) -> list[dict[str, Any]]:
+        """Every case as plain data: ``index``, ``point``, ``scenario`` (dict), ``method``, ``key``.
+
+        ``index`` runs over the swept dimensions and then ``case`` (the methods).
+        """
+        self.validate_points()
+        out = []
+        for idx, point in self.points():
+            # the swept values are coerced and the points validated: a merge is the replace
+            sc = self.point_scenario(point)
+            if self.calibrate:
+                from adjointdoc.baselines import calibrate
+
+                key = self.calibrate["key"]
+                cal, _ = calibrate(Scenario.from_dict(sc), self.calibrate["uniform"], key)
+                sc[key] = round(getattr(cal, key), 6)
+            for m_i, method in enumerate(self.methods):
+                out.append({"index": (*idx, m_i), "point": point, "scenario": sc,
+                            "method": method, "key": case_key(sc, method, self.maxiter,
+                                                              self.quick)})
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (the base scenario in full), for the Dataset attributes."""
+        return {"name": self.name, "scenario": self.base.to_dict(),
+                "sweep": {k: list(v) for k, v in self.sweep.items()},
+                "variants": {k: dict(v) for k, v in self.variants.items()},
+                "calibrate": self.calibrate, "methods": list(self.methods),
+                "maxiter": self.maxiter, "output": self.output, "quick": self.quick}
+
+    # -------------------------------------------------------- constructors
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, root: str | Path = ".",
+                  default_name: str = "study",
+                  overrides: list[str] | tuple[str, ...] = (), limits: Any = None) -> Study:
+        """Validate a parsed study file.
+
+        Parameters
+        ----------
+        d : dict
+            The TOML tables (see the module docstring for the keys).
+        root : path
+            Folder that a relative ``scenario_file`` is resolved against.
+        default_name : str
+            Name when ``d`` has none (the file's stem).
+        overrides : list of str
+            ``key=value`` scenario overrides applied to the base scenario (the
+            sweep still sets the swept keys).
+        limits : adjointdoc.resources.Limits, optional
+        """
+        if not isinstance(d, dict):
+            raise ConfigError(f"a study must be a TOML table, got {type(d).__name__}")
+        for key in d:
+            if key not in _STUDY_KEYS:
+                extra = did_you_mean(key, _STUDY_KEYS, sentence=True)
+                raise ConfigError(
+                    f"unknown study key {key!r}.{extra} Allowed keys: {', '.join(_STUDY_KEYS)}"
+                )
+        quick = d.get("quick", False)
+        if not isinstance(quick, bool):
+            raise ConfigError(f"study key quick={quick!r} must be true or false")
+        table: dict[str, Any] = {}
+        sfile = d.get("scenario_file")
+        if sfile is not None:
+            if not isinstance(sfile, str):
+                raise ConfigError(
+                    f"study key scenario_file={sfile!r} must be a path string (relative to "
+                    f"the study file)"
+                )
+            p = Path(sfile) if Path(sfile).is_absolute() else Path(root) / sfile
+            if not p.exists():
+                raise ConfigError(
+                    f"study key scenario_file={sfile!r}: {str(p)!r} does not exist; give a "
+                    f"path relative to the study file"
+                )
+            table.update(read_toml(p, "scenario file"))
+        inline = d.get("scenario", {})
+        if not isinstance(inline, dict):
+            raise ConfigError(
+                f"study key scenario={inline!r} must be a table ([scenario] with scenario keys)"
+            )
+        table.update(inline)
+        base = _base_scenario(table, quick)
+        if overrides:
+            base = base.with_overrides(list(overrides))
+        sweep = d.get("sweep", {})
+        if not isinstance(sweep, dict):
+            raise ConfigError(
+                f"study key sweep={sweep!r} must be a table ([sweep] mapping scenario keys to "
+                f"lists of values)"
+            )
+        return cls(name=d.get("name", default_name), base=base, sweep=sweep,
+                   variants=d.get("variants", {}), calibrate=d.get("calibrate"),
+                   methods=d.get("methods", cls.methods), maxiter=d.get("maxiter", cls.maxiter),
+                   output=d.get("output", f"study_output/{d.get('name', default_name)}"),
+                   quick=quick, limits=limits)
+
+    @classmethod
+    def from_toml(cls, path: str | Path,
+                  overrides: list[str] | tuple[str, ...] = ()) -> Study:
+        """Read and validate a study file (see :meth:`from_dict`)."""
+        return load_study(path, overrides)
+
+
+def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = (),
+               limits: Any = None) -> Study:
+    """Read a study TOML file.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, is not TOML, or fails validation.
+    """
+    p = Path(path)
+    try:
+        missing = not p.exists()
+    except OSError:  # e.g. a name too long: read_toml says so
+        missing = False
+    if missing:
+        raise ConfigError(f"study file {str(p)!r} does not exist; give the path of a .toml file")
+    d = read_toml(p, "study file")
+    return Study.from_dict(d, root=p.parent, default_name=p.stem, overrides=overrides,
+                           limits=limits)
+
+
+def _base_scenario(table: dict[str, Any], quick: bool) -> Scenario:
+    # from_dict first, so that unknown keys and wrong types get the ConfigError
+    # wording even when quick defaults are layered underneath.
+    sc = Scenario.from_dict(table)
+    if not quick:
+        return sc
+    full, small = Scenario().to_dict(), Scenario.quick().to_dict()
+    reduced = {k: v for k, v in small.items() if v != full[k]}
+    return Scenario.from_dict({**reduced, **table})
+
+
+def _check_size(study: Study) -> None:
+    """The study's records and their scheduling fit the limits (before any point is built)."""
+    from adjointdoc import resources
+    from adjointdoc.errors import ResourceError
+
+    limits = study.limits or resources.Limits.default()
+    n = study.n_cases
+    memory = n * resources.BYTES_PER_CASE
+    work = n * resources.NS_TASK
+    if memory > limits.memory_bytes or work > limits.work:
+        what = (f"records of about {memory / resources.GB:.3g} GB, above the memory limit of "
+                f"{limits.memory_bytes / resources.GB:.3g} GB ({limits.memory_source})"
+                if memory > limits.memory_bytes else
+                f"a scheduling overhead of about {work:.3g} operations alone, above the work "
+                f"limit of {limits.work:.3g}")
+        option = "--max-memory-gb" if memory > limits.memory_bytes else "--max-work"
+        raise ResourceError(
+            f"the study has {n} cases (sweep: {study.sweep_text()}), with {what}; shorten "
+            f"the sweep or split it into several studies, or raise the limit with {option}"
+        )
