@@ -303,11 +303,11 @@ def test_classical_small_solve_and_crossover():
 def test_classical_without_casadi(monkeypatch):
     import sys
 
-    from adjointdoc import classical
+    from adjointdoc.classical.solve import _casadi
 
     monkeypatch.setitem(sys.modules, "casadi", None)
     with pytest.raises(ConfigError, match=r"pip install adjointdoc\[classical\]"):
-        classical._casadi()
+        _casadi()
 
 
 # --------------------------------------------------------------- plot script
