@@ -704,7 +704,7 @@ def test_no_eval_exec_or_pickle_on_user_input():
     # the one np.load in the package refuses pickled objects explicitly
     ck = (ROOT / "adjointdoc" / "checkpoint.py").read_text()
     assert "np.load(path, allow_pickle=False)" in ck
-    src = (ROOT / "adjointdoc" / "scenario.py").read_text()
+    src = (ROOT / "adjointdoc" / "scenario" / "files.py").read_text()
     assert "tomllib.loads" in src and "import toml\n" not in src
 
 

@@ -1,0 +1,41 @@
+"""The reconstructed Section VI scenario and its baseline sensor densities.
+
+:class:`Scenario` holds every number of the paper's application example (N = 50
+AUVs, r = 4 km, gamma = 3, a 90 km x 82.51 km region, T = 12 h, Dt = 10 min,
+z = 20 mixture components) together with the values the paper leaves open
+(target speeds, observation window, heading model, AUV speed, sigma, grid). Each
+open value and the reason for it is documented in ``docs/scenario.md``.
+
+The baselines of Table I are built here as well: :func:`random_mixture_density`
+(constant mixture with seeded random means and weights, also the DOC starting
+point) and :func:`uniform_mixture_density` (20 equal components on a 5 x 4 grid).
+
+Modules: :mod:`~adjointdoc.scenario.model` (the Scenario),
+:mod:`~adjointdoc.scenario.bounds` (the admissible values),
+:mod:`~adjointdoc.scenario.files` (TOML) and :mod:`~adjointdoc.scenario.mixtures`.
+"""
+
+from adjointdoc.choices import DETECTION_FORMS, LIMITERS, SCHEMES, STEPPERS
+from adjointdoc.scenario.bounds import BOUNDS, INT64_MAX
+from adjointdoc.scenario.files import read_toml
+from adjointdoc.scenario.mixtures import (
+    gaussian_mixture,
+    random_mixture_density,
+    uniform_mixture_density,
+)
+from adjointdoc.scenario.model import QUICK_RESOLUTION, Scenario
+
+__all__ = [
+    "Scenario",
+    "SCHEMES",
+    "LIMITERS",
+    "STEPPERS",
+    "DETECTION_FORMS",
+    "BOUNDS",
+    "INT64_MAX",
+    "read_toml",
+    "gaussian_mixture",
+    "random_mixture_density",
+    "uniform_mixture_density",
+    "QUICK_RESOLUTION",
+]

@@ -1,0 +1,281 @@
+"""The :class:`Scenario`: every number of the Section VI example and the values
+the paper leaves open, validated on construction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from adjointdoc.atomic import atomic_write_text
+from adjointdoc.choices import DETECTION_FORMS, check_choice
+from adjointdoc.discretization import Discretization
+from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
+from adjointdoc.grid import Grid
+from adjointdoc.scenario.bounds import _check_bounds, _check_combinations, _coerce
+from adjointdoc.scenario.files import read_toml
+
+__all__ = ["Scenario"]
+
+
+#: the reduced grid and quadrature of :meth:`Scenario.quick` (and of ``Budget.quick()``)
+QUICK_RESOLUTION = {"nx": 48, "ny": 44, "n_headings": 8, "n_speeds": 2, "kernel_supersample": 4}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Configuration of the cooperative track-detection example (paper Section VI).
+
+    Parameters
+    ----------
+    n_agents : int
+        Number of sensors N (paper: 50).
+    sensor_range_km : float
+        Detection range r, km (paper: 4).
+    gamma : int
+        Distinct detections needed to declare a track (paper: 3).
+    Lx, Ly : float
+        Region extent, km (paper: 90 x 82.51).
+    horizon_hours : float
+        Search horizon T, h (paper: 12).
+    interval_minutes : float
+        Control interval Dt, min (paper: 10).
+    sensor_step_seconds : float
+        Update step of the microscopic (agent) layer, s (paper: 10).
+    n_components : int
+        Gaussian mixture components z (paper: 20).
+    component_sigma_km : float
+        Fixed standard deviation of each mixture component, km (open; 9 km).
+    u_max_kmh : float
+        Largest agent speed, km/h (open; 6.5 km/h = 1.8 m/s, an AUV cruising speed).
+    nx, ny : int
+        Scenario grid (open; 128 x 128).
+    speed_min_kmh, speed_max_kmh : float
+        Target speed range, V ~ U[Vmin, Vmax], km/h (open; calibrated).
+    window_hours : float
+        Observation window tau of one target track, h; a whole number of
+        intervals (open; calibrated).
+    window_stride_intervals : int
+        Control intervals between consecutive window starts; 0 means one window
+        length, so that the windows tile the horizon.
+    heading_modes : int
+        Von Mises components of the heading PDF.
+    heading_kappa : float
+        Concentration of each heading component (0 = uniform).
+    heading_drift_rad_per_sqrt_hour : float
+        Random-walk step of each mode's mean direction, rad per sqrt(hour).
+    heading_turn_deg_per_hour : float
+        Steady turn of each mode's mean direction, degrees per hour (positive
+        counter-clockwise; 0 = no steady turn).
+    n_headings : int
+        Heading quadrature nodes, equispaced on [0, 2 pi); even.
+    n_speeds : int
+        Gauss-Legendre speed nodes on [Vmin, Vmax].
+    kernel_supersample : int
+        Sub-samples per cell and direction used to rasterise the detection kernels.
+    seed : int
+        Seed of the heading model and of the random baseline.
+    scheme, limiter, stepper : str
+        Transport discretisation, used by the transport solver.
+    detection_form : str
+        ``"poisson"`` (paper eq. 29) or ``"binomial"`` (exact Bernoulli trials).
+    control_effort : float
+        Weight eps of the control-effort regulariser, >= 0.
+
+    Raises
+    ------
+    ValidationError
+        On any value outside its allowed range, naming the value and the fix.
+    ConfigError
+        On an unknown name for a strategy field (scheme, limiter, ...).
+    """
+
+    n_agents: int = 50
+    sensor_range_km: float = 4.0
+    gamma: int = 3
+    Lx: float = 90.0
+    Ly: float = 82.51
+    horizon_hours: float = 12.0
+    interval_minutes: float = 10.0
+    sensor_step_seconds: float = 10.0
+    n_components: int = 20
+    component_sigma_km: float = 9.0
+    u_max_kmh: float = 6.5
+    nx: int = 128
+    ny: int = 128
+    speed_min_kmh: float = 10.0
+    speed_max_kmh: float = 32.1
+    window_hours: float = 2.0
+    window_stride_intervals: int = 0
+    heading_modes: int = 1
+    heading_kappa: float = 8.0
+    heading_drift_rad_per_sqrt_hour: float = 0.45
+    heading_turn_deg_per_hour: float = 0.0
+    n_headings: int = 16
+    n_speeds: int = 3
+    kernel_supersample: int = 6
+    seed: int = 2024
+    scheme: str = "muscl"
+    limiter: str = "vanleer"
+    stepper: str = "ssprk2"
+    detection_form: str = "poisson"
+    control_effort: float = 1e-5
+
+    # ---------------------------------------------------------------- checks
+    def __post_init__(self) -> None:
+        types = _field_types()
+        for f in fields(self):
+            v = getattr(self, f.name)
+            want = types[f.name]
+            object.__setattr__(self, f.name, _coerce(f.name, v, want, ValidationError))
+        _check_bounds(self)
+        _check_combinations(self)
+        # the transport names are the Discretization's to check; a scenario file names them
+        try:
+            self.discretization  # noqa: B018 (built for its check)
+        except ValidationError as e:
+            raise ConfigError(str(e)) from None
+        check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
+
+    # ------------------------------------------------------------ properties
+    @property
+    def interval_hours(self) -> float:
+        """Control interval Dt, h."""
+        return self.interval_minutes / 60.0
+
+    @property
+    def n_intervals(self) -> int:
+        """Number of control intervals K = T / Dt."""
+        return int(round(self.horizon_hours / self.interval_hours))
+
+    @property
+    def window_intervals(self) -> int:
+        """Intervals per observation window M = tau / Dt."""
+        return int(round(self.window_hours / self.interval_hours))
+
+    @property
+    def window_stride(self) -> int:
+        """Intervals between window starts (the resolved ``window_stride_intervals``)."""
+        return self.window_stride_intervals or self.window_intervals
+
+    @property
+    def discretization(self) -> Discretization:
+        """The transport :class:`~adjointdoc.discretization.Discretization` of the scenario."""
+        return Discretization(self.scheme, self.limiter, self.stepper)
+
+    @property
+    def grid(self) -> Grid:
+        """The scenario :class:`~adjointdoc.grid.Grid`."""
+        return Grid(self.nx, self.ny, self.Lx, self.Ly)
+
+    # ---------------------------------------------------------- constructors
+    @classmethod
+    def quick(cls, **overrides: Any) -> Scenario:
+        """A reduced scenario for smoke tests: 48 x 44 grid, coarse quadrature.
+
+        The physics (N, r, gamma, region, horizon, Dt, tau, V) is unchanged; only
+        the resolution drops, so P_t of the baselines stays within a few per cent.
+        """
+        return cls(**{**QUICK_RESOLUTION, **overrides})
+
+    @classmethod
+    def two_lanes(cls, **overrides: Any) -> Scenario:
+        """The earlier calibration: two broad heading modes that drift slowly.
+
+        Two von Mises modes (Dirichlet proportions) of concentration 2, drifting
+        by 0.3 rad per sqrt(h), with Vmax = 33 km/h (uniform P_t 0.3008). The
+        default :class:`Scenario` reads the paper's heading law as one
+        concentrated mode that wanders (see ``docs/scenario.md``); this reading is
+        kept for comparison.
+        """
+        base = dict(heading_modes=2, heading_kappa=2.0, heading_drift_rad_per_sqrt_hour=0.3,
+                    speed_max_kmh=33.0)
+        base.update(overrides)
+        return cls(**base)
+
+    def replace(self, **overrides: Any) -> Scenario:
+        """Copy with fields replaced (``dataclasses.replace`` with key checking)."""
+        _check_keys(overrides)
+        return dataclasses.replace(self, **overrides)
+
+    def with_overrides(self, items: list[str] | tuple[str, ...]) -> Scenario:
+        """Copy with ``"key=value"`` strings applied, values parsed to the field type.
+
+        Examples
+        --------
+        >>> Scenario().with_overrides(["gamma=2", "detection_form=binomial"]).gamma
+        2
+        """
+        types = _field_types()
+        out: dict[str, Any] = {}
+        for item in items:
+            if "=" not in item:
+                raise ConfigError(
+                    f"override {item!r} is not of the form key=value (e.g. 'n_agents=40')"
+                )
+            key, raw = (s.strip() for s in item.split("=", 1))
+            _check_keys({key: None})
+            want = types[key]
+            try:
+                if want is int:
+                    val: Any = int(raw)
+                elif want is float:
+                    val = float(raw)
+                else:
+                    val = raw.strip("'\"")
+            except ValueError:
+                raise ConfigError(
+                    f"override {key}={raw!r} cannot be parsed as {want.__name__}"
+                ) from None
+            out[key] = val
+        return self.replace(**out)
+
+    # ------------------------------------------------------------ conversion
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data description (all fields), for TOML and dataset attributes."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Scenario:
+        """Build from a mapping; missing keys take the defaults.
+
+        Raises
+        ------
+        ConfigError
+            On an unknown key (with the closest allowed key) or a value of the
+            wrong type (naming key, value and expected type).
+        """
+        if not isinstance(d, dict):
+            raise ConfigError(f"scenario must be a mapping of field names, got {type(d).__name__}")
+        _check_keys(d)
+        types = _field_types()
+        clean = {k: _coerce(k, v, types[k], ConfigError) for k, v in d.items()}
+        return cls(**clean)
+
+    def to_toml(self, path: str | Path) -> None:
+        """Write all fields to a TOML file (a flat table)."""
+        import tomli_w
+
+        atomic_write_text(path, tomli_w.dumps(self.to_dict()))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Scenario:
+        """Read a TOML file written by :meth:`to_toml` (or a hand-written subset)."""
+        return cls.from_dict(read_toml(path, "scenario file"))
+
+
+def _field_types() -> dict[str, type]:
+    # The defaults fix the type of each field; annotations are strings here.
+    return {f.name: type(f.default) for f in fields(Scenario)}
+
+
+def _check_keys(d: dict[str, Any]) -> None:
+    allowed = [f.name for f in fields(Scenario)]
+    for key in d:
+        if key not in allowed:
+            extra = did_you_mean(key, allowed, sentence=True)
+            raise ConfigError(
+                f"unknown scenario key {key!r}.{extra} Allowed keys: {', '.join(allowed)}"
+            )
