@@ -199,8 +199,10 @@ def _command_line() -> str:
     """The command line of this process, as a shell would take it back."""
     argv = list(sys.argv) or [""]
     prog = Path(argv[0])
-    # ``python -m adjointdoc.cli`` and the console script are the same command
-    name = "adjointdoc" if prog.parent.name == "adjointdoc" else (prog.name or "python")
+    # ``python -m adjointdoc.cli`` (argv[0] is adjointdoc/cli/__main__.py) and the
+    # console script are the same command
+    module = prog.parent.name == "adjointdoc" or prog.parts[-3:-1] == ("adjointdoc", "cli")
+    name = "adjointdoc" if module else (prog.name or "python")
     return shlex.join([name, *argv[1:]])
 
 

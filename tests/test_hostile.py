@@ -457,7 +457,7 @@ def test_unexpected_exception_is_one_line_with_the_traceback_in_a_file(monkeypat
     def broken(args):
         raise RuntimeError("something\nthat spans lines")
 
-    monkeypatch.setattr(cli, "cmd_verify", broken)
+    monkeypatch.setattr(cli.parser, "cmd_verify", broken)  # where the parser binds it
     monkeypatch.setattr(sys, "argv", ["adjointdoc", "verify"])
     assert cli.main(["verify"]) == cli.EXIT_INTERNAL == 4
     err = capsys.readouterr().err.strip().splitlines()
@@ -479,7 +479,7 @@ def test_interrupt_before_the_first_checkpoint_does_not_point_at_one(tmp_path, m
     def interrupted(*a):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_solve", interrupted)
+    monkeypatch.setattr(cli.commands, "_solve", interrupted)
     out = tmp_path / "out"
     assert cli.main(["run", *TINY, "--out", str(out), "--checkpoint-every", "7"]) == 130
     err = capsys.readouterr().err

@@ -1,0 +1,268 @@
+"""The subcommands: ``paper``, ``verify``, ``run``, ``evaluate``, ``plot``,
+``animate`` and ``study``, each a function of the parsed arguments.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from adjointdoc.cli.checks import (
+    _at_least,
+    _checked_path,
+    _exists,
+    _limits,
+    _lock,
+    _refuse_existing,
+)
+from adjointdoc.cli.codes import EXIT_FAIL, EXIT_OK
+
+# ----------------------------------------------------------------- commands
+
+
+def cmd_paper(args) -> int:
+    from adjointdoc.locking import check_owner, prepare_folder
+    from adjointdoc.paper import run_paper
+
+    out = prepare_folder(args.out)
+    with _lock(out, "paper"):
+        # paper replaces its own earlier outputs, never another command's
+        check_owner(out, "paper", args.overwrite)
+        s = run_paper(out, quick=args.quick, overwrite=True)
+    print(f"Table I ({out / 'table1.md'}):")
+    print((out / "table1.md").read_text())
+    print(f"total {s['total_seconds']:.1f} s")
+    return EXIT_OK
+
+
+def cmd_verify(args) -> int:
+    from adjointdoc.battery import run_battery
+
+    rows = run_battery(quick=args.quick)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        w = max(len(r["check"]) for r in rows)
+        print(f"{'check':<{w}}  {'value':>12}  {'threshold':>12}  pass")
+        for r in rows:
+            print(f"{r['check']:<{w}}  {r['value']:>12.4g}  {r['threshold']:>12.4g}  "
+                  f"{'yes' if r['passed'] else 'NO'}")
+        print(f"{sum(r['passed'] for r in rows)}/{len(rows)} checks passed")
+    return EXIT_OK if all(r["passed"] for r in rows) else EXIT_FAIL
+
+
+def _load_scenario(path: str, overrides: list[str]):
+    from adjointdoc.errors import ConfigError
+    from adjointdoc.scenario import Scenario
+
+    if path and "=" in path and not _exists(path):
+        # argparse binds the first positional to the scenario file, so
+        # ``run n_agents=40`` means an override, not a file called "n_agents=40"
+        overrides = [path, *overrides]
+        path = ""
+    if path and not _exists(_checked_path("scenario file", path)):
+        raise ConfigError(
+            f"scenario file {path!r} does not exist; give the path of a TOML file, or omit it "
+            f"to use the paper's Section VI scenario"
+        )
+    sc = Scenario.from_toml(path) if path else Scenario()
+    return sc.with_overrides(overrides) if overrides else sc
+
+
+def _check_run(args, sc) -> None:
+    """Every argument of ``run``, and the run's memory and work, before anything is written."""
+    from adjointdoc import resources
+    from adjointdoc.errors import ValidationError
+
+    _at_least("--maxiter", args.maxiter, 1, "optimiser iterations")
+    _at_least("--checkpoint-every", args.checkpoint_every, 1, "iterations between checkpoints")
+    if args.method == "fbsm" and sc.control_effort == 0:
+        raise ValidationError(
+            "--method fbsm needs a positive effort weight, but the scenario has "
+            "control_effort=0; set e.g. control_effort=1e-5 (FBSM solves dH/du = 0, which "
+            "has no pointwise solution without the effort term) or use --method projected_lbfgs"
+        )
+    est = resources.estimate_run(sc, args.method, args.maxiter)
+
+    def again(d, opts):
+        return resources.estimate_run(d, args.method, (opts or {}).get("maxiter", args.maxiter))
+
+    resources.check(est, _limits(args), scenario=sc, estimate_of=again,
+                    options={"maxiter": (args.maxiter, 200)})
+
+
+CHECKPOINT = "checkpoint.npz"
+
+
+def _run_title(args) -> str:
+    """What ``run`` solved, for the CF title of solution.nc (and the plot made from it)."""
+    given = [args.scenario, *args.overrides] if args.scenario else list(args.overrides)
+    files = [a for a in given if Path(a).is_file()]
+    overrides = [a for a in given if a not in files]
+    what = f"scenario {Path(files[0]).name}" if files else "the Section VI scenario"
+    if overrides:
+        what += f" ({', '.join(overrides)})"
+    return f"Adjoint DOC of {what}: maximise P_t by {args.method}"
+
+
+def cmd_run(args) -> int:
+    from adjointdoc.errors import OutputError, ValidationError
+    from adjointdoc.locking import check_owner, prepare_folder
+
+    sc = _load_scenario(args.scenario, args.overrides)
+    _check_run(args, sc)
+    ckpt = Path(args.out) / CHECKPOINT
+    if args.resume and not ckpt.is_file():
+        raise ValidationError(
+            f"--resume: {str(ckpt)!r} does not exist; there is no interrupted run in "
+            f"{args.out!r} to continue, so run without --resume"
+        )
+    out = prepare_folder(args.out)
+    with _lock(out, "run"):
+        # checked under the lock: another run may have finished meanwhile
+        check_owner(out, "run", args.overwrite)
+        _refuse_existing(out, args.out, "solution.nc", args.overwrite)
+        if ckpt.is_file() and not (args.resume or args.overwrite):
+            raise OutputError(
+                f"{args.out!r} holds {CHECKPOINT} from an interrupted run; pass --resume to "
+                f"continue it or --overwrite to start again"
+            )
+        return _solve(args, sc, out, ckpt)
+
+
+def _solve(args, sc, out: Path, ckpt: Path) -> int:
+    from adjointdoc.atomic import atomic_write_text
+    from adjointdoc.detection import TargetModel
+    from adjointdoc.io import write_netcdf
+    from adjointdoc.methods import Budget, Case, get_method
+    from adjointdoc.optimize import Checkpointing
+    from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
+
+    model = TargetModel.from_scenario(sc)
+    progress = RunProgress(args.maxiter, label=args.method)
+
+    def level(i, n, J):
+        # each grid of the continuation gets its own set-up line, counter and P_t
+        progress.new_level(f"grid {i + 1}/{n}: {J.problem.grid.nx} x {J.problem.grid.ny}")
+        progress.probability = probability_tracker(J)
+
+    checkpointing = Checkpointing(ckpt, every=args.checkpoint_every,
+                                  resume=ckpt if args.resume else None)
+    try:
+        found = get_method("doc_adjoint")(Case(
+            sc, model, Budget(iterations=args.maxiter),
+            options={"method": args.method, "levels": args.levels, "callback": progress,
+                     "on_level": level, "checkpointing": checkpointing}))
+    finally:
+        progress.close()
+    res, J, P = found.solution, found.functional, found.P_t
+    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P, title=_run_title(args))
+    ds = ds.assign(model.to_dataset_vars())
+    ds.attrs.update(model.to_attrs())
+    write_netcdf(ds, out / "solution.nc")
+    summary = {"P_t": P, "J": res.J, "status": res.status, "message": res.message,
+               "iterations": res.n_iter, "projected_residual": res.residual,
+               "relative_residual": res.relative_residual, "seconds": res.seconds,
+               "levels": [vars(lv) for lv in res.levels], "scenario": sc.to_dict()}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    # solution.nc now holds everything the checkpoint did
+    ckpt.unlink(missing_ok=True)
+    print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations, "
+          f"{format_seconds(progress.seconds)}); wrote {out}")
+    return EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    from adjointdoc import resources
+    from adjointdoc.detection import evaluate_dataset
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.solution_check import validate_solution
+
+    ds = read_netcdf(args.file, require=("density", "heading_pdf"))
+    sizes = validate_solution(ds, args.file)
+    resources.check(resources.estimate_evaluation(sizes), _limits(args))
+    result = evaluate_dataset(ds, form=args.form)
+    if args.json:
+        print(json.dumps(result, indent=1, default=float))
+    else:
+        for k, v in result.items():
+            print(f"{k}: {v}")
+    return EXIT_OK
+
+
+def _plot_target(output: str | None, source: str) -> Path:
+    """The figure path: a known image extension, in a folder that can be written."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from adjointdoc.errors import OutputError, ValidationError
+
+    option = "-o" if output else "the default output (FILE with .png)"
+    out = Path(output) if output else Path(source).with_suffix(".png")
+    formats = sorted(FigureCanvasBase.get_supported_filetypes())
+    if out.is_dir():
+        raise OutputError(f"{option} {str(out)!r} is a folder; give a file name such as "
+                          f"{str(out / 'figure.png')!r}")
+    ext = out.suffix.lower().lstrip(".")
+    if not ext:
+        raise ValidationError(f"{option} {str(out)!r} has no file extension, which picks the "
+                              f"image format; add one of {formats} (e.g. "
+                              f"{str(out.with_suffix('.png'))!r})")
+    if ext not in formats:
+        raise ValidationError(f"{option} {str(out)!r}: '.{ext}' is not an image format "
+                              f"matplotlib writes; use one of {formats}")
+    parent = out.parent
+    while not parent.exists():  # save_figure creates the missing folders
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"cannot create the folder of {option} {str(out)!r}: "
+                          f"{str(parent)!r} is a file")
+
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write {option} {str(out)!r}: the folder {str(parent)!r} is "
+                          f"not writable; choose another path")
+    return out
+
+
+def cmd_plot(args) -> int:
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.plotting import plot_dataset
+
+    _plot_target(args.output, args.file)  # before reading: a bad path fails at once
+    ds = read_netcdf(args.file)
+    if "density" not in ds.variables and "x" not in ds.data_vars:
+        from adjointdoc.errors import ValidationError
+
+        raise ValidationError(
+            f"{args.file!r} holds neither a density (solution file) nor agent tracks; "
+            f"give a file written by adjointdoc"
+        )
+    out = _plot_target(args.output, args.file)
+    plot_dataset(ds, out)
+    print(f"wrote {out}")
+    return EXIT_OK
+
+
+def cmd_animate(args) -> int:
+    from adjointdoc.animation import animation_frames, write_animation
+    from adjointdoc.io import read_netcdf
+
+    ds = read_netcdf(args.file, require=("density",))
+    agents = read_netcdf(args.agents, require=("x", "y")) if args.agents else None
+    out = Path(args.output) if args.output else Path(args.file).with_suffix(".gif")
+    write_animation(ds, agents, out, fps=args.fps, max_frames=args.max_frames)
+    n = len(animation_frames(ds.sizes["time"], args.max_frames))
+    print(f"wrote {out} ({n} frames, {out.stat().st_size / 1e6:.2f} MB)")
+    return EXIT_OK
+
+
+def cmd_study(args) -> int:
+    from adjointdoc.io import read_netcdf
+    from adjointdoc.studies import run_study_file, summary_table
+
+    out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
+                         out=args.out, overrides=args.overrides, limits=_limits(args),
+                         plan=lambda line: print(line, flush=True))
+    print(summary_table(read_netcdf(out)))
+    print(f"wrote {out}")
+    return EXIT_OK

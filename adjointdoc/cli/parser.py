@@ -1,0 +1,141 @@
+"""The argument parser of the command line (its choices from their one definition).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from adjointdoc.cli.codes import EXIT_INPUT
+from adjointdoc.cli.commands import (
+    CHECKPOINT,
+    cmd_animate,
+    cmd_evaluate,
+    cmd_paper,
+    cmd_plot,
+    cmd_run,
+    cmd_study,
+    cmd_verify,
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors (exit 2), like every other adjointdoc error."""
+
+    def error(self, message: str):
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+# -------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    # the parser's choices come from their one definition; imported here, not at the
+    # top, so that importing the command line module stays free of NumPy
+    from adjointdoc import animation
+    from adjointdoc.choices import DETECTION_FORMS
+    from adjointdoc.optimize import METHODS as OPTIMISERS
+
+    p = _Parser(
+        prog="adjointdoc",
+        description="Distributed optimal control of agent densities by the adjoint method.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("paper", help="regenerate Fig. 1, Fig. 3 and Table I")
+    s.add_argument("--out", default="paper_output", help="output folder (default paper_output)")
+    s.add_argument("--quick", action="store_true",
+                   help="reduced grid, quadrature and Monte Carlo, a smoke run of a few minutes "
+                        "instead of the full run (default: off)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="write into a folder that holds another command's outputs (default: "
+                        "off, refuse)")
+    s.set_defaults(func=cmd_paper)
+
+    s = sub.add_parser("verify", help="run the verification battery (dot, Taylor, LQ, ...)")
+    s.add_argument("--json", action="store_true",
+                   help="print a JSON list of checks (default: off, a table)")
+    s.add_argument("--quick", action="store_true",
+                   help="skip the slower checks (default: off, run them all)")
+    s.set_defaults(func=cmd_verify)
+
+    s = sub.add_parser("run", help="solve a scenario by the adjoint method")
+    s.add_argument("scenario", nargs="?", default="",
+                   help="scenario TOML file (default: the paper's Section VI)")
+    s.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="scenario overrides (default: none)")
+    s.add_argument("--out", required=True,
+                   help="output folder for solution.nc and summary.json (required, no default)")
+    s.add_argument("--method", default="projected_lbfgs",
+                   choices=list(OPTIMISERS),
+                   help="optimiser: projected_lbfgs on the speed disk, fbsm (needs "
+                        "control_effort > 0), projected_gradient, or lbfgsb on the "
+                        "non-admissible box (default projected_lbfgs)")
+    s.add_argument("--maxiter", type=int, default=200, metavar="N",
+                   help="at most N iterations per grid level; the solve stops on its "
+                        "tolerance first (default 200)")
+    s.add_argument("--levels", type=int, default=None, metavar="L",
+                   help="coarse-to-fine grid levels, 1 for the scenario grid only "
+                        "(default: halvings down to 10 cells a side)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace an existing solution (default: off, refuse)")
+    s.add_argument("--resume", action="store_true",
+                   help=f"continue an interrupted run from OUT/{CHECKPOINT} (default: off)")
+    s.add_argument("--checkpoint-every", type=int, default=5, metavar="N",
+                   help=f"write OUT/{CHECKPOINT} every N iterations (default 5)")
+    _limit_options(s)
+    s.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("study", help="run a parameter study (on Dask)")
+    s.add_argument("study", help="study TOML file")
+    s.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="base scenario overrides (default: none)")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
+                        "(default: none, an embedded LocalCluster)")
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes of the embedded LocalCluster (default: the cores "
+                        "available, at most one per case to run)")
+    s.add_argument("--out", help="output folder (default: from the study file)")
+    _limit_options(s)
+    s.set_defaults(func=cmd_study)
+
+    s = sub.add_parser("plot", help="plot a solution or agents NetCDF file")
+    s.add_argument("file", help="solution or agents NetCDF file")
+    s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
+    s.set_defaults(func=cmd_plot)
+
+    s = sub.add_parser("animate", help="animate a solution file, its agents moving over it")
+    s.add_argument("file", help="solution NetCDF file (density on time, y, x)")
+    s.add_argument("--agents", metavar="AGENTS.nc",
+                   help="agents NetCDF file of the same run (default: none, the density only)")
+    s.add_argument("-o", "--output", metavar="OUT.gif|OUT.mp4",
+                   help="animation file: .gif (Pillow) or .mp4 (needs ffmpeg) "
+                        "(default: FILE with .gif)")
+    s.add_argument("--fps", type=int, default=animation.FPS,
+                   help=f"frames per second (default {animation.FPS})")
+    s.add_argument("--max-frames", type=int, default=animation.MAX_FRAMES, metavar="N",
+                   help=f"at most N frames, evenly spread over the horizon "
+                        f"(default {animation.MAX_FRAMES})")
+    s.set_defaults(func=cmd_animate)
+
+    s = sub.add_parser("evaluate", help="P_t of a stored density")
+    s.add_argument("file", help="solution NetCDF file written by run or paper")
+    s.add_argument("--form", choices=list(DETECTION_FORMS), default=None,
+                   help="detection form (default: the one stored in the file)")
+    s.add_argument("--json", action="store_true",
+                   help="print JSON (default: off, one line per value)")
+    _limit_options(s)
+    s.set_defaults(func=cmd_evaluate)
+    return p
+
+
+def _limit_options(s: argparse.ArgumentParser) -> None:
+    from adjointdoc.resources import DEFAULT_MAX_WORK, MEMORY_FRACTION
+
+    s.add_argument("--max-memory-gb", type=float, default=None, metavar="GB",
+                   help=f"largest planned peak memory (default: {MEMORY_FRACTION:g} of the "
+                        f"machine's memory)")
+    s.add_argument("--max-work", type=float, default=None, metavar="OPS",
+                   help=f"largest planned work in operations of ~1 ns (default "
+                        f"{DEFAULT_MAX_WORK:.0e})")
