@@ -28,7 +28,8 @@ whose density is the real transport of phi_0.
 
 Modules: :mod:`~adjointdoc.mixture.series` (the map and its derivatives),
 :mod:`~adjointdoc.mixture.recovery` (velocities and the flight),
-:mod:`~adjointdoc.mixture.nlp` (the paper's NLP), :mod:`~adjointdoc.mixture.flyable`.
+:mod:`~adjointdoc.mixture.nlp` (the paper's NLP, its result in :mod:`~adjointdoc.mixture.result`),
+:mod:`~adjointdoc.mixture.flyable`.
 
 Public entry points: :func:`initial_mixture`, :func:`mixture_series`,
 :func:`mixture_jvp`, :func:`mixture_vjp`, :func:`knot_matrix`,
@@ -39,7 +40,7 @@ Public entry points: :func:`initial_mixture`, :func:`mixture_series`,
 """
 
 from adjointdoc.mixture.flyable import FlyableResult, solve_flyable_mixture
-from adjointdoc.mixture.nlp import MixtureResult, solve_mixture
+from adjointdoc.mixture.nlp import solve_mixture
 from adjointdoc.mixture.recovery import (
     RealisedPath,
     VelocityRecovery,
@@ -47,6 +48,7 @@ from adjointdoc.mixture.recovery import (
     recover_velocity,
     transport_residual,
 )
+from adjointdoc.mixture.result import MixtureResult
 from adjointdoc.mixture.series import (
     barycentric_velocity,
     initial_mixture,
