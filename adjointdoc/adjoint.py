@@ -68,6 +68,7 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     cotangents accumulate over the substeps and map back to the cells with the
     transpose of the cell-to-face average (``faces_from_cells_adjoint``).
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels import transport as kt
 
     g = problem.grid

@@ -15,6 +15,7 @@ are subsampled (``max_frames``, ``max_agents``) to keep files small.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 from adjointdoc.errors import OutputError, ValidationError
@@ -54,6 +55,7 @@ def _check_inputs(ds, agents) -> None:
 
 
 def _positive_int(name: str, value, low: int) -> int:
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
     import numpy as np
 
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
@@ -68,6 +70,7 @@ def animation_frames(n_times: int, max_frames: int):
     Every ``s``-th time, with the smallest stride ``s`` that fits, so that the
     frames are equally spaced in time; the last time is always included.
     """
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
     import numpy as np
 
     stride = max(1, -(-(n_times - 1) // max(max_frames - 1, 1)))
@@ -81,9 +84,11 @@ class _Scene:
     """One figure whose artists are updated to show time level ``k``."""
 
     def __init__(self, ds, agents, *, max_agents: int, title: str | None, dpi: int):
+        # lazy: Matplotlib loads only when a figure is drawn
         from matplotlib.collections import LineCollection
         from matplotlib.lines import Line2D
 
+        # lazy: the command line imports this module for its choices; NumPy loads on first use
         from adjointdoc.plotting import (
             DENSITY_LABEL,
             add_colorbar,
@@ -108,7 +113,6 @@ class _Scene:
         self.ax.set_ylabel("y (km)")
         add_colorbar(self.fig, self.mesh, self.ax, f"{DENSITY_LABEL}, square-root scale",
                      extend="max", ticks=sqrt_ticks(self.norm.vmax), cax=cax)
-        import textwrap
 
         head = title or str(ds.attrs.get("title") or ds.attrs.get("method") or "")
         self.head = textwrap.fill(head, 60)  # the layout is fixed: wrap, do not clip
@@ -132,6 +136,7 @@ class _Scene:
                             loc="lower center", bbox_to_anchor=(0.45, 0.0), frameon=False)
 
     def draw(self, k: int):
+        # lazy: the command line imports this module for its choices; NumPy loads on first use
         import numpy as np
 
         t = float(self.ds.time.values[k])
@@ -147,12 +152,14 @@ class _Scene:
         return self.mesh, self.label
 
     def close(self) -> None:
+        # lazy: the command line imports this module for its choices; NumPy loads on first use
         from adjointdoc.plotting import pyplot
 
         pyplot().close(self.fig)
 
 
 def _writer(path: Path, fps: int):
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib import animation
 
     name = WRITERS.get(path.suffix.lower())
@@ -209,6 +216,7 @@ def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = FPS,
     OutputError
         For ``.mp4`` without ffmpeg, or an output that cannot be written.
     """
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
     from adjointdoc.plotting import atomic_output
 
     path = Path(path)
@@ -237,8 +245,10 @@ def write_still(ds, agents=None, path="swarm.png", *, time: float | None = None,
 
     ``time`` defaults to the middle of the horizon.
     """
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
     import numpy as np
 
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
     from adjointdoc.plotting import atomic_output
 
     _check_inputs(ds, agents)

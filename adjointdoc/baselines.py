@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.optimize import brentq
 from scipy.special import erf
 
 from adjointdoc.errors import ValidationError
@@ -133,6 +134,7 @@ def random_row(scenario: Scenario, seeds=range(20), readings: dict | None = None
     list of RandomRow
         One per reading, in the order of ``readings`` (default :data:`READINGS`).
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
 
     model = TargetModel.from_scenario(scenario) if model is None else model
@@ -182,8 +184,8 @@ def calibrate(scenario: Scenario, target: float = PAPER_UNIFORM, key: str = "spe
     small steps as the key moves; the calibration is accurate to one step (about
     1e-5 on the scenario grid, a few 1e-4 on coarse test grids).
     """
-    from scipy.optimize import brentq
 
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
 
     v0 = float(getattr(scenario, key))

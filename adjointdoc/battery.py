@@ -12,6 +12,7 @@ import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.choices import SCHEMES
+from adjointdoc.costate import continuous_costate, continuous_gradient
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import (
     ControlEffort,
@@ -19,6 +20,8 @@ from adjointdoc.objectives import (
     TerminalTrackingTerm,
     TrackingTerm,
 )
+from adjointdoc.optimize import projected_lbfgs
+from adjointdoc.scenario import Scenario
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.verification import dot_test, fit_order, taylor_test
 
@@ -137,8 +140,8 @@ def generic_taylor_rows(points: int = 20, seed: int = 0,
     when every point does (rate 2 in the asymptotic regime, kinks crossed by
     the larger steps allowed).
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.doc import doc_functional
-    from adjointdoc.scenario import Scenario
 
     # a small problem: each face and limiter switch is a kink of J, and the fewer
     # there are, the farther the nearest one lies from a random point
@@ -218,8 +221,6 @@ def contraction_problem(n: int, a: float = 0.2, T: float = 2.0, K: int = 8):
 
 
 def costate_rows(quick: bool = False) -> list[dict]:
-    from adjointdoc.costate import continuous_costate, continuous_gradient
-
     rows = []
     ns = (32, 64) if quick else (32, 64, 128)
     errs_d, errs_c, gdiff = [], [], []
@@ -285,8 +286,6 @@ def lq_problem(n: int, scheme: str = "muscl", beta: float = 1.0, T: float = 1.0,
 
 
 def lq_rows(quick: bool = False) -> list[dict]:
-    from adjointdoc.optimize import projected_lbfgs
-
     rows = []
     for n in (24,) if quick else (24, 40):
         J, u_exact, J_star = lq_problem(n)
@@ -311,8 +310,8 @@ def run_battery(quick: bool = False) -> list[dict]:
 
 
 def _detection_rows() -> list[dict]:
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.doc import doc_functional
-    from adjointdoc.scenario import Scenario
 
     rows = []
     rng = np.random.default_rng(3)

@@ -52,6 +52,7 @@ def project(u: np.ndarray, u_max: float, kind: str = "disk") -> np.ndarray:
     if kind == "box":
         return np.clip(u, -u_max, u_max)
     check_kind(kind)
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels.linalg import project_disk
 
     u = np.ascontiguousarray(u, dtype=np.float64)

@@ -8,7 +8,6 @@ module solves the costate equation of the corrected optimality system
 
 by first-order upwinding backward in time, and, as an option, the seed paper's
 form (16), which drops the advective term and keeps ``lam div v``:
-
     -d(lam)/dt = dL/dphi + lam div(v).
 
 With the costate, the continuous reduced gradient is
@@ -19,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from adjointdoc.controls import costate_gradient
+from adjointdoc.errors import ValidationError
 from adjointdoc.transport import TransportProblem
 
 __all__ = ["FORMS", "continuous_costate", "continuous_gradient"]
@@ -76,8 +77,6 @@ def continuous_costate(problem: TransportProblem, u: np.ndarray, dJ_dphi: np.nda
         ``lam`` at the interval boundaries.
     """
     if form not in FORMS:
-        from adjointdoc.errors import ValidationError
-
         raise ValidationError(f"unknown costate form {form!r}: allowed values are {list(FORMS)}")
     g = problem.grid
     K = problem.n_intervals
@@ -115,8 +114,8 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
     with the forward substep densities (recomputed) and the costate
     interpolated linearly in time between ``lam_k`` and ``lam_{k+1}``.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels import transport as kt
-    from adjointdoc.controls import costate_gradient
 
     g = problem.grid
     K, s = problem.n_intervals, problem.substeps

@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import minimize as sp_minimize
 
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.checkpoint import Checkpoint, load_checkpoint
@@ -263,7 +264,6 @@ class StaticResult:
 def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: int, ftol: float,
                   window: int, workers: int) -> tuple[np.ndarray, float, list, str, str, int]:
     """Maximise P_t over softmax densities on one grid (see :func:`solve_static_optimum`)."""
-    from scipy.optimize import minimize as sp_minimize
 
     theta0 = np.log(np.maximum(start, 1e-300 + 1e-12 * start.max())).ravel()
     dA = grid.cell_area

@@ -7,6 +7,8 @@ Messages name the parameter, the value, the allowed range and the fix.
 
 from __future__ import annotations
 
+import difflib
+
 __all__ = [
     "AdjointdocError",
     "ValidationError",
@@ -26,7 +28,6 @@ def did_you_mean(value, allowed, *, sentence: bool = False) -> str:
     ``"; did you mean 'x'?"`` to end a clause, or ``" Did you mean 'x'?"`` as a
     sentence of its own.
     """
-    import difflib
 
     close = difflib.get_close_matches(str(value), [str(a) for a in allowed], n=1)
     if not close:

@@ -151,6 +151,7 @@ class Grid:
         O(dx^2) in convergence tests. A full covariance falls back to the
         midpoint value.
         """
+        # lazy: SciPy loads on first use, not when this module is imported
         from scipy.special import erf
 
         cov = np.asarray(cov, dtype=float)
@@ -215,6 +216,7 @@ class Grid:
     # ------------------------------------------------------------------- xarray
     def coords(self) -> dict:
         """xarray coordinates ``x`` and ``y`` (cell centres, km) with attributes."""
+        # lazy: xarray loads on first use, not when this module is imported
         import xarray as xr
 
         return {

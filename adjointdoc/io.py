@@ -144,6 +144,7 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
         history, ``iteration``; each has a coordinate (``interval`` and
         ``iteration`` are 0-based indices).
     """
+    # lazy: xarray loads on first use, not when this module is imported
     import xarray as xr
 
     g = problem.grid
@@ -292,6 +293,7 @@ def read_netcdf(path, *, require: tuple[str, ...] = ()):
     ValidationError
         If the file is missing, not NetCDF/HDF5, or lacks a required variable.
     """
+    # lazy: xarray loads on first use, not when this module is imported
     import xarray as xr
 
     path = Path(path)

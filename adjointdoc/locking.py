@@ -198,6 +198,7 @@ class OutputLock:
     # ----------------------------------------------------------------- acquire
     def acquire(self) -> OutputLock:
         """Take the lock (see the class Notes)."""
+        # lazy: POSIX only
         import fcntl
 
         for _ in range(20):

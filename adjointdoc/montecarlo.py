@@ -33,6 +33,7 @@ import json
 import numpy as np
 
 from adjointdoc.errors import ShapeError, ValidationError
+from adjointdoc.grid import Grid
 
 __all__ = [
     "segment_segment_distance",
@@ -69,6 +70,7 @@ def segment_segment_distance(p0, p1, q0, q1) -> float:
     endpoint of one of them, so the result is the least of the four
     endpoint-to-segment distances.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels.montecarlo import segment_segment_distance as kern
 
     return float(kern(*_pt("p0", p0), *_pt("p1", p1), *_pt("q0", q0), *_pt("q1", q1)))
@@ -95,6 +97,7 @@ def closest_approach(a0, a1, b0, b1) -> float:
     segment, so the minimum is the distance from the origin to that segment.
     It is never below :func:`segment_segment_distance` of the two paths.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels.montecarlo import closest_approach as kern
 
     return float(kern(*_pt("a0", a0), *_pt("a1", a1), *_pt("b0", b0), *_pt("b1", b1)))
@@ -145,6 +148,7 @@ def detect_tracks(
     :func:`closest_approach` of the two simultaneous motions is ``<= r``. Parts
     of a window outside ``[times[0], times[-1]]`` see no sensors.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels.montecarlo import detect_counts
 
     ax = np.ascontiguousarray(agent_x, dtype=float)
@@ -220,7 +224,6 @@ def monte_carlo_probability(
     Window start times of the model are measured from ``time[0]`` of the
     dataset, the start of the density series the agents followed.
     """
-    from adjointdoc.grid import Grid
 
     n_agents = agents_ds.sizes["agent"]
     if model.n_agents != n_agents:
@@ -242,6 +245,7 @@ def monte_carlo_probability(
     )  # fmt: skip
     out = {"p_hat": p, "stderr": se, "n_targets": int(n_targets), "counts": counts}
     if density is not None:
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc.detection import probability
 
         out["p_analytic"] = float(probability(np.asarray(density, dtype=float), model, grid))

@@ -257,6 +257,7 @@ class ControlEffort(Objective):
         return self.value_and_derivative(phi, u, problem)[1:]
 
     def value_and_derivative(self, phi, u, problem):
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels import effort as ke
 
         c = 0.5 * self.eps * problem.interval * problem.grid.cell_area

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from adjointdoc.atomic import atomic_path
+
 __all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_agent_tracks",
            "plot_dataset", "density_panels_figure", "sensors_over_density_figure",
            "agent_tracks_figure", "solution_title", "save_figure", "atomic_output",
@@ -37,9 +39,11 @@ DENSITY_LABEL = "density (km$^{-2}$)"
 
 def pyplot():
     """``matplotlib.pyplot`` on the Agg backend: adjointdoc draws files, never windows."""
+    # lazy: Matplotlib loads only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
+    # lazy: Matplotlib loads only when a figure is drawn
     import matplotlib.pyplot as plt
 
     return plt
@@ -53,7 +57,6 @@ def atomic_output(path):
     ffmpeg) need the real suffix; :func:`adjointdoc.io.atomic_path` supplies
     the temporary file in the target's folder and the rename.
     """
-    from adjointdoc.atomic import atomic_path
 
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -105,6 +108,7 @@ def region_of(ds) -> tuple[float, float, float, float]:
 
 def draw_region(ax, region, *, margin: float = 0.02) -> None:
     """The region's outline (the zero-flux walls), with a small margin around it."""
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.patches import Rectangle
 
     x0, x1, y0, y1 = region
@@ -119,6 +123,7 @@ def draw_region(ax, region, *, margin: float = 0.02) -> None:
 
 def add_colorbar(fig, mappable, ax, label, extend="neither", ticks=None, cax=None):
     """A colour bar beside ``ax`` (an axes or a list), or in ``cax``; ticks in powers of ten."""
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.ticker import ScalarFormatter
 
     where = {"cax": cax} if cax is not None else {"ax": ax, "shrink": 0.8, "pad": 0.02}
@@ -138,6 +143,7 @@ def sqrt_ticks(vmax: float, n: int = 5) -> np.ndarray:
 
 def sqrt_norm(values):
     """A square-root colour scale from 0 to the :data:`CLIP_PERCENTILE` of ``values``."""
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.colors import PowerNorm
 
     return PowerNorm(0.5, vmin=0.0, vmax=_clip(values))
@@ -228,6 +234,7 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     values shown. The square root keeps the smooth initial density visible next
     to the concentrated optimum, and the clipping is marked on the colour bar.
     """
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.lines import Line2D
 
     fig, axes = _panels(len(times), 4.3)
@@ -262,6 +269,7 @@ def plot_agent_tracks(ds, path, title: str | None = None) -> Path:
 
 def agent_tracks_figure(ds, title: str | None = None):
     """Tracks of an agents file: one colour per agent, start and end marked."""
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.colors import Normalize
 
     plt = pyplot()

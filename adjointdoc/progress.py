@@ -75,6 +75,7 @@ def probability_tracker(J) -> Callable[[np.ndarray], float] | None:
     nothing; at any other control it is computed from a forward solve.
     Returns None when ``J`` has no track-detection term.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TrackDetectionObjective, probability
 
     obj = J.objective
@@ -153,6 +154,7 @@ class RunProgress:
             self._print(f"set-up (detection kernels and spectra, first forward and backward "
                         f"sweep): {format_seconds(now - self.t_level)}")
             if self.tty:
+                # lazy: tqdm loads only when a progress bar is shown
                 from tqdm.auto import tqdm
 
                 self.bar = tqdm(total=self.maxiter, initial=it, desc=self.label, unit="it",

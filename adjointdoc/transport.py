@@ -25,6 +25,7 @@ from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS
 from adjointdoc.discretization import PARALLEL_MIN_CELLS, POSITIVITY_LIMIT, Discretization
 from adjointdoc.errors import CFLError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.io import solution_dataset
 
 #: the kernels' "no drift" array
 _NO_DRIFT = np.empty((0, 0, 0))
@@ -160,6 +161,7 @@ class TransportProblem:
     def parallel(self) -> bool:
         p = self.discretization.parallel
         if p is None:
+            # lazy: Numba loads on first use, not when this module is imported
             import numba
 
             return self.grid.nx * self.grid.ny >= PARALLEL_MIN_CELLS and numba.get_num_threads() > 1
@@ -191,6 +193,7 @@ class TransportProblem:
 
         ``ax``/``ay`` may be given to be overwritten (reused across intervals).
         """
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels.transport import faces_from_cells
 
         ny, nx = self.grid.shape
@@ -281,6 +284,7 @@ class TransportProblem:
         -------
         ndarray, shape (K + 1, ny, nx)
         """
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels import transport as kt
 
         if u is None:
@@ -337,7 +341,6 @@ class TransportProblem:
             ``density`` on (time, y, x), ``velocity_x``/``velocity_y`` on
             (interval, y, x), with units and the discretisation in attributes.
         """
-        from adjointdoc.io import solution_dataset
 
         if u is None:
             u = self.zero_control()

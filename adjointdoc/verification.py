@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adjointdoc.controls import project
+from adjointdoc.errors import ValidationError
 
 __all__ = [
     "TaylorResult",
@@ -164,7 +165,6 @@ def taylor_test(
     the derivative above about 1e-3 is always caught; smaller ones may hide
     below the second-order term at every step tried.
     """
-    from adjointdoc.errors import ValidationError
 
     if callable(functional) and derivative is not None:
         value, deriv = functional, derivative
@@ -309,6 +309,7 @@ def optimality_residual(gradient: np.ndarray, u: np.ndarray, u_max: float | None
     if u_max is None:
         return float(np.sqrt(weight * np.sum(gradient * gradient)))
     if kind == "disk":
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels.linalg import disk_residual_squared
 
         u = np.ascontiguousarray(u, dtype=np.float64)

@@ -10,9 +10,15 @@ from typing import Any
 
 import numpy as np
 
+from adjointdoc._version import __version__
 from adjointdoc.classical.solve import _Clock, initial_positions, solve_classical
+from adjointdoc.controls import project, prolong
 from adjointdoc.errors import ConfigError
+from adjointdoc.grid import Grid
+from adjointdoc.io import json_attr
+from adjointdoc.montecarlo import detect_tracks
 from adjointdoc.scenario import Scenario
+from adjointdoc.vehicle import VehicleParams
 
 __all__ = ["race", "summarize", "schedule", "time_to_level", "time_to_fraction", "crossover"]
 
@@ -136,15 +142,10 @@ def race(
     iterations late. Each solve runs serially; set ``NUMBA_NUM_THREADS=1``
     before importing adjointdoc for one thread on both sides.
     """
-    from adjointdoc._version import __version__
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.agents import simulate_agents
-    from adjointdoc.controls import project, prolong
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import solve_adjoint_doc
-    from adjointdoc.grid import Grid
-    from adjointdoc.io import json_attr
-    from adjointdoc.montecarlo import detect_tracks
-    from adjointdoc.vehicle import VehicleParams
 
     base = Scenario.quick() if scenario is None else scenario
     opts = {"maxiter": 3000, "coarsen": 6, **(classical or {})}
@@ -226,6 +227,7 @@ def race(
 
 def _warm_up(sc: Scenario) -> None:
     """Compile and load both methods once, so that no timed run pays for it."""
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.agents import simulate_agents
     from adjointdoc.doc import solve_adjoint_doc
 
@@ -241,6 +243,7 @@ _RACE_VARS = ("iteration", "seconds", "cpu_seconds", "P_t", "P_t_stderr", "objec
 
 
 def _race_dataset(Ns, runs, agent_seconds, fraction, attrs):
+    # lazy: xarray loads on first use, not when this module is imported
     import xarray as xr
 
     solvers = ("classical", "doc")

@@ -14,13 +14,15 @@ import numpy as np
 
 from adjointdoc.choices import DETECTION_FORMS
 from adjointdoc.errors import ConfigError, ValidationError
-from adjointdoc.scenario import Scenario
+from adjointdoc.montecarlo import detect_tracks
+from adjointdoc.scenario import Scenario, random_mixture_density
 
 __all__ = ["ClassicalResult", "solve_classical", "initial_positions"]
 
 
 def _casadi():
     try:
+        # lazy: the optional CasADi extra
         import casadi
     except ImportError:
         raise ConfigError(
@@ -126,7 +128,6 @@ def initial_positions(scenario: Scenario, n: int | None = None,
     ndarray, shape (N, 2)
         Cell chosen with probability ``phi dA``, then uniform inside the cell, km.
     """
-    from adjointdoc.scenario import random_mixture_density
 
     grid = scenario.grid
     n = scenario.n_agents if n is None else int(n)
@@ -226,8 +227,8 @@ def solve_classical(
         If CasADi is missing (``pip install adjointdoc[classical]``) or an
         option is out of range.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel
-    from adjointdoc.montecarlo import detect_tracks
 
     ca = _casadi()
     clock = _Clock()  # building the graph counts

@@ -8,10 +8,12 @@ import os
 import sys
 from pathlib import Path
 
+from adjointdoc.errors import OutputError, ValidationError
+from adjointdoc.locking import OutputLock, prepare_folder
+
 
 def _out_dir(path: str, overwrite: bool, marker: str) -> Path:
     """Prepare the folder ``path`` and refuse it if it holds ``marker`` (unless ``overwrite``)."""
-    from adjointdoc.locking import prepare_folder
 
     out = prepare_folder(path)
     _refuse_existing(out, path, marker, overwrite)
@@ -19,8 +21,6 @@ def _out_dir(path: str, overwrite: bool, marker: str) -> Path:
 
 
 def _refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None:
-    from adjointdoc.errors import OutputError
-
     if (out / marker).exists() and not overwrite:
         raise OutputError(
             f"{path!r} already holds {marker}; pass --overwrite to replace it or choose "
@@ -30,7 +30,6 @@ def _refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None
 
 def _lock(out: Path, command: str):
     """The output-folder lock, with a stale-lock warning printed as one line."""
-    from adjointdoc.locking import OutputLock
 
     def warn(msg: str) -> None:
         print(f"adjointdoc {command}: warning: {msg}", file=sys.stderr)
@@ -47,7 +46,6 @@ def _exists(path: str | Path) -> bool:
 
 def _checked_path(option: str, path: str | Path) -> str:
     """``path`` if the file system can look it up (it need not exist); else a clear error."""
-    from adjointdoc.errors import ValidationError
 
     try:
         os.stat(path)
@@ -72,14 +70,13 @@ def _check_paths(args) -> None:
 
 
 def _limits(args):
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.resources import Limits
 
     return Limits.default(args.max_memory_gb, args.max_work)
 
 
 def _at_least(option: str, value: int, low: int, what: str) -> None:
-    from adjointdoc.errors import ValidationError
-
     if value < low:
         raise ValidationError(f"{option} {value} must be >= {low} ({what}); use e.g. "
                               f"{option} {max(low, 5)}")

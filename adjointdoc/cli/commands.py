@@ -8,6 +8,8 @@ import json
 import os
 from pathlib import Path
 
+from adjointdoc.animation import animation_frames, write_animation
+from adjointdoc.atomic import atomic_write_text
 from adjointdoc.cli.checks import (
     _at_least,
     _checked_path,
@@ -17,12 +19,14 @@ from adjointdoc.cli.checks import (
     _refuse_existing,
 )
 from adjointdoc.cli.codes import EXIT_FAIL, EXIT_OK
+from adjointdoc.errors import ConfigError, OutputError, ValidationError
+from adjointdoc.locking import check_owner, prepare_folder
 
 # ----------------------------------------------------------------- commands
 
 
 def cmd_paper(args) -> int:
-    from adjointdoc.locking import check_owner, prepare_folder
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.paper import run_paper
 
     out = prepare_folder(args.out)
@@ -37,6 +41,7 @@ def cmd_paper(args) -> int:
 
 
 def cmd_verify(args) -> int:
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.battery import run_battery
 
     rows = run_battery(quick=args.quick)
@@ -53,7 +58,7 @@ def cmd_verify(args) -> int:
 
 
 def _load_scenario(path: str, overrides: list[str]):
-    from adjointdoc.errors import ConfigError
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.scenario import Scenario
 
     if path and "=" in path and not _exists(path):
@@ -72,8 +77,8 @@ def _load_scenario(path: str, overrides: list[str]):
 
 def _check_run(args, sc) -> None:
     """Every argument of ``run``, and the run's memory and work, before anything is written."""
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc import resources
-    from adjointdoc.errors import ValidationError
 
     _at_least("--maxiter", args.maxiter, 1, "optimiser iterations")
     _at_least("--checkpoint-every", args.checkpoint_every, 1, "iterations between checkpoints")
@@ -107,9 +112,6 @@ def _run_title(args) -> str:
 
 
 def cmd_run(args) -> int:
-    from adjointdoc.errors import OutputError, ValidationError
-    from adjointdoc.locking import check_owner, prepare_folder
-
     sc = _load_scenario(args.scenario, args.overrides)
     _check_run(args, sc)
     ckpt = Path(args.out) / CHECKPOINT
@@ -132,7 +134,7 @@ def cmd_run(args) -> int:
 
 
 def _solve(args, sc, out: Path, ckpt: Path) -> int:
-    from adjointdoc.atomic import atomic_write_text
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel
     from adjointdoc.io import write_netcdf
     from adjointdoc.methods import Budget, Case, get_method
@@ -174,6 +176,7 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc import resources
     from adjointdoc.detection import evaluate_dataset
     from adjointdoc.io import read_netcdf
@@ -193,9 +196,8 @@ def cmd_evaluate(args) -> int:
 
 def _plot_target(output: str | None, source: str) -> Path:
     """The figure path: a known image extension, in a folder that can be written."""
+    # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.backend_bases import FigureCanvasBase
-
-    from adjointdoc.errors import OutputError, ValidationError
 
     option = "-o" if output else "the default output (FILE with .png)"
     out = Path(output) if output else Path(source).with_suffix(".png")
@@ -225,14 +227,13 @@ def _plot_target(output: str | None, source: str) -> Path:
 
 
 def cmd_plot(args) -> int:
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.io import read_netcdf
     from adjointdoc.plotting import plot_dataset
 
     _plot_target(args.output, args.file)  # before reading: a bad path fails at once
     ds = read_netcdf(args.file)
     if "density" not in ds.variables and "x" not in ds.data_vars:
-        from adjointdoc.errors import ValidationError
-
         raise ValidationError(
             f"{args.file!r} holds neither a density (solution file) nor agent tracks; "
             f"give a file written by adjointdoc"
@@ -244,7 +245,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from adjointdoc.animation import animation_frames, write_animation
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.io import read_netcdf
 
     ds = read_netcdf(args.file, require=("density",))
@@ -257,6 +258,7 @@ def cmd_animate(args) -> int:
 
 
 def cmd_study(args) -> int:
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.io import read_netcdf
     from adjointdoc.studies import run_study_file, summary_table
 

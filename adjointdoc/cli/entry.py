@@ -4,13 +4,18 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import tempfile
+import traceback
 from pathlib import Path
 
+from adjointdoc._version import __version__
 from adjointdoc.cli.checks import _check_paths
 from adjointdoc.cli.codes import EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_NUMERIC
 from adjointdoc.cli.commands import CHECKPOINT
 from adjointdoc.cli.parser import build_parser
+from adjointdoc.errors import AdjointdocError, NumericalError
 
 __all__ = ["main"]
 
@@ -26,10 +31,6 @@ def _one_line(text: str) -> str:
 
 def _internal_error(command: str, exc: BaseException) -> str:
     """Write the traceback of an unexpected exception to a file; the one-line report."""
-    import tempfile
-    import traceback
-
-    from adjointdoc._version import __version__
 
     what = f"{type(exc).__name__}: {_one_line(exc)}"[:300]
     try:
@@ -58,10 +59,6 @@ def _interrupted(args) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import signal
-
-    from adjointdoc.errors import AdjointdocError, NumericalError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = signal.signal(signal.SIGTERM, _terminate)

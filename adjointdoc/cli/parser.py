@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 
+from adjointdoc import animation
+from adjointdoc.choices import DETECTION_FORMS
 from adjointdoc.cli.codes import EXIT_INPUT
 from adjointdoc.cli.commands import (
     CHECKPOINT,
@@ -31,8 +33,6 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     # the parser's choices come from their one definition; imported here, not at the
     # top, so that importing the command line module stays free of NumPy
-    from adjointdoc import animation
-    from adjointdoc.choices import DETECTION_FORMS
     from adjointdoc.optimize import METHODS as OPTIMISERS
 
     p = _Parser(
@@ -131,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _limit_options(s: argparse.ArgumentParser) -> None:
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.resources import DEFAULT_MAX_WORK, MEMORY_FRACTION
 
     s.add_argument("--max-memory-gb", type=float, default=None, metavar="GB",

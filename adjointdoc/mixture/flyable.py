@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from adjointdoc.controls import admissibility, speed
 from adjointdoc.errors import ValidationError
 from adjointdoc.mixture.nlp import (
     _check_solve_args,
@@ -214,7 +215,6 @@ def solve_flyable_mixture(
     Notes
     -----
     The NLP is the paper's with the weights held at the initial mixture's:
-
         max P_t(phi_0, ..., phi_{K-1}),  phi_k = sum_j w_{j,0} f(mu_{j,k}),
         s.t. |mu_{j,n} - mu_{j,n-1}| <= (tau_n - tau_{n-1}) u_max Dt,
              0 <= mu_{j,n} <= (Lx, Ly),
@@ -226,7 +226,7 @@ def solve_flyable_mixture(
     starting from the previous one's knots. The path is then flown by
     :func:`realise_path` on the scenario's transport problem.
     """
-    from adjointdoc.controls import admissibility, speed
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import DOC_TOLERANCE, continuation_grids, transport_problem
 

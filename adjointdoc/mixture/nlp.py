@@ -19,6 +19,7 @@ from adjointdoc.grid import Grid
 from adjointdoc.mixture.recovery import recover_velocity, transport_residual
 from adjointdoc.mixture.result import MixtureResult
 from adjointdoc.mixture.series import initial_mixture, knot_matrix, mixture_series, mixture_vjp
+from adjointdoc.transport import cell_to_face
 
 if TYPE_CHECKING:  # pragma: no cover
     from adjointdoc.detection import TargetModel
@@ -94,6 +95,7 @@ class _KnotProblem:
 
     def value_and_derivative(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``P_t(x)`` and ``dP_t/dx`` (cached on the last x: SLSQP asks twice)."""
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc.detection import probability_and_derivative
 
         key = np.asarray(x, dtype=float).tobytes()
@@ -301,6 +303,7 @@ def solve_mixture(
     (:func:`_project_path`) so that (21) holds to round-off, and P_t is
     recomputed at the projected point.
     """
+    # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
 
     t_start = time.perf_counter()
@@ -331,7 +334,6 @@ def solve_mixture(
 
     t_vel = time.perf_counter()
     rec = recover_velocity(density, grid, dt, floor_rel=floor_rel)
-    from adjointdoc.transport import cell_to_face
 
     R = transport_residual(density, rec.face_x, rec.face_y, grid, dt)
     fx_c, fy_c = cell_to_face(rec.velocity)

@@ -19,8 +19,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.controls import project
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.objectives import ControlEffort, TerminalTrackingTerm
+from adjointdoc.optimize import projected_lbfgs
+from adjointdoc.transport import TransportProblem
+from adjointdoc.verification import optimality_residual
 
 if TYPE_CHECKING:  # pragma: no cover
     from adjointdoc.transport import TransportProblem
@@ -247,7 +253,6 @@ class RealisedPath:
 
 def _zero_residual(J, u_max: float) -> float:
     """The projected residual of J at the zero control, in the L2 norm of the optimisers."""
-    from adjointdoc.verification import optimality_residual
 
     w = J.problem.grid.cell_area * J.problem.interval
     zero = np.zeros(J.shape)
@@ -317,11 +322,6 @@ def realise_path(
     ``path[0]`` by ``velocity`` and the errors do not accumulate unseen: they
     are ``gap_l1``.
     """
-    from adjointdoc.adjoint import ReducedFunctional
-    from adjointdoc.controls import project
-    from adjointdoc.objectives import ControlEffort, TerminalTrackingTerm
-    from adjointdoc.optimize import projected_lbfgs
-    from adjointdoc.transport import TransportProblem
 
     t0 = time.perf_counter()
     grid, K, dt, u_max = problem.grid, problem.n_intervals, problem.interval, problem.speed_bound

@@ -10,6 +10,7 @@ from typing import Any
 from adjointdoc.errors import ResourceError
 from adjointdoc.resources.estimate import _as_dict
 from adjointdoc.resources.limits import GB, Estimate, Limits, _gb
+from adjointdoc.scenario import Scenario
 
 __all__ = ["check", "describe_seconds"]
 
@@ -28,7 +29,6 @@ def describe_seconds(s: float) -> str:
 def _driver(kind: str, scenario: dict[str, Any] | None, estimate_of, base: float,
             options: dict[str, tuple[Any, Any]]) -> tuple[str, str]:
     """The scenario key (or option) whose default removes the most cost, and its text."""
-    from adjointdoc.scenario import Scenario
 
     candidates: list[tuple[float, str, Any, Any, dict]] = []
     if scenario is not None:

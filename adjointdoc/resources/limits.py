@@ -116,6 +116,7 @@ def _physical_memory() -> tuple[float, str]:
 def _address_space() -> float | None:
     """The soft address-space limit (``ulimit -v``), bytes, or None."""
     try:
+        # lazy: POSIX only
         import resource
 
         soft, _ = resource.getrlimit(resource.RLIMIT_AS)

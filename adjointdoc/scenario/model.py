@@ -256,6 +256,7 @@ class Scenario:
 
     def to_toml(self, path: str | Path) -> None:
         """Write all fields to a TOML file (a flat table)."""
+        # lazy: an optional dependency (writing TOML)
         import tomli_w
 
         atomic_write_text(path, tomli_w.dumps(self.to_dict()))

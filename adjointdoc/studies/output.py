@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from adjointdoc._version import __version__
+from adjointdoc.io import json_attr
 from adjointdoc.studies.study import Study
 
 __all__ = ["summary_table"]
@@ -38,9 +39,8 @@ def _key_units(key: str, values) -> dict[str, str]:
 
 
 def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[str, Any]]):
+    # lazy: xarray loads on first use, not when this module is imported
     import xarray as xr
-
-    from adjointdoc.io import json_attr
 
     shape = study.shape
     P = np.full(shape, np.nan)

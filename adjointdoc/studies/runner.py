@@ -10,11 +10,19 @@ import logging
 import math
 import os
 import re
+import shutil
+import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
+from adjointdoc import resources
 from adjointdoc._version import __version__
-from adjointdoc.errors import AdjointdocError, ConfigError
+from adjointdoc.atomic import atomic_write_text
+from adjointdoc.errors import AdjointdocError, ConfigError, ResourceError
+from adjointdoc.io import write_netcdf
+from adjointdoc.locking import check_owner, prepare_folder
+from adjointdoc.resources import COST_KEYS
 from adjointdoc.studies.cases import run_case
 from adjointdoc.studies.output import _merge
 from adjointdoc.studies.study import Study, load_study
@@ -101,9 +109,6 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
         After writing the Dataset (failed cases as NaN), if some case failed on
         every retry; rerunning retries those cases only.
     """
-    from adjointdoc import resources
-    from adjointdoc.atomic import atomic_write_text
-    from adjointdoc.locking import check_owner, prepare_folder
 
     if scheduler is not None and workers is not None:
         raise ConfigError("give either scheduler (an existing cluster) or workers, not both")
@@ -144,7 +149,6 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     ds = _merge(study, cases, results)
     ds.attrs["n_computed"] = len(todo_keys) - len(failures)
     ds.attrs["n_failed"] = len(failures)
-    from adjointdoc.io import write_netcdf
 
     path = write_netcdf(ds, out / f"{study.name}.nc")
     ds.attrs["path"] = str(path)
@@ -182,7 +186,6 @@ def _cost_groups(study: Study):
     case costs, so the product runs over the costly keys only and each group
     stands for the cases that share them.
     """
-    from adjointdoc.resources import COST_KEYS
 
     costly = [k for k in study.sweep if k in COST_KEYS]
     count = math.prod(len(v) for k, v in study.sweep.items() if k not in COST_KEYS)
@@ -203,8 +206,6 @@ def check_study(study: Study, groups, workers: int, limits: Any, *, local: bool 
         Naming the case (and its key) that is too large alone, or the sweep and the
         option (``--workers``, ``--max-memory-gb``, ``--max-work``) otherwise.
     """
-    from adjointdoc import resources
-    from adjointdoc.errors import ResourceError
 
     est = resources.estimate_study(groups, study.n_cases, study.maxiter, workers, local=local,
                                    sweep_text=study.sweep_text())
@@ -248,8 +249,6 @@ def check_study(study: Study, groups, workers: int, limits: Any, *, local: bool 
 
 def _plan_line(study: Study, todo, n_cases: int, workers: int, local: bool,
                cdir: Path) -> str:
-    from adjointdoc import resources
-
     todo = list(todo)
     groups = ((c["scenario"], c["method"], 1, c["point"]) for c in todo)
     est = resources.estimate_study(groups, n_cases, study.maxiter, workers, local=local)
@@ -271,9 +270,6 @@ def _write_zarr(ds, path: Path) -> Path | None:
     Returns None, with a warning, when the optional ``zarr`` package is missing
     (``pip install adjointdoc[zarr]``): the NetCDF file is always written.
     """
-    import shutil
-    import tempfile
-    import warnings
 
     try:
         import zarr  # noqa: F401
@@ -305,6 +301,7 @@ def _write_zarr(ds, path: Path) -> Path | None:
 def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n_total,
              write_text) -> dict[str, str]:
     """Submit the missing cases, write each case file as it finishes."""
+    # lazy: Dask loads only when a study computes
     from distributed import Client, LocalCluster, as_completed
     from tqdm.auto import tqdm
 

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from adjointdoc.errors import ConfigError, did_you_mean
+from adjointdoc import resources
+from adjointdoc.errors import ConfigError, ResourceError, did_you_mean
 from adjointdoc.scenario import Scenario, read_toml
 from adjointdoc.studies.cases import case_key
 from adjointdoc.studies.checks import (
@@ -184,6 +185,7 @@ class Study:
             # the swept values are coerced and the points validated: a merge is the replace
             sc = self.point_scenario(point)
             if self.calibrate:
+                # lazy: SciPy loads on first use, not when this module is imported
                 from adjointdoc.baselines import calibrate
 
                 key = self.calibrate["key"]
@@ -311,8 +313,6 @@ def _base_scenario(table: dict[str, Any], quick: bool) -> Scenario:
 
 def _check_size(study: Study) -> None:
     """The study's records and their scheduling fit the limits (before any point is built)."""
-    from adjointdoc import resources
-    from adjointdoc.errors import ResourceError
 
     limits = study.limits or resources.Limits.default()
     n = study.n_cases
