@@ -7,6 +7,7 @@ threshold is an upper bound unless the check name says ``>=`` or gives a range.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,8 +26,44 @@ from adjointdoc.scenario import Scenario
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.verification import dot_test, fit_order, taylor_test
 
-__all__ = ["run_battery", "smooth_control", "generic_point", "generic_taylor_rows",
+__all__ = ["run_battery", "BatterySize", "smooth_control", "generic_point", "generic_taylor_rows",
            "contraction_problem", "lq_problem"]
+
+
+@dataclass(frozen=True)
+class BatterySize:
+    """How much of the battery runs: one frozen object instead of a ``quick`` flag.
+
+    Parameters
+    ----------
+    taylor_discretizations : int
+        The first this many discretizations of the Taylor checks (of four).
+    generic_points : int
+        Random points per Taylor check at generic (kink-free or kink-crossing) controls.
+    costate_grids : tuple of int
+        Grid sizes of the costate convergence check.
+    lq_grids : tuple of int
+        Grid sizes of the LQ closed-form check (empty: skipped).
+    lq_maxiter : int
+        Optimiser iterations of the LQ check.
+    """
+
+    taylor_discretizations: int = 4
+    generic_points: int = 20
+    costate_grids: tuple = (32, 64, 128)
+    lq_grids: tuple = (24, 40)
+    lq_maxiter: int = 300
+
+    @classmethod
+    def full(cls) -> BatterySize:
+        """Every check (``adjointdoc verify``)."""
+        return cls()
+
+    @classmethod
+    def quick(cls) -> BatterySize:
+        """The smoke run (``adjointdoc verify --quick``): no LQ check, fewer Taylor cases."""
+        return cls(taylor_discretizations=2, generic_points=3, costate_grids=(32, 64),
+                   lq_grids=(), lq_maxiter=150)
 
 
 def _row(check, value, threshold, passed):
@@ -173,7 +210,7 @@ def generic_taylor_rows(points: int = 20, seed: int = 0,
     return rows
 
 
-def taylor_rows(quick: bool = False, seed: int = 0) -> list[dict]:
+def taylor_rows(size: BatterySize = BatterySize(), seed: int = 0) -> list[dict]:
     g = Grid(24, 20, 90.0, 82.51)
     X, Y = g.mesh()
     rng = np.random.default_rng(seed)
@@ -184,7 +221,7 @@ def taylor_rows(quick: bool = False, seed: int = 0) -> list[dict]:
             TerminalPotential(((X - 60) ** 2 + (Y - 40) ** 2) / 1000),
             TerminalTrackingTerm(g.uniform())]
     rows = []
-    for disc in discs[:2] if quick else discs:
+    for disc in discs[:size.taylor_discretizations]:
         p = TransportProblem(g, 1 / 6, 6, 6.0, discretization=disc)
         for obj in objs:
             phi0, u = taylor_point(p, rng, g.gaussian((40, 45), 150.0))
@@ -220,9 +257,9 @@ def contraction_problem(n: int, a: float = 0.2, T: float = 2.0, K: int = 8):
     return p, u, phi0, obj, exact0, seed0, inner
 
 
-def costate_rows(quick: bool = False) -> list[dict]:
+def costate_rows(size: BatterySize = BatterySize()) -> list[dict]:
     rows = []
-    ns = (32, 64) if quick else (32, 64, 128)
+    ns = size.costate_grids
     errs_d, errs_c, gdiff = [], [], []
     for n in ns:
         p, u, phi0, obj, exact0, seed0, inner = contraction_problem(n)
@@ -285,27 +322,30 @@ def lq_problem(n: int, scheme: str = "muscl", beta: float = 1.0, T: float = 1.0,
     return J, u_exact, J_star
 
 
-def lq_rows(quick: bool = False) -> list[dict]:
+def lq_rows(size: BatterySize = BatterySize()) -> list[dict]:
     rows = []
-    for n in (24,) if quick else (24, 40):
+    for n in size.lq_grids:
         J, u_exact, J_star = lq_problem(n)
-        res = projected_lbfgs(J, u_exact * 0.0, maxiter=150 if quick else 300, rtol=1e-6)
+        res = projected_lbfgs(J, u_exact * 0.0, maxiter=size.lq_maxiter, rtol=1e-6)
         err = abs(res.J - J_star) / J_star
         rows.append(_row(f"LQ closed form: |J - J*|/J*, n={n}", err, 0.05, err <= 0.05))
     return rows
 
 
-def run_battery(quick: bool = False) -> list[dict]:
-    """Run the checks; ``quick`` skips the slower ones (LQ, some Taylor cases)."""
+def run_battery(quick: bool = False, size: BatterySize | None = None) -> list[dict]:
+    """Run the checks; ``quick`` (:meth:`BatterySize.quick`) skips the slower ones.
+
+    ``size`` overrides ``quick``.
+    """
+    size = size or (BatterySize.quick() if quick else BatterySize.full())
     rows = []
     for name, err in dot_test().items():
         rows.append(_row(f"dot test {name}", err, 1e-12, err <= 1e-12))
-    rows += taylor_rows(quick)
-    rows += generic_taylor_rows(points=3 if quick else 20)
-    rows += costate_rows(quick)
+    rows += taylor_rows(size)
+    rows += generic_taylor_rows(points=size.generic_points)
+    rows += costate_rows(size)
     rows += _detection_rows()
-    if not quick:
-        rows += lq_rows(quick)
+    rows += lq_rows(size)
     return rows
 
 
