@@ -15,19 +15,21 @@ time-varying control adds.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.optimize import minimize as sp_minimize
 
 from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.checkpoint import Checkpoint, load_checkpoint
 from adjointdoc.controls import project, prolong
 from adjointdoc.detection import TargetModel, TrackDetectionObjective, probability_and_derivative
 from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort
-from adjointdoc.optimize import OptimizeResult, method_name, minimize
+from adjointdoc.optimize import Checkpointing, OptimizeResult, method_name, minimize
 from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
-from adjointdoc.transport import Discretization, TransportProblem
+from adjointdoc.transport import TransportProblem
 
 __all__ = ["DOC_TOLERANCE", "SWEEP_WINDOW", "COARSE_FTOL_FACTOR", "transport_problem",
            "doc_functional",
@@ -51,9 +53,8 @@ MIN_CELLS = 10
 def transport_problem(scenario: Scenario, grid: Grid | None = None) -> TransportProblem:
     """The continuity-equation problem of a scenario (grid, Dt, K, u_max, scheme)."""
     grid = scenario.grid if grid is None else grid
-    disc = Discretization(scenario.scheme, scenario.limiter, scenario.stepper)
     return TransportProblem(grid, scenario.interval_hours, scenario.n_intervals,
-                            scenario.u_max_kmh, discretization=disc)
+                            scenario.u_max_kmh, discretization=scenario.discretization)
 
 
 def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
@@ -120,8 +121,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       rtol: float | None = None, ftol: float | None = None,
                       window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
-                      workers: int = 1, callback=None, on_level=None, checkpoint=None,
-                      checkpoint_every: int = 5, resume=None, carry_pairs: bool = True,
+                      workers: int = 1, callback=None, on_level=None,
+                      checkpointing: Checkpointing | None = None, carry_pairs: bool = True,
                       precision: str = "double",
                       **options) -> tuple[OptimizeResult, ReducedFunctional]:
     """Maximise P_t by the adjoint method, coarse to fine.
@@ -152,9 +153,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     on_level : callable, optional
         ``on_level(index, n_levels, functional)`` before each level is solved
         (e.g. to reset a progress display).
-    checkpoint, checkpoint_every, resume
-        A checkpoint file for the level in progress; on resume the levels before
-        the checkpoint's grid are skipped.
+    checkpointing : Checkpointing, optional
+        A checkpoint file for the level in progress (its ``scenario`` is set per
+        level); on resume the levels before the checkpoint's grid are skipped.
     carry_pairs : bool
         Projected L-BFGS: start each finer level's memory with the coarser
         level's curvature pairs, interpolated.
@@ -182,9 +183,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     grids = continuation_grids(scenario, levels)
     first = 0
     ck = None
+    checkpointing = Checkpointing() if checkpointing is None else checkpointing
+    resume = checkpointing.resume
     if resume is not None:
-        from adjointdoc.checkpoint import Checkpoint, load_checkpoint
-
         ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
         shape = tuple(ck.control.shape[-2:])
         match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
@@ -219,9 +220,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         ftol_level = tol["ftol"] * (1.0 if finest else COARSE_FTOL_FACTOR)
         res = minimize(J, start, method=method, maxiter=maxiter, rtol=tol["rtol"],
                        ftol=ftol_level, window=tol["window"], reference_residual=reference,
-                       callback=callback, checkpoint=checkpoint,
-                       checkpoint_every=checkpoint_every,
-                       resume=ck if i == first else None, scenario=sc.to_dict(), **extra)
+                       callback=callback,
+                       checkpointing=replace(checkpointing, resume=ck if i == first else None,
+                                             scenario=sc.to_dict()), **extra)
         reference = res.reference_residual
         records.append(LevelRecord(nx=nx, ny=ny, J=res.J, iterations=res.n_iter,
                                    status=res.status, message=res.message,
@@ -263,7 +264,6 @@ class StaticResult:
 def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: int, ftol: float,
                   window: int, workers: int) -> tuple[np.ndarray, float, list, str, str, int]:
     """Maximise P_t over softmax densities on one grid (see :func:`solve_static_optimum`)."""
-    from scipy.optimize import minimize as sp_minimize
 
     theta0 = np.log(np.maximum(start, 1e-300 + 1e-12 * start.max())).ravel()
     dA = grid.cell_area

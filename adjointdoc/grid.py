@@ -151,6 +151,7 @@ class Grid:
         O(dx^2) in convergence tests. A full covariance falls back to the
         midpoint value.
         """
+        # lazy: SciPy loads on first use, not when this module is imported
         from scipy.special import erf
 
         cov = np.asarray(cov, dtype=float)
@@ -215,6 +216,7 @@ class Grid:
     # ------------------------------------------------------------------- xarray
     def coords(self) -> dict:
         """xarray coordinates ``x`` and ``y`` (cell centres, km) with attributes."""
+        # lazy: xarray loads on first use, not when this module is imported
         import xarray as xr
 
         return {
@@ -225,3 +227,16 @@ class Grid:
     def to_dict(self) -> dict:
         """Plain-data description, for dataset attributes and TOML."""
         return {"nx": self.nx, "ny": self.ny, "Lx": self.Lx, "Ly": self.Ly}
+
+    @classmethod
+    def from_dataset(cls, ds) -> Grid:
+        """The grid of a Dataset's cell-centred ``x`` and ``y`` coordinates (km).
+
+        The extent is the ``Lx``/``Ly`` attribute when present, else the number
+        of cells times the coordinate spacing.
+        """
+        x, y = ds["x"].values, ds["y"].values
+        dx, dy = float(x[1] - x[0]), float(y[1] - y[0])
+        Lx = float(ds.attrs.get("Lx", x.size * dx))
+        Ly = float(ds.attrs.get("Ly", y.size * dy))
+        return cls(x.size, y.size, Lx, Ly)

@@ -7,7 +7,8 @@ substeps is taken, computed from the admissible speed bound ``u_max + max|w|``
 and never from the current control, so the discrete problem is the same for
 every optimiser iterate.
 
-Public pieces: :class:`Discretization` (scheme, limiter, stepper, CFL),
+Public pieces: :class:`Discretization` (scheme, limiter, stepper, CFL; from
+:mod:`adjointdoc.discretization`),
 :class:`TransportProblem` (grid, horizon, speed bound, drift) with
 :meth:`TransportProblem.forward` and :meth:`TransportProblem.solve`.
 """
@@ -19,8 +20,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adjointdoc.errors import CFLError, ShapeError, ValidationError, did_you_mean
+from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
+from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS
+from adjointdoc.discretization import PARALLEL_MIN_CELLS, POSITIVITY_LIMIT, Discretization
+from adjointdoc.errors import CFLError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.io import solution_dataset
+
+#: the kernels' "no drift" array
+_NO_DRIFT = np.empty((0, 0, 0))
 
 __all__ = [
     "SCHEMES",
@@ -33,131 +41,6 @@ __all__ = [
     "cell_to_face_adjoint",
     "cfl_number",
 ]
-
-SCHEMES = {"donor": 0, "muscl": 1}
-LIMITERS = {"minmod": 0, "vanleer": 1}
-STEPPERS = {"euler": 0, "ssprk2": 1}
-#: largest CFL number (outflow rate times dt) that keeps phi >= 0
-POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
-_NO_DRIFT = np.empty((0, 0, 0))
-#: cells above which the threaded kernels pay (at 128^2 the serial kernels were faster)
-PARALLEL_MIN_CELLS = 200 * 200
-
-
-def _choice(kind: str, value: str, allowed: dict) -> str:
-    if value not in allowed:
-        hint = did_you_mean(value, allowed)
-        raise ValidationError(
-            f"unknown {kind} {value!r}: allowed values are {sorted(allowed)}{hint}"
-        )
-    return value
-
-
-@dataclass(frozen=True)
-class Discretization:
-    """How the continuity equation is discretised.
-
-    Parameters
-    ----------
-    scheme : {"donor", "muscl"}
-        Donor cell (first-order upwind) or MUSCL (limited piecewise-linear).
-    limiter : {"minmod", "vanleer"}
-        Slope limiter of MUSCL (ignored by donor cell).
-    stepper : {"euler", "ssprk2"}
-        Forward Euler or the two-stage strong-stability-preserving Runge–Kutta.
-    cfl : float
-        Target CFL number as a fraction of the scheme's positivity limit, in (0, 1].
-    frozen_limiter : bool
-        If true, the adjoint freezes the limiter weights instead of
-        differentiating them (an approximate gradient of MUSCL; exact for donor).
-    parallel : bool or None
-        Threaded kernels; ``None`` picks them above ``PARALLEL_MIN_CELLS`` cells.
-    """
-
-    scheme: str = "donor"
-    limiter: str = "vanleer"
-    stepper: str = "euler"
-    cfl: float = 0.9
-    frozen_limiter: bool = False
-    parallel: bool | None = None
-
-    def __post_init__(self) -> None:
-        _choice("scheme", self.scheme, SCHEMES)
-        _choice("limiter", self.limiter, LIMITERS)
-        _choice("stepper", self.stepper, STEPPERS)
-        if not (isinstance(self.cfl, int | float) and 0 < self.cfl <= 1):
-            raise ValidationError(
-                f"cfl={self.cfl!r} is the fraction of the positivity limit to use and must "
-                f"lie in (0, 1]; use e.g. cfl=0.9"
-            )
-
-    @property
-    def limit(self) -> float:
-        """Positivity limit of the CFL number for this scheme."""
-        return POSITIVITY_LIMIT[self.scheme]
-
-    def codes(self) -> tuple[int, int, int]:
-        """Integer codes ``(scheme, limiter, stepper)`` for the kernels."""
-        return SCHEMES[self.scheme], LIMITERS[self.limiter], STEPPERS[self.stepper]
-
-    def to_dict(self) -> dict:
-        return {
-            "scheme": self.scheme,
-            "limiter": self.limiter,
-            "stepper": self.stepper,
-            "cfl": self.cfl,
-            "frozen_limiter": self.frozen_limiter,
-        }
-
-
-def cell_to_face(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Map cell-centred velocities to face-normal velocities.
-
-    Parameters
-    ----------
-    u : ndarray, shape (..., 2, ny, nx)
-
-    Returns
-    -------
-    ax : ndarray, shape (..., ny, nx + 1)
-    ay : ndarray, shape (..., ny + 1, nx)
-
-    Notes
-    -----
-    ``a_{i-1/2} = (u_{i-1} + u_i) / 2`` on interior faces, zero on the walls.
-    """
-    ux, uy = u[..., 0, :, :], u[..., 1, :, :]
-    lead = ux.shape[:-2]
-    ny, nx = ux.shape[-2:]
-    ax = np.zeros(lead + (ny, nx + 1))
-    ay = np.zeros(lead + (ny + 1, nx))
-    ax[..., :, 1:-1] = 0.5 * (ux[..., :, :-1] + ux[..., :, 1:])
-    ay[..., 1:-1, :] = 0.5 * (uy[..., :-1, :] + uy[..., 1:, :])
-    return ax, ay
-
-
-def cell_to_face_adjoint(ax_bar: np.ndarray, ay_bar: np.ndarray) -> np.ndarray:
-    """Transpose of :func:`cell_to_face`.
-
-    Parameters
-    ----------
-    ax_bar : ndarray, shape (..., ny, nx + 1)
-    ay_bar : ndarray, shape (..., ny + 1, nx)
-
-    Returns
-    -------
-    ndarray, shape (..., 2, ny, nx)
-    """
-    lead = ax_bar.shape[:-2]
-    ny, nx = ay_bar.shape[-2] - 1, ay_bar.shape[-1]
-    u_bar = np.zeros(lead + (2, ny, nx))
-    gx = ax_bar[..., :, 1:-1]
-    u_bar[..., 0, :, :-1] += 0.5 * gx
-    u_bar[..., 0, :, 1:] += 0.5 * gx
-    gy = ay_bar[..., 1:-1, :]
-    u_bar[..., 1, :-1, :] += 0.5 * gy
-    u_bar[..., 1, 1:, :] += 0.5 * gy
-    return u_bar
 
 
 def cfl_number(ax: np.ndarray, ay: np.ndarray, dt: float, grid: Grid) -> float:
@@ -278,6 +161,7 @@ class TransportProblem:
     def parallel(self) -> bool:
         p = self.discretization.parallel
         if p is None:
+            # lazy: Numba loads on first use, not when this module is imported
             import numba
 
             return self.grid.nx * self.grid.ny >= PARALLEL_MIN_CELLS and numba.get_num_threads() > 1
@@ -309,6 +193,7 @@ class TransportProblem:
 
         ``ax``/``ay`` may be given to be overwritten (reused across intervals).
         """
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels.transport import faces_from_cells
 
         ny, nx = self.grid.shape
@@ -399,6 +284,7 @@ class TransportProblem:
         -------
         ndarray, shape (K + 1, ny, nx)
         """
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels import transport as kt
 
         if u is None:
@@ -455,7 +341,6 @@ class TransportProblem:
             ``density`` on (time, y, x), ``velocity_x``/``velocity_y`` on
             (interval, y, x), with units and the discretisation in attributes.
         """
-        from adjointdoc.io import solution_dataset
 
         if u is None:
             u = self.zero_control()

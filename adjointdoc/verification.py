@@ -6,7 +6,7 @@ whole battery on built-in problems.
 * :func:`taylor_test` — the remainder ``|J(u + h d) - J(u) - h <dJ, d>|`` of an
   exact derivative falls as ``h^2``; the rate is fitted above round-off.
 * :func:`dot_test` — ``<A x, y> = <x, A^T y>`` for every registered
-  forward/adjoint pair (:data:`PAIRS`).
+  forward/adjoint pair (:data:`adjointdoc.pairs.PAIRS`).
 * :func:`optimality_residual` — the norm of the projected gradient.
 * :func:`fit_order` — least-squares convergence order.
 """
@@ -19,12 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adjointdoc.controls import project
+from adjointdoc.errors import ValidationError
 
 __all__ = [
     "TaylorResult",
     "taylor_test",
-    "PAIRS",
-    "register_pair",
     "dot_test",
     "optimality_residual",
     "fit_order",
@@ -166,7 +165,6 @@ def taylor_test(
     the derivative above about 1e-3 is always caught; smaller ones may hide
     below the second-order term at every step tried.
     """
-    from adjointdoc.errors import ValidationError
 
     if callable(functional) and derivative is not None:
         value, deriv = functional, derivative
@@ -257,23 +255,16 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 # ------------------------------------------------------------------ dot tests
 
-#: name -> function(rng) returning (<A x, y>, <x, A^T y>)
-PAIRS: dict[str, Callable[[np.random.Generator], tuple[float, float]]] = {}
-
-
-def register_pair(name: str):
-    """Decorator: register a forward/adjoint pair for :func:`dot_test`."""
-
-    def wrap(fn):
-        PAIRS[name] = fn
-        return fn
-
-    return wrap
-
-
 def dot_test(names: list[str] | None = None, seed: int = 0) -> dict[str, float]:
-    """Relative transpose error ``|<A x, y> - <x, A^T y>| / |<A x, y>|`` per pair."""
-    _load_builtin_pairs()
+    """Relative transpose error ``|<A x, y> - <x, A^T y>| / |<A x, y>|`` per pair.
+
+    The pairs are those of :data:`adjointdoc.pairs.PAIRS` (the built-in kernel
+    pairs and any registered with :func:`adjointdoc.pairs.register_pair`).
+    """
+    # lazy: the pairs load the Numba kernels, which the optimisers importing this
+    # module (for optimality_residual) do not need
+    from adjointdoc.pairs import PAIRS
+
     rng = np.random.default_rng(seed)
     out = {}
     for name in names or sorted(PAIRS):
@@ -282,14 +273,14 @@ def dot_test(names: list[str] | None = None, seed: int = 0) -> dict[str, float]:
     return out
 
 
-def _load_builtin_pairs() -> None:
-    # importing the module registers its pairs
-    import adjointdoc._kernels.pairs  # noqa: F401
+def __getattr__(name: str):
+    # ``verification.PAIRS`` and ``register_pair`` are the registry of adjointdoc.pairs,
+    # loaded on first use for the reason given in dot_test
+    if name in ("PAIRS", "register_pair"):
+        from adjointdoc import pairs
 
-    try:
-        import adjointdoc.detection  # noqa: F401
-    except ImportError:  # the detection objective is optional for the kernel pairs
-        pass
+        return getattr(pairs, name)
+    raise AttributeError(f"module 'adjointdoc.verification' has no attribute {name!r}")
 
 
 # ------------------------------------------------------------------ residual
@@ -318,6 +309,7 @@ def optimality_residual(gradient: np.ndarray, u: np.ndarray, u_max: float | None
     if u_max is None:
         return float(np.sqrt(weight * np.sum(gradient * gradient)))
     if kind == "disk":
+        # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels.linalg import disk_residual_squared
 
         u = np.ascontiguousarray(u, dtype=np.float64)

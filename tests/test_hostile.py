@@ -384,7 +384,7 @@ def test_the_key_that_drives_the_cost_is_named(key):
 
 def test_study_plan_and_guard_are_fast_for_a_million_cases():
     """A 10^6-case study is refused (or planned) from its sweep structure, in well under 10 s."""
-    from adjointdoc.studies import _cost_groups, check_study
+    from adjointdoc.studies.runner import _cost_groups, check_study
 
     t0 = time.perf_counter()
     st = _study(1000, 1000, Limits(100e9, 5e12))
@@ -457,7 +457,7 @@ def test_unexpected_exception_is_one_line_with_the_traceback_in_a_file(monkeypat
     def broken(args):
         raise RuntimeError("something\nthat spans lines")
 
-    monkeypatch.setattr(cli, "cmd_verify", broken)
+    monkeypatch.setattr(cli.parser, "cmd_verify", broken)  # where the parser binds it
     monkeypatch.setattr(sys, "argv", ["adjointdoc", "verify"])
     assert cli.main(["verify"]) == cli.EXIT_INTERNAL == 4
     err = capsys.readouterr().err.strip().splitlines()
@@ -479,7 +479,7 @@ def test_interrupt_before_the_first_checkpoint_does_not_point_at_one(tmp_path, m
     def interrupted(*a):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, "_solve", interrupted)
+    monkeypatch.setattr(cli.commands, "_solve", interrupted)
     out = tmp_path / "out"
     assert cli.main(["run", *TINY, "--out", str(out), "--checkpoint-every", "7"]) == 130
     err = capsys.readouterr().err

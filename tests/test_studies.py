@@ -12,7 +12,7 @@ from conftest import assert_cf_file
 from adjointdoc import studies
 from adjointdoc.errors import ConfigError
 from adjointdoc.io import read_netcdf
-from adjointdoc.studies import Study, StudyError, load_study, run_study
+from adjointdoc.studies import Study, StudyError, load_study, run_study, runner
 
 TINY = """
 name = "tiny"
@@ -87,7 +87,7 @@ def test_scenario_file_and_overrides(tmp_path):
         ("[sweep]\nn_agents = [10, 'many']", r"sweep key n_agents: .*'many'.*expected int"),
         ("[sweep]\nn_agents = [0, 10]", r"sweep point \{'n_agents': 0\}.*n_agents=0 must be >= 1"),
         ("[sweep]\ngamma = [2, 60]", r"sweep point \{'gamma': 60\}.*1 <= gamma <= n_agents=50"),
-        ("[sweep]\nscheme = ['donor', 'upwind']", r"scheme='upwind' is not one of"),
+        ("[sweep]\nscheme = ['donor', 'upwind']", r"unknown scheme 'upwind'"),
         ("[scenario]\nn_agnts = 3", r"unknown scenario key 'n_agnts'.*'n_agents'"),
         ("[scenario]\nnx = 2.5", r"nx=2.5 has type float; expected int"),
         ("scenario = 3", r"scenario=3 must be a table"),
@@ -182,7 +182,7 @@ def test_large_study_gets_a_zarr_copy(tiny_file, tmp_path, monkeypatch):
     import xarray as xr
     from distributed import Client, LocalCluster
 
-    monkeypatch.setattr(studies, "ZARR_MIN_CASES", 8)
+    monkeypatch.setattr(runner, "ZARR_MIN_CASES", 8)
     st = load_study(tiny_file)
     out = tmp_path / "out"
     with Client(LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
@@ -204,15 +204,16 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
     out = tmp_path / "out"
     real = studies.run_case
 
-    def flaky(scenario, method, maxiter=30, quick=False):
+    def flaky(scenario, method, maxiter=30):
         if method == "random" and scenario["n_agents"] == 50 and scenario["sensor_range_km"] == 4:
             raise FloatingPointError("boom")
-        return real(scenario, method, maxiter, quick)
+        return real(scenario, method, maxiter)
 
     # processes=False: the workers live in this process and see the patched function
+    # (patched where the runner submits it)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster:
-        monkeypatch.setattr(studies, "run_case", flaky)
+        monkeypatch.setattr(runner, "run_case", flaky)
         with pytest.raises(StudyError, match=r"1 of 8 cases failed.*FloatingPointError: boom"):
             run_study(st, scheduler=cluster.scheduler_address, out=out, progress=False)
         partial = read_netcdf(out / "tiny.nc")
@@ -220,7 +221,7 @@ def test_existing_scheduler_and_failed_case(tiny_file, tmp_path, monkeypatch):
         assert np.isnan(bad.P_t) and str(bad.status.values) == "failed"
         assert int(np.isfinite(partial.P_t).sum()) == 7
         assert len(list((out / "cases").glob("*.json"))) == 7
-        monkeypatch.setattr(studies, "run_case", real)
+        monkeypatch.setattr(runner, "run_case", real)
         with Client(cluster) as client:
             ds = run_study(st, client=client, out=out, progress=False)
     assert ds.attrs["n_computed"] == 1
@@ -268,7 +269,7 @@ def test_killed_worker_case_is_retried(tmp_path):
 
 def test_run_case_doc_adjoint_two_iterations():
     sc = load_study_text_base()
-    rec = studies.run_case(sc, "doc_adjoint", maxiter=2, quick=True)
+    rec = studies.run_case(sc, "doc_adjoint", maxiter=2)
     assert rec["iterations"] == 2 and 0 < rec["P_t"] < 1
     assert set(rec) == {"P_t", "iterations", "seconds", "status"}
 
@@ -302,11 +303,11 @@ def test_classical_small_solve_and_crossover():
 def test_classical_without_casadi(monkeypatch):
     import sys
 
-    from adjointdoc import classical
+    from adjointdoc.classical.solve import _casadi
 
     monkeypatch.setitem(sys.modules, "casadi", None)
     with pytest.raises(ConfigError, match=r"pip install adjointdoc\[classical\]"):
-        classical._casadi()
+        _casadi()
 
 
 # --------------------------------------------------------------- plot script

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import DISC_IDS, DISCS, fitted_order
@@ -271,13 +275,20 @@ def test_face_kernel_matches_cell_to_face(rng):
     assert np.max(np.abs(ub - cell_to_face_adjoint(bx, by))) <= 1e-15
 
 
-def test_stream_kernel_matches_numpy(rng):
+def test_stream_kernel_matches_numpy(rng, monkeypatch):
+    """The bandwidth probe of the benchmarks computes what its NumPy twin does."""
+    # imported by name from the benchmarks folder: Numba's cache of the threaded kernel
+    # reloads it through its module, which must therefore be importable
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    monkeypatch.delitem(sys.modules, "stream", raising=False)
+    stream = importlib.import_module("stream")
     a, b, c = (rng.random((9, 11)) for _ in range(3))
-    out = np.empty_like(a)
-    kt.stream_3in_1out(a, b, c, out)
     ref = np.empty_like(a)
-    R.stream_3in_1out(a, b, c, ref)
-    assert np.array_equal(out, ref)
+    stream.stream_3in_1out_numpy(a, b, c, ref)
+    for kernel in (stream.stream_3in_1out, stream.stream_3in_1out_parallel):
+        out = np.empty_like(a)
+        kernel(a, b, c, out)
+        assert np.array_equal(out, ref)
 
 
 def test_cell_to_face_transpose(rng):

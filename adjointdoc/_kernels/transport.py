@@ -25,6 +25,11 @@ rows are split into chunks for ``prange`` so that each thread allocates its
 buffers once. Kernels are module-level functions (one per flag set) so the
 on-disk cache works: the cache ignores a change of flags, and kernels made by a
 factory share one cache entry and evict each other.
+
+The module is longer than the package's other modules on purpose: every forward
+kernel has its transpose right below it, and the serial and threaded variants
+(one function per flag set, for the cache) sit together, so that a change of a
+forward step is made next to its adjoint.
 """
 
 from __future__ import annotations
@@ -32,8 +37,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-MINMOD = 0
-VANLEER = 1
+from adjointdoc._kernels.codes import DONOR, EULER, MINMOD, MUSCL, SSPRK2, VANLEER
+
+__all__ = ["DONOR", "MUSCL", "EULER", "SSPRK2", "MINMOD", "VANLEER"]
 
 # ----------------------------------------------------------------------------
 # limiters
@@ -557,11 +563,6 @@ def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_b
 # time steppers over one control interval
 # ----------------------------------------------------------------------------
 
-DONOR = 0
-MUSCL = 1
-EULER = 0
-SSPRK2 = 1
-
 
 @njit(cache=True)
 def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
@@ -830,24 +831,6 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
         ay_bar *= 0.5
         if source is not None:
             lam_start += source
-
-
-@njit(cache=True)
-def stream_3in_1out(a, b, c, out):
-    """Bandwidth reference: ``out = a + b + c`` over (ny, nx) arrays, serial."""
-    ny, nx = out.shape
-    for j in range(ny):
-        for i in range(nx):
-            out[j, i] = a[j, i] + b[j, i] + c[j, i]
-
-
-@njit(cache=True, parallel=True)
-def stream_3in_1out_parallel(a, b, c, out):
-    """Thread-parallel twin of :func:`stream_3in_1out`."""
-    ny, nx = out.shape
-    for j in prange(ny):
-        for i in range(nx):
-            out[j, i] = a[j, i] + b[j, i] + c[j, i]
 
 
 @njit(cache=True)

@@ -1,0 +1,211 @@
+"""The shape of the package: an acyclic import graph and a kernel package that is a leaf.
+
+The graph is read from the source with :mod:`ast`, function-local imports
+included (a lazy import still makes one module depend on another); imports
+under ``if TYPE_CHECKING:`` are annotations only and do not count.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+import subprocess
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "adjointdoc"
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, name: str, modules: set[str]) -> set[str]:
+    """The package modules that ``path`` imports, anywhere in the file."""
+    is_package = path.name == "__init__.py"
+    found: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                continue
+            if isinstance(child, ast.Import):
+                targets = [a.name for a in child.names]
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    parts = name.split(".") if is_package else name.split(".")[:-1]
+                    parts = parts[: len(parts) - child.level + 1]
+                    base = ".".join([*parts, base] if base else parts)
+                targets = [base] + [f"{base}.{a.name}" for a in child.names]
+            else:
+                visit(child)
+                continue
+            for t in targets:
+                # "from a.b import c" names a function c, or a module a.b.c: the deepest
+                # module of the package that the name reaches is the one imported
+                while t and t not in modules:
+                    t = t.rpartition(".")[0]
+                # importing a.b.c runs the __init__ of every package above it, unless
+                # the importer sits inside that package (its __init__ already ran)
+                while t and t != name and not name.startswith(t + "."):
+                    found.add(t)
+                    t = t.rpartition(".")[0]
+
+    visit(ast.parse(path.read_text(encoding="utf-8")))
+    return found
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module -> the package modules it imports (the package root itself left out).
+
+    ``adjointdoc/__init__.py`` re-exports names lazily and every module imports
+    it implicitly, so it is not a node.
+    """
+    paths = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    modules = set(paths)
+    graph = {m: _imports(p, m, modules) for m, p in paths.items()}
+    graph.pop("adjointdoc")
+    return {m: {d for d in deps if d != "adjointdoc"} for m, deps in graph.items()}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One import cycle as a list of modules (first == last), or [] if there is none."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str]:
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph.get(m, ())):
+            if state.get(d) == 1:
+                return stack[stack.index(d):] + [d]
+            if d not in state and (found := visit(d)):
+                return found
+        stack.pop()
+        state[m] = 2
+        return []
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return []
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": set()}) == []
+
+
+def test_the_graph_sees_lazy_imports():
+    graph = import_graph()
+    # verification loads the pair registry inside dot_test only
+    assert "adjointdoc.pairs" in graph["adjointdoc.verification"]
+    assert "adjointdoc._kernels.transport" in graph["adjointdoc.pairs"]
+
+
+def test_the_import_graph_is_acyclic():
+    cycle = _cycle(import_graph())
+    assert not cycle, " -> ".join(cycle)
+
+
+def test_the_kernel_package_is_a_leaf():
+    """``adjointdoc._kernels`` imports nothing from the rest of the package."""
+    graph = import_graph()
+    kernels = {m for m in graph if m.startswith("adjointdoc._kernels")}
+    outside = {m: sorted(d for d in graph[m] if d not in kernels) for m in kernels}
+    assert kernels and not any(outside.values()), outside
+
+
+#: the longest a module may be: one concept per module
+MAX_LINES = 450
+#: what a kernel module longer than that says about itself
+LONG_ON_PURPOSE = "longer than the package's other modules on purpose"
+
+
+def test_no_module_is_longer_than_one_concept_needs():
+    """Every module stays under MAX_LINES; a longer kernel module says why in its docstring."""
+    long = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        n = len(path.read_text(encoding="utf-8").splitlines())
+        if n <= MAX_LINES:
+            continue
+        doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
+        exempt = path.parent.name == "_kernels" and LONG_ON_PURPOSE in " ".join(doc.split())
+        if not exempt:
+            long[str(path.relative_to(PACKAGE.parent))] = n
+    assert not long, long
+
+
+def test_a_new_study_method_is_one_decorated_function():
+    """Register a toy method; run_case, a Study and the resource estimate all take it."""
+    import numpy as np
+
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.methods import METHODS, MethodResult, register
+    from adjointdoc.resources import estimate_case
+    from adjointdoc.scenario import Scenario
+    from adjointdoc.studies import Study, run_case
+
+    @register("toy_uniform", label="Toy: the uniform density", cost="evaluation")
+    def toy(case):
+        phi = case.scenario.grid.uniform()
+        K = case.scenario.n_intervals
+        return MethodResult(density=np.repeat(phi[None], K + 1, axis=0),
+                            control=np.zeros((K, 2, *phi.shape)),
+                            P_t=probability(phi, case.model, case.scenario.grid),
+                            iterations=case.budget.iterations, status="toy")
+
+    try:
+        sc = Scenario.quick(nx=12, ny=12, horizon_hours=2.0, n_headings=4, n_speeds=1)
+        rec = run_case(sc.to_dict(), "toy_uniform", maxiter=3)
+        # an independent evaluation of the same density
+        want = probability(sc.grid.uniform(), TargetModel.from_scenario(sc), sc.grid)
+        assert rec["P_t"] == want and rec["iterations"] == 3 and rec["status"] == "toy"
+        assert Study(name="toy", base=sc, methods=("toy_uniform",)).methods == ("toy_uniform",)
+        assert estimate_case(sc, "toy_uniform").operations > 0
+    finally:
+        METHODS.pop("toy_uniform")
+
+
+#: words that point at files outside the repository (notes, issue trackers, shared folders)
+_OUTSIDE = re.compile(r"\.\./shared|\bshared/|\bDESIGN\b|STYLE\.md|NUMBA_NOTES|\bissues? \d+"
+                      r"|\bissue item|\bthe issue\b|\bissue's\b")
+
+
+def _tracked_text_files() -> list[Path]:
+    root = PACKAGE.parent
+    try:
+        out = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                             check=True).stdout.split()
+        files = [root / f for f in out]
+    except (OSError, subprocess.CalledProcessError):  # not a checkout: every file below
+        files = [p for p in root.rglob("*") if p.is_file() and ".git" not in p.parts
+                 and ".venv" not in p.parts]
+    text = []
+    for p in files:
+        if p.suffix in {".png", ".gif", ".nc", ".npz", ".zarr"} or not p.is_file():
+            continue
+        try:
+            p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            continue
+        text.append(p)
+    return text
+
+
+def test_the_pattern_finds_outside_references():
+    for text in ("see ../shared/x.md", "DESIGN section 2", "STYLE.md", "NUMBA_NOTES pitfall",
+                 "(issue 5)", "as the issue asks"):
+        assert _OUTSIDE.search(text), text
+    for text in ("the design of the solver", "an issue of scale", "shared by all substeps"):
+        assert not _OUTSIDE.search(text), text
+
+
+def test_no_text_refers_to_files_outside_the_repository():
+    here = Path(__file__).resolve()
+    hits = [f"{p.relative_to(PACKAGE.parent)}:{i}: {line.strip()}"
+            for p in _tracked_text_files() if p.resolve() != here
+            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+            if _OUTSIDE.search(line)]
+    assert not hits, "\n".join(hits)
