@@ -15,8 +15,10 @@ updates and FFTs add up and the total is also the estimated time.
 of the machine's memory and :data:`DEFAULT_MAX_WORK` operations) and raises
 :class:`~adjointdoc.errors.ResourceError` naming the key that drives the cost,
 the estimate, the limit and the option that raises it (``--max-memory-gb``,
-``--max-work``). Nothing here imports the numerical modules, so the check costs
-microseconds and runs before any array exists.
+``--max-work``). The estimate is arithmetic on the scenario's numbers: it
+allocates no array and compiles no kernel (the method registry it reads for each
+method's cost model loads NumPy, not Numba), so the check runs in microseconds
+before any field exists.
 
 The key that drives the cost is found by asking, for every scenario key that
 differs from its default, what the estimate would be with that key back at its
