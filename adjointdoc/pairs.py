@@ -4,7 +4,9 @@
 ``(<J dx, y>, <dx, J^T y>)``, where ``J dx`` is the tangent-linear map (the
 NumPy twin, itself checked against finite differences in the tests) and
 ``J^T y`` is the Numba adjoint. :func:`adjointdoc.verification.dot_test` runs
-them all. A new forward kernel without an entry in :data:`COVERS` fails
+them all. The transport pairs also take the keywords ``ny``, ``nx``, ``scale``
+(of the face velocities), ``cx``, ``cy`` and ``nsub``, which the property tests
+draw at random. A new forward kernel without an entry in :data:`COVERS` fails
 ``tests/test_adjoint.py``.
 
 The registry sits outside :mod:`adjointdoc._kernels` because it draws on the
@@ -61,10 +63,10 @@ COVERS = {
 CX, CY = 0.09, 0.07
 
 
-def _inputs(rng, ny=13, nx=17):
+def _inputs(rng, ny=13, nx=17, scale=1.0):
     phi = rng.random((ny, nx)) + 0.1
-    ax = rng.standard_normal((ny, nx + 1))
-    ay = rng.standard_normal((ny + 1, nx))
+    ax = rng.standard_normal((ny, nx + 1)) * scale
+    ay = rng.standard_normal((ny + 1, nx)) * scale
     ax[:, [0, -1]] = 0.0
     ay[[0, -1], :] = 0.0
     dphi = rng.standard_normal((ny, nx))
@@ -77,18 +79,19 @@ def _inputs(rng, ny=13, nx=17):
 
 
 def _step_pair(scheme, limiter, frozen, parallel):
-    def pair(rng):
-        phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
-        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, CX, CY, scheme, limiter, frozen)
+    def pair(rng, *, ny=13, nx=17, scale=1.0, cx=CX, cy=CY, nsub=1):
+        # nsub: accepted for a uniform signature; one step has no substeps
+        phi, ax, ay, dphi, dax, day, lam = _inputs(rng, ny, nx, scale)
+        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, scheme, limiter, frozen)
         pb = np.empty_like(phi)
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
         if scheme == kt.DONOR:
             f = kt.donor_step_adjoint_parallel if parallel else kt.donor_step_adjoint
-            f(phi, ax, ay, lam, CX, CY, pb, axb, ayb)
+            f(phi, ax, ay, lam, cx, cy, pb, axb, ayb)
         else:
             f = kt.muscl_step_adjoint_parallel if parallel else kt.muscl_step_adjoint
-            f(phi, ax, ay, lam, CX, CY, limiter, frozen, pb, axb, ayb)
+            f(phi, ax, ay, lam, cx, cy, limiter, frozen, pb, axb, ayb)
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
 
@@ -104,15 +107,13 @@ for _par, _base in ((False, "muscl_step"), (True, "muscl_step_parallel")):
 
 
 def _substep_pair(scheme):
-    def pair(rng):
-        phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
-        ax *= 0.5
-        ay *= 0.5
-        tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, CX, CY, scheme, kt.VANLEER, kt.SSPRK2)
+    def pair(rng, *, ny=13, nx=17, scale=0.5, cx=CX, cy=CY, nsub=1):
+        phi, ax, ay, dphi, dax, day, lam = _inputs(rng, ny, nx, scale)
+        tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, cx, cy, scheme, kt.VANLEER, kt.SSPRK2)
         pb = np.empty_like(phi)
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
-        kt.substep_adjoint(phi, ax, ay, lam, CX, CY, scheme, kt.VANLEER, kt.SSPRK2, False,
+        kt.substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, kt.VANLEER, kt.SSPRK2, False,
                            pb, axb, ayb, np.empty_like(phi), np.empty_like(phi))
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
@@ -124,27 +125,25 @@ register_pair("substep/ssprk2/donor")(_substep_pair(kt.DONOR))
 register_pair("substep/ssprk2/muscl")(_substep_pair(kt.MUSCL))
 
 
-def _advance_pair(scheme, stepper, threaded, nsub=4, stages=False):
-    def pair(rng):
-        phi, ax, ay, dphi, dax, day, lam = _inputs(rng)
-        ax *= 0.5
-        ay *= 0.5
+def _advance_pair(scheme, stepper, threaded, stages=False):
+    def pair(rng, *, ny=13, nx=17, scale=0.5, cx=CX, cy=CY, nsub=4):
+        phi, ax, ay, dphi, dax, day, lam = _inputs(rng, ny, nx, scale)
         # tangent of nsub substeps by the chain rule on the NumPy twins
         p, dp = phi, dphi
         for _ in range(nsub):
-            dp = R.substep_tlm(p, ax, ay, dp, dax, day, CX, CY, scheme, kt.VANLEER, stepper)
-            p = R.substep(p, ax, ay, CX, CY, scheme, kt.VANLEER, stepper)
+            dp = R.substep_tlm(p, ax, ay, dp, dax, day, cx, cy, scheme, kt.VANLEER, stepper)
+            p = R.substep(p, ax, ay, cx, cy, scheme, kt.VANLEER, stepper)
         store = np.empty((nsub,) + phi.shape)
         out = np.empty_like(phi)
         fwd = kt.advance_threaded if threaded else kt.advance
         bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
         # with ``stages`` the forward keeps the SSP-RK2 stages and the adjoint uses them
         stg = np.empty((nsub,) + phi.shape) if stages else None
-        fwd(phi, ax, ay, CX, CY, nsub, scheme, kt.VANLEER, stepper, out, store, stg)
+        fwd(phi, ax, ay, cx, cy, nsub, scheme, kt.VANLEER, stepper, out, store, stg)
         pb = np.empty_like(phi)
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
-        bwd(store, ax, ay, lam, CX, CY, scheme, kt.VANLEER, stepper, False, pb, axb, ayb, stg)
+        bwd(store, ax, ay, lam, cx, cy, scheme, kt.VANLEER, stepper, False, pb, axb, ayb, stg)
         return float(np.sum(dp * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                + np.sum(day * ayb))
 

@@ -20,11 +20,6 @@ def rng():
     return np.random.default_rng(20261212)
 
 
-def fitted_order(h, err) -> float:
-    """Least-squares slope of log(err) against log(h)."""
-    return float(np.polyfit(np.log(h), np.log(err), 1)[0])
-
-
 #: every scheme x limiter x stepper combination of the transport solver
 DISCS = [
     Discretization("donor", stepper="euler"),

@@ -6,7 +6,7 @@ import zlib
 
 import numpy as np
 import pytest
-from conftest import DISC_IDS, DISCS, fitted_order
+from conftest import DISC_IDS, DISCS
 
 from adjointdoc import pairs
 from adjointdoc._kernels import effort as ke
@@ -24,7 +24,7 @@ from adjointdoc.objectives import (
 )
 from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient, projected_lbfgs
 from adjointdoc.transport import Discretization, TransportProblem
-from adjointdoc.verification import PAIRS, dot_test, optimality_residual, taylor_test
+from adjointdoc.verification import PAIRS, dot_test, fit_order, optimality_residual, taylor_test
 
 # ------------------------------------------------------------------ dot tests
 
@@ -330,7 +330,7 @@ def test_continuous_gradient_converges_to_discrete():
         gd = J.gradient(u)
         gc = continuous_gradient(p, phi0, u, obj)
         diffs.append(np.linalg.norm(gd - gc) / np.linalg.norm(gd))
-    order = fitted_order(10.0 / ns, np.array(diffs))
+    order = fit_order(10.0 / ns, np.array(diffs))
     print(f"continuous vs discrete gradient: {diffs}, fitted order {order:.2f}")
     assert order > 0.6
     assert diffs[-1] < 0.06

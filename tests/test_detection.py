@@ -22,6 +22,7 @@ from adjointdoc.detection import (
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.scenario import Scenario
+from adjointdoc.verification import taylor_test
 
 
 # ------------------------------------------------------------------ fixtures
@@ -244,14 +245,6 @@ def test_probability_matches_monte_carlo(small, case, form):
 
 
 # ---------------------------------------------------------------- derivative
-def _taylor_rate(J, dJ, x, d, h0=0.5, n=5):
-    J0 = J(x)
-    slope = float(np.sum(dJ * d))
-    hs = h0 * 0.5 ** np.arange(n)
-    rem = np.array([abs(J(x + h * d) - J0 - h * slope) for h in hs])
-    return np.polyfit(np.log(hs), np.log(rem), 1)[0], rem
-
-
 @pytest.mark.parametrize("form", ["poisson", "binomial"])
 def test_taylor_remainder_is_second_order(small, form):
     _, model, grid = small
@@ -263,9 +256,10 @@ def test_taylor_remainder_is_second_order(small, form):
         return -probability(p, model, grid, form=form)
 
     P, dP = probability_and_derivative(phi, model, grid, form=form)
-    rate, rem = _taylor_rate(J, -dP, phi, d)
-    assert 2.1 > rate > 1.9, (rate, rem)
-    assert rem[-1] > 1e-12  # well above round-off, so the rate is meaningful
+    res = taylor_test(J, phi, d, h0=0.5, n=5, derivative=lambda p: -dP)
+    assert res.passed(), res.summary()
+    assert 2.1 > res.rate > 1.9, res.summary()
+    assert min(res.remainders) > 1e-12  # well above round-off, so the rate is meaningful
 
 
 @pytest.mark.parametrize("form", ["poisson", "binomial"])
@@ -545,5 +539,6 @@ def test_taylor_through_transport_with_respect_to_u(small):
     u[:, 1] = -2.0 + 0.5 * rng.random((K, *grid.shape))
     d = rng.random(u.shape) - 0.5
     J0, dJ = rf.value_and_derivative(u)
-    rate, rem = _taylor_rate(rf.value, dJ, u, d, h0=0.5)
-    assert 2.1 > rate > 1.9, (rate, rem)
+    res = taylor_test(rf, u, d, h0=0.5, n=5)
+    assert res.passed(), res.summary()
+    assert 2.1 > res.rate > 1.9, res.summary()

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from adjointdoc._kernels import reference as R
+from adjointdoc import pairs
 from adjointdoc._kernels import transport as kt
 from adjointdoc.grid import Grid
 from adjointdoc.io import read_netcdf, write_netcdf
@@ -78,65 +78,13 @@ def test_mass_conservation_and_positivity(scheme, limiter, stepper):
 
 
 # ------------------------------------------------------------ transpose
-PAIRS = ["donor", "donor_parallel", "muscl/minmod", "muscl/vanleer", "muscl/vanleer/frozen",
-         "muscl_parallel/vanleer", "substep/ssprk2/donor", "substep/ssprk2/muscl",
-         "advance/euler/donor", "advance/ssprk2/muscl", "advance_threaded/ssprk2/muscl",
-         "advance/ssprk2/muscl/stages", "advance_threaded/ssprk2/donor/stages"]
-
-
-def _draw_inputs(rng, ny, nx, scale):
-    phi = rng.random((ny, nx)) + 0.1
-    ax = rng.standard_normal((ny, nx + 1)) * scale
-    ay = rng.standard_normal((ny + 1, nx)) * scale
-    dax = rng.standard_normal(ax.shape)
-    day = rng.standard_normal(ay.shape)
-    for a in (ax, dax):
-        a[:, [0, -1]] = 0.0
-    for a in (ay, day):
-        a[[0, -1], :] = 0.0
-    return phi, ax, ay, rng.standard_normal((ny, nx)), dax, day, rng.standard_normal((ny, nx))
-
-
-def _pair(name, rng, ny, nx, scale, cx, cy, nsub):
-    """``(<J dx, lam>, <dx, J^T lam>)`` for the kernel pair ``name``."""
-    phi, ax, ay, dphi, dax, day, lam = _draw_inputs(rng, ny, nx, scale)
-    pb = np.empty_like(phi)
-    axb = np.zeros_like(ax)
-    ayb = np.zeros_like(ay)
-    parts = name.split("/")
-    kind = parts[0]
-    if kind.startswith("donor"):
-        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.DONOR, kt.MINMOD, False)
-        f = kt.donor_step_adjoint_parallel if kind.endswith("parallel") else kt.donor_step_adjoint
-        f(phi, ax, ay, lam, cx, cy, pb, axb, ayb)
-    elif kind.startswith("muscl"):
-        lim = kt.MINMOD if parts[1] == "minmod" else kt.VANLEER
-        frozen = parts[-1] == "frozen"
-        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.MUSCL, lim, frozen)
-        f = kt.muscl_step_adjoint_parallel if kind.endswith("parallel") else kt.muscl_step_adjoint
-        f(phi, ax, ay, lam, cx, cy, lim, frozen, pb, axb, ayb)
-    elif kind == "substep":
-        sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
-        tl = R.substep_tlm(phi, ax, ay, dphi, dax, day, cx, cy, sch, kt.VANLEER, kt.SSPRK2)
-        kt.substep_adjoint(phi, ax, ay, lam, cx, cy, sch, kt.VANLEER, kt.SSPRK2, False,
-                           pb, axb, ayb, np.empty_like(phi), np.empty_like(phi))
-    else:
-        stp = kt.EULER if parts[1] == "euler" else kt.SSPRK2
-        sch = kt.DONOR if parts[2] == "donor" else kt.MUSCL
-        stages = np.empty((nsub,) + phi.shape) if parts[-1] == "stages" else None
-        p, tl = phi, dphi
-        for _ in range(nsub):
-            tl = R.substep_tlm(p, ax, ay, tl, dax, day, cx, cy, sch, kt.VANLEER, stp)
-            p = R.substep(p, ax, ay, cx, cy, sch, kt.VANLEER, stp)
-        store = np.empty((nsub,) + phi.shape)
-        threaded = kind == "advance_threaded"
-        fwd = kt.advance_threaded if threaded else kt.advance
-        bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
-        fwd(phi, ax, ay, cx, cy, nsub, sch, kt.VANLEER, stp, np.empty_like(phi), store, stages)
-        bwd(store, ax, ay, lam, cx, cy, sch, kt.VANLEER, stp, False, pb, axb, ayb, stages)
-    lhs = float(np.sum(tl * lam))
-    rhs = float(np.sum(dphi * pb) + np.sum(dax * axb) + np.sum(day * ayb))
-    return lhs, rhs
+#: the registered transport pairs (adjointdoc.pairs), drawn here at random shapes,
+#: Courant numbers, velocity scales and substep counts
+PAIRS = ["donor_step", "donor_step_parallel", "muscl_step/minmod", "muscl_step/vanleer",
+         "muscl_step/vanleer/frozen", "muscl_step_parallel/vanleer", "substep/ssprk2/donor",
+         "substep/ssprk2/muscl", "advance/euler/donor", "advance/ssprk2/muscl",
+         "advance_threaded/ssprk2/muscl", "advance/ssprk2/muscl/stages",
+         "advance_threaded/ssprk2/donor/stages"]
 
 
 @pytest.mark.parametrize("name", PAIRS)
@@ -146,15 +94,16 @@ def test_transpose_identity(name):
            cx=st.floats(0.01, 0.2), cy=st.floats(0.01, 0.2), nsub=st.integers(1, 4),
            seed=st.integers(0, 2**32 - 1))
     def check(ny, nx, scale, cx, cy, nsub, seed):
-        lhs, rhs = _pair(name, np.random.default_rng(seed), ny, nx, scale, cx, cy, nsub)
+        lhs, rhs = pairs.PAIRS[name](np.random.default_rng(seed), ny=ny, nx=nx, scale=scale,
+                                     cx=cx, cy=cy, nsub=nsub)
         assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs), abs(rhs)), (lhs, rhs)
 
     check()
 
 
 #: forward kernel of pairs.COVERS -> the property test that draws its shapes
-PROPERTY_OF = {"donor_step": "donor", "donor_step_parallel": "donor_parallel",
-               "muscl_step": "muscl", "muscl_step_parallel": "muscl_parallel",
+PROPERTY_OF = {"donor_step": "donor_step", "donor_step_parallel": "donor_step_parallel",
+               "muscl_step": "muscl_step", "muscl_step_parallel": "muscl_step_parallel",
                "substep": "substep", "advance": "advance", "advance_threaded": "advance_threaded",
                "cell_to_face": "test_cell_to_face_transpose",
                "faces_from_cells": "test_faces_from_cells_transpose",
@@ -165,11 +114,10 @@ PROPERTY_OF = {"donor_step": "donor", "donor_step_parallel": "donor_parallel",
 
 def test_every_registered_kernel_family_is_covered():
     """A forward kernel registered for the dot test also needs a property here."""
-    from adjointdoc.pairs import COVERS
 
     covered = {p.split("/")[0] for p in PAIRS} | {k for k in PROPERTY_OF.values()
                                                    if k.startswith("test_")}
-    missing = [k for k in COVERS if PROPERTY_OF.get(k) not in covered]
+    missing = [k for k in pairs.COVERS if PROPERTY_OF.get(k) not in covered]
     assert missing == [], f"add a hypothesis transpose property for {missing}"
 
 
@@ -198,11 +146,10 @@ def test_faces_from_cells_transpose(ny, nx, drift, seed):
 @given(ny=st.integers(1, 9), nx=st.integers(1, 9), which=st.integers(0, 3),
        seed=st.integers(0, 2**32 - 1))
 def test_face_states_transpose(ny, nx, which, seed):
-    from adjointdoc.pairs import face_states_pair
 
     scheme, limiter, frozen = [(kt.DONOR, kt.MINMOD, False), (kt.MUSCL, kt.MINMOD, False),
                                (kt.MUSCL, kt.VANLEER, False), (kt.MUSCL, kt.VANLEER, True)][which]
-    lhs, rhs = face_states_pair(np.random.default_rng(seed), scheme, limiter, frozen, ny, nx)
+    lhs, rhs = pairs.face_states_pair(np.random.default_rng(seed), scheme, limiter, frozen, ny, nx)
     assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
 
 
@@ -210,9 +157,8 @@ def test_face_states_transpose(ny, nx, which, seed):
 @given(K=st.integers(1, 3), ny=st.integers(1, 9), nx=st.integers(1, 9), muscl=st.booleans(),
        drift=st.booleans(), parallel=st.booleans(), seed=st.integers(0, 2**32 - 1))
 def test_effort_derivative_transpose(K, ny, nx, muscl, drift, parallel, seed):
-    from adjointdoc.pairs import effort_pair
 
-    lhs, rhs = effort_pair(np.random.default_rng(seed), kt.MUSCL if muscl else kt.DONOR,
+    lhs, rhs = pairs.effort_pair(np.random.default_rng(seed), kt.MUSCL if muscl else kt.DONOR,
                            parallel, drift, K, ny, nx)
     assert abs(lhs - rhs) <= 1e-12 * max(1.0, abs(lhs))
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import DISC_IDS, DISCS, fitted_order
+from conftest import DISC_IDS, DISCS
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -23,6 +23,7 @@ from adjointdoc.transport import (
     cell_to_face_adjoint,
     cfl_number,
 )
+from adjointdoc.verification import fit_order
 
 IDS = DISC_IDS
 
@@ -104,7 +105,7 @@ def test_translation_of_gaussian():
 def test_fitted_l1_order(disc, lo, hi):
     ns = np.array([64, 128, 256])
     err = [translate_error(int(n), disc) for n in ns]
-    order = fitted_order(90.0 / ns, np.array(err))
+    order = fit_order(90.0 / ns, np.array(err))
     print(f"{disc.scheme}/{disc.limiter}: L1 errors {err}, fitted order {order:.3f}")
     assert lo <= order <= hi
 
