@@ -213,6 +213,51 @@ class Grid:
             )
         return np.ascontiguousarray(arr, dtype=np.float64)
 
+    def check_drift(self, w, n_intervals: int, *, control_times: bool = False) -> np.ndarray:
+        """Return a known drift (an ocean current, km/h) as float64 or raise.
+
+        The one rule for a drift field, for the density (``TransportProblem``)
+        and for the agents (``simulate_agents``).
+
+        Parameters
+        ----------
+        w : array_like, shape (2, ny, nx) or (K, 2, ny, nx)
+            Static, or one field per control interval.
+        n_intervals : int
+            K, the number of control intervals.
+        control_times : bool
+            Also accept ``(K + 1, 2, ny, nx)`` (a field at every control time);
+            the last field is dropped, since interval k uses the field at t_k.
+
+        Returns
+        -------
+        ndarray, shape (2, ny, nx) or (K, 2, ny, nx)
+
+        Raises
+        ------
+        ShapeError
+            On another shape or a non-real dtype, with the allowed shapes.
+        ValidationError
+            On a NaN or inf value.
+        """
+        K = int(n_intervals)
+        arr = np.asarray(w)
+        shapes = [(2,) + self.shape, (K, 2) + self.shape]
+        if control_times:
+            shapes.append((K + 1, 2) + self.shape)
+        if arr.shape not in shapes:
+            allowed = " or ".join(f"{n} = {s}" for n, s in zip(
+                ("(2, ny, nx)", "(K, 2, ny, nx)", "(K + 1, 2, ny, nx)"), shapes, strict=False))
+            raise ShapeError(f"drift has shape {arr.shape}; expected {allowed}")
+        arr = self.check_field("drift", arr, lead=arr.shape[:-2])
+        if arr.ndim == 4 and arr.shape[0] == K + 1:
+            arr = np.ascontiguousarray(arr[:K])
+        if not np.all(np.isfinite(arr)):
+            bad = int(np.count_nonzero(~np.isfinite(arr)))
+            raise ValidationError(f"drift contains NaN or inf ({bad} of {arr.size} values); "
+                                  "every value must be finite")
+        return arr
+
     # ------------------------------------------------------------------- xarray
     def coords(self) -> dict:
         """xarray coordinates ``x`` and ``y`` (cell centres, km) with attributes."""

@@ -112,15 +112,7 @@ class TransportProblem:
                 f"(an AUV moves at about 5.4-7.2 km/h); set u_max > 0"
             )
         if self.drift is not None:
-            w = np.asarray(self.drift, dtype=float)
-            if w.shape not in ((2,) + self.grid.shape, (self.n_intervals, 2) + self.grid.shape):
-                raise ShapeError(
-                    f"drift has shape {w.shape}; expected (2, ny, nx) = "
-                    f"{(2,) + self.grid.shape} or (K, 2, ny, nx) = "
-                    f"{(self.n_intervals, 2) + self.grid.shape}"
-                )
-            if not np.all(np.isfinite(w)):
-                raise ValidationError("drift contains NaN or inf; every value must be finite")
+            w = self.grid.check_drift(self.drift, self.n_intervals)
             object.__setattr__(self, "drift", w)
         object.__setattr__(self, "n_intervals", int(self.n_intervals))
 

@@ -21,6 +21,7 @@ from adjointdoc.agents import (
 )
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.transport import TransportProblem
 from adjointdoc.vehicle import VehicleParams, step_velocity, terminal_speed
 
 GRID = Grid(40, 40, 40.0, 40.0)
@@ -422,3 +423,29 @@ def test_stratified_sample_puts_n_mass_agents_on_every_stretch_of_the_curve():
                        for s in range(10)])
     e_iid = np.mean([error(iid(s)) for s in range(10)])
     assert e_strat < 0.7 * e_iid, (e_strat, e_iid)
+
+
+def test_density_and_agents_share_one_drift_rule():
+    """The density and the agents validate a drift by one rule (Grid.check_drift)."""
+    t = np.array([0.0, 0.5, 1.0])  # K = 2 intervals
+    series = np.stack([PHI] * 3)
+
+    def density(w):
+        return TransportProblem(GRID, interval=0.5, n_intervals=2, speed_bound=1.0, drift=w)
+
+    def agents(w):
+        return simulate_agents(series, t, GRID, 5, drift=w)
+
+    inf = np.zeros((2, 40, 40))
+    inf[1, 3, 4] = np.inf
+    for make in (density, agents):
+        with pytest.raises(ValidationError, match=r"drift contains NaN or inf \(1 of 3200"):
+            make(inf)
+        with pytest.raises(ShapeError, match=r"drift has shape \(3, 40, 40\)"):
+            make(np.zeros((3, 40, 40)))
+    # a field at every control time, (K + 1, 2, ny, nx): the agents take it and use
+    # the first K fields; the density (constant per interval) asks for (K, 2, ny, nx)
+    w = np.random.default_rng(4).uniform(-0.5, 0.5, (3, 2, 40, 40))
+    assert np.array_equal(GRID.check_drift(w, 2, control_times=True), w[:2])
+    with pytest.raises(ShapeError, match=r"\(K, 2, ny, nx\) = \(2, 2, 40, 40\)$"):
+        density(w)

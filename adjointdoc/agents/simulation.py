@@ -78,19 +78,11 @@ def _drift_frames(drift, times: np.ndarray, grid: Grid) -> np.ndarray | None:
             )
         w = np.asarray(frames, dtype=float)
     else:
-        w = np.asarray(drift, dtype=float)
-        if w.ndim == 3:
-            w = grid.check_field("drift", w, lead=(2,))[None]
-        elif w.ndim == 4 and w.shape[0] in (K, K + 1):
-            w = grid.check_field("drift", w, lead=(w.shape[0], 2))[:K]
-        else:
-            raise ShapeError(
-                f"drift has shape {w.shape}; allowed: (2, ny, nx) static, (K, 2, ny, nx) per "
-                f"interval or (K + 1, 2, ny, nx) at the control times, with K = {K}, "
-                f"(ny, nx) = {grid.shape}; or a callable w(x, y, t) -> (wx, wy)"
-            )
-    if not np.all(np.isfinite(w)):
-        raise ValidationError("drift contains NaN or inf")
+        w = drift
+    # the same rule as the density's drift, plus a field at every control time
+    w = grid.check_drift(w, K, control_times=True)
+    if w.ndim == 3:
+        w = w[None]
     return np.ascontiguousarray(w)
 
 
