@@ -556,13 +556,20 @@ def test_resume_rejects_another_scenario_and_method(tmp_path):
         projected_gradient(J4, None, checkpointing=Checkpointing(resume=ck))
 
 
+def _default_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run_cli_interrupted(out: Path, method: str, sig: int, every: int = 2):
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
     args = [sys.executable, "-m", "adjointdoc.cli", "run", *TINY, "--out", str(out),
             "--maxiter", "30", "--method", method, "--checkpoint-every", str(every),
             "--levels", "1"]
+    # Ctrl-C as a user's terminal delivers it: a test runner started in the
+    # background of a non-interactive shell ignores SIGINT, the child would inherit
+    # that, and Python installs no KeyboardInterrupt handler for an ignored SIGINT
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env=env)
+                         env=env, preexec_fn=_default_sigint)
     t0 = time.monotonic()
     while not (out / "checkpoint.npz").exists():
         assert p.poll() is None, p.communicate()
