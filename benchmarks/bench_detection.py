@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from adjointdoc.detection import TargetModel, probability, probability_and_derivative
+from adjointdoc.detection.kernels import spectra
 from adjointdoc.doc import transport_problem
 from adjointdoc.scenario import Scenario, random_mixture_density
 
@@ -73,7 +74,7 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
     const = np.ascontiguousarray(np.broadcast_to(phi0, phi.shape))
 
     t = time.perf_counter()
-    spec = model._spectra(grid)
+    spec = spectra(model, grid)
     setup_ms = 1e3 * (time.perf_counter() - t)
 
     def pd(x, workers=1, precision="double"):

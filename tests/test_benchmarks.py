@@ -1,0 +1,51 @@
+"""The benchmarks run against today's package: each piece at a tiny size.
+
+The figures themselves are measured by ``benchmarks/run.py``, not asserted here
+(speed is never a test); what is tested is that every piece still runs against
+the package's current modules and that every figure is a positive, finite ratio.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
+sys.path.insert(0, str(BENCH))
+
+import bench_detection  # noqa: E402
+import bench_jdj  # noqa: E402
+import run as bench_run  # noqa: E402
+
+
+def _positive(x) -> bool:
+    return isinstance(x, float | int) and math.isfinite(x) and x > 0
+
+
+def test_kernel_table_gradient_effort_and_fd_pieces_run():
+    table = bench_run.kernel_table((32,), repeat=1)
+    assert table and all(_positive(v) for ns in table.values() for v in ns.values()), table
+    grad = bench_run.gradient_ratio(n=24, steps=10, repeat=1)
+    assert grad and all(_positive(v["ratio"]) and _positive(v["ratio_vs_forward_into_buffer"])
+                        for v in grad.values()), grad
+    eff = bench_run.effort_ratio(n=16, K=4, repeat=1)
+    assert _positive(eff["numpy_over_kernel"]), eff
+    fd = bench_run.fd_vs_adjoint((10,), n=16, repeat=1)
+    # the adjoint and finite differences agree: the same derivative, two ways
+    assert all(v["max_rel_diff"] < 1e-4 for v in fd.values()), fd
+
+
+def test_detection_benchmark_runs_and_single_precision_stays_close():
+    res = bench_detection.measure(quick=True, repeat=1)
+    assert _positive(res["pt_derivative_over_forward"]), res
+    assert res["pt_float32_rel_error"] < 1e-6, res  # the documented bound of the float32 path
+
+
+@pytest.mark.slow
+def test_jdj_benchmark_runs_in_a_fresh_process():
+    res = bench_jdj.measure(32, "full")
+    assert "error" not in res, res
+    assert _positive(res["seconds"]) and _positive(res["peak_gb"]), res
