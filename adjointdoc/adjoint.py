@@ -283,7 +283,7 @@ class ReducedFunctional:
 
     def gradient(self, u: np.ndarray) -> np.ndarray:
         """L2 Riesz representative of dJ/du: the derivative / (cell_area * Dt)."""
-        return self.derivative(u) / (self.problem.grid.cell_area * self.problem.interval)
+        return self.derivative(u) / self.problem.l2_weight
 
     def costate(self, u: np.ndarray) -> np.ndarray:
         """Discrete costate scaled to a field, ``lam_k / cell_area``, shape (K + 1, ny, nx).

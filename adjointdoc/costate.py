@@ -88,7 +88,7 @@ def continuous_costate(problem: TransportProblem, u: np.ndarray, dJ_dphi: np.nda
     cur = lam[K].copy()
     for k in range(K - 1, -1, -1):
         vx, vy = v[k, 0], v[k, 1]
-        src = dJ_dphi[k] / (g.cell_area * problem.interval)
+        src = dJ_dphi[k] / problem.l2_weight
         div = _divergence(vx, vy, g.dx, g.dy) if form == "seed" else None
         for _ in range(s):
             if form == "corrected":
@@ -135,5 +135,5 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
             lam_t = (1 - w) * lam[k] + w * lam[k + 1]
             grad[k] += store[m][None] * costate_gradient(lam_t, g) / s
     if du is not None:
-        grad += du / (g.cell_area * problem.interval)
+        grad += du / problem.l2_weight
     return grad

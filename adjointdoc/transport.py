@@ -145,6 +145,15 @@ class TransportProblem:
         return max(1, math.ceil(c / target * (1 - 1e-12)))
 
     @property
+    def l2_weight(self) -> float:
+        """``cell_area * Dt``: the weight of one control value in the L2(A x [0, T]) product.
+
+        A derivative divided by it is the L2 gradient; a squared Euclidean norm
+        times it is the squared L2 norm (mesh-independent).
+        """
+        return self.grid.cell_area * self.interval
+
+    @property
     def dt(self) -> float:
         """Substep length Dt / s, hours."""
         return self.interval / self.substeps

@@ -10,7 +10,7 @@ import pytest
 
 from adjointdoc.doc import solve_adjoint_doc
 from adjointdoc.io import read_netcdf
-from adjointdoc.methods import table_methods
+from adjointdoc.methods import Budget, table_methods
 from adjointdoc.paper import TABLE_COLUMNS, run_paper
 from adjointdoc.scenario import Scenario
 
@@ -52,6 +52,13 @@ def test_table1_columns_and_order(quick_run):
     for case in ("doc_adjoint", "doc_fbsm"):
         assert rows[case]["status"] == "converged", rows[case]
         assert rows[case]["speed_bound"].endswith("(disk)")
+    # the paper's SLSQP row speaks the same status words: the iteration limit is
+    # "max_iterations" only when SLSQP really ran the whole budget
+    _, summary = quick_run
+    mix = summary["details"]["doc_mixture"]
+    assert rows["doc_mixture"]["status"] in ("converged", "max_iterations", "failed")
+    assert (rows["doc_mixture"]["status"] == "max_iterations") == (
+        not mix["success"] and mix["iterations"] >= Budget.quick().nlp_iterations), mix
     p = {c: float(r["P_t"]) for c, r in rows.items()}
     assert p["doc_adjoint"] > p["uniform"] > p["random"]
     assert p["doc_mixture"] > p["uniform"]

@@ -427,6 +427,10 @@ def agents_pass(
     xs = st[0]
     ys = st[1]
     slots = np.arange(st.shape[1])
+    # (d, n_x, n_y) of each agent's near obstacles, found for the force and read
+    # again by the feed-forward's obstacle rule instead of recomputing the distance
+    n_obs = obs.shape[0] if par[P_FF] > 0.0 else 0
+    near = np.empty((st.shape[1] if n_obs > 0 else 0, n_obs, 3))
     for p in prange(st.shape[1]):
         dt = par[P_DT]
         dx = par[P_DX]
@@ -448,6 +452,8 @@ def agents_pass(
         gux += rx
         guy += ry
         for o in range(obs.shape[0]):
+            if n_obs > 0:
+                near[i, o, 0] = np.inf  # unknown yet or far: no feed-forward correction
             if obs[o, O_KNOWN] > t:
                 continue
             # bounding-circle reject keeps far obstacles cheap
@@ -456,6 +462,10 @@ def agents_pass(
             if np.sqrt(bdx * bdx + bdy * bdy) - obs[o, O_BRAD] > obs_cut:
                 continue
             d, _, _, onx, ony = obstacle_signed_distance(px, py, o, obs, vstart, pvx, pvy)
+            if n_obs > 0:
+                near[i, o, 0] = d
+                near[i, o, 1] = onx
+                near[i, o, 2] = ony
             if d < obs_cut:
                 mag = par[P_OBS_AMP] / par[P_OBS_LEN] * np.exp(-max(d, 0.0) / par[P_OBS_LEN])
                 gux += mag * onx
@@ -472,14 +482,12 @@ def agents_pass(
             # the optimal feedback law, plus the pull back towards phi*
             vdx = bilinear(uff[0], px, py, dx, dy) + par[P_BETA] * u_max * gux
             vdy = bilinear(uff[1], px, py, dx, dy) + par[P_BETA] * u_max * guy
-            for o in range(obs.shape[0]):
-                if obs[o, O_KNOWN] > t:
+            for o in range(n_obs):
+                d = near[i, o, 0]
+                if d == np.inf:
                     continue
-                bdx = px - obs[o, O_BCX]
-                bdy = py - obs[o, O_BCY]
-                if np.sqrt(bdx * bdx + bdy * bdy) - obs[o, O_BRAD] > obs_cut:
-                    continue
-                d, _, _, onx, ony = obstacle_signed_distance(px, py, o, obs, vstart, pvx, pvy)
+                onx = near[i, o, 1]
+                ony = near[i, o, 2]
                 vn = vdx * onx + vdy * ony
                 if d < obs_cut and vn < 0.0:
                     # the density flows around the obstacle; the agent must not fly into it

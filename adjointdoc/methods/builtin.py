@@ -21,6 +21,10 @@ __all__ = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoi
            "static_optimum", "constant_series"]
 
 
+#: scipy.optimize SLSQP's exit mode for "Iteration limit reached"
+_SLSQP_ITERATION_LIMIT = 9
+
+
 def constant_series(phi: np.ndarray, K: int) -> np.ndarray:
     """A static density as a path: ``phi`` at every one of the K + 1 interval boundaries."""
     return np.repeat(phi[None], K + 1, axis=0)
@@ -71,12 +75,13 @@ def doc_mixture(case: Case) -> MethodResult:
                          callback=lambda it, p: log(f"  SLSQP iteration {it}: P_t = {p:.4f}")
                          if it % 10 == 0 else None, **case.options)
     log(f"  final: SLSQP {mres.message} after {mres.iterations} iterations")
+    # scipy's SLSQP exit mode 9 is its iteration limit; other modes are failures
+    status = ("converged" if mres.success else
+              "max_iterations" if mres.status == _SLSQP_ITERATION_LIMIT else "failed")
     return MethodResult(
         density=mres.density, control=mres.velocity, P_t=float(mres.P_t),
         iterations=int(mres.iterations),
-        status="converged" if mres.success else f"slsqp: {mres.message}",
-        row_status="converged" if mres.success else "max_iterations",
-        message=str(mres.message),
+        status=status, message=f"SLSQP: {mres.message}",
         speed_bound=(f"means <= {sc.u_max_kmh:g} km/h x Dt; recovered velocity up to "
                      f"{mres.max_speed:.0f} km/h"),
         extras={

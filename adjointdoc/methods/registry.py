@@ -74,9 +74,6 @@ class MethodResult:
         Optimiser iterations (0 for an evaluation).
     status : str
         ``"converged"``, ``"max_iterations"``, ... or ``"evaluated"``.
-    row_status : str
-        The Table I status column when it differs from ``status`` (empty: ``status``,
-        ``"n/a"`` for an evaluation).
     message : str
         How the solver stopped.
     speed_bound : str
@@ -94,7 +91,6 @@ class MethodResult:
     P_t: float
     iterations: int
     status: str
-    row_status: str = ""
     message: str = ""
     speed_bound: str = ""
     extras: dict = field(default_factory=dict)
@@ -103,9 +99,7 @@ class MethodResult:
 
     @property
     def table_status(self) -> str:
-        """The Table I status column: ``row_status``, else ``status`` (``"n/a"`` if evaluated)."""
-        if self.row_status:
-            return self.row_status
+        """The Table I status column: ``status``, ``"n/a"`` for an evaluation."""
         return "n/a" if self.status == "evaluated" else self.status
 
 

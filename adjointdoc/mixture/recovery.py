@@ -254,7 +254,7 @@ class RealisedPath:
 def _zero_residual(J, u_max: float) -> float:
     """The projected residual of J at the zero control, in the L2 norm of the optimisers."""
 
-    w = J.problem.grid.cell_area * J.problem.interval
+    w = J.problem.l2_weight
     zero = np.zeros(J.shape)
     return optimality_residual(J.derivative(zero) / w, zero, u_max, weight=w)
 

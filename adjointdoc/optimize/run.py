@@ -32,7 +32,7 @@ from adjointdoc.verification import optimality_residual
 
 
 def _weight(J: ReducedFunctional) -> float:
-    return J.problem.grid.cell_area * J.problem.interval
+    return J.problem.l2_weight
 
 
 def _residual(J, u, d, u_max, kind):
