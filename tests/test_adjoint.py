@@ -499,3 +499,27 @@ def test_scipy_spellings_reach_the_same_optimiser():
     with pytest.warns(UserWarning, match="not admissible for the speed disk"):
         c = minimize(J, np.zeros(J.shape), method="L-BFGS-B", maxiter=2)
     assert c.method == "lbfgsb"
+
+
+def test_optimiser_kernels_match_numpy(rng):
+    """The fused L-BFGS kernels against the NumPy expressions they replace."""
+    from adjointdoc._kernels.linalg import axpy_dot, dot, dot_step, pair_into
+
+    n = 10_007  # not a multiple of any vector width
+    u, un, d, dn, g = (rng.normal(size=n) for _ in range(5))
+    w = 0.37
+    s32, y32 = np.empty(n, np.float32), np.empty(n, np.float32)
+    ss, sy, s2, y2 = pair_into(un, u, dn, d, 1 / w, s32, y32)
+    s_ref, y_ref = (un - u).astype(np.float32), ((dn - d) / w).astype(np.float32)
+    np.testing.assert_allclose(s32, s_ref, rtol=0, atol=0)
+    np.testing.assert_allclose(y32, y_ref, rtol=2e-7)  # (dn - d) / w or * (1 / w)
+    s64, y64 = s32.astype(float), y32.astype(float)
+    np.testing.assert_allclose([ss, sy, s2, y2],
+                               [(un - u) @ (un - u), s64 @ y64, s64 @ s64, y64 @ y64],
+                               rtol=1e-13)
+    assert dot_step(g, un, u) == pytest.approx(g @ (un - u), rel=1e-12)
+    assert dot(s32, y32) == pytest.approx(s64 @ y64, rel=1e-13)  # float64 products
+    q = u.copy()
+    assert axpy_dot(q, 0.3, d, g) == pytest.approx(g @ (u + 0.3 * d), rel=1e-12)
+    # contract: q + alpha x may be one fused multiply-add (rounded once, not twice)
+    np.testing.assert_allclose(q, u + 0.3 * d, rtol=0, atol=4e-16 * np.max(np.abs(q)))

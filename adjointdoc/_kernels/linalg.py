@@ -9,6 +9,14 @@ The two-loop recursion of L-BFGS is a chain of ``dot`` and ``axpy`` over the
 stored pairs; done with NumPy, each ``q -= a y`` makes a temporary and each dot
 is a separate pass, so the recursion costs more memory traffic than the
 transport solve. :func:`axpy_dot` does one update and the next dot in one pass.
+:func:`pair_into` writes a new pair in single precision and its inner
+products in one pass, and :func:`dot_step` is the Armijo test's inner product
+without the difference array.
+
+Reductions are compiled with ``reassoc`` (and ``contract``): without it LLVM
+must keep the order of a floating-point sum and the loop runs scalar, bound by
+the latency of one add. The result is still deterministic for a given build,
+which is what the exact resume of a run needs.
 """
 
 from __future__ import annotations
@@ -16,17 +24,54 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+_REASSOC = {"reassoc", "contract"}  # vectorised sums; no assumption about NaN or inf
 
-@njit(cache=True)
+
+@njit(cache=True, fastmath=_REASSOC)
 def dot(a, b):
-    """``sum(a * b)`` of two flat arrays."""
+    """``sum(a * b)`` of two flat arrays (float64 products, also for float32 input)."""
     acc = 0.0
     for i in range(a.shape[0]):
-        acc += a[i] * b[i]
+        acc += np.float64(a[i]) * b[i]
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOC)
+def dot_step(g, a, b):
+    """``sum(g * (a - b))`` of three flat arrays, without forming ``a - b``."""
+    acc = 0.0
+    for i in range(g.shape[0]):
+        acc += g[i] * (a[i] - b[i])
+    return acc
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def pair_into(u_new, u, d_new, d, inv_w, s, y):
+    """Write the pair ``s = u_new - u``, ``y = (d_new - d) inv_w`` (float32) in one pass.
+
+    Returns ``(s64 . s64, s . y, s . s, y . y)``: the first from the float64
+    step (its length), the others from the stored float32 pair.
+    """
+    ss64 = 0.0
+    sy = 0.0
+    ss = 0.0
+    yy = 0.0
+    for i in range(u.shape[0]):
+        ds = u_new[i] - u[i]
+        ss64 += ds * ds
+        a = np.float32(ds)
+        b = np.float32((d_new[i] - d[i]) * inv_w)
+        s[i] = a
+        y[i] = b
+        fa = np.float64(a)
+        fb = np.float64(b)
+        sy += fa * fb
+        ss += fa * fa
+        yy += fb * fb
+    return ss64, sy, ss, yy
+
+
+@njit(cache=True, fastmath=_REASSOC)
 def axpy_dot(q, alpha, x, z):
     """``q += alpha x`` in place, then return ``sum(z * q)`` (the new q), in one pass."""
     acc = 0.0
@@ -37,7 +82,7 @@ def axpy_dot(q, alpha, x, z):
     return acc
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOC)
 def axpy(q, alpha, x):
     """``q += alpha x`` in place."""
     for i in range(q.shape[0]):
@@ -89,7 +134,7 @@ def project_disk(u, u_max, out):
             out[k, 1, c] = uy * f
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=_REASSOC)
 def disk_residual_squared(u, g, u_max):
     """``sum |P(u - g) - u|^2`` over the cells, P the disk projection; u, g (K, 2, C)."""
     K, _, C = u.shape

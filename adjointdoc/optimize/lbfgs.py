@@ -160,6 +160,10 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     Y: list[np.ndarray] = []
     rho: list[float] = []  # 1 / <s, y> of each pair
     yy = [1.0]  # <y, y> of the newest pair, for the initial scaling
+    spare: list[tuple[np.ndarray, np.ndarray]] = []  # rows for the next pair
+    # lazy: the Numba kernels load on the first iteration, so that importing the
+    # optimisers (the command line's --method choices) stays free of Numba
+    from adjointdoc._kernels.linalg import dot_step, pair_into
 
     def keep(it, u, Jv):
         arrays = {f"s{i}": s for i, s in enumerate(S)} | {f"y{i}": y for i, y in enumerate(Y)}
@@ -213,7 +217,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             for _ in range(ls.max_halvings):
                 un = project(u + t * dirn, u_max)
                 Jn, dn = _evaluate(J, un)
-                if Jn <= Jv + ls.armijo * _dot(w, g, un - u):
+                if Jn <= Jv + ls.armijo * w * dot_step(g.reshape(-1), un.reshape(-1),
+                                                       u.reshape(-1)):
                     break
                 t *= 0.5
             else:
@@ -222,21 +227,24 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                     f"iteration {it}: the projected line search could not decrease J in "
                     f"{ls.max_halvings} halvings of the step (is the derivative consistent with "
                     f"J?)", method, stop.reference))
-            s, y = un - u, (dn - d) / w
-            ss = _dot(w, s, s)
             # the pairs are kept in single precision: they only shape the metric, and
-            # the two-loop recursion over them is bound by memory traffic
-            s32, y32 = s.astype(np.float32), y.astype(np.float32)
-            sy, y2 = _dot(w, s32, y32), _dot(w, y32, y32)
-            if sy > 1e-12 * np.sqrt(_dot(w, s32, s32) * y2):
+            # the two-loop recursion over them is bound by memory traffic. The rows of
+            # the pair dropped last time are reused (no checkpoint refers to them).
+            s32, y32 = spare.pop() if spare else (np.empty(J.shape, np.float32),
+                                                  np.empty(J.shape, np.float32))
+            ss, sy, s2, y2 = (w * x for x in pair_into(
+                un.reshape(-1), u.reshape(-1), dn.reshape(-1), d.reshape(-1), 1.0 / w,
+                s32.reshape(-1), y32.reshape(-1)))
+            if sy > 1e-12 * np.sqrt(s2 * y2):
                 S.append(s32)
                 Y.append(y32)
                 rho.append(1.0 / sy)
                 yy[0] = y2
                 if len(S) > m:
-                    S.pop(0)
-                    Y.pop(0)
+                    spare.append((S.pop(0), Y.pop(0)))
                     rho.pop(0)
+            else:
+                spare.append((s32, y32))
             step = np.sqrt(ss)
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step)
