@@ -2,7 +2,7 @@
 
 Run from the repository root (needs ``pip install adjointdoc[classical]``)::
 
-    nice python studies/doc_vs_classical.py             # about 30 min on 2 shared cores
+    nice python studies/doc_vs_classical.py             # 12.5 min measured on 2 shared cores
     python studies/doc_vs_classical.py --plot-only
     python studies/doc_vs_classical.py --ns 10 20 --coarsen 1 --tag coarsen1
 
