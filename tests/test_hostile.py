@@ -621,6 +621,8 @@ def hostile(draw):
             v = -draw(st.floats(0.0, 1e300))
         elif lo == 0:
             v = -draw(st.floats(1e-300, 1e300))
+        elif lo < 0:  # a negative bound (e.g. a turn rate): anything further below it
+            v = draw(st.floats(-1e300, lo, exclude_max=True))
         else:
             v = draw(st.floats(0.0, lo, exclude_max=True))
         text = draw(st.sampled_from([repr(v), "nan", "-inf"]))
