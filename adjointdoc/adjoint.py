@@ -250,8 +250,14 @@ class ReducedFunctional:
         u = np.asarray(u, dtype=float).reshape(self.shape)
         return float(self.objective.value(self.state(u), u, self.problem))
 
-    def value_and_derivative(self, u: np.ndarray) -> tuple[float, np.ndarray]:
-        """``(J(u), dJ/du)``; the derivative has shape (K, 2, ny, nx)."""
+    def value_and_derivative(self, u: np.ndarray, *,
+                             keep_state: bool = False) -> tuple[float, np.ndarray]:
+        """``(J(u), dJ/du)``; the derivative has shape (K, 2, ny, nx).
+
+        With ``keep_state`` the density path is kept as :meth:`state` keeps it, so
+        that ``state(u)`` next costs no forward solve (at the price of a copy of
+        ``u``): for a caller that needs the densities of the point it evaluated.
+        """
         u = np.asarray(u, dtype=float).reshape(self.shape)
         p = self.problem
         m_sub, m_stage = self._store_plan()
@@ -262,7 +268,7 @@ class ReducedFunctional:
             phi = self._cache_phi
             sub = stg = None  # the cached path has no substeps: the sweep recomputes them
         else:
-            phi = self._forward(u, cache=False, substeps=sub, stages=stg)
+            phi = self._forward(u, cache=keep_state, substeps=sub, stages=stg)
         J, dphi, du_direct = self.objective.value_and_derivative(phi, u, p)
         if dphi is None:
             dphi = np.zeros(phi.shape)  # calloc: untouched pages are free

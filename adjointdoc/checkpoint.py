@@ -20,15 +20,14 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from adjointdoc._version import __version__
-from adjointdoc.atomic import publish_mode
-from adjointdoc.errors import OutputError, ValidationError
+from adjointdoc.atomic import atomic_path
+from adjointdoc.errors import ValidationError
 from adjointdoc.io import jsonable
 
 __all__ = ["FORMAT", "Checkpoint", "save_checkpoint", "load_checkpoint", "rng_state",
@@ -89,13 +88,6 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
         If the folder cannot be created or written.
     """
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(
-            f"cannot create the checkpoint folder {str(path.parent)!r}: {e.strerror}; "
-            f"choose a writable checkpoint path"
-        ) from e
     meta = {
         "format": FORMAT,
         "adjointdoc_version": ckpt.version,
@@ -112,25 +104,11 @@ def save_checkpoint(path: str | os.PathLike, ckpt: Checkpoint) -> Path:
               "meta": np.array(json.dumps(meta, sort_keys=True, default=jsonable))}
     for k, v in ckpt.arrays.items():
         arrays[f"state_{k}"] = np.asarray(v)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as e:
-        raise OutputError(
-            f"cannot write a checkpoint in {str(path.parent)!r} ({e.strerror}); "
-            f"choose a writable checkpoint path"
-        ) from e
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        publish_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        # a KeyboardInterrupt mid-write must not leave the temporary file behind
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    # atomic: an interrupt mid-write leaves the previous checkpoint as it was
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+        f.flush()
+        os.fsync(f.fileno())  # a checkpoint must outlive a crash of the machine, too
     return path
 
 

@@ -272,16 +272,3 @@ class Grid:
     def to_dict(self) -> dict:
         """Plain-data description, for dataset attributes and TOML."""
         return {"nx": self.nx, "ny": self.ny, "Lx": self.Lx, "Ly": self.Ly}
-
-    @classmethod
-    def from_dataset(cls, ds) -> Grid:
-        """The grid of a Dataset's cell-centred ``x`` and ``y`` coordinates (km).
-
-        The extent is the ``Lx``/``Ly`` attribute when present, else the number
-        of cells times the coordinate spacing.
-        """
-        x, y = ds["x"].values, ds["y"].values
-        dx, dy = float(x[1] - x[0]), float(y[1] - y[0])
-        Lx = float(ds.attrs.get("Lx", x.size * dx))
-        Ly = float(ds.attrs.get("Ly", y.size * dy))
-        return cls(x.size, y.size, Lx, Ly)

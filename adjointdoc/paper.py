@@ -27,7 +27,7 @@ import io
 import itertools
 import json
 import time
-from dataclasses import replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +42,6 @@ from adjointdoc.errors import OutputError
 from adjointdoc.grid import Grid
 from adjointdoc.io import atomic_write_text, json_attr, solution_dataset, write_netcdf
 from adjointdoc.methods import METHODS, Budget, Case, MethodResult, table_methods
-from adjointdoc.methods.budget import SWEEP_ITERATION_FACTOR
 from adjointdoc.montecarlo import monte_carlo_probability
 from adjointdoc.plotting import (
     plot_density_panels,
@@ -55,7 +54,7 @@ from adjointdoc.studies import Study, run_study
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.vehicle import VehicleParams
 
-__all__ = ["PAPER_TABLE", "SWEEP_ITERATION_FACTOR", "fig1_dataset", "run_paper"]
+__all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
 
 #: Table I of the paper; its DOC row was computed with the mixture NLP
 PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
@@ -130,7 +129,7 @@ def _series_dataset(problem, phi, u, model, scenario, method, P_t, **attrs):
 
 
 def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = True,
-              maxiter: int | None = None, budget: Budget | None = None) -> dict:
+              budget: Budget | None = None) -> dict:
     """Run every stage and write the outputs into ``out``.
 
     Parameters
@@ -142,12 +141,11 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         Carlo, a few minutes) instead of :meth:`Budget.full`.
     overwrite : bool
         Replace existing outputs; otherwise an existing ``table1.csv`` is an error.
-    maxiter : int, optional
-        Iteration limit per continuation level of the DOC solves (default 200:
-        they stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on a count); the
-        forward-backward sweep gets :data:`SWEEP_ITERATION_FACTOR` times as many.
     budget : Budget, optional
         Every iteration limit and sample size of the run; overrides ``quick``.
+        The DOC solves stop on :data:`adjointdoc.doc.DOC_TOLERANCE`, not on its
+        count (:attr:`Budget.iterations`, 200 per continuation level; the
+        forward-backward sweep gets :attr:`Budget.sweep_iterations`).
 
     Returns
     -------
@@ -155,8 +153,6 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         The summary also written to ``summary.json``.
     """
     budget = budget or (Budget.quick() if quick else Budget.full())
-    if maxiter is not None:
-        budget = replace(budget, iterations=maxiter)
     out = Path(out)
     if (out / "table1.csv").exists() and not overwrite:
         raise OutputError(f"{str(out)!r} already holds a table1.csv; pass --overwrite")
@@ -164,7 +160,8 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     log = _Log(echo)
     scenario = budget.scenario()
     grid = scenario.grid
-    summary: dict = {"adjointdoc_version": __version__, "quick": quick,
+    summary: dict = {"adjointdoc_version": __version__, "quick": budget == Budget.quick(),
+                     "budget": asdict(budget),
                      "scenario": scenario.to_dict(), "tolerance": DOC_TOLERANCE, "rows": {}}
 
     with log.stage("Fig. 1 (transport demo)"):
@@ -177,7 +174,6 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
 
     problem = transport_problem(scenario)
     model = TargetModel.from_scenario(scenario)
-    K = problem.n_intervals
     found: dict[str, MethodResult] = {}
     seconds: dict[str, float] = {}
     methods = table_methods()
@@ -208,7 +204,7 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         for i, method in enumerate(methods):
             case, res = method.name, found[method.name]
             t = time.perf_counter()
-            P = probability(res.density[:K], model, grid)
+            P = res.P_t  # every method's P_t is that of its density path
             # every row flies its control as feed-forward, except a method whose velocity
             # is not flyable (the mixture NLP's): its agents use the paper's potential field
             agents = simulate_agents(

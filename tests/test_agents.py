@@ -353,13 +353,23 @@ def test_feedforward_agents_fly_the_flow_of_the_density():
 def test_feedforward_respects_obstacles_and_the_vehicle_speed():
     p, u, phi, _ = _rotation_case(hours=2.0)
     cx, cy = GRID.centre
-    # a rock on the blob's path, known from the start
-    rock = Disc((cx, cy + 10.0), 3.0)
-    ctrl = ControllerParams(repulsion_length_km=0.15, kde_bandwidth_km=2.0)
-    ds = simulate_agents(phi, p.times, GRID, 200, ctrl, VehicleParams(u_max_kmh=p.speed_bound),
-                         seed=1, record_every=1, control=u, obstacles=[rock])
-    d = obstacle_distance(ds.x.values.ravel(), ds.y.values.ravel(), [rock])
-    assert d.min() >= 0.0
+    # a rock on the blob's path (0.2 rad along its arc), known from the start
+    rock = Disc((cx + 9.8, cy + 2.0), 2.0)
+    guards = {}
+    for rule in (True, False):
+        ctrl = ControllerParams(repulsion_length_km=0.15, kde_bandwidth_km=2.0,
+                                **({} if rule else {"obstacle_strength": 0.0,
+                                                    "obstacle_length_km": 1e-6}))
+        with pytest.warns(UserWarning, match="fell inside an obstacle"):
+            ds = simulate_agents(phi, p.times, GRID, 200, ctrl,
+                                 VehicleParams(u_max_kmh=p.speed_bound), seed=1,
+                                 record_every=1, control=u, obstacles=[rock])
+        d = obstacle_distance(ds.x.values.ravel(), ds.y.values.ravel(), [rock])
+        assert d.min() >= 0.0  # the hard guard, whatever the controller does
+        guards[rule] = ds.attrs["guard_projections"]
+    # the rule steers the agents around the rock: the guard never has to act, while
+    # without the rule the flow carries them into it thousands of times
+    assert guards[True] == 0 and guards[False] > 1000, guards
     # one vehicle, one speed: a control faster than the vehicle is refused
     with pytest.raises(ValidationError, match="above the vehicle's top speed"):
         simulate_agents(phi, p.times, GRID, 10, ctrl, VehicleParams(u_max_kmh=2.0), control=u)

@@ -492,15 +492,16 @@ def test_validation_errors(small):
     _, model, grid = small
     with pytest.raises(ShapeError, match=r"expected \(3, 27, 30\)"):
         probability(np.ones((2, 27, 30)), model, grid)
-    with pytest.raises(ConfigError, match="not one of"):
+    with pytest.raises(ConfigError, match=r"unknown detection form 'gaussian': allowed values"):
         probability(grid.uniform(), model, grid, form="gaussian")
-    with pytest.raises(ConfigError, match=r"precision='half' is not one of \['double', 'single'\]"):
+    with pytest.raises(ConfigError, match=r"unknown precision 'half': allowed values are "
+                                          r"\['double', 'single'\].*exact to round-off"):
         probability(grid.uniform(), model, grid, precision="half")
-    with pytest.raises(ConfigError, match="not one of"):
+    with pytest.raises(ConfigError, match="allowed values are"):
         detection_function(np.ones(2), 5, 2, "gauss")
-    with pytest.raises(ConfigError, match="not one of"):
+    with pytest.raises(ConfigError, match="unknown detection form 'bin': allowed values"):
         TrackDetectionObjective(model, form="bin")
-    kw = {k: getattr(model, k) for k in model.__dataclass_fields__ if not k.startswith("_")}
+    kw = {k: getattr(model, k) for k in model.__dataclass_fields__}
     with pytest.raises(ValidationError, match="gamma=30 must lie in"):
         TargetModel(**{**kw, "gamma": 30})
     with pytest.raises(ValidationError, match="sensor_range_km=-1"):
@@ -538,7 +539,6 @@ def test_taylor_through_transport_with_respect_to_u(small):
     u[:, 0] = 3.0 + 0.5 * rng.random((K, *grid.shape))
     u[:, 1] = -2.0 + 0.5 * rng.random((K, *grid.shape))
     d = rng.random(u.shape) - 0.5
-    J0, dJ = rf.value_and_derivative(u)
     res = taylor_test(rf, u, d, h0=0.5, n=5)
     assert res.passed(), res.summary()
     assert 2.1 > res.rate > 1.9, res.summary()

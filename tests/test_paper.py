@@ -38,6 +38,8 @@ def test_quick_run_writes_every_output(quick_run):
         assert ag.x.dims == ("time", "agent") and ag.sizes["agent"] == 50
     s = json.loads((out / "summary.json").read_text())
     assert set(s["rows"]) == set(CASES)
+    # the summary records the budget the run had
+    assert s["quick"] and s["budget"]["mc_targets"] == Budget.quick().mc_targets
     assert set(s["stage_seconds"]) >= {"baselines", "DOC, adjoint method (projected_lbfgs)",
                                        "DOC, adjoint method (fbsm)", "static optimum"}
 

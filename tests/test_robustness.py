@@ -408,8 +408,8 @@ def _wrong_sign():
     from adjointdoc.adjoint import ReducedFunctional
 
     class WrongSign(ReducedFunctional):
-        def value_and_derivative(self, u):
-            Jv, d = super().value_and_derivative(u)
+        def value_and_derivative(self, u, **kw):
+            Jv, d = super().value_and_derivative(u, **kw)
             return Jv, -d
 
     J, _, _ = lq_problem(12)
@@ -738,7 +738,7 @@ def test_study_case_files_are_hash_named_inside_the_output():
     from adjointdoc.studies import case_key
 
     sc = Scenario.quick().to_dict()
-    key = case_key({**sc, "seed": 1}, "../../evil", 3, True)
+    key = case_key({**sc, "seed": 1}, "../../evil", 3)
     assert re.fullmatch(r"[0-9a-f]+", key), key
 
 

@@ -117,10 +117,12 @@ def test_study_dataclass_is_checked():
 def test_case_key_depends_on_every_input(tiny_file):
     st = load_study(tiny_file)
     c = st.cases()[0]
-    k = studies.case_key(c["scenario"], c["method"], 2, True)
+    k = studies.case_key(c["scenario"], c["method"], 2)
     assert k == c["key"]
-    assert studies.case_key(c["scenario"], c["method"], 3, True) != k
-    assert studies.case_key({**c["scenario"], "seed": 1}, c["method"], 2, True) != k
+    assert studies.case_key(c["scenario"], c["method"], 3) != k
+    assert studies.case_key({**c["scenario"], "seed": 1}, c["method"], 2) != k
+    other = "random" if c["method"] != "random" else "uniform"
+    assert studies.case_key(c["scenario"], other, 2) != k
 
 
 # ------------------------------------------------------------------ running
@@ -336,3 +338,20 @@ def test_plot_script_ticks_integer_keys_at_their_values(tmp_path):
     r = ds.rename(n_agents="sensor_range_km").assign_coords(sensor_range_km=n / 40.0)
     ax = plot_study.figure(r).axes[0]
     assert not np.array_equal(ax.get_xticks(), n / 40.0)
+
+
+def test_case_estimate_prices_the_iterations_the_method_runs():
+    """The sweep runs five times the study's maxiter; its estimate must price as many."""
+    from adjointdoc.methods import METHODS, Budget
+    from adjointdoc.methods.budget import SWEEP_ITERATION_FACTOR
+    from adjointdoc.resources import estimate_case
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.quick()
+    n = 30 * SWEEP_ITERATION_FACTOR
+    assert METHODS["doc_fbsm"].iterations(Budget.for_study(30)) == n
+    assert METHODS["doc_adjoint"].iterations(Budget.for_study(30)) == 30
+    fbsm = estimate_case(sc, "doc_fbsm", 30).operations
+    assert fbsm == pytest.approx(
+        estimate_case(sc, "doc_adjoint", n, optimiser="fbsm").operations, rel=1e-12)
+    assert fbsm > 2 * estimate_case(sc, "doc_adjoint", 30, optimiser="fbsm").operations

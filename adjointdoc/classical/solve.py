@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adjointdoc.choices import DETECTION_FORMS
+from adjointdoc.choices import DETECTION_FORMS, check_choice
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.montecarlo import detect_tracks
 from adjointdoc.scenario import Scenario, random_mixture_density
@@ -235,8 +235,7 @@ def solve_classical(
     N, r, gamma = scenario.n_agents, scenario.sensor_range_km, scenario.gamma
     K = scenario.n_intervals
     form = scenario.detection_form if form is None else form
-    if form not in DETECTION_FORMS:
-        raise ConfigError(f"form={form!r} is not one of {list(DETECTION_FORMS)}")
+    check_choice("detection form", form, DETECTION_FORMS, ConfigError)
     if isinstance(coarsen, bool) or not isinstance(coarsen, int) or coarsen < 1 or K % coarsen:
         divisors = [d for d in range(1, K + 1) if K % d == 0]
         raise ConfigError(

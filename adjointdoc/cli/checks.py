@@ -9,15 +9,7 @@ import sys
 from pathlib import Path
 
 from adjointdoc.errors import OutputError, ValidationError
-from adjointdoc.locking import OutputLock, prepare_folder
-
-
-def _out_dir(path: str, overwrite: bool, marker: str) -> Path:
-    """Prepare the folder ``path`` and refuse it if it holds ``marker`` (unless ``overwrite``)."""
-
-    out = prepare_folder(path)
-    _refuse_existing(out, path, marker, overwrite)
-    return out
+from adjointdoc.locking import OutputLock
 
 
 def _refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None:

@@ -16,6 +16,7 @@ from adjointdoc.cli.codes import EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EX
 from adjointdoc.cli.commands import CHECKPOINT
 from adjointdoc.cli.parser import build_parser
 from adjointdoc.errors import AdjointdocError, NumericalError
+from adjointdoc.interrupts import clear_stop, request_stop
 
 __all__ = ["main"]
 
@@ -23,6 +24,20 @@ __all__ = ["main"]
 def _terminate(signum, frame):
     # SIGTERM (a batch scheduler, ``kill``) gets the same orderly exit as Ctrl-C
     raise KeyboardInterrupt
+
+
+def _stop_run(signum, frame):
+    # ``run``: Ctrl-C and SIGTERM stop the optimiser at its next accepted iterate
+    # (checkpointed there); a second signal stops it at once
+    if not request_stop():
+        raise KeyboardInterrupt
+
+
+def _quiet(unraisable) -> None:
+    # After an interrupt: Ctrl-C or SIGTERM can land inside a library's constructor
+    # (Numba loading a kernel from its cache), and the half-built object's finaliser
+    # then fails at exit with "Exception ignored in ...". That is noise, not news.
+    pass
 
 
 def _one_line(text: str) -> str:
@@ -61,7 +76,13 @@ def _interrupted(args) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    if args.command == "run":
+        clear_stop()
+        handler = _stop_run
+    else:
+        handler = _terminate
+    previous = signal.signal(signal.SIGTERM, handler)
+    previous_int = signal.signal(signal.SIGINT, _stop_run) if args.command == "run" else None
     try:
         _check_paths(args)
         return args.func(args)
@@ -73,9 +94,12 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except KeyboardInterrupt:
         print(_interrupted(args), file=sys.stderr)
+        sys.unraisablehook = _quiet
         return EXIT_INTERRUPTED
     except Exception as e:  # the last resort: a bug must still end in one line
         print(_internal_error(args.command, e), file=sys.stderr)
         return EXIT_INTERNAL
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 from adjointdoc.choices import DETECTION_FORMS
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.sweep import probability
-from adjointdoc.errors import ConfigError, ShapeError
+from adjointdoc.errors import ShapeError
 from adjointdoc.grid import Grid
 from adjointdoc.solution_check import validate_solution
 
@@ -17,7 +17,8 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["evaluate_dataset"]
 
 
-def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int = 1) -> dict[str, Any]:
+def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int = 1, *,
+                     sizes: dict | None = None) -> dict[str, Any]:
     """P_t of the ``density`` series stored in a solution Dataset.
 
     Parameters
@@ -29,17 +30,19 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int = 1) 
     form : {"poisson", "binomial"}, optional
         Defaults to the stored ``detection_form``.
     workers : int
+    sizes : dict, optional
+        What :func:`adjointdoc.solution_check.validate_solution` returned for
+        ``ds``, when the caller has checked it already (the file is not checked
+        twice); by default it is checked here.
 
     Returns
     -------
     dict
         ``P_t``, ``form``, ``P_t_poisson``, ``P_t_binomial`` and the sizes used.
     """
-    validate_solution(ds)
-    if "density" not in ds.variables:
-        raise ConfigError("dataset has no 'density' variable on (time, y, x)")
+    sizes = validate_solution(ds) if sizes is None else sizes
     model = TargetModel.from_dataset(ds)
-    grid = Grid.from_dataset(ds)
+    grid = Grid(sizes["nx"], sizes["ny"], sizes["Lx"], sizes["Ly"])
     dens = ds["density"].transpose("time", "y", "x").values
     K = model.n_intervals
     if dens.shape[0] == K + 1:

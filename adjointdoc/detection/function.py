@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import special
 
-from adjointdoc.choices import DETECTION_FORMS
+from adjointdoc.choices import DETECTION_FORMS, check_choice
 from adjointdoc.errors import ConfigError
 
 __all__ = ["detection_function", "check_form"]
@@ -67,6 +67,4 @@ def detection_function(
 
 def check_form(form: str) -> str:
     """``form`` if it names a detection function, else a :class:`ConfigError`."""
-    if form not in DETECTION_FORMS:
-        raise ConfigError(f"detection form {form!r} is not one of {list(DETECTION_FORMS)}")
-    return form
+    return check_choice("detection form", form, DETECTION_FORMS, ConfigError)

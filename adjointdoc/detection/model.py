@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy import special
 
-from adjointdoc.choices import DETECTION_FORMS
+from adjointdoc.choices import DETECTION_FORMS, check_choice
 from adjointdoc.detection.kernels import piece_kernels
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
@@ -141,10 +141,7 @@ class TargetModel:
             raise ShapeError("speed and speed_weight must be 1-d arrays of the same length")
         if np.any(self.speed <= 0) or abs(self.speed_weight.sum() - 1) > 1e-9:
             raise ValidationError("speed nodes must be positive and speed_weight must sum to one")
-        if self.detection_form not in DETECTION_FORMS:
-            raise ConfigError(
-                f"detection_form={self.detection_form!r} is not one of {list(DETECTION_FORMS)}"
-            )
+        check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
 
     # ------------------------------------------------------------ build
     @classmethod

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from adjointdoc._kernels import detection as kd
-from adjointdoc.choices import PRECISIONS
+from adjointdoc.choices import PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
 from adjointdoc.detection.kernels import spectra
 from adjointdoc.detection.model import TargetModel
@@ -76,11 +76,11 @@ def _density_series(phi_k: np.ndarray, model: TargetModel, grid: Grid) -> tuple[
 
 def check_precision(precision: str) -> None:
     """Refuse an unknown arithmetic of the sweep, naming the allowed ones."""
-    if precision not in PRECISIONS:
-        raise ConfigError(
-            f"precision={precision!r} is not one of {list(PRECISIONS)}; use 'double' "
-            f"(exact to round-off) or 'single' (float32 transforms, relative error < 1e-6)"
-        )
+    try:
+        check_choice("precision", precision, PRECISIONS, ConfigError)
+    except ConfigError as e:
+        raise ConfigError(f"{e}; 'double' is exact to round-off, 'single' runs float32 "
+                          f"transforms (relative error < 1e-6)") from None
 
 
 def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from adjointdoc.controls import admissibility
-from adjointdoc.methods.registry import Case, MethodResult, register
+from adjointdoc.methods.registry import METHODS, Case, MethodResult, register
 from adjointdoc.scenario import random_mixture_density, uniform_mixture_density
 
 __all__ = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
@@ -172,13 +172,14 @@ def doc_adjoint(case: Case) -> MethodResult:
 
 
 @register("doc_fbsm", label="DOC (adjoint method, forward-backward sweep)", cost="adjoint",
-          stage="DOC, adjoint method (fbsm)", optimiser="fbsm")
+          stage="DOC, adjoint method (fbsm)", optimiser="fbsm",
+          budget_field="sweep_iterations")
 def doc_fbsm(case: Case) -> MethodResult:
     """DOC by the forward-backward sweep of the control condition (17).
 
     It gets :attr:`Budget.sweep_iterations` per level (a first-order method).
     """
-    return _adjoint(case, "fbsm", case.budget.sweep_iterations)
+    return _adjoint(case, "fbsm", METHODS["doc_fbsm"].iterations(case.budget))
 
 
 @register("static_optimum", label="Static optimum (beyond the paper)", cost="static",

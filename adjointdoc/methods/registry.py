@@ -115,9 +115,14 @@ class Method:
     flyable: bool
     table: bool
     optimiser: str
+    budget_field: str = "iterations"
 
     def __call__(self, case: Case) -> MethodResult:
         return self.solve(case)
+
+    def iterations(self, budget: Budget) -> int:
+        """Its iteration limit per level under ``budget`` (what the cost model prices too)."""
+        return int(getattr(budget, self.budget_field))
 
 
 #: name -> Method, in registration order (the rows of Table I)
@@ -126,7 +131,7 @@ METHODS: dict[str, Method] = {}
 
 def register(name: str, *, label: str, cost: str = "evaluation", stage: str | None = None,
              flyable: bool = True, table: bool = True,
-             optimiser: str = "projected_lbfgs") -> Callable:
+             optimiser: str = "projected_lbfgs", budget_field: str = "iterations") -> Callable:
     """Decorator: register ``fn(case) -> MethodResult`` as the method ``name``.
 
     Parameters
@@ -147,6 +152,10 @@ def register(name: str, *, label: str, cost: str = "evaluation", stage: str | No
         Whether it is a row of Table I.
     optimiser : str
         The optimiser of the ``adjoint`` cost model.
+    budget_field : str
+        The :class:`~adjointdoc.methods.budget.Budget` attribute that is its
+        iteration limit per level (:meth:`Method.iterations`), read by the method
+        and by its cost model alike.
     """
     if cost not in COSTS:
         raise ConfigError(f"method {name!r}: cost={cost!r} is not one of {list(COSTS)}")
@@ -154,7 +163,7 @@ def register(name: str, *, label: str, cost: str = "evaluation", stage: str | No
     def wrap(fn: Callable[[Case], MethodResult]) -> Callable[[Case], MethodResult]:
         METHODS[name] = Method(name=name, solve=fn, label=label, cost=cost,
                                stage=stage or label, flyable=flyable, table=table,
-                               optimiser=optimiser)
+                               optimiser=optimiser, budget_field=budget_field)
         return fn
 
     return wrap

@@ -214,7 +214,8 @@ def solve_flyable_mixture(
 
     Notes
     -----
-    The NLP is the paper's with the weights held at the initial mixture's:
+    The NLP is the paper's with the weights held at the initial mixture's::
+
         max P_t(phi_0, ..., phi_{K-1}),  phi_k = sum_j w_{j,0} f(mu_{j,k}),
         s.t. |mu_{j,n} - mu_{j,n-1}| <= (tau_n - tau_{n-1}) u_max Dt,
              0 <= mu_{j,n} <= (Lx, Ly),

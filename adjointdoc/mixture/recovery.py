@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -27,9 +27,6 @@ from adjointdoc.objectives import ControlEffort, TerminalTrackingTerm
 from adjointdoc.optimize import projected_lbfgs
 from adjointdoc.transport import TransportProblem
 from adjointdoc.verification import optimality_residual
-
-if TYPE_CHECKING:  # pragma: no cover
-    from adjointdoc.transport import TransportProblem
 
 __all__ = ["VelocityRecovery", "recover_velocity", "transport_residual", "RealisedPath",
            "realise_path"]

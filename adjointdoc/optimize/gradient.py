@@ -102,9 +102,9 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
             Jn, dn = _evaluate(J, un)
             s = un - u
             y = (dn - d) / w
-            sy = w * float(np.sum(s * y))
-            step = float(np.sqrt(w * np.sum(s * s)))
-            alpha = (w * float(np.sum(s * s)) / sy) if sy > 0 else 2 * alpha
+            sy, ss = w * float(np.sum(s * y)), w * float(np.sum(s * s))
+            step = float(np.sqrt(ss))
+            alpha = ss / sy if sy > 0 else 2 * alpha
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step)
             run.good(it, u, Jv, alpha=alpha, reference=stop.reference)

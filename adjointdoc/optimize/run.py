@@ -26,6 +26,7 @@ from adjointdoc.checkpoint import (
 )
 from adjointdoc.controls import project
 from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError
+from adjointdoc.interrupts import clear_stop, stop_requested
 from adjointdoc.optimize.result import CONVERGED, MAXITER, OptimizeResult
 from adjointdoc.optimize.strategies import Checkpointing
 from adjointdoc.verification import optimality_residual
@@ -156,6 +157,9 @@ class _Run:
         self.arrays = {} if arrays is None else arrays
         if it > 0 and it % self.every == 0:
             self.save("periodic")
+        if stop_requested():
+            clear_stop()
+            raise KeyboardInterrupt  # the guard writes the "interrupted" checkpoint
 
     def history(self) -> dict:
         """History up to the last good iterate (an interrupted callback may have added one)."""
@@ -242,10 +246,15 @@ def _restart(run: _Run, J: ReducedFunctional):
     return ck, u, Jv, d
 
 
-def _evaluate(J: ReducedFunctional, u: np.ndarray, derivative: bool = True):
-    """``J(u)`` (and dJ/du); a NaN or inf objective value is a fault, like a NaN sweep."""
+def _evaluate(J: ReducedFunctional, u: np.ndarray, derivative: bool = True,
+              keep_state: bool = False):
+    """``J(u)`` (and dJ/du); a NaN or inf objective value is a fault, like a NaN sweep.
+
+    ``keep_state``: keep the density path for ``J.state(u)`` (see
+    :meth:`ReducedFunctional.value_and_derivative`).
+    """
     if derivative:
-        Jv, d = J.value_and_derivative(u)
+        Jv, d = J.value_and_derivative(u, keep_state=keep_state)
     else:
         Jv, d = J.value(u), None
     if not np.isfinite(Jv):
@@ -264,10 +273,6 @@ def _check_resumed(ck, Jv: float) -> None:
             f"J = {Jv:.12g} there; the checkpoint belongs to another problem (initial "
             f"density, objective or scenario), so start again without resume"
         )
-
-
-
-
 
 
 def _common(J, u_max, maxiter):

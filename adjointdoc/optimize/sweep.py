@@ -37,7 +37,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
          atol: float = 0.0, ftol: float = 0.0, window: int = 10,
          reference_residual: float | None = None, memory: int = 5, callback=None,
          checkpointing: Checkpointing | None = None,
-                    line_search: LineSearch | None = None) -> OptimizeResult:
+         line_search: LineSearch | None = None) -> OptimizeResult:
     """Forward–backward sweep: forward state, backward costate, control from dH/du = 0.
 
     Parameters
@@ -142,7 +142,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 G += 1e-10 * np.trace(G) * np.eye(len(G))
                 gam = np.linalg.solve(G, A @ f.ravel())
                 cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max)
-                Jn, dn = _evaluate(J, cand)
+                # keep the densities: the next sweep's curvature eps phi needs them
+                Jn, dn = _evaluate(J, cand, keep_state=True)
                 if Jn <= Jv + ls.armijo * _dot(w, g, f):
                     un, accepted = cand, True
             if not accepted:
@@ -151,7 +152,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 omega = 1.0
                 for _ in range(ls.max_halvings):
                     un = u + omega * f
-                    Jn, dn = _evaluate(J, un)
+                    Jn, dn = _evaluate(J, un, keep_state=True)
                     if Jn <= Jv + ls.armijo * omega * _dot(w, g, f):
                         break
                     omega *= 0.5
@@ -165,14 +166,14 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 U.pop(0)
                 F.pop(0)
             s, y = un - u, (dn - d) / w
-            sy = _dot(w, s, y)
+            sy, ss = _dot(w, s, y), _dot(w, s, s)
             if sy > 0:
-                a_new = _dot(w, s, s) / sy
+                a_new = ss / sy
                 if not alpha / 2 <= a_new <= 2 * alpha:
                     U.clear()
                     F.clear()
                 alpha = a_new
-            step = np.sqrt(_dot(w, s, s))
+            step = np.sqrt(ss)
             u, Jv, d, g = un, Jn, dn, dn / w
             f = sweep(u, g, alpha)
             rec(u, Jv, d, step)

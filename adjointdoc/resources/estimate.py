@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from adjointdoc.methods import get_method
+from adjointdoc.methods import Budget, get_method
 from adjointdoc.resources.limits import Estimate, Item, _gb
 from adjointdoc.resources.model import (
     BYTES_PER_CASE,
@@ -53,14 +53,17 @@ def estimate_case(scenario: Any, method: str, maxiter: int = 30, *,
 
     The method's ``cost`` (:func:`adjointdoc.methods.register`) picks the cost
     model; ``optimiser`` overrides the optimiser of the ``adjoint`` model
-    (default the method's own).
+    (default the method's own). ``maxiter`` is the study's limit: the iterations
+    priced are the method's own under it (:meth:`Method.iterations` of
+    :meth:`Budget.for_study`), e.g. five times as many for the sweep.
     """
     m = get_method(method)
     z = _Sizes(_as_dict(scenario))
     mem, work = _model_items(z)
     m2, w2 = _mixture_items(z)
     mem, work = mem + m2, work + w2
-    m2, w2 = _cost_items(z, m.cost, float(maxiter), optimiser or m.optimiser)
+    iterations = m.iterations(Budget.for_study(maxiter))
+    m2, w2 = _cost_items(z, m.cost, float(iterations), optimiser or m.optimiser)
     return Estimate(tuple(mem + m2), tuple(work + w2),
                     "the run" if method == "doc_adjoint" else f"the {method} case")
 

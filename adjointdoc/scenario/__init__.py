@@ -15,7 +15,6 @@ Modules: :mod:`~adjointdoc.scenario.model` (the Scenario),
 :mod:`~adjointdoc.scenario.files` (TOML) and :mod:`~adjointdoc.scenario.mixtures`.
 """
 
-from adjointdoc.choices import DETECTION_FORMS, LIMITERS, SCHEMES, STEPPERS
 from adjointdoc.scenario.bounds import BOUNDS, INT64_MAX
 from adjointdoc.scenario.files import read_toml
 from adjointdoc.scenario.mixtures import (
@@ -27,10 +26,6 @@ from adjointdoc.scenario.model import QUICK_RESOLUTION, Scenario
 
 __all__ = [
     "Scenario",
-    "SCHEMES",
-    "LIMITERS",
-    "STEPPERS",
-    "DETECTION_FORMS",
     "BOUNDS",
     "INT64_MAX",
     "read_toml",

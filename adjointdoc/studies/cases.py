@@ -16,14 +16,16 @@ __all__ = ["case_key", "run_case"]
 
 
 # ==================================================================== cases
-def case_key(scenario: dict[str, Any], method: str, maxiter: int, quick: bool) -> str:
+def case_key(scenario: dict[str, Any], method: str, maxiter: int) -> str:
     """Content hash of one case: 20 hex digits of SHA-256 of its inputs.
 
-    The key covers the full scenario, so two studies that share a case (and a
-    case folder) share its result, and a changed scenario never matches.
+    The key covers the full scenario (a quick study's reduced sizes included),
+    so two studies that share a case (and a case folder) share its result, and a
+    changed scenario never matches. ``version`` changes when the results of a
+    case change meaning (version 2: the shared status words of every method).
     """
     blob = json.dumps({"scenario": scenario, "method": method, "maxiter": int(maxiter),
-                       "quick": bool(quick), "version": 1}, sort_keys=True)
+                       "version": 2}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 

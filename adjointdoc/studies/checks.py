@@ -8,7 +8,7 @@ import itertools
 from typing import Any
 
 from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
-from adjointdoc.methods import METHODS
+from adjointdoc.methods import METHODS, get_method
 from adjointdoc.scenario import Scenario
 
 
@@ -19,9 +19,7 @@ def _check_methods(methods: Any) -> tuple[str, ...]:
             f"{list(METHODS)}"
         )
     for m in methods:
-        if m not in METHODS:
-            extra = did_you_mean(m, list(METHODS))
-            raise ConfigError(f"study key methods: {m!r} is not one of {list(METHODS)}{extra}")
+        get_method(m, "study key methods:")
     if len(set(methods)) != len(methods):
         raise ConfigError(f"study key methods={list(methods)!r} lists a method twice")
     return tuple(methods)

@@ -193,8 +193,7 @@ class Study:
                 sc[key] = round(getattr(cal, key), 6)
             for m_i, method in enumerate(self.methods):
                 out.append({"index": (*idx, m_i), "point": point, "scenario": sc,
-                            "method": method, "key": case_key(sc, method, self.maxiter,
-                                                              self.quick)})
+                            "method": method, "key": case_key(sc, method, self.maxiter)})
         return out
 
     def to_dict(self) -> dict[str, Any]:
