@@ -93,7 +93,19 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         fwd, bwd = kt.advance, kt.advance_adjoint
     ax, ay = np.empty((g.ny, g.nx + 1)), np.empty((g.ny + 1, g.nx))
     ax_bar, ay_bar = np.zeros_like(ax), np.zeros_like(ay)
+    # one donor Euler substep per interval, no drift: the faces, the pull-back and
+    # the faces' transpose run as one fused pass (half the memory traffic)
+    fused = (s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
+             and u.flags.c_contiguous)
+    step_cells = (kt.donor_step_adjoint_cells_parallel if problem.parallel
+                  else kt.donor_step_adjoint_cells)
     for k in range(K - 1, -1, -1):
+        if fused:
+            total = step_cells(phi[k], u[k], lam[(k + 1) % depth], cx, cy, lam[k % depth],
+                               u_bar[k], dJ_dphi[k])
+            if not np.isfinite(total):
+                raise _not_finite(problem, k)
+            continue
         problem.faces_at(u, k, ax, ay)
         stg = stages[k - first_stage] if k >= first_stage else empty
         if k >= first_sub:
@@ -112,14 +124,17 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         # a NaN or inf in lam_{k+1} reaches every face cotangent it touches and so
         # u_bar[k]: the checksum of the face transpose catches both, at no extra pass
         if not np.isfinite(kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])):
-            raise NumericalError(
-                f"the backward sweep produced NaN or inf in interval {k} (t = "
-                f"{k * problem.interval:.4g} h); the objective's derivative is not finite there"
-            )
+            raise _not_finite(problem, k)
     if not np.isfinite(lam[0].sum()):  # lam_0 reaches no u_bar: check it on its own
         raise NumericalError("the backward sweep produced NaN or inf in the costate at t = 0; "
                              "the objective's derivative in phi_0 is not finite")
     return (lam if keep_costate else None), u_bar
+
+
+def _not_finite(problem: TransportProblem, k: int) -> NumericalError:
+    return NumericalError(
+        f"the backward sweep produced NaN or inf in interval {k} (t = "
+        f"{k * problem.interval:.4g} h); the objective's derivative is not finite there")
 
 
 #: default memory (bytes) a ReducedFunctional may keep substep states in

@@ -43,8 +43,8 @@ def register_pair(name: str):
 
 #: forward kernels of ``adjointdoc._kernels.transport`` and ``.effort`` and the pairs covering them
 COVERS = {
-    "donor_step": ["donor_step"],
-    "donor_step_parallel": ["donor_step_parallel"],
+    "donor_step": ["donor_step", "donor_step/cells"],
+    "donor_step_parallel": ["donor_step_parallel", "donor_step_parallel/cells"],
     "muscl_step": ["muscl_step/minmod", "muscl_step/vanleer", "muscl_step/vanleer/frozen"],
     "muscl_step_parallel": ["muscl_step_parallel/minmod", "muscl_step_parallel/vanleer",
                             "muscl_step_parallel/vanleer/frozen"],
@@ -100,6 +100,26 @@ def _step_pair(scheme, limiter, frozen, parallel):
 
 for _par, _name in ((False, "donor_step"), (True, "donor_step_parallel")):
     register_pair(_name)(_step_pair(kt.DONOR, kt.MINMOD, False, _par))
+def _cell_step_pair(parallel):
+    """The donor step on the faces of cell velocities, against its fused transpose."""
+
+    def pair(rng, *, ny=13, nx=17, scale=1.0, cx=CX, cy=CY, nsub=1):
+        phi = rng.random((ny, nx)) + 0.1
+        u, du = rng.standard_normal((2, 2, ny, nx)) * scale
+        dphi, lam, src = rng.standard_normal((3, ny, nx))
+        (ax, ay), (dax, day) = cell_to_face(u), cell_to_face(du)
+        tl = R.euler_step_tlm(phi, ax, ay, dphi, dax, day, cx, cy, kt.DONOR, kt.MINMOD, False)
+        lam_out, ub = np.empty_like(phi), np.empty_like(u)
+        f = kt.donor_step_adjoint_cells_parallel if parallel else kt.donor_step_adjoint_cells
+        f(phi, u, lam, cx, cy, lam_out, ub, src)
+        # lam_out carries the source on top of the transpose
+        return float(np.sum(tl * lam)), float(np.sum(dphi * (lam_out - src)) + np.sum(du * ub))
+
+    return pair
+
+
+register_pair("donor_step/cells")(_cell_step_pair(False))
+register_pair("donor_step_parallel/cells")(_cell_step_pair(True))
 for _par, _base in ((False, "muscl_step"), (True, "muscl_step_parallel")):
     register_pair(f"{_base}/minmod")(_step_pair(kt.MUSCL, kt.MINMOD, False, _par))
     register_pair(f"{_base}/vanleer")(_step_pair(kt.MUSCL, kt.VANLEER, False, _par))

@@ -68,6 +68,24 @@ def test_tangent_twin_matches_finite_differences(rng):
         assert errs[1] < max(1e-9, 0.05 * errs[0])
 
 
+@pytest.mark.parametrize("parallel", [False, True], ids=["serial", "threaded"])
+def test_fused_donor_sweep_equals_face_sweep(rng, parallel):
+    """One donor substep per interval takes the fused backward pass; a zero drift takes the
+    face-by-face one. Both give the same costate and derivative, bit for bit."""
+    g = Grid(21, 17, 60.0, 50.0)
+    disc = Discretization("donor", stepper="euler", parallel=parallel)
+    kw = dict(discretization=disc)
+    p = TransportProblem(g, 0.05, 6, 5.0, **kw)
+    pz = TransportProblem(g, 0.05, 6, 5.0, drift=np.zeros((2,) + g.shape), **kw)
+    assert p.substeps == 1
+    u = rng.uniform(-3.0, 3.0, p.control_shape)
+    phi = p.forward(g.gaussian((30.0, 25.0), 40.0), u)
+    src = rng.standard_normal(phi.shape)
+    lam, du = backward_sweep(p, phi, u, src, keep_costate=True)
+    lam_z, du_z = backward_sweep(pz, phi, u, src, keep_costate=True)
+    assert np.array_equal(lam, lam_z) and np.array_equal(du, du_z)
+
+
 # ----------------------------------------------------------------- Taylor tests
 
 def _objectives(g):

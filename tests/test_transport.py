@@ -263,6 +263,27 @@ def test_fresh_face_cotangents_equal_accumulating_into_zeros(rng, scheme, steppe
         assert np.array_equal(a, b)
 
 
+@pytest.mark.parametrize("par", [False, True], ids=["serial", "parallel"])
+def test_fused_donor_adjoint_equals_its_three_passes(rng, par):
+    """Faces, pull-back and faces' transpose fused in one pass: the same numbers, bit for bit."""
+    ny, nx = 23, 29
+    phi, lam, src = rng.random((ny, nx)), rng.standard_normal((ny, nx)), rng.random((ny, nx))
+    u = rng.standard_normal((2, ny, nx))
+    ax, ay = np.empty((ny, nx + 1)), np.empty((ny + 1, nx))
+    kt.faces_from_cells(u, np.empty((0, 0, 0)), ax, ay)
+    pb, axb, ayb, ub = (np.empty_like(phi), np.empty_like(ax), np.empty_like(ay),
+                        np.empty_like(u))
+    kt.donor_step_adjoint(phi, ax, ay, lam, 0.1, 0.07, pb, axb, ayb, src, 1.0, True)
+    kt.faces_from_cells_adjoint(axb, ayb, ub)
+    lam_out, ub2 = np.empty_like(phi), np.empty_like(u)
+    f = kt.donor_step_adjoint_cells_parallel if par else kt.donor_step_adjoint_cells
+    total = f(phi, u, lam, 0.1, 0.07, lam_out, ub2, src)
+    assert np.array_equal(lam_out, pb) and np.array_equal(ub2, ub)
+    assert total == pytest.approx(ub.sum(), rel=1e-12)
+    lam[3, 4] = np.nan  # the checksum reports a NaN in the costate
+    assert not np.isfinite(f(phi, u, lam, 0.1, 0.07, lam_out, ub2, src))
+
+
 def test_face_kernel_matches_cell_to_face(rng):
     u = rng.standard_normal((2, 7, 9))
     w = rng.standard_normal((2, 7, 9))

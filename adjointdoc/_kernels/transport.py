@@ -189,8 +189,8 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
             g = cx * (lam[j, i] - lam[j, i - 1])
             gx[i] = g
             a = ax[j, i]
-            ax_bar[j, i] = (0.0 if fresh else ax_bar[j, i]) + g * (
-                phi[j, i - 1] if a >= 0.0 else phi[j, i])
+            left, right = phi[j, i - 1], phi[j, i]  # both loaded: a select, not a branch
+            ax_bar[j, i] = (0.0 if fresh else ax_bar[j, i]) + g * (left if a >= 0.0 else right)
         if j == 0:
             gy0[:] = 0.0
         else:
@@ -198,8 +198,9 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 g = cy * (lam[j, i] - lam[j - 1, i])
                 gy0[i] = g
                 a = ay[j, i]
+                below, here = phi[j - 1, i], phi[j, i]
                 ay_bar[j, i] = (0.0 if fresh else ay_bar[j, i]) + g * (
-                    phi[j - 1, i] if a >= 0.0 else phi[j, i])
+                    below if a >= 0.0 else here)
         if j == ny - 1:
             gy1[:] = 0.0
         else:
@@ -257,6 +258,97 @@ def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_ba
             phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
             phi_bar, ax_bar, ay_bar, extra, scale, fresh,
         )
+
+
+@njit(cache=True, inline="always")
+def _donor_adjoint_cell_rows(phi, u, lam, cx, cy, j0, j1, lam_out, u_bar, source, acc):
+    # One donor substep pulled back straight onto the cell velocities: the face
+    # velocities a = (u_L + u_R) / 2 are formed per row, and the face cotangents
+    # a_bar are mapped to u_bar = (a_bar_left + a_bar_right) / 2 in the same pass,
+    # so neither the faces nor their cotangents go through memory. Each row
+    # recomputes the cotangent of the y face below it, which its neighbour owns.
+    # The row is split into short loops over few arrays each, so that every one
+    # vectorises (one loop over all fifteen rows would exceed LLVM's alias checks).
+    ny, nx = phi.shape
+    lo_x = np.zeros(nx + 1)  # min(a, 0) g on the x faces of the row (walls 0)
+    hi_x = np.zeros(nx + 1)  # max(a, 0) g
+    bx = np.zeros(nx + 1)  # a_bar = g phi_upwind
+    lo_y = np.empty(nx)  # the y face below the row: min(a, 0) g and a_bar
+    by0 = np.empty(nx)
+    hi_y = np.empty(nx)  # the y face above: max(a, 0) g and a_bar
+    by1 = np.empty(nx)
+    for j in range(j0, j1):
+        for i in range(1, nx):
+            a = 0.5 * (u[0, j, i - 1] + u[0, j, i])
+            g = cx * (lam[j, i] - lam[j, i - 1])
+            left, right = phi[j, i - 1], phi[j, i]  # both loaded: a select, not a branch
+            lo_x[i] = min(a, 0.0) * g
+            hi_x[i] = max(a, 0.0) * g
+            bx[i] = g * (left if a >= 0.0 else right)
+        if j == 0:
+            lo_y[:] = 0.0
+            by0[:] = 0.0
+        else:
+            for i in range(nx):
+                a = 0.5 * (u[1, j - 1, i] + u[1, j, i])
+                g = cy * (lam[j, i] - lam[j - 1, i])
+                below, here = phi[j - 1, i], phi[j, i]
+                lo_y[i] = min(a, 0.0) * g
+                by0[i] = g * (below if a >= 0.0 else here)
+        if j == ny - 1:
+            hi_y[:] = 0.0
+            by1[:] = 0.0
+        else:
+            for i in range(nx):
+                a = 0.5 * (u[1, j, i] + u[1, j + 1, i])
+                g = cy * (lam[j + 1, i] - lam[j, i])
+                here, above = phi[j, i], phi[j + 1, i]
+                hi_y[i] = max(a, 0.0) * g
+                by1[i] = g * (here if a >= 0.0 else above)
+        for i in range(nx):
+            lam_out[j, i] = (lam[j, i] + lo_x[i] + hi_x[i + 1] + lo_y[i] + hi_y[i]) \
+                + source[j, i]
+        for i in range(nx):
+            vx = 0.5 * (bx[i] + bx[i + 1])
+            vy = 0.5 * (by0[i] + by1[i])
+            u_bar[0, j, i] = vx
+            u_bar[1, j, i] = vy
+            acc[i] += vx + vy
+
+
+@njit(cache=True)
+def donor_step_adjoint_cells(phi, u, lam, cx, cy, lam_out, u_bar, source):
+    """Transpose of a donor step on the faces of the cell velocities ``u``.
+
+    The fused form of ``faces_from_cells`` + :func:`donor_step` pulled back: one
+    forward-Euler donor substep with face velocities ``(u_L + u_R) / 2`` (walls
+    zero, no drift). ``lam_out = (dE/dphi)^T lam + source`` and
+    ``u_bar = (dE/du)^T lam`` (2, ny, nx) are overwritten.
+
+    Returns the sum of ``u_bar``, finite when every entry is (the NaN/inf check
+    of :func:`faces_from_cells_adjoint`, at no extra pass).
+
+    Notes
+    -----
+    The same values as :func:`donor_step_adjoint` (fresh) followed by
+    :func:`faces_from_cells_adjoint`, in one pass over memory instead of three.
+    """
+    nx = phi.shape[1]
+    acc = np.zeros(nx)
+    _donor_adjoint_cell_rows(phi, u, lam, cx, cy, 0, phi.shape[0], lam_out, u_bar, source, acc)
+    return acc.sum()
+
+
+@njit(cache=True, parallel=True)
+def donor_step_adjoint_cells_parallel(phi, u, lam, cx, cy, lam_out, u_bar, source):
+    """Thread-parallel twin of :func:`donor_step_adjoint_cells` (rows in chunks)."""
+    ny, nx = phi.shape
+    nchunk = min(ny, 32)
+    part = np.zeros((nchunk, nx))
+    for c in prange(nchunk):
+        _donor_adjoint_cell_rows(phi, u, lam, cx, cy, c * ny // nchunk,
+                                 (c + 1) * ny // nchunk, lam_out, u_bar, source, part[c])
+    return part.sum()
 
 
 # ----------------------------------------------------------------------------
