@@ -16,10 +16,12 @@ F is the flattened half-spectrum ``Py * (Px // 2 + 1)``.
 Why this shape: the frequency loop is blocked (``BLOCK`` frequencies) so that the
 density rows and kernel rows of one block stay in cache while every window,
 speed and heading of the chunk reuses them. Within a block every innermost loop
-runs over contiguous frequencies and touches at most about eight distinct
-arrays: that is what LLVM vectorises (more pointers exceed its budget of runtime
-alias checks and it falls back to scalar code). The correlation reads each
-density row once for two sums, which halves its loads. The kernel of heading
+runs over contiguous frequencies and touches few distinct arrays: that is
+what LLVM vectorises (too many pointers exceed its budget of runtime alias
+checks and it falls back to scalar code; twelve rows, as in the correlation,
+still vectorise). The correlation forms all four products of two pieces in one
+pass, so each density and kernel row is loaded once per pass and each
+accumulator row once per two pieces. The kernel of heading
 ``j + n/2`` is the point reflection of heading j, so its spectrum is the complex
 conjugate: both headings come from the same four real products
 
@@ -40,50 +42,62 @@ BLOCK = 512  # frequencies per cache block: 72 density rows x 512 x 16 B ~ 0.6 M
 
 # ----------------------------------------------------------------- row helpers
 @njit(cache=True, fastmath=True, inline="always")
-def _dot2(acc, a0, a1, r0, r1, k0, k1, n):
-    """acc[0] += a0 r0 + a1 r1;  acc[1] += a0 k0 + a1 k1 (two pieces per pass)."""
+def _products2(acc, a0, a1, b0, b1, r0, r1, k0, k1, n):
+    """acc += (A, D, C, B) = (pr kr, pr ki, pi kr, pi ki) of two pieces, one pass.
+
+    One pass over the four products, not one per density plane: each kernel
+    row is loaded once for both planes and each accumulator row once per two
+    pieces, which is what bounds this loop (its data come from L2).
+    """
     for i in range(n):
         x0 = a0[i]
         x1 = a1[i]
-        acc[0, i] += x0 * r0[i] + x1 * r1[i]
-        acc[1, i] += x0 * k0[i] + x1 * k1[i]
+        y0 = b0[i]
+        y1 = b1[i]
+        p0 = r0[i]
+        p1 = r1[i]
+        q0 = k0[i]
+        q1 = k1[i]
+        acc[0, i] += x0 * p0 + x1 * p1
+        acc[1, i] += x0 * q0 + x1 * q1
+        acc[2, i] += y0 * p0 + y1 * p1
+        acc[3, i] += y0 * q0 + y1 * q1
 
 
 @njit(cache=True, fastmath=True, inline="always")
-def _dot1(acc, a0, r0, k0, n):
+def _products1(acc, a0, b0, r0, k0, n):
     for i in range(n):
         acc[0, i] += a0[i] * r0[i]
         acc[1, i] += a0[i] * k0[i]
+        acc[2, i] += b0[i] * r0[i]
+        acc[3, i] += b0[i] * k0[i]
 
 
 # ------------------------------------------------------------------ correlate
 @njit(cache=True, fastmath=True, inline="always")
-def _correlate_block(pr, pi, kr, ki, starts, out, f0, f1, acc_r, acc_i):
+def _correlate_block(pr, pi, kr, ki, starts, out, f0, f1, acc):
     J, V, M = kr.shape[0], kr.shape[1], kr.shape[2]
     n = f1 - f0
     for j in range(J):
         for v in range(V):
             for w in range(starts.size):
                 s0 = starts[w]
-                acc_r[:, :n] = 0.0  # (A, D) = (pr kr, pr ki)
-                acc_i[:, :n] = 0.0  # (C, B) = (pi kr, pi ki)
+                acc[:, :n] = 0.0  # (A, D, C, B) = (pr kr, pr ki, pi kr, pi ki)
                 m = 0
                 while m + 2 <= M:
                     q = s0 + m
-                    r0, r1 = kr[j, v, m, f0:f1], kr[j, v, m + 1, f0:f1]
-                    k0, k1 = ki[j, v, m, f0:f1], ki[j, v, m + 1, f0:f1]
-                    _dot2(acc_r, pr[q, f0:f1], pr[q + 1, f0:f1], r0, r1, k0, k1, n)
-                    _dot2(acc_i, pi[q, f0:f1], pi[q + 1, f0:f1], r0, r1, k0, k1, n)
+                    _products2(acc, pr[q, f0:f1], pr[q + 1, f0:f1], pi[q, f0:f1],
+                               pi[q + 1, f0:f1], kr[j, v, m, f0:f1], kr[j, v, m + 1, f0:f1],
+                               ki[j, v, m, f0:f1], ki[j, v, m + 1, f0:f1], n)
                     m += 2
                 if m < M:
                     q = s0 + m
-                    _dot1(acc_r, pr[q, f0:f1], kr[j, v, m, f0:f1], ki[j, v, m, f0:f1], n)
-                    _dot1(acc_i, pi[q, f0:f1], kr[j, v, m, f0:f1], ki[j, v, m, f0:f1], n)
+                    _products1(acc, pr[q, f0:f1], pi[q, f0:f1], kr[j, v, m, f0:f1],
+                               ki[j, v, m, f0:f1], n)
                 oa = out[j, 0, v, w, f0:f1]
                 ob = out[j, 1, v, w, f0:f1]
                 for i in range(n):
-                    A, D = acc_r[0, i], acc_r[1, i]
-                    C, B = acc_i[0, i], acc_i[1, i]
+                    A, D, C, B = acc[0, i], acc[1, i], acc[2, i], acc[3, i]
                     oa[i] = complex(A + B, C - D)
                     ob[i] = complex(A - B, C + D)
 
@@ -97,10 +111,9 @@ def correlate(pr, pi, kr, ki, starts, out):
     opposite heading).
     """
     F = pr.shape[1]
-    acc_r = np.empty((2, BLOCK), dtype=kr.dtype)
-    acc_i = np.empty((2, BLOCK), dtype=kr.dtype)
+    acc = np.empty((4, BLOCK), dtype=kr.dtype)
     for f0 in range(0, F, BLOCK):
-        _correlate_block(pr, pi, kr, ki, starts, out, f0, min(F, f0 + BLOCK), acc_r, acc_i)
+        _correlate_block(pr, pi, kr, ki, starts, out, f0, min(F, f0 + BLOCK), acc)
 
 
 @njit(cache=True, fastmath=True, parallel=True)
@@ -109,10 +122,8 @@ def correlate_parallel(pr, pi, kr, ki, starts, out):
     F = pr.shape[1]
     nb = (F + BLOCK - 1) // BLOCK
     for b in prange(nb):
-        acc_r = np.empty((2, BLOCK), dtype=kr.dtype)
-        acc_i = np.empty((2, BLOCK), dtype=kr.dtype)
-        _correlate_block(pr, pi, kr, ki, starts, out, b * BLOCK, min(F, (b + 1) * BLOCK),
-                         acc_r, acc_i)
+        acc = np.empty((4, BLOCK), dtype=kr.dtype)
+        _correlate_block(pr, pi, kr, ki, starts, out, b * BLOCK, min(F, (b + 1) * BLOCK), acc)
 
 
 @njit(cache=True)

@@ -35,11 +35,14 @@ __all__ = ["coverage", "direct_coverage", "probability", "probability_and_deriva
 # only (forward) or produces the ny wanted rows only (inverse), which skips about
 # half of that pass. The padding is done into reused buffers, because scipy's own
 # zero-padding allocates and fills a fresh array on every call.
-def _rfft_rows_into(x: np.ndarray, Y: np.ndarray, workers: int) -> np.ndarray:
-    """Spectra ``rfft2`` of real rows x (..., ny, Px), zero beyond the live columns,
-    written into Y (..., Py, Px // 2 + 1), which is returned."""
+def _rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int) -> np.ndarray:
+    """Spectra ``rfft2`` of real rows x (..., ny, nx <= Px), zero-padded to the
+    padded domain, written into Y (..., Py, Px // 2 + 1), which is returned."""
     ny = x.shape[-2]
-    Y[..., :ny, :] = sfft.rfft(x, axis=-1, workers=workers)
+    # NumPy's transforms write into a view of Y (scipy.fft returns a new array,
+    # whose copy into Y cost a fifth of the forward transform); the y pass then
+    # runs in place on Y with scipy's threads.
+    np.fft.rfft(x, n=Px if x.shape[-1] != Px else None, axis=-1, out=Y[..., :ny, :])
     Y[..., ny:, :] = 0.0
     return sfft.fft(Y, axis=-2, overwrite_x=True, workers=workers)
 
@@ -117,10 +120,8 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     Py, Px = shape
     real = re.dtype
     cplx = np.result_type(real, 1j)
-    x = np.zeros((Kt, ny, Px), dtype=real)
-    x[..., :nx] = series
-    Phi = _rfft_rows_into(x, np.empty((Kt, Py, Px // 2 + 1), dtype=cplx), workers)
-    del x
+    Phi = _rfft_rows_into(series.astype(real, copy=False),
+                          np.empty((Kt, Py, Px // 2 + 1), dtype=cplx), Px, workers)
     pr, pi = np.empty((Kt, F), dtype=real), np.empty((Kt, F), dtype=real)
     kd.split(Phi, pr, pi)
     del Phi
@@ -371,7 +372,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
                     rows[..., :nx] = (wr * dA)[:, None, None] * dFc
                     rows[..., nx:] = 0.0
                 if want_grad:
-                    _rfft_rows_into(rows, Cb, workers)
+                    _rfft_rows_into(rows, Cb, Px, workers)
             if want_grad:
                 convolve(C, re[j0:j1], im[j0:j1], starts, grad_hat)
     if not want_grad:
