@@ -105,6 +105,11 @@ def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):
 _BATCH_BYTES = 1 << 22  # spectra transformed together: small enough to stay in cache
 
 
+def _batch_rows(row_bytes: int) -> int:
+    """Spectra per batch of the transforms (at least one)."""
+    return max(1, _BATCH_BYTES // row_bytes)
+
+
 def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     """Yield ``(j0, j1, C)``: the coverage spectra of heading pairs ``j0 <= j < j1``.
 
@@ -120,11 +125,15 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     Py, Px = shape
     real = re.dtype
     cplx = np.result_type(real, 1j)
-    Phi = _rfft_rows_into(series.astype(real, copy=False),
-                          np.empty((Kt, Py, Px // 2 + 1), dtype=cplx), Px, workers)
     pr, pi = np.empty((Kt, F), dtype=real), np.empty((Kt, F), dtype=real)
-    kd.split(Phi, pr, pi)
-    del Phi
+    # in cache-sized batches through one small buffer: the complex spectra of the
+    # whole series are never formed
+    nb = _batch_rows(Py * (Px // 2 + 1) * np.dtype(cplx).itemsize)
+    Y = np.empty((min(nb, Kt), Py, Px // 2 + 1), dtype=cplx)
+    for r0 in range(0, Kt, nb):
+        r1 = min(Kt, r0 + nb)
+        Phi = _rfft_rows_into(series[r0:r1].astype(real, copy=False), Y[: r1 - r0], Px, workers)
+        kd.split(Phi, pr[r0:r1], pi[r0:r1])
     nj = max(1, min(J, Kt // (2 * V * W)))
     buf = np.empty((nj, 2, V, W, F), dtype=cplx)
     for j0 in range(0, J, nj):
@@ -146,7 +155,7 @@ def _row_batches(C, shape, ny, workers):
     Py, Px = shape
     R = C.size // (Py * (Px // 2 + 1))
     rows = C.reshape(R, Py, Px // 2 + 1)
-    nb = max(1, _BATCH_BYTES // rows[0].nbytes)
+    nb = _batch_rows(rows[0].nbytes)
     for r0 in range(0, R, nb):
         r1 = min(R, r0 + nb)
         yield r0, r1, _irfft_rows(rows[r0:r1], Px, ny, workers), rows[r0:r1]
@@ -378,5 +387,8 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
     if not want_grad:
         return P, None
     grad_hat = grad_hat.reshape(Kt, Py, Px // 2 + 1)
-    dP = np.ascontiguousarray(_irfft_rows(grad_hat, Px, ny, workers)[..., :nx])
+    dP = np.empty((Kt, ny, nx))
+    nb = _batch_rows(grad_hat[0].nbytes)
+    for r0 in range(0, Kt, nb):  # cache-sized batches, as in the sweep
+        dP[r0 : r0 + nb] = _irfft_rows(grad_hat[r0 : r0 + nb], Px, ny, workers)[..., :nx]
     return P, (dP[0] if static else dP)
