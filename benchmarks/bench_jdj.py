@@ -16,6 +16,9 @@ threaded ones wait for the busy core at every step and lose).
 
 The kernels are compiled (or loaded from the on-disk cache) on a small grid
 first; ``baseline_gb`` is the resident size after that, before the evaluation.
+``seconds`` is the best of ``repeat`` evaluations; the first also computes the
+kernel spectra of the grid (once per model and grid), so with the default 3 the
+figure is the better of two steady-state evaluations.
 """
 
 from __future__ import annotations
@@ -48,7 +51,7 @@ def _peak_gb() -> float:
     return _status_gb("VmHWM")
 
 
-def run(n: int = 256, part: str = "full", repeat: int = 2, serial: bool = False) -> dict:
+def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False) -> dict:
     from dataclasses import replace
 
     from adjointdoc.adjoint import ReducedFunctional, backward_sweep
