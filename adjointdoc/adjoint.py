@@ -95,14 +95,13 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     ax_bar, ay_bar = np.zeros_like(ax), np.zeros_like(ay)
     # one donor Euler substep per interval, no drift: the faces, the pull-back and
     # the faces' transpose run as one fused pass (half the memory traffic)
-    fused = (s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
-             and u.flags.c_contiguous)
+    fused = s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
     step_cells = (kt.donor_step_adjoint_cells_parallel if problem.parallel
                   else kt.donor_step_adjoint_cells)
     for k in range(K - 1, -1, -1):
         if fused:
-            total = step_cells(phi[k], u[k], lam[(k + 1) % depth], cx, cy, lam[k % depth],
-                               u_bar[k], dJ_dphi[k])
+            total = step_cells(phi[k], np.ascontiguousarray(u[k]), lam[(k + 1) % depth], cx,
+                               cy, lam[k % depth], u_bar[k], dJ_dphi[k])
             if not np.isfinite(total):
                 raise _not_finite(problem, k)
             continue

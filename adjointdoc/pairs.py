@@ -98,8 +98,6 @@ def _step_pair(scheme, limiter, frozen, parallel):
     return pair
 
 
-for _par, _name in ((False, "donor_step"), (True, "donor_step_parallel")):
-    register_pair(_name)(_step_pair(kt.DONOR, kt.MINMOD, False, _par))
 def _cell_step_pair(parallel):
     """The donor step on the faces of cell velocities, against its fused transpose."""
 
@@ -118,8 +116,9 @@ def _cell_step_pair(parallel):
     return pair
 
 
-register_pair("donor_step/cells")(_cell_step_pair(False))
-register_pair("donor_step_parallel/cells")(_cell_step_pair(True))
+for _par, _name in ((False, "donor_step"), (True, "donor_step_parallel")):
+    register_pair(_name)(_step_pair(kt.DONOR, kt.MINMOD, False, _par))
+    register_pair(f"{_name}/cells")(_cell_step_pair(_par))
 for _par, _base in ((False, "muscl_step"), (True, "muscl_step_parallel")):
     register_pair(f"{_base}/minmod")(_step_pair(kt.MUSCL, kt.MINMOD, False, _par))
     register_pair(f"{_base}/vanleer")(_step_pair(kt.MUSCL, kt.VANLEER, False, _par))

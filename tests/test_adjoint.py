@@ -69,9 +69,12 @@ def test_tangent_twin_matches_finite_differences(rng):
 
 
 @pytest.mark.parametrize("parallel", [False, True], ids=["serial", "threaded"])
-def test_fused_donor_sweep_equals_face_sweep(rng, parallel):
+def test_fused_donor_sweep_equals_face_sweep(rng, parallel, monkeypatch):
     """One donor substep per interval takes the fused backward pass; a zero drift takes the
     face-by-face one. Both give the same costate and derivative, bit for bit."""
+    name = "donor_step_adjoint_cells" + ("_parallel" if parallel else "")
+    fused, calls = getattr(kt, name), []
+    monkeypatch.setattr(kt, name, lambda *a: calls.append(1) or fused(*a))
     g = Grid(21, 17, 60.0, 50.0)
     disc = Discretization("donor", stepper="euler", parallel=parallel)
     kw = dict(discretization=disc)
@@ -82,7 +85,9 @@ def test_fused_donor_sweep_equals_face_sweep(rng, parallel):
     phi = p.forward(g.gaussian((30.0, 25.0), 40.0), u)
     src = rng.standard_normal(phi.shape)
     lam, du = backward_sweep(p, phi, u, src, keep_costate=True)
+    assert len(calls) == p.n_intervals  # the fused pass ran, once per interval
     lam_z, du_z = backward_sweep(pz, phi, u, src, keep_costate=True)
+    assert len(calls) == p.n_intervals  # and the drift took the face-by-face path
     assert np.array_equal(lam, lam_z) and np.array_equal(du, du_z)
 
 

@@ -42,7 +42,7 @@ def _rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int) -> np.n
     # NumPy's transforms write into a view of Y (scipy.fft returns a new array,
     # whose copy into Y cost a fifth of the forward transform); the y pass then
     # runs in place on Y with scipy's threads.
-    np.fft.rfft(x, n=Px if x.shape[-1] != Px else None, axis=-1, out=Y[..., :ny, :])
+    np.fft.rfft(x, n=Px, axis=-1, out=Y[..., :ny, :])
     Y[..., ny:, :] = 0.0
     return sfft.fft(Y, axis=-2, overwrite_x=True, workers=workers)
 
@@ -386,9 +386,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
                 convolve(C, re[j0:j1], im[j0:j1], starts, grad_hat)
     if not want_grad:
         return P, None
-    grad_hat = grad_hat.reshape(Kt, Py, Px // 2 + 1)
     dP = np.empty((Kt, ny, nx))
-    nb = _batch_rows(grad_hat[0].nbytes)
-    for r0 in range(0, Kt, nb):  # cache-sized batches, as in the sweep
-        dP[r0 : r0 + nb] = _irfft_rows(grad_hat[r0 : r0 + nb], Px, ny, workers)[..., :nx]
+    for r0, r1, rows, _ in _row_batches(grad_hat, shape, ny, workers):
+        dP[r0:r1] = rows[..., :nx]
     return P, (dP[0] if static else dP)
