@@ -3,8 +3,8 @@
 ``K_{theta,V,m}`` is the fraction of each cell (sampled on a jittered ``S x S``
 sub-grid, :func:`subcell_points`) lying in piece ``m`` of the stadium of a
 track of heading theta and speed V. :func:`spectra` gives the zero-padded real
-FFTs the detection sweep runs on, computed once per (target model, grid) and
-kept while the model lives.
+FFTs the detection sweep runs on, computed once per (target model, grid), each
+arithmetic on first use, and kept while the model lives.
 """
 
 from __future__ import annotations
@@ -58,8 +58,8 @@ def subcell_points(S: int) -> tuple[np.ndarray, np.ndarray]:
     return cu + ju, cv + jv
 
 
-def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
-    """Rasterise the M stadium pieces on the cell offsets (see :func:`piece_kernels`)."""
+def _piece_box(theta, V, r, dt, M, dx, dy):
+    """Cell offsets ``(iy, ix)`` of the bounding box of one stadium (see :func:`_piece_kernels`)."""
     c, s = np.cos(theta), np.sin(theta)
     L = V * dt * M
     ex, ey = L * c, L * s
@@ -67,6 +67,14 @@ def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
     lo_y, hi_y = min(0.0, ey) - r, max(0.0, ey) + r
     ix = np.arange(int(np.floor(lo_x / dx + 0.5)), int(np.ceil(hi_x / dx - 0.5)) + 1)
     iy = np.arange(int(np.floor(lo_y / dy + 0.5)), int(np.ceil(hi_y / dy - 0.5)) + 1)
+    return iy, ix
+
+
+def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
+    """Rasterise the M stadium pieces on the cell offsets (see :func:`piece_kernels`)."""
+    c, s = np.cos(theta), np.sin(theta)
+    L = V * dt * M
+    iy, ix = _piece_box(theta, V, r, dt, M, dx, dy)
     su, sv = subcell_points(S)
     X = (ix[None, :, None] + su[None, None, :]) * dx  # (1, bx, n)
     Y = (iy[:, None, None] + sv[None, None, :]) * dy  # (by, 1, n)
@@ -83,6 +91,13 @@ def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
     return counts.reshape(M, by, bx) / n, (int(iy[0]), int(ix[0]))
 
 
+def _kernel_args(model: TargetModel, grid: Grid, i_heading: int, i_speed: int) -> tuple:
+    """The arguments of :func:`_piece_kernels` for heading ``i_heading < n/2``."""
+    return (float(model.heading[i_heading]), float(model.speed[i_speed]),
+            model.sensor_range_km, model.interval_hours, model.window_intervals,
+            grid.dx, grid.dy, model.kernel_supersample)
+
+
 class KernelSpectra:
     """Zero-padded real FFTs of the piece kernels for one (model, grid) pair.
 
@@ -90,58 +105,75 @@ class KernelSpectra:
     ----------
     shape : (int, int)
         Padded FFT size ``(Py, Px)``.
-    re, im : ndarray, shape (n_headings // 2, n_speeds, M, Py * (Px // 2 + 1))
-        Real and imaginary planes of the piece spectra of the headings
-        ``j < n_headings / 2``; the opposite heading's spectrum is the complex
-        conjugate (a real kernel reflected through the origin of the periodic
-        padded domain). Planes, not complex numbers, because the compiled
-        frequency loops vectorise on contiguous real rows.
+
+    Notes
+    -----
+    The planes a sweep runs on (:meth:`planes`) are computed on first use for
+    each arithmetic and kind (pieces or whole stadia), so a solve in single
+    precision never holds the double-precision spectra: at 256 cells a side
+    those are 500 MB.
     """
 
     def __init__(self, model: TargetModel, grid: Grid):
-        nh, nv, M = model.heading.size, model.speed.size, model.window_intervals
-        raw = {(j, v): model.kernels(grid, j, v) for j in range(nh // 2) for v in range(nv)}
+        nh, nv = model.heading.size, model.speed.size
+        self._J, self._V, self._M = nh // 2, nv, model.window_intervals
+        # the rasterisation parameters, not the model: the cache that holds this
+        # object is keyed weakly on the model and must not keep it alive
+        self._args = {(j, v): _kernel_args(model, grid, j, v)
+                      for j in range(nh // 2) for v in range(nv)}
+        self._n = (grid.ny, grid.nx)
         # Circular correlation is exact for |offset| < n when P >= n + max|offset|.
         ext_y = ext_x = 0
-        for K, (oy, ox) in raw.values():
-            by, bx = K.shape[1:]
-            ext_y = max(ext_y, min(grid.ny - 1, max(-oy, oy + by - 1)))
-            ext_x = max(ext_x, min(grid.nx - 1, max(-ox, ox + bx - 1)))
+        for args in self._args.values():
+            iy, ix = _piece_box(*args[:-1])  # all but the sub-sample count
+            ext_y = max(ext_y, min(grid.ny - 1, max(-iy[0], iy[-1])))
+            ext_x = max(ext_x, min(grid.nx - 1, max(-ix[0], ix[-1])))
         self.shape = (
-            sfft.next_fast_len(grid.ny + ext_y, real=True),
-            sfft.next_fast_len(grid.nx + ext_x, real=True),
+            sfft.next_fast_len(grid.ny + int(ext_y), real=True),
+            sfft.next_fast_len(grid.nx + int(ext_x), real=True),
         )
-        Py, Px = self.shape
-        F = Py * (Px // 2 + 1)
-        self.re = np.empty((nh // 2, nv, M, F))
-        self.im = np.empty((nh // 2, nv, M, F))
-        pad = np.zeros((M, Py, Px))
-        for (j, v), (K, (oy, ox)) in raw.items():
-            pad[:] = 0.0
-            _place(pad, K, oy, ox, grid.ny, grid.nx)
-            spec = sfft.rfft2(pad, workers=1).reshape(M, F)
-            self.re[j, v] = spec.real
-            self.im[j, v] = spec.imag
         self._planes: dict[tuple[bool, str], tuple[np.ndarray, np.ndarray]] = {}
 
     def planes(self, static: bool, precision: str) -> tuple[np.ndarray, np.ndarray]:
-        """The (re, im) planes a sweep runs on, cached per (static, precision).
+        """The (re, im) planes a sweep runs on, computed once per (static, precision).
 
-        ``static`` gives the spectra of the whole stadia ``sum_m K_m``, shape
-        (n_headings // 2, n_speeds, 1, F): a static density meets the same
-        kernel in every interval of a window, so its coverage is one
-        correlation with the summed pieces. ``precision="single"`` gives float32
-        copies (summed in float64 first).
+        Returns
+        -------
+        re, im : ndarray, shape (n_headings // 2, n_speeds, M, Py * (Px // 2 + 1))
+            Real and imaginary planes of the piece spectra of the headings
+            ``j < n_headings / 2``; the opposite heading's spectrum is the
+            complex conjugate (a real kernel reflected through the origin of the
+            periodic padded domain). Planes, not complex numbers, because the
+            compiled frequency loops vectorise on contiguous real rows.
+            ``static`` gives the spectra of the whole stadia ``sum_m K_m``
+            (M = 1): a static density meets the same kernel in every interval of
+            a window, so its coverage is one correlation with the summed pieces.
+            ``precision="single"`` gives float32 planes (transformed and summed
+            in float64 first).
         """
         key = (static, precision)
         if key not in self._planes:
-            re, im = self.re, self.im
-            if static:
-                re, im = re.sum(axis=2, keepdims=True), im.sum(axis=2, keepdims=True)
-            if precision == "single":
-                re, im = re.astype(np.float32), im.astype(np.float32)
-            self._planes[key] = (re, im)
+            self._planes[key] = self._compute(static, np.float32 if precision == "single"
+                                              else np.float64)
         return self._planes[key]
+
+    def _compute(self, static: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
+        J, V, M = self._J, self._V, self._M
+        Py, Px = self.shape
+        F = Py * (Px // 2 + 1)
+        re = np.empty((J, V, 1 if static else M, F), dtype=dtype)
+        im = np.empty_like(re)
+        pad = np.zeros((M, Py, Px))
+        for (j, v), args in self._args.items():
+            K, (oy, ox) = _piece_kernels(*args)
+            pad[:] = 0.0
+            _place(pad, K, oy, ox, *self._n)
+            spec = sfft.rfft2(pad, workers=1).reshape(M, F)
+            if static:
+                spec = spec.sum(axis=0, keepdims=True)
+            re[j, v] = spec.real
+            im[j, v] = spec.imag
+        return re, im
 
 
 def _place(pad: np.ndarray, K: np.ndarray, oy: int, ox: int, ny: int, nx: int) -> None:
@@ -178,16 +210,7 @@ def piece_kernels(model: TargetModel, grid: Grid, i_heading: int,
         K, (oy, ox) = piece_kernels(model, grid, i_heading - nh // 2, i_speed)
         by, bx = K.shape[1:]
         return K[:, ::-1, ::-1].copy(), (-(oy + by - 1), -(ox + bx - 1))
-    return _piece_kernels(
-        float(model.heading[i_heading]),
-        float(model.speed[i_speed]),
-        model.sensor_range_km,
-        model.interval_hours,
-        model.window_intervals,
-        grid.dx,
-        grid.dy,
-        model.kernel_supersample,
-    )
+    return _piece_kernels(*_kernel_args(model, grid, i_heading, i_speed))
 
 
 #: spectra per live target model, then per grid: the model is frozen data, so its
