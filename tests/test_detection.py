@@ -542,3 +542,58 @@ def test_taylor_through_transport_with_respect_to_u(small):
     res = taylor_test(rf, u, d, h0=0.5, n=5)
     assert res.passed(), res.summary()
     assert 2.1 > res.rate > 1.9, res.summary()
+
+
+def test_kernel_planes_are_built_per_arithmetic(small):
+    """Each (static, precision) set of planes is built on its own, with the same numbers.
+
+    A single-precision sweep never holds the double-precision spectra: making
+    the object and its float32 planes peaks below the size of the double planes.
+    """
+    import tracemalloc
+
+    from adjointdoc.detection.kernels import KernelSpectra
+
+    sc = small_scenario(n_headings=16, n_speeds=3)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    tracemalloc.start()
+    try:
+        fresh = KernelSpectra(model, grid)
+        re32, im32 = fresh.planes(False, "single")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    re, im = KernelSpectra(model, grid).planes(False, "double")
+    assert (re.shape[0], re.shape[1], re.shape[2]) == (8, 3, model.window_intervals)
+    assert peak < re.nbytes + im.nbytes
+    assert re32.dtype == np.float32
+    np.testing.assert_array_equal(re32, re.astype(np.float32))
+    np.testing.assert_array_equal(im32, im.astype(np.float32))
+    # the whole stadium is the sum of its pieces, summed in double before rounding
+    rs, is_ = fresh.planes(True, "single")
+    np.testing.assert_array_equal(rs, re.sum(axis=2, keepdims=True).astype(np.float32))
+    np.testing.assert_array_equal(is_, im.sum(axis=2, keepdims=True).astype(np.float32))
+    assert fresh.planes(False, "single")[0] is re32  # cached
+
+
+def test_heading_chunks_do_not_change_the_result(small, monkeypatch):
+    """The sweep's chunks of heading pairs (a memory bound) give the same P_t and derivative."""
+    import adjointdoc.detection.sweep as sweep
+
+    # 8 intervals, 2 windows of 4, one speed: two heading pairs per chunk by default
+    sc = small_scenario(n_headings=8, n_speeds=1, horizon_hours=4.0, window_hours=2.0,
+                        window_stride_intervals=4)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
+    P, d = probability_and_derivative(phi, model, grid)
+    c = coverage(phi, model, grid)
+    chunks = [j1 - j0 for j0, j1, _ in sweep._coverage_chunks(*sweep._series(
+        phi, model, grid, "double")[:5], 1, kd.correlate)]
+    assert chunks == [2, 2]
+    monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)  # one heading pair per chunk
+    P1, d1 = probability_and_derivative(phi, model, grid)
+    assert P1 == pytest.approx(P, rel=1e-14)
+    np.testing.assert_allclose(d1, d, rtol=1e-13, atol=1e-16 * np.max(np.abs(d)))
+    np.testing.assert_array_equal(coverage(phi, model, grid), c)
+    assert [j1 - j0 for j0, j1, _ in sweep._coverage_chunks(*sweep._series(
+        phi, model, grid, "double")[:5], 1, kd.correlate)] == [1, 1, 1, 1]

@@ -103,6 +103,10 @@ def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):
 
 
 _BATCH_BYTES = 1 << 22  # spectra transformed together: small enough to stay in cache
+#: the coverage spectra of one chunk of heading pairs, at most (bytes): at 256
+#: cells a side two pairs in double precision are 125 MB, one pair 62 MB, which
+#: lowers the peak and was faster too (1.63 against 1.84 s for the sweep)
+_CHUNK_BYTES = 1 << 25
 
 
 def _batch_rows(row_bytes: int) -> int:
@@ -116,8 +120,8 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     ``C`` has shape (j1 - j0, 2, n_speeds, n_windows, F): the spectra of the
     correlation sums ``c / dA`` of heading j (index 1 = 0) and of its opposite
     ``j + n/2`` (index 1 = 1). The buffer is reused by the next chunk and is at
-    most the size of the density spectra, so memory stays O(K grid) whatever the
-    number of headings and speeds.
+    most the size of the density spectra and at most ``_CHUNK_BYTES`` (but one
+    pair), so memory stays O(K grid) whatever the number of headings and speeds.
     """
     Kt, ny, nx = series.shape
     J, V, _, F = re.shape
@@ -134,7 +138,8 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
         r1 = min(Kt, r0 + nb)
         Phi = _rfft_rows_into(series[r0:r1].astype(real, copy=False), Y[: r1 - r0], Px, workers)
         kd.split(Phi, pr[r0:r1], pi[r0:r1])
-    nj = max(1, min(J, Kt // (2 * V * W)))
+    pair_bytes = 2 * V * W * F * np.dtype(cplx).itemsize
+    nj = max(1, min(J, Kt // (2 * V * W), _CHUNK_BYTES // pair_bytes))
     buf = np.empty((nj, 2, V, W, F), dtype=cplx)
     for j0 in range(0, J, nj):
         j1 = min(J, j0 + nj)
