@@ -75,6 +75,7 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
 
     t = time.perf_counter()
     spec = spectra(model, grid)
+    spec.planes(False, "double")
     setup_ms = 1e3 * (time.perf_counter() - t)
 
     def pd(x, workers=1, precision="double"):

@@ -11,6 +11,10 @@ process is the only way to see the peak of one evaluation.
   terminal potential, so what remains is the transport, the adjoint sweep and
   the control effort (the detection part is measured by ``bench_detection``).
 
+``--precision single`` runs the detection sweep in float32 (relative error of
+P_t and its derivative below 1e-6); its kernel spectra are then the only ones
+held, half the size of the double-precision ones.
+
 ``--serial`` runs the one-thread kernels (on a loaded 2-core machine the
 threaded ones wait for the busy core at every step and lose).
 
@@ -37,7 +41,7 @@ def _status_gb(field: str) -> float:
     with open("/proc/self/status") as f:
         for line in f:
             if line.startswith(field + ":"):
-                return int(line.split()[1]) / 1e6  # kB
+                return int(line.split()[1]) * 1024 / 1e9  # /proc's "kB" are KiB
     raise KeyError(field)
 
 
@@ -51,7 +55,8 @@ def _peak_gb() -> float:
     return _status_gb("VmHWM")
 
 
-def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False) -> dict:
+def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
+        precision: str = "double") -> dict:
     from dataclasses import replace
 
     from adjointdoc.adjoint import ReducedFunctional, backward_sweep
@@ -61,7 +66,7 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False)
     from adjointdoc.transport import TransportProblem
 
     def functional(sc):
-        J = doc_functional(sc)
+        J = doc_functional(sc, precision=precision)
         obj, p = J.objective, J.problem
         if part == "transport":
             X, Y = p.grid.mesh()
@@ -112,17 +117,18 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False)
         backward_sweep(p, phi, u, dphi, keep_costate=False)
         ts.append(time.perf_counter() - t)
     parts["backward_s"] = min(ts)
-    return {"grid": f"{n}x{n}", "part": part, "serial": serial, "intervals": p.n_intervals,
+    return {"grid": f"{n}x{n}", "part": part, "serial": serial, "precision": precision,
+            "intervals": p.n_intervals,
             "substeps": p.substeps, "threaded": p.parallel, "seconds": min(times),
             "peak_gb": peak, "baseline_gb": baseline, "parts": parts}
 
 
 def measure(n: int = 256, part: str = "full", serial: bool = False,
-            timeout: float = 1800) -> dict:
+            precision: str = "double", timeout: float = 1800) -> dict:
     """:func:`run` in a fresh interpreter (so that its peak memory is its own)."""
     env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
-    cmd = [sys.executable, __file__, "--n", str(n), "--part", part] + (["--serial"] if serial
-                                                                         else [])
+    cmd = [sys.executable, __file__, "--n", str(n), "--part", part, "--precision", precision]
+    cmd += ["--serial"] if serial else []
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
@@ -134,5 +140,7 @@ if __name__ == "__main__":
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--part", choices=("full", "transport"), default="full")
     ap.add_argument("--serial", action="store_true", help="one thread, whatever the grid")
+    ap.add_argument("--precision", choices=("double", "single"), default="double",
+                    help="arithmetic of the detection sweep")
     a = ap.parse_args()
-    print(json.dumps(run(a.n, a.part, serial=a.serial)))
+    print(json.dumps(run(a.n, a.part, serial=a.serial, precision=a.precision)))

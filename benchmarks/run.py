@@ -396,6 +396,8 @@ def main(argv=None) -> int:
     else:
         res["jdj_256"] = bench_jdj.measure(256, "full")
         res["jdj_256_serial"] = bench_jdj.measure(256, "full", serial=True)
+        # the detection sweep in float32: half the kernel spectra, the only ones held
+        res["jdj_256_single"] = bench_jdj.measure(256, "full", precision="single")
         res["jdj_256_transport"] = bench_jdj.measure(256, "transport")
         res["jdj_256_transport_serial"] = bench_jdj.measure(256, "transport", serial=True)
     res["jax"] = bench_jax.measure(n=128 if args.quick else 256)
@@ -441,8 +443,8 @@ def _print(res):
     print(f"\nP_t + derivative on {d['grid']} x {d['intervals']} intervals: "
           f"{d['P_t_and_derivative_s'] * 1e3:.0f} ms = {d['ratio']:.1f} forward solves "
           f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval)")
-    for key in ("jdj_256", "jdj_256_serial", "jdj_256_transport", "jdj_256_transport_serial",
-                "jax"):
+    for key in ("jdj_256", "jdj_256_serial", "jdj_256_single", "jdj_256_transport",
+                "jdj_256_transport_serial", "jax"):
         print(f"\n{key}: {res.get(key)}")
     print(f"\nimport adjointdoc: {res['import']['import_adjointdoc_s'] * 1e3:.0f} ms")
     print(f"\nagents: {res['agents']}")
