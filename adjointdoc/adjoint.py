@@ -98,6 +98,8 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     fused = s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
     step_cells = (kt.donor_step_adjoint_cells_parallel if problem.parallel
                   else kt.donor_step_adjoint_cells)
+    rk2 = stp == kt.SSPRK2
+    weight = 0.25 if rk2 else 0.5
     for k in range(K - 1, -1, -1):
         if fused:
             total = step_cells(phi[k], np.ascontiguousarray(u[k]), lam[(k + 1) % depth], cx,
@@ -118,11 +120,13 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         # lam_k = E_k^T lam_{k+1} + dJ/dphi_k, the source added in the kernel's last write
         # fresh: the first pull-back writes the face cotangents (no zeroing pass); the
         # wall entries, which it leaves alone, are never read
+        # SSP-RK2 leaves the face cotangents doubled (halve=False) and the face
+        # transpose takes the 1/2 with its own: two passes fewer, the same numbers
         bwd(sub, ax, ay, lam[(k + 1) % depth], cx, cy, sch, lim, stp, bool(frozen),
-            lam[k % depth], ax_bar, ay_bar, stg, dJ_dphi[k], True)
+            lam[k % depth], ax_bar, ay_bar, stg, dJ_dphi[k], True, not rk2)
         # a NaN or inf in lam_{k+1} reaches every face cotangent it touches and so
         # u_bar[k]: the checksum of the face transpose catches both, at no extra pass
-        if not np.isfinite(kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k])):
+        if not np.isfinite(kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k], weight)):
             raise _not_finite(problem, k)
     if not np.isfinite(lam[0].sum()):  # lam_0 reaches no u_bar: check it on its own
         raise NumericalError("the backward sweep produced NaN or inf in the costate at t = 0; "

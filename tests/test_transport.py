@@ -284,6 +284,40 @@ def test_fused_donor_adjoint_equals_its_three_passes(rng, par):
     assert not np.isfinite(f(phi, u, lam, 0.1, 0.07, lam_out, ub2, src))
 
 
+@pytest.mark.parametrize("par", [False, True], ids=["serial", "threaded"])
+@pytest.mark.parametrize("nsub", [1, 3])
+def test_rk2_adjoint_unhalved_faces_and_source_in_the_last_write(rng, par, nsub):
+    """SSP-RK2 transpose: ``halve=False`` leaves exactly twice the face cotangents, which the
+    face transpose at weight 1/4 maps to the same u_bar, bit for bit; the source added in
+    the last write equals adding it afterwards."""
+    ny, nx = 23, 29
+    phi0, lam, src = rng.random((ny, nx)), rng.standard_normal((ny, nx)), rng.random((ny, nx))
+    u = rng.standard_normal((2, ny, nx))
+    ax, ay = np.empty((ny, nx + 1)), np.empty((ny + 1, nx))
+    kt.faces_from_cells(u, np.empty((0, 0, 0)), ax, ay)
+    fwd = kt.advance_threaded if par else kt.advance
+    bwd = kt.advance_adjoint_threaded if par else kt.advance_adjoint
+    store = np.empty((nsub, ny, nx))
+    fwd(phi0, ax, ay, 0.1, 0.07, nsub, kt.MUSCL, kt.VANLEER, kt.SSPRK2, np.empty_like(phi0),
+        store, None)
+
+    def pull(source, halve):
+        out, bx, by = np.empty_like(lam), np.zeros_like(ax), np.zeros_like(ay)
+        bwd(store, ax, ay, lam, 0.1, 0.07, kt.MUSCL, kt.VANLEER, kt.SSPRK2, False, out, bx, by,
+            None, source, True, halve)
+        return out, bx, by
+
+    out, bx, by = pull(None, True)
+    out_s, bx2, by2 = pull(src, False)
+    assert np.array_equal(out_s, out + src)
+    assert np.array_equal(bx2[:, 1:-1], 2.0 * bx[:, 1:-1])
+    assert np.array_equal(by2[1:-1], 2.0 * by[1:-1])
+    ub, ub2 = np.empty_like(u), np.empty_like(u)
+    kt.faces_from_cells_adjoint(bx, by, ub)
+    kt.faces_from_cells_adjoint(bx2, by2, ub2, 0.25)
+    assert np.array_equal(ub2, ub)
+
+
 def test_face_kernel_matches_cell_to_face(rng):
     u = rng.standard_normal((2, 7, 9))
     w = rng.standard_normal((2, 7, 9))

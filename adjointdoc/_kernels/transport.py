@@ -176,7 +176,7 @@ def donor_step_parallel(phi, ax, ay, cx, cy, out, base=None):
 
 @njit(cache=True, inline="always")
 def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar, extra, scale,
-                        fresh):
+                        fresh, source):
     # with ``fresh`` the face cotangents are written, not added to (0 + x is x exactly)
     ny, nx = phi.shape
     gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
@@ -214,20 +214,26 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 + (min(ay[j, i], 0.0) * gy0[i] if j > 0 else 0.0)
                 + (max(ay[j + 1, i], 0.0) * gy1[i] if j < ny - 1 else 0.0)
             )
-        if extra is not None:
-            _scale_add_row(phi_bar[j], extra[j], scale)
+        _finish_row(phi_bar[j], extra, scale, source, j)
 
 
 @njit(cache=True, inline="always")
-def _scale_add_row(row, extra, scale):
-    # row = scale (row + extra): how the SSP-RK2 transpose folds in its lam/2 terms
-    for i in range(row.shape[0]):
-        row[i] = scale * (row[i] + extra[i])
+def _finish_row(row, extra, scale, source, j):
+    # row = scale (row + extra) + source: how the SSP-RK2 transpose folds in its lam/2
+    # terms and an interval's adjoint source, in the pass that writes the row
+    if extra is not None:
+        e = extra[j]
+        for i in range(row.shape[0]):
+            row[i] = scale * (row[i] + e[i])
+    if source is not None:
+        q = source[j]
+        for i in range(row.shape[0]):
+            row[i] += q[i]
 
 
 @njit(cache=True)
 def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                       scale=1.0, fresh=False):
+                       scale=1.0, fresh=False, source=None):
     """Transpose of :func:`donor_step`, with the face-velocity derivative.
 
     Notes
@@ -237,15 +243,16 @@ def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=
     (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
     overwritten; ``ax_bar``/``ay_bar`` are accumulated (with ``fresh``, their
     interior faces overwritten: no zeroing pass). With ``extra`` (ny, nx) the
-    result is ``scale (phi_bar + extra)`` instead, in the same pass.
+    result is ``scale (phi_bar + extra)`` instead, and with ``source`` (ny, nx)
+    that plus ``source``, in the same pass.
     """
     _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar,
-                        extra, scale, fresh)
+                        extra, scale, fresh, source)
 
 
 @njit(cache=True, parallel=True)
 def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                                scale=1.0, fresh=False):
+                                scale=1.0, fresh=False, source=None):
     """Thread-parallel twin of :func:`donor_step_adjoint`.
 
     Row j owns the x faces of row j and the y face between rows j-1 and j, so
@@ -256,7 +263,7 @@ def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_ba
     for c in prange(nchunk):
         _donor_adjoint_rows(
             phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
-            phi_bar, ax_bar, ay_bar, extra, scale, fresh,
+            phi_bar, ax_bar, ay_bar, extra, scale, fresh, source,
         )
 
 
@@ -587,7 +594,7 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
-                        ay_bar, extra, scale, fresh):
+                        ay_bar, extra, scale, fresh, source):
     # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
     # three-row ring holds; each row of phi_bar is written once
     ny, nx = phi.shape
@@ -609,15 +616,14 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
         _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb,
                              sb, dmx, dpx, fresh)
         _gather_row_y(j, ny, lam[j], acc, lr, dmy, dpy, zero, phi_bar[j])
-        if extra is not None:
-            _scale_add_row(phi_bar[j], extra[j], scale)
+        _finish_row(phi_bar[j], extra, scale, source, j)
 
 
 # error_model="numpy": the python model guards every division with a zero test,
 # and that branch keeps LLVM from vectorising the limiter partials (3x slower)
 @njit(cache=True, error_model="numpy")
 def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar,
-                       extra=None, scale=1.0, fresh=False):
+                       extra=None, scale=1.0, fresh=False, source=None):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -628,16 +634,16 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     derivative is replaced by its frozen weights (for van Leer
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
     derivative already equals its frozen selection. ``phi_bar`` is overwritten,
-    velocity cotangents accumulated; ``extra``/``scale``/``fresh`` as in
-    :func:`donor_step_adjoint`.
+    velocity cotangents accumulated; ``extra``/``scale``/``fresh``/``source`` as
+    in :func:`donor_step_adjoint`.
     """
     _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
-                        ax_bar, ay_bar, extra, scale, fresh)
+                        ax_bar, ay_bar, extra, scale, fresh, source)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
-                                ay_bar, extra=None, scale=1.0, fresh=False):
+                                ay_bar, extra=None, scale=1.0, fresh=False, source=None):
     """Thread-parallel twin of :func:`muscl_step_adjoint`.
 
     Each chunk of rows recomputes the y terms of the row on either side of it
@@ -648,7 +654,7 @@ def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_b
     for c in prange(nchunk):
         _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, c * ny // nchunk,
                             (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar, extra, scale,
-                            fresh)
+                            fresh, source)
 
 
 # ----------------------------------------------------------------------------
@@ -666,13 +672,13 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False):
+                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False, source=None):
     if scheme == DONOR:
         donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
-                           fresh)
+                           fresh, source)
     else:
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar, extra, scale, fresh)
+                           phi_bar, ax_bar, ay_bar, extra, scale, fresh, source)
 
 
 @njit(cache=True)
@@ -694,15 +700,16 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
 
 @njit(cache=True, inline="always")
 def _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar, ax_bar,
-                         ay_bar, stage, stage_bar, fresh):
+                         ay_bar, stage, stage_bar, fresh, source=None):
     # SSP-RK2 transpose with both factors 1/2 of the face cotangents taken out: with
     # S = E'(p1)^T lam (= 2 p1_bar), phi_bar = (S + E'(phi)^T-part(S) + lam) / 2, and
     # ax_bar/ay_bar receive *twice* the true cotangent. Scaling by 2 is exact in
-    # binary floating point, so the numbers equal those of the halved form.
+    # binary floating point, so the numbers equal those of the halved form. ``source``
+    # is added to phi_bar in its last write.
     _euler_adjoint(stage, ax, ay, lam, cx, cy, scheme, limiter, frozen,
                    stage_bar, ax_bar, ay_bar, None, 1.0, fresh)
     _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, lam, 0.5)
+                   phi_bar, ax_bar, ay_bar, lam, 0.5, False, source)
 
 
 @njit(cache=True, inline="always")
@@ -784,7 +791,7 @@ def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, st
 
 @njit(cache=True, inline="always")
 def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                     lam_start, ax_bar, ay_bar, stages, source, fresh):
+                     lam_start, ax_bar, ay_bar, stages, source, fresh, halve):
     nsub = store.shape[0]
     ny, nx = lam_end.shape
     rk2 = stepper == SSPRK2
@@ -804,8 +811,12 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
             st = stages[s] if have else stage
             if not have:
                 _euler(store[s], ax, ay, cx, cy, scheme, limiter, st)
-            _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen, dst,
-                                 ax_bar, ay_bar, st, stage_bar, first)
+            if s == 0 and source is not None:  # add the source in the last write
+                _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                                     dst, ax_bar, ay_bar, st, stage_bar, first, source)
+            else:
+                _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
+                                     dst, ax_bar, ay_bar, st, stage_bar, first)
         elif s == 0 and source is not None:  # add the source in the last write
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                            dst, ax_bar, ay_bar, source, 1.0, first)
@@ -813,18 +824,15 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                            dst, ax_bar, ay_bar, None, 1.0, first)
         src = dst
-    if rk2:
+    if rk2 and halve:
         _scale(ax_bar, 0.5)
         _scale(ay_bar, 0.5)
-        if source is not None:
-            for j in range(ny):
-                for i in range(nx):
-                    lam_start[j, i] += source[j, i]
 
 
 @njit(cache=True)
 def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                    lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False):
+                    lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False,
+                    halve=True):
     """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
 
     ``store`` holds the substep start states written by :func:`advance`, and
@@ -833,13 +841,16 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
     plus ``source`` (ny, nx) if given (the adjoint source of the interval's
     start); ``ax_bar``/``ay_bar`` are accumulated, or with ``fresh`` their
     interior faces overwritten (the wall entries are left as they are).
+    ``halve=False`` (SSP-RK2 only) leaves the face cotangents at twice their
+    value, skipping two passes: for a caller that scales them anyway, as the
+    backward sweep does in the transposed face map.
     """
     if stages is None:
         _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source, fresh)
+                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source, fresh, halve)
     else:
         _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                         lam_start, ax_bar, ay_bar, stages, source, fresh)
+                         lam_start, ax_bar, ay_bar, stages, source, fresh, halve)
 
 
 # Threaded drivers. They loop in Python on purpose: a cached serial @njit
@@ -880,17 +891,19 @@ def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, 
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False):
+                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False,
+                            source=None):
     if scheme == DONOR:
         donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
-                                    scale, fresh)
+                                    scale, fresh, source)
     else:
         muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh)
+                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh, source)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                             lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False):
+                             lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False,
+                             halve=True):
     """Thread-parallel twin of :func:`advance_adjoint`."""
     nsub = store.shape[0]
     rk2 = stepper == SSPRK2
@@ -912,17 +925,16 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
             _euler_adjoint_threaded(st, ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     stage_bar, ax_bar, ay_bar, None, 1.0, first)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
-                                    frozen, dst, ax_bar, ay_bar, src, 0.5)
+                                    frozen, dst, ax_bar, ay_bar, src, 0.5, False,
+                                    source if s == 0 else None)
         else:
             _euler_adjoint_threaded(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     dst, ax_bar, ay_bar, source if s == 0 else None, 1.0,
                                     first)
         src = dst
-    if rk2:
+    if rk2 and halve:
         ax_bar *= 0.5
         ay_bar *= 0.5
-        if source is not None:
-            lam_start += source
 
 
 @njit(cache=True)
@@ -954,31 +966,34 @@ def faces_from_cells(u, w, ax, ay):
 
 
 @njit(cache=True)
-def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar):
+def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar, weight=0.5):
     """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten.
 
     Returns the sum of ``u_bar``, which is finite when every entry is: a NaN/inf
     check at no extra pass (one partial sum per column, so the loops vectorise).
+    ``weight`` is that of the face average, 1/2; a caller whose cotangents are
+    twice the true ones (``advance_adjoint(..., halve=False)``) passes 1/4, which
+    gives the same numbers (scaling by a power of two is exact).
     """
     ny, nx = u_bar.shape[1], u_bar.shape[2]
     acc = np.zeros(nx)
     for j in range(ny):
-        u_bar[0, j, 0] = 0.5 * ax_bar[j, 1]
+        u_bar[0, j, 0] = weight * ax_bar[j, 1]
         for i in range(1, nx - 1):
-            v = 0.5 * (ax_bar[j, i] + ax_bar[j, i + 1])
+            v = weight * (ax_bar[j, i] + ax_bar[j, i + 1])
             u_bar[0, j, i] = v
             acc[i] += v
-        u_bar[0, j, nx - 1] = 0.5 * ax_bar[j, nx - 1]
+        u_bar[0, j, nx - 1] = weight * ax_bar[j, nx - 1]
         acc[0] += u_bar[0, j, 0]
         if nx > 1:
             acc[nx - 1] += u_bar[0, j, nx - 1]
     for i in range(nx):
-        u_bar[1, 0, i] = 0.5 * ay_bar[1, i]
-        u_bar[1, ny - 1, i] = 0.5 * ay_bar[ny - 1, i]
+        u_bar[1, 0, i] = weight * ay_bar[1, i]
+        u_bar[1, ny - 1, i] = weight * ay_bar[ny - 1, i]
         acc[i] += u_bar[1, 0, i] + (u_bar[1, ny - 1, i] if ny > 1 else 0.0)
     for j in range(1, ny - 1):
         for i in range(nx):
-            v = 0.5 * (ay_bar[j, i] + ay_bar[j + 1, i])
+            v = weight * (ay_bar[j, i] + ay_bar[j + 1, i])
             u_bar[1, j, i] = v
             acc[i] += v
     return acc.sum()
