@@ -85,6 +85,11 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     first_sub = problem._stored_from(substeps, "substeps")
     first_stage = problem._stored_from(stages, "stages")
     store = np.empty((s,) + g.shape) if (s > 1 and first_sub > 0) else None
+    rk2 = stp == kt.SSPRK2
+    # an interval recomputed here keeps its SSP-RK2 stages for the pull-back, which
+    # would otherwise compute each of them a second time
+    stage_scratch = (np.empty((s,) + g.shape)
+                     if (store is not None and rk2 and min(first_sub, first_stage) > 0) else None)
     empty = np.empty((0,) + g.shape)
     scratch = np.empty(g.shape)
     if problem.parallel:
@@ -98,7 +103,6 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     fused = s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
     step_cells = (kt.donor_step_adjoint_cells_parallel if problem.parallel
                   else kt.donor_step_adjoint_cells)
-    rk2 = stp == kt.SSPRK2
     weight = 0.25 if rk2 else 0.5
     for k in range(K - 1, -1, -1):
         if fused:
@@ -115,6 +119,8 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
             # the interval's only substep starts from the stored boundary state
             sub = phi[k : k + 1]
         else:
+            if stage_scratch is not None and k < first_stage:
+                stg = stage_scratch
             fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store, stg)
             sub = store
         # lam_k = E_k^T lam_{k+1} + dJ/dphi_k, the source added in the kernel's last write
