@@ -377,7 +377,10 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
                 wr = wc[r0:r1]
                 if form == "poisson":
                     e = np.multiply(rows[..., :nx], -coef)
-                    np.exp(e, out=e)
+                    # a correlation sum below zero by round-off overflows exp(-lambda)
+                    # for large N dA: harmless, the kernel clips it at exp(-0) = 1
+                    with np.errstate(over="ignore"):
+                        np.exp(e, out=e)
                     P += kd.poisson_terms(rows, e, coef, model.gamma, wr)
                 else:
                     F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
