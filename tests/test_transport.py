@@ -286,10 +286,10 @@ def test_fused_donor_adjoint_equals_its_three_passes(rng, par):
 
 @pytest.mark.parametrize("par", [False, True], ids=["serial", "threaded"])
 @pytest.mark.parametrize("nsub", [1, 3])
-def test_rk2_adjoint_unhalved_faces_and_source_in_the_last_write(rng, par, nsub):
+def test_rk2_adjoint_unhalved_face_cotangents(rng, par, nsub):
     """SSP-RK2 transpose: ``halve=False`` leaves exactly twice the face cotangents, which the
-    face transpose at weight 1/4 maps to the same u_bar, bit for bit; the source added in
-    the last write equals adding it afterwards."""
+    face transpose at weight 1/4 maps to the same u_bar, bit for bit; with a source the
+    costate is the one without it plus the source."""
     ny, nx = 23, 29
     phi0, lam, src = rng.random((ny, nx)), rng.standard_normal((ny, nx)), rng.random((ny, nx))
     u = rng.standard_normal((2, ny, nx))

@@ -179,7 +179,7 @@ def _effort_interval(phi, u, w, scheme, limiter, frozen, c, phi_bar, u_bar):
             by[j, i] = c * a * a
             sy[j, i] = 2.0 * c * sy[j, i] * a
     _face_states_adjoint(phi, avx, avy, bx, by, scheme, limiter, frozen, phi_bar)
-    faces_from_cells_adjoint(sx, sy, u_bar)
+    faces_from_cells_adjoint(sx, sy, u_bar, 0.5)
     return c * e
 
 

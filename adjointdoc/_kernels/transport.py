@@ -176,7 +176,7 @@ def donor_step_parallel(phi, ax, ay, cx, cy, out, base=None):
 
 @njit(cache=True, inline="always")
 def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_bar, extra, scale,
-                        fresh, source):
+                        fresh):
     # with ``fresh`` the face cotangents are written, not added to (0 + x is x exactly)
     ny, nx = phi.shape
     gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
@@ -214,26 +214,20 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 + (min(ay[j, i], 0.0) * gy0[i] if j > 0 else 0.0)
                 + (max(ay[j + 1, i], 0.0) * gy1[i] if j < ny - 1 else 0.0)
             )
-        _finish_row(phi_bar[j], extra, scale, source, j)
+        if extra is not None:
+            _scale_add_row(phi_bar[j], extra[j], scale)
 
 
 @njit(cache=True, inline="always")
-def _finish_row(row, extra, scale, source, j):
-    # row = scale (row + extra) + source: how the SSP-RK2 transpose folds in its lam/2
-    # terms and an interval's adjoint source, in the pass that writes the row
-    if extra is not None:
-        e = extra[j]
-        for i in range(row.shape[0]):
-            row[i] = scale * (row[i] + e[i])
-    if source is not None:
-        q = source[j]
-        for i in range(row.shape[0]):
-            row[i] += q[i]
+def _scale_add_row(row, extra, scale):
+    # row = scale (row + extra): how the SSP-RK2 transpose folds in its lam/2 terms
+    for i in range(row.shape[0]):
+        row[i] = scale * (row[i] + extra[i])
 
 
 @njit(cache=True)
 def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                       scale=1.0, fresh=False, source=None):
+                       scale=1.0, fresh=False):
     """Transpose of :func:`donor_step`, with the face-velocity derivative.
 
     Notes
@@ -243,16 +237,15 @@ def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=
     (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
     overwritten; ``ax_bar``/``ay_bar`` are accumulated (with ``fresh``, their
     interior faces overwritten: no zeroing pass). With ``extra`` (ny, nx) the
-    result is ``scale (phi_bar + extra)`` instead, and with ``source`` (ny, nx)
-    that plus ``source``, in the same pass.
+    result is ``scale (phi_bar + extra)`` instead, in the same pass.
     """
     _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar,
-                        extra, scale, fresh, source)
+                        extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True)
 def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                                scale=1.0, fresh=False, source=None):
+                                scale=1.0, fresh=False):
     """Thread-parallel twin of :func:`donor_step_adjoint`.
 
     Row j owns the x faces of row j and the y face between rows j-1 and j, so
@@ -263,7 +256,7 @@ def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_ba
     for c in prange(nchunk):
         _donor_adjoint_rows(
             phi, ax, ay, lam, cx, cy, c * ny // nchunk, (c + 1) * ny // nchunk,
-            phi_bar, ax_bar, ay_bar, extra, scale, fresh, source,
+            phi_bar, ax_bar, ay_bar, extra, scale, fresh,
         )
 
 
@@ -594,7 +587,7 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
 
 @njit(cache=True, inline="always")
 def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
-                        ay_bar, extra, scale, fresh, source):
+                        ay_bar, extra, scale, fresh):
     # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
     # three-row ring holds; each row of phi_bar is written once
     ny, nx = phi.shape
@@ -616,14 +609,15 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
         _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, g, lb, rb,
                              sb, dmx, dpx, fresh)
         _gather_row_y(j, ny, lam[j], acc, lr, dmy, dpy, zero, phi_bar[j])
-        _finish_row(phi_bar[j], extra, scale, source, j)
+        if extra is not None:
+            _scale_add_row(phi_bar[j], extra[j], scale)
 
 
 # error_model="numpy": the python model guards every division with a zero test,
 # and that branch keeps LLVM from vectorising the limiter partials (3x slower)
 @njit(cache=True, error_model="numpy")
 def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar,
-                       extra=None, scale=1.0, fresh=False, source=None):
+                       extra=None, scale=1.0, fresh=False):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -634,16 +628,16 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     derivative is replaced by its frozen weights (for van Leer
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
     derivative already equals its frozen selection. ``phi_bar`` is overwritten,
-    velocity cotangents accumulated; ``extra``/``scale``/``fresh``/``source`` as
-    in :func:`donor_step_adjoint`.
+    velocity cotangents accumulated; ``extra``/``scale``/``fresh`` as in
+    :func:`donor_step_adjoint`.
     """
     _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
-                        ax_bar, ay_bar, extra, scale, fresh, source)
+                        ax_bar, ay_bar, extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
-                                ay_bar, extra=None, scale=1.0, fresh=False, source=None):
+                                ay_bar, extra=None, scale=1.0, fresh=False):
     """Thread-parallel twin of :func:`muscl_step_adjoint`.
 
     Each chunk of rows recomputes the y terms of the row on either side of it
@@ -654,7 +648,7 @@ def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_b
     for c in prange(nchunk):
         _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, c * ny // nchunk,
                             (c + 1) * ny // nchunk, phi_bar, ax_bar, ay_bar, extra, scale,
-                            fresh, source)
+                            fresh)
 
 
 # ----------------------------------------------------------------------------
@@ -672,13 +666,13 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False, source=None):
+                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False):
     if scheme == DONOR:
         donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
-                           fresh, source)
+                           fresh)
     else:
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar, extra, scale, fresh, source)
+                           phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 @njit(cache=True)
@@ -700,16 +694,18 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
 
 @njit(cache=True, inline="always")
 def _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar, ax_bar,
-                         ay_bar, stage, stage_bar, fresh, source=None):
+                         ay_bar, stage, stage_bar, fresh):
     # SSP-RK2 transpose with both factors 1/2 of the face cotangents taken out: with
     # S = E'(p1)^T lam (= 2 p1_bar), phi_bar = (S + E'(phi)^T-part(S) + lam) / 2, and
     # ax_bar/ay_bar receive *twice* the true cotangent. Scaling by 2 is exact in
-    # binary floating point, so the numbers equal those of the halved form. ``source``
-    # is added to phi_bar in its last write.
+    # binary floating point, so the numbers equal those of the halved form.
     _euler_adjoint(stage, ax, ay, lam, cx, cy, scheme, limiter, frozen,
                    stage_bar, ax_bar, ay_bar, None, 1.0, fresh)
+    # not fresh, as a plain bool: an omitted argument or a literal False has a type of
+    # its own, and each call signature compiles the large step adjoint once more (about
+    # a minute); ``False & fresh`` is typed bool, the type of the other calls
     _euler_adjoint(phi, ax, ay, stage_bar, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, lam, 0.5, False, source)
+                   phi_bar, ax_bar, ay_bar, lam, 0.5, False & fresh)
 
 
 @njit(cache=True, inline="always")
@@ -734,7 +730,7 @@ def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
     """
     if stepper == EULER:
         _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar, None, 1.0)
+                       phi_bar, ax_bar, ay_bar, None, 1.0, False & have_stage)  # bool, as above
     else:
         if not have_stage:
             _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
@@ -811,12 +807,8 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
             st = stages[s] if have else stage
             if not have:
                 _euler(store[s], ax, ay, cx, cy, scheme, limiter, st)
-            if s == 0 and source is not None:  # add the source in the last write
-                _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
-                                     dst, ax_bar, ay_bar, st, stage_bar, first, source)
-            else:
-                _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
-                                     dst, ax_bar, ay_bar, st, stage_bar, first)
+            _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen, dst,
+                                 ax_bar, ay_bar, st, stage_bar, first)
         elif s == 0 and source is not None:  # add the source in the last write
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                            dst, ax_bar, ay_bar, source, 1.0, first)
@@ -824,9 +816,14 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                            dst, ax_bar, ay_bar, None, 1.0, first)
         src = dst
-    if rk2 and halve:
-        _scale(ax_bar, 0.5)
-        _scale(ay_bar, 0.5)
+    if rk2:
+        if halve:
+            _scale(ax_bar, 0.5)
+            _scale(ay_bar, 0.5)
+        if source is not None:
+            for j in range(ny):
+                for i in range(nx):
+                    lam_start[j, i] += source[j, i]
 
 
 @njit(cache=True)
@@ -891,14 +888,13 @@ def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, 
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False,
-                            source=None):
+                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False):
     if scheme == DONOR:
         donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
-                                    scale, fresh, source)
+                                    scale, fresh)
     else:
         muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh, source)
+                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
@@ -925,16 +921,18 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
             _euler_adjoint_threaded(st, ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     stage_bar, ax_bar, ay_bar, None, 1.0, first)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
-                                    frozen, dst, ax_bar, ay_bar, src, 0.5, False,
-                                    source if s == 0 else None)
+                                    frozen, dst, ax_bar, ay_bar, src, 0.5)
         else:
             _euler_adjoint_threaded(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     dst, ax_bar, ay_bar, source if s == 0 else None, 1.0,
                                     first)
         src = dst
-    if rk2 and halve:
-        ax_bar *= 0.5
-        ay_bar *= 0.5
+    if rk2:
+        if halve:
+            ax_bar *= 0.5
+            ay_bar *= 0.5
+        if source is not None:
+            lam_start += source
 
 
 @njit(cache=True)
