@@ -88,8 +88,7 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     rk2 = stp == kt.SSPRK2
     # an interval recomputed here keeps its SSP-RK2 stages for the pull-back, which
     # would otherwise compute each of them a second time
-    stage_scratch = (np.empty((s,) + g.shape)
-                     if (store is not None and rk2 and min(first_sub, first_stage) > 0) else None)
+    stage_scratch = np.empty_like(store) if (store is not None and rk2) else None
     empty = np.empty((0,) + g.shape)
     scratch = np.empty(g.shape)
     if problem.parallel:
@@ -119,7 +118,7 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
             # the interval's only substep starts from the stored boundary state
             sub = phi[k : k + 1]
         else:
-            if stage_scratch is not None and k < first_stage:
+            if k < first_stage and stage_scratch is not None:
                 stg = stage_scratch
             fwd(phi[k], ax, ay, cx, cy, s, sch, lim, stp, scratch, store, stg)
             sub = store

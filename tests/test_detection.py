@@ -563,7 +563,8 @@ def test_kernel_planes_are_built_per_arithmetic(small):
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    re, im = KernelSpectra(model, grid).planes(False, "double")
+    built = KernelSpectra(model, grid)
+    re, im = built.planes(False, "double")
     assert (re.shape[0], re.shape[1], re.shape[2]) == (8, 3, model.window_intervals)
     assert peak < re.nbytes + im.nbytes
     assert re32.dtype == np.float32
@@ -574,6 +575,14 @@ def test_kernel_planes_are_built_per_arithmetic(small):
     np.testing.assert_array_equal(rs, re.sum(axis=2, keepdims=True).astype(np.float32))
     np.testing.assert_array_equal(is_, im.sum(axis=2, keepdims=True).astype(np.float32))
     assert fresh.planes(False, "single")[0] is re32  # cached
+    # derived from the double pieces once they exist: the same arrays as from the kernels
+    for static in (False, True):
+        d_re, d_im = built.planes(static, "single")
+        k_re, k_im = fresh.planes(static, "single")
+        assert np.array_equal(d_re, k_re) and np.array_equal(d_im, k_im)
+    from_kernels = KernelSpectra(model, grid).planes(True, "double")  # no double pieces yet
+    for a, b in zip(from_kernels, built.planes(True, "double"), strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_heading_chunks_do_not_change_the_result(small, monkeypatch):

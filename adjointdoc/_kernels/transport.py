@@ -728,16 +728,17 @@ def substep_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, stepper, frozen,
     ``p1_bar = E'(p1)^T (lam/2)`` and ``phi_bar = lam/2 + E'(phi)^T p1_bar``;
     both stages add their velocity cotangents.
     """
+    not_fresh = False & have_stage  # a plain bool, see _rk2_adjoint_doubled
     if stepper == EULER:
         _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                       phi_bar, ax_bar, ay_bar, None, 1.0, False & have_stage)  # bool, as above
+                       phi_bar, ax_bar, ay_bar, None, 1.0, not_fresh)
     else:
         if not have_stage:
             _euler(phi, ax, ay, cx, cy, scheme, limiter, stage)
         _scale(ax_bar, 2.0)
         _scale(ay_bar, 2.0)
         _rk2_adjoint_doubled(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen, phi_bar,
-                             ax_bar, ay_bar, stage, stage_bar, False)
+                             ax_bar, ay_bar, stage, stage_bar, not_fresh)
         _scale(ax_bar, 0.5)
         _scale(ay_bar, 0.5)
 

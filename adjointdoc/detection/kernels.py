@@ -111,7 +111,8 @@ class KernelSpectra:
     The planes a sweep runs on (:meth:`planes`) are computed on first use for
     each arithmetic and kind (pieces or whole stadia), so a solve in single
     precision never holds the double-precision spectra: at 256 cells a side
-    those are 500 MB.
+    those are 500 MB. Once the double pieces exist, the other planes are
+    derived from them (summed, rounded) instead of rasterised again.
     """
 
     def __init__(self, model: TargetModel, grid: Grid):
@@ -158,6 +159,12 @@ class KernelSpectra:
         return self._planes[key]
 
     def _compute(self, static: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
+        pieces = self._planes.get((False, "double"))
+        if pieces is not None:  # the same numbers from the double pieces, no rasterisation
+            re, im = pieces
+            if static:
+                re, im = re.sum(axis=2, keepdims=True), im.sum(axis=2, keepdims=True)
+            return re.astype(dtype, copy=False), im.astype(dtype, copy=False)
         J, V, M = self._J, self._V, self._M
         Py, Px = self.shape
         F = Py * (Px // 2 + 1)

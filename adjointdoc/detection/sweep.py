@@ -138,8 +138,9 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
         r1 = min(Kt, r0 + nb)
         Phi = _rfft_rows_into(series[r0:r1].astype(real, copy=False), Y[: r1 - r0], Px, workers)
         kd.split(Phi, pr[r0:r1], pi[r0:r1])
-    pair_bytes = 2 * V * W * F * np.dtype(cplx).itemsize
-    nj = max(1, min(J, Kt // (2 * V * W), _CHUNK_BYTES // pair_bytes))
+    # at most the density spectra's size and _CHUNK_BYTES, but one pair at least
+    item = np.dtype(cplx).itemsize
+    nj = max(1, min(J, min(Kt * F * item, _CHUNK_BYTES) // (2 * V * W * F * item)))
     buf = np.empty((nj, 2, V, W, F), dtype=cplx)
     for j0 in range(0, J, nj):
         j1 = min(J, j0 + nj)
