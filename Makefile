@@ -12,7 +12,7 @@ $(PY):
 # Re-install only when pyproject.toml changes.
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[test]"
+	$(PY) -m pip install --quiet -e ".[test,fast]"
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -18,6 +18,7 @@ from adjointdoc.detection import (
     probability,
     probability_and_derivative,
     subcell_points,
+    transforms,
 )
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
@@ -603,6 +604,66 @@ def test_heading_chunks_do_not_change_the_result(small, monkeypatch):
     P1, d1 = probability_and_derivative(phi, model, grid)
     assert P1 == pytest.approx(P, rel=1e-14)
     np.testing.assert_allclose(d1, d, rtol=1e-13, atol=1e-16 * np.max(np.abs(d)))
-    np.testing.assert_array_equal(coverage(phi, model, grid), c)
+    # to round-off, not bit for bit: ducc0's y pass puts columns of several rows of a
+    # batch into one SIMD vector, so a row's rounding depends on its batch
+    np.testing.assert_allclose(coverage(phi, model, grid), c, rtol=0,
+                               atol=1e-14 * np.abs(c).max())
     assert [j1 - j0 for j0, j1, _ in sweep._coverage_chunks(*sweep._series(
         phi, model, grid, "double")[:5], 1, kd.correlate)] == [1, 1, 1, 1]
+
+
+# ---------------------------------------------------------- FFT backends
+@pytest.mark.parametrize("backend", transforms.available_backends())
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("scratch", [False, True])
+def test_padded_transforms_match_numpy(backend, dtype, scratch):
+    """Both backends' padded row transforms equal NumPy's rfft2 / irfft2 of the padded rows."""
+    rng = np.random.default_rng(3)
+    B, ny, nx, Py, Px = 3, 7, 6, 12, 10
+    cplx = np.result_type(dtype, 1j)
+    x = rng.standard_normal((B, ny, nx)).astype(dtype)
+    xp = np.zeros((B, Py, Px))
+    xp[:, :ny, :nx] = x
+    ref = np.fft.rfft2(xp)
+    tol = 1e-13 if dtype == np.float64 else 3e-6
+    Y = np.full((B, Py, Px // 2 + 1), np.nan, dtype=cplx)
+    pad = np.zeros((B + 1, ny, Px), dtype=dtype) if scratch else None
+    with transforms.use_backend(backend):
+        got = transforms.rfft_rows_into(x, Y, Px, 1, pad)
+        assert got.dtype == cplx
+        np.testing.assert_allclose(got, ref, atol=tol * np.abs(ref).max())
+        Z = ref.astype(cplx)
+        out = np.empty((B + 1, ny, Px), dtype=dtype) if scratch else None
+        back = transforms.irfft_rows(Z, Px, ny, 1, out)
+    assert back.shape == (B, ny, Px) and back.dtype == dtype
+    np.testing.assert_allclose(back[..., :nx], x, atol=tol * np.abs(x).max())
+    np.testing.assert_allclose(back, np.fft.irfft2(ref, s=(Py, Px))[:, :ny], atol=tol * 10)
+
+
+def test_fft_backends_give_the_same_sweep(small):
+    """P_t, its derivative and the coverage agree to round-off on every installed backend."""
+    sc, model, grid = small
+    phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
+    runs = {}
+    for name in transforms.available_backends():
+        with transforms.use_backend(name):
+            runs[name] = (*probability_and_derivative(phi, model, grid),
+                          coverage(phi, model, grid))
+    P, d, c = runs["scipy"]
+    for name, (P1, d1, c1) in runs.items():
+        assert P1 == pytest.approx(P, rel=1e-13), name
+        np.testing.assert_allclose(d1, d, rtol=0, atol=1e-13 * np.abs(d).max())
+        np.testing.assert_allclose(c1, c, rtol=0, atol=1e-13 * np.abs(c).max())
+    assert transforms.backend() == transforms.available_backends()[0]
+
+
+def test_fft_backend_errors(monkeypatch):
+    """An unknown backend, or ducc0 when it is not installed, is refused with the fix."""
+    with pytest.raises(ConfigError, match="unknown; choose one of"):
+        with transforms.use_backend("fftw"):
+            pass
+    monkeypatch.setattr(transforms, "ducc0", None)
+    assert transforms.available_backends() == ("scipy",)
+    with pytest.raises(ConfigError, match=r"adjointdoc\[fast\]"):
+        with transforms.use_backend("ducc0"):
+            pass

@@ -14,43 +14,18 @@ from contextlib import contextmanager
 
 import numba
 import numpy as np
-import scipy.fft as sfft
 
 from adjointdoc._kernels import detection as kd
 from adjointdoc.choices import PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
 from adjointdoc.detection.kernels import spectra
 from adjointdoc.detection.model import TargetModel
+from adjointdoc.detection.transforms import irfft_rows, rfft_rows_into
 from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 
 __all__ = ["coverage", "direct_coverage", "probability", "probability_and_derivative",
            "check_precision"]
-
-
-# ============================================================ padded FFTs
-# The densities and the gradient weights live on the first ny x nx cells of the
-# padded Py x Px domain, and only those cells of the correlations are used. A 2-D
-# transform is two passes of 1-D transforms; the x pass runs on the ny live rows
-# only (forward) or produces the ny wanted rows only (inverse), which skips about
-# half of that pass. The padding is done into reused buffers, because scipy's own
-# zero-padding allocates and fills a fresh array on every call.
-def _rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int) -> np.ndarray:
-    """Spectra ``rfft2`` of real rows x (..., ny, nx <= Px), zero-padded to the
-    padded domain, written into Y (..., Py, Px // 2 + 1), which is returned."""
-    ny = x.shape[-2]
-    # NumPy's transforms write into a view of Y (scipy.fft returns a new array,
-    # whose copy into Y cost a fifth of the forward transform); the y pass then
-    # runs in place on Y with scipy's threads.
-    np.fft.rfft(x, n=Px, axis=-1, out=Y[..., :ny, :])
-    Y[..., ny:, :] = 0.0
-    return sfft.fft(Y, axis=-2, overwrite_x=True, workers=workers)
-
-
-def _irfft_rows(Y: np.ndarray, Px: int, ny: int, workers: int) -> np.ndarray:
-    """The first ny rows (..., ny, Px) of ``irfft2`` of spectra Y; overwrites Y."""
-    Y = sfft.ifft(Y, axis=-2, overwrite_x=True, workers=workers)
-    return sfft.irfft(Y[..., :ny, :], n=Px, axis=-1, workers=workers)
 
 
 @contextmanager
@@ -102,7 +77,7 @@ def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):
     return phi, re, im, model.window_index, ks.shape, False
 
 
-_BATCH_BYTES = 1 << 22  # spectra transformed together: small enough to stay in cache
+_BATCH_BYTES = 1 << 19  # spectra transformed together: small enough to stay in cache
 #: the coverage spectra of one chunk of heading pairs, at most (bytes): at 256
 #: cells a side two pairs in double precision are 125 MB, one pair 62 MB, which
 #: lowers the peak and was faster too (1.63 against 1.84 s for the sweep)
@@ -134,9 +109,11 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     # whole series are never formed
     nb = _batch_rows(Py * (Px // 2 + 1) * np.dtype(cplx).itemsize)
     Y = np.empty((min(nb, Kt), Py, Px // 2 + 1), dtype=cplx)
+    pad = np.zeros((min(nb, Kt), ny, Px), dtype=real)
     for r0 in range(0, Kt, nb):
         r1 = min(Kt, r0 + nb)
-        Phi = _rfft_rows_into(series[r0:r1].astype(real, copy=False), Y[: r1 - r0], Px, workers)
+        x = series[r0:r1].astype(real, copy=False)
+        Phi = rfft_rows_into(x, Y[: r1 - r0], Px, workers, pad)
         kd.split(Phi, pr[r0:r1], pi[r0:r1])
     # at most the density spectra's size and _CHUNK_BYTES, but one pair at least
     item = np.dtype(cplx).itemsize
@@ -162,9 +139,10 @@ def _row_batches(C, shape, ny, workers):
     R = C.size // (Py * (Px // 2 + 1))
     rows = C.reshape(R, Py, Px // 2 + 1)
     nb = _batch_rows(rows[0].nbytes)
+    out = np.empty((min(nb, R), ny, Px), dtype=np.empty(0, C.dtype).real.dtype)
     for r0 in range(0, R, nb):
         r1 = min(R, r0 + nb)
-        yield r0, r1, _irfft_rows(rows[r0:r1], Px, ny, workers), rows[r0:r1]
+        yield r0, r1, irfft_rows(rows[r0:r1], Px, ny, workers, out), rows[r0:r1]
 
 
 def coverage(
@@ -369,7 +347,10 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
     if want_grad:
         grad_hat = np.zeros((Kt, F), dtype=np.complex128)
     P = 0.0
-    with _threads(workers) as (correlate, convolve):
+    e_buf = None
+    # a correlation sum below zero by round-off overflows exp(-lambda) for large
+    # N dA: harmless, poisson_terms clips it at exp(-0) = 1
+    with _threads(workers) as (correlate, convolve), np.errstate(over="ignore"):
         for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
             # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
             wc = np.stack([w[:, j0:j1], w[:, j0 + nh2 : j1 + nh2]], axis=1)  # (W, 2, nj, V)
@@ -377,11 +358,10 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
             for r0, r1, rows, Cb in _row_batches(C, shape, ny, workers):
                 wr = wc[r0:r1]
                 if form == "poisson":
-                    e = np.multiply(rows[..., :nx], -coef)
-                    # a correlation sum below zero by round-off overflows exp(-lambda)
-                    # for large N dA: harmless, the kernel clips it at exp(-0) = 1
-                    with np.errstate(over="ignore"):
-                        np.exp(e, out=e)
+                    if e_buf is None:  # one scratch for all batches (the first is the largest)
+                        e_buf = np.empty((r1 - r0, ny, nx), dtype=rows.dtype)
+                    e = np.multiply(rows[..., :nx], -coef, out=e_buf[: r1 - r0])
+                    np.exp(e, out=e)
                     P += kd.poisson_terms(rows, e, coef, model.gamma, wr)
                 else:
                     F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
@@ -390,7 +370,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
                     rows[..., :nx] = (wr * dA)[:, None, None] * dFc
                     rows[..., nx:] = 0.0
                 if want_grad:
-                    _rfft_rows_into(rows, Cb, Px, workers)
+                    rfft_rows_into(rows, Cb, Px, workers)
             if want_grad:
                 convolve(C, re[j0:j1], im[j0:j1], starts, grad_hat)
     if not want_grad:
