@@ -145,16 +145,24 @@ def prolong(field: np.ndarray, coarse: Grid, fine: Grid) -> np.ndarray:
             f"prolong: the grids cover different regions ({coarse.Lx} x {coarse.Ly} km and "
             f"{fine.Lx} x {fine.Ly} km); both must cover the same region"
         )
-    field = np.asarray(field, dtype=float)
+    field = np.asarray(field)
+    if field.dtype not in (np.float32, np.float64):
+        field = field.astype(float)
     if field.shape[-2:] != coarse.shape:
         raise ValidationError(
             f"prolong: field has shape {field.shape}; its last two axes must be the coarse "
             f"grid's (ny, nx) = {coarse.shape}"
         )
+    # lazy: the kernel loads on first use, so importing this module stays free of Numba
+    from adjointdoc._kernels.grids import prolong_bilinear
+
     jy0, jy1, ty = _axis_weights(coarse.ny, fine.ny)
     ix0, ix1, tx = _axis_weights(coarse.nx, fine.nx)
-    rows = field[..., jy0, :] * (1 - ty)[:, None] + field[..., jy1, :] * ty[:, None]
-    return rows[..., ix0] * (1 - tx) + rows[..., ix1] * tx
+    lead = field.shape[:-2]
+    out = np.empty((*lead, *fine.shape))
+    prolong_bilinear(np.ascontiguousarray(field).reshape(-1, *coarse.shape), jy0, jy1, ty,
+                     ix0, ix1, tx, out.reshape(-1, *fine.shape))
+    return out
 
 
 def restrict(field: np.ndarray, fine: Grid, coarse: Grid) -> np.ndarray:
