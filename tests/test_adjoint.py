@@ -546,3 +546,34 @@ def test_optimiser_kernels_match_numpy(rng):
     assert axpy_dot(q, 0.3, d, g) == pytest.approx(g @ (u + 0.3 * d), rel=1e-12)
     # contract: q + alpha x may be one fused multiply-add (rounded once, not twice)
     np.testing.assert_allclose(q, u + 0.3 * d, rtol=0, atol=4e-16 * np.max(np.abs(q)))
+
+
+def test_disk_projection_kernels_match_numpy(rng):
+    """The projection onto the speed disk, and the fused trial point P(u + t d), against NumPy.
+
+    The projection is bit for bit the NumPy expression ``u min(1, u_max / |u|)``
+    (a zero vector stays zero), and the fused step the projection of
+    ``u + t * d`` formed by NumPy, for points inside, on and outside the disk.
+    """
+    from adjointdoc._kernels.linalg import project_disk, step_project_disk
+
+    K, C, u_max = 3, 1001, 1.5
+    u = rng.normal(size=(K, 2, C)) * u_max
+    u[:, :, :40] = 0.0  # |u| = 0
+    u[:, 0, 40:80], u[:, 1, 40:80] = u_max, 0.0  # on the rim exactly
+    d = rng.normal(size=(K, 2, C))
+    d[:, :, 80:120] = 0.0
+    out = np.empty_like(u)
+    project_disk(u, u_max, out)
+    speed = np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2)
+    with np.errstate(divide="ignore"):
+        ref = u * np.minimum(1.0, u_max / speed)[:, None]
+    np.testing.assert_array_equal(out, ref)
+    assert np.all(np.hypot(out[:, 0], out[:, 1]) <= u_max * (1 + 1e-15))
+    np.testing.assert_array_equal(out[:, :, :40], 0.0)
+    for t in (1.0, 0.5, 2.0**-7):
+        v = u + t * d
+        expected = np.empty_like(v)
+        project_disk(v, u_max, expected)
+        step_project_disk(u, t, d, u_max, out)
+        np.testing.assert_array_equal(out, expected)

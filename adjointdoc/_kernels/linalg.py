@@ -10,8 +10,9 @@ stored pairs; done with NumPy, each ``q -= a y`` makes a temporary and each dot
 is a separate pass, so the recursion costs more memory traffic than the
 transport solve. :func:`axpy_dot` does one update and the next dot in one pass.
 :func:`pair_into` writes a new pair in single precision and its inner
-products in one pass, and :func:`dot_step` is the Armijo test's inner product
-without the difference array.
+products in one pass, :func:`dot_step` is the Armijo test's inner product
+without the difference array, and :func:`step_project_disk` forms the trial
+point ``P(u + t d)`` in one pass (three with NumPy and two temporaries).
 
 Reductions are compiled with ``reassoc`` (and ``contract``): without it LLVM
 must keep the order of a floating-point sum and the loop runs scalar, bound by
@@ -120,18 +121,41 @@ def free_directions(v, u, g, u_max, eps, out):
     return n_active
 
 
-@njit(cache=True)
+# The projections take the rows of one interval as 1-D views and write the factor
+# as min(1, u_max / |u|): LLVM then vectorises the loop (2.4x faster at 128^2 than
+# with a branch), and the factor is the same number in every case, so are the
+# results (|u| = 0 gives u_max / 0 = inf under NumPy's error model, and f = 1).
+@njit(cache=True, error_model="numpy")
 def project_disk(u, u_max, out):
     """``out = u min(1, u_max / |u|)`` per cell: the projection onto the disk; u, out (K, 2, C)."""
     K, _, C = u.shape
     for k in range(K):
+        ux_, uy_, ox, oy = u[k, 0], u[k, 1], out[k, 0], out[k, 1]
         for c in range(C):
-            ux = u[k, 0, c]
-            uy = u[k, 1, c]
-            s = np.sqrt(ux * ux + uy * uy)
-            f = u_max / s if s > u_max else 1.0
-            out[k, 0, c] = ux * f
-            out[k, 1, c] = uy * f
+            ux = ux_[c]
+            uy = uy_[c]
+            f = min(1.0, u_max / np.sqrt(ux * ux + uy * uy))
+            ox[c] = ux * f
+            oy[c] = uy * f
+
+
+@njit(cache=True, error_model="numpy")
+def step_project_disk(u, t, d, u_max, out):
+    """``out = P(u + t d)`` per cell, in one pass: the trial point of a projected line search.
+
+    The same numbers as ``project_disk(u + t * d)`` bit for bit (the product
+    and the sum are rounded separately, as NumPy does; no contraction to FMA),
+    without the two temporaries. u, d, out (K, 2, C).
+    """
+    K, _, C = u.shape
+    for k in range(K):
+        ux_, uy_, dx_, dy_, ox, oy = u[k, 0], u[k, 1], d[k, 0], d[k, 1], out[k, 0], out[k, 1]
+        for c in range(C):
+            ux = ux_[c] + t * dx_[c]
+            uy = uy_[c] + t * dy_[c]
+            f = min(1.0, u_max / np.sqrt(ux * ux + uy * uy))
+            ox[c] = ux * f
+            oy[c] = uy * f
 
 
 @njit(cache=True, fastmath=_REASSOC)

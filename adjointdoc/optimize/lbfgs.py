@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
-from adjointdoc.controls import project
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
@@ -52,14 +51,14 @@ def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
     """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4).
 
     ``rho[i] = 1 / <s_i, y_i>``; ``gamma`` is the initial scaling of H. Each update
-    of q and the next inner product share one pass over memory.
+    of q and the next inner product share one pass over memory. q is overwritten
+    with the result, which is returned.
     """
     # lazy: the Numba kernels load on first use, so that importing the
     # optimisers (the command line's --method choices) stays free of Numba
     from adjointdoc._kernels.linalg import axpy, axpy_dot, dot
 
-    q = q.copy()
-    f = q.reshape(-1)
+    f = q.reshape(-1)  # q is the caller's fresh Z g: updated in place
     m = len(S)
     if m == 0:
         return gamma * q
@@ -163,7 +162,9 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     spare: list[tuple[np.ndarray, np.ndarray]] = []  # rows for the next pair
     # lazy: the Numba kernels load on the first iteration, so that importing the
     # optimisers (the command line's --method choices) stays free of Numba
-    from adjointdoc._kernels.linalg import dot_step, pair_into
+    from adjointdoc._kernels.linalg import dot_step, pair_into, step_project_disk
+
+    cells = (J.shape[0], 2, -1)
 
     def keep(it, u, Jv):
         arrays = {f"s{i}": s for i, s in enumerate(S)} | {f"y{i}": y for i, y in enumerate(Y)}
@@ -206,7 +207,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             Z = _free(u, g, u_max, u_max * min(1e-3, r_rel))
             gamma0 = 0.1 * u_max / max(float(np.max(np.abs(g))), 1e-300)
             gamma = 1.0 / (rho[-1] * yy[0]) if S else gamma0
-            dirn = -Z(_two_loop(Z(g), S, Y, rho, w, gamma))
+            dirn = Z(_two_loop(Z(g), S, Y, rho, w, gamma))
+            np.negative(dirn, out=dirn)
             if not _dot(w, g, dirn) < 0.0:
                 # the curvature model points uphill on the free directions: start afresh
                 S.clear()
@@ -215,7 +217,9 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 dirn = -gamma0 * Z(g)
             t = 1.0
             for _ in range(ls.max_halvings):
-                un = project(u + t * dirn, u_max)
+                un = np.empty_like(u)
+                step_project_disk(u.reshape(cells), t, dirn.reshape(cells), u_max,
+                                  un.reshape(cells))
                 Jn, dn = _evaluate(J, un)
                 if Jn <= Jv + ls.armijo * w * dot_step(g.reshape(-1), un.reshape(-1),
                                                        u.reshape(-1)):
@@ -247,7 +251,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 spare.append((s32, y32))
             step = np.sqrt(ss)
             u, Jv, d, g = un, Jn, dn, dn / w
-            rec(u, Jv, d, step)
+            rec(u, Jv, d, step, gradient=g)
             keep(it, u, Jv)
     out = _finish(run, rec, stop, u, Jv, maxiter, method)
     out.pairs = list(zip(S, Y, strict=True))

@@ -36,9 +36,11 @@ def _weight(J: ReducedFunctional) -> float:
     return J.problem.l2_weight
 
 
-def _residual(J, u, d, u_max, kind):
+def _residual(J, u, d, u_max, kind, gradient=None):
+    """The projected residual; ``gradient`` is ``d / w`` if the caller has it already."""
     w = _weight(J)
-    return optimality_residual(d / w, u, u_max, kind, weight=w)
+    return optimality_residual(d / w if gradient is None else gradient, u, u_max, kind,
+                               weight=w)
 
 
 def _check_iterations(maxiter) -> int:
@@ -65,8 +67,8 @@ class _Recorder:
         self.t0 = time.perf_counter()
         self.offset = 0.0  # seconds already spent before a resume
 
-    def __call__(self, u, Jv, d, step):
-        r = _residual(self.J, u, d, self.u_max, self.kind)
+    def __call__(self, u, Jv, d, step, gradient=None):
+        r = _residual(self.J, u, d, self.u_max, self.kind, gradient)
         self.history["objective"].append(float(Jv))
         self.history["residual"].append(r)
         self.history["step"].append(float(step))
