@@ -15,6 +15,9 @@ process is the only way to see the peak of one evaluation.
 P_t and its derivative below 1e-6); its kernel spectra are then the only ones
 held, half the size of the double-precision ones.
 
+``--store-bytes B`` gives the memory for kept substeps (``ReducedFunctional``'s
+``store_bytes``; 0 recomputes them in the backward sweep, the smallest memory).
+
 ``--serial`` runs the one-thread kernels (on a loaded 2-core machine the
 threaded ones wait for the busy core at every step and lose).
 
@@ -56,7 +59,7 @@ def _peak_gb() -> float:
 
 
 def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
-        precision: str = "double") -> dict:
+        precision: str = "double", store_bytes: int | None = None) -> dict:
     from dataclasses import replace
 
     from adjointdoc.adjoint import ReducedFunctional, backward_sweep
@@ -74,7 +77,9 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
         if serial:  # the threaded and serial kernels give the same numbers, bit for bit
             p = TransportProblem(p.grid, p.interval, p.n_intervals, p.speed_bound,
                                  discretization=replace(p.discretization, parallel=False))
-        return ReducedFunctional(p, J.phi0, obj)
+        if store_bytes is None:
+            return ReducedFunctional(p, J.phi0, obj)
+        return ReducedFunctional(p, J.phi0, obj, store_bytes=store_bytes)
 
     def control(J, sc):
         rng = np.random.default_rng(0)
@@ -118,17 +123,20 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
         ts.append(time.perf_counter() - t)
     parts["backward_s"] = min(ts)
     return {"grid": f"{n}x{n}", "part": part, "serial": serial, "precision": precision,
+            "store_bytes": J.store_bytes,
             "intervals": p.n_intervals,
             "substeps": p.substeps, "threaded": p.parallel, "seconds": min(times),
             "peak_gb": peak, "baseline_gb": baseline, "parts": parts}
 
 
 def measure(n: int = 256, part: str = "full", serial: bool = False,
-            precision: str = "double", timeout: float = 1800) -> dict:
+            precision: str = "double", store_bytes: int | None = None,
+            timeout: float = 1800) -> dict:
     """:func:`run` in a fresh interpreter (so that its peak memory is its own)."""
     env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
     cmd = [sys.executable, __file__, "--n", str(n), "--part", part, "--precision", precision]
     cmd += ["--serial"] if serial else []
+    cmd += [] if store_bytes is None else ["--store-bytes", str(store_bytes)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
@@ -142,5 +150,8 @@ if __name__ == "__main__":
     ap.add_argument("--serial", action="store_true", help="one thread, whatever the grid")
     ap.add_argument("--precision", choices=("double", "single"), default="double",
                     help="arithmetic of the detection sweep")
+    ap.add_argument("--store-bytes", type=int, default=None,
+                    help="memory for kept substeps (default the ReducedFunctional's)")
     a = ap.parse_args()
-    print(json.dumps(run(a.n, a.part, serial=a.serial, precision=a.precision)))
+    print(json.dumps(run(a.n, a.part, serial=a.serial, precision=a.precision,
+                         store_bytes=a.store_bytes)))

@@ -22,7 +22,8 @@ recorded with the results.
 * finite differences against the adjoint at 10, 100 and 1000 control parameters;
 * P_t + its derivative against one forward solve on the scenario grid;
 * one J + dJ of the DOC functional at 256^2 in a fresh process: time, parts and
-  peak memory (benchmarks/bench_jdj.py);
+  peak memory (benchmarks/bench_jdj.py), in double precision with the default
+  kept substeps, and with the detection sweep in float32, with and without them;
 * the Numba gradient against ``jax.grad`` of the same discretisation
   (benchmarks/bench_jax.py; skipped with a message when JAX is not installed);
 * agents: cost per agent-step from 10^3 to 10^5 (benchmarks/bench_agents.py);
@@ -65,6 +66,10 @@ TARGETS = {
     "jdj_256_seconds": ("one J + dJ of the DOC functional at 256^2, default threads, s",
                         "<=", 4.0),
     "jdj_256_peak_gb": ("peak resident memory of that process, GB", "<=", 1.0),
+    "jdj_256_single_lowmem_seconds": ("the same J + dJ with the detection sweep in float32 "
+                                      "(precision='single', error < 1e-6) and no kept "
+                                      "substeps (store_bytes=0), s", "<=", 4.0),
+    "jdj_256_single_lowmem_peak_gb": ("peak resident memory of that process, GB", "<=", 1.0),
     "numba_over_jax_gradient": ("jax.grad time / Numba gradient time, donor 256^2 x 100",
                                 ">=", 5.0),
     "doc_converged_seconds": ("wall time of the paper's converged adjoint DOC (projected "
@@ -363,6 +368,8 @@ def targets(res: dict) -> dict:
         "effort_kernel_over_numpy": res["effort"]["numpy_over_kernel"],
         "jdj_256_seconds": jdj.get("seconds"),
         "jdj_256_peak_gb": jdj.get("peak_gb"),
+        "jdj_256_single_lowmem_seconds": res.get("jdj_256_single_lowmem", {}).get("seconds"),
+        "jdj_256_single_lowmem_peak_gb": res.get("jdj_256_single_lowmem", {}).get("peak_gb"),
         "numba_over_jax_gradient": jax.get("numba_over_jax_gradient"),
         # the quick run solves Scenario.quick(), not the paper's grid: no figure
         "doc_converged_seconds": doc.get("doc_converged_seconds") if not quick else None,
@@ -398,6 +405,9 @@ def main(argv=None) -> int:
         res["jdj_256_serial"] = bench_jdj.measure(256, "full", serial=True)
         # the detection sweep in float32: half the kernel spectra, the only ones held
         res["jdj_256_single"] = bench_jdj.measure(256, "full", precision="single")
+        # ... and the substeps recomputed instead of kept: the smallest-memory setting
+        res["jdj_256_single_lowmem"] = bench_jdj.measure(256, "full", precision="single",
+                                                         store_bytes=0)
         res["jdj_256_transport"] = bench_jdj.measure(256, "transport")
         res["jdj_256_transport_serial"] = bench_jdj.measure(256, "transport", serial=True)
     res["jax"] = bench_jax.measure(n=128 if args.quick else 256)
@@ -443,8 +453,8 @@ def _print(res):
     print(f"\nP_t + derivative on {d['grid']} x {d['intervals']} intervals: "
           f"{d['P_t_and_derivative_s'] * 1e3:.0f} ms = {d['ratio']:.1f} forward solves "
           f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval)")
-    for key in ("jdj_256", "jdj_256_serial", "jdj_256_single", "jdj_256_transport",
-                "jdj_256_transport_serial", "jax"):
+    for key in ("jdj_256", "jdj_256_serial", "jdj_256_single", "jdj_256_single_lowmem",
+                "jdj_256_transport", "jdj_256_transport_serial", "jax"):
         print(f"\n{key}: {res.get(key)}")
     print(f"\nimport adjointdoc: {res['import']['import_adjointdoc_s'] * 1e3:.0f} ms")
     print(f"\nagents: {res['agents']}")
