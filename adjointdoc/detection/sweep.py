@@ -10,7 +10,7 @@ transformed back and convolved with the same kernel spectra.
 
 from __future__ import annotations
 
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 import numba
 import numpy as np
@@ -349,8 +349,10 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
     P = 0.0
     e_buf = None
     # a correlation sum below zero by round-off overflows exp(-lambda) for large
-    # N dA: harmless, poisson_terms clips it at exp(-0) = 1
-    with _threads(workers) as (correlate, convolve), np.errstate(over="ignore"):
+    # N dA: harmless, poisson_terms clips it at exp(-0) = 1 (one context for the
+    # whole sweep; one per batch costs about 1 us, against 43 us for the exp)
+    quiet = np.errstate(over="ignore") if form == "poisson" else nullcontext()
+    with _threads(workers) as (correlate, convolve), quiet:
         for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
             # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
             wc = np.stack([w[:, j0:j1], w[:, j0 + nh2 : j1 + nh2]], axis=1)  # (W, 2, nj, V)

@@ -11,8 +11,8 @@ Two backends compute the same transforms (they agree to round-off):
 ``"ducc0"``
     The C++ successor of pocketfft by its author, from the optional extra
     ``adjointdoc[fast]``. On this sweep's shapes it is about 1.6x faster than
-    scipy.fft per transform, and it writes into given arrays, so nothing is
-    allocated per call. The default when it is installed.
+    scipy.fft per transform, and it writes into given arrays, so the sweep
+    allocates nothing per call. The default when it is installed.
 ``"scipy"``
     scipy.fft (pocketfft) and NumPy's ``rfft`` (which can write into a view).
     Always available.
@@ -95,7 +95,7 @@ def rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int,
     Returns
     -------
     ndarray, shape (B, Py, Px // 2 + 1)
-        ``rfft2`` of x zero-padded to (Py, Px); Y itself on the ducc0 backend.
+        ``rfft2`` of x zero-padded to (Py, Px): Y itself.
     """
     B, ny, nx = x.shape
     if _state["backend"] == "scipy":
@@ -103,7 +103,10 @@ def rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int,
         # into Y cost a fifth of the transform); the y pass runs in place on Y
         np.fft.rfft(x, n=Px, axis=-1, out=Y[:, :ny, :])
         Y[:, ny:, :] = 0.0
-        return sfft.fft(Y, axis=-2, overwrite_x=True, workers=workers)
+        r = sfft.fft(Y, axis=-2, overwrite_x=True, workers=workers)
+        if r.ctypes.data != Y.ctypes.data:  # overwrite_x allows, does not promise, in place
+            Y[...] = r
+        return Y
     if nx != Px:
         pad = np.zeros((B, ny, Px), dtype=x.dtype) if pad is None else pad[:B]
         pad[..., :nx] = x

@@ -51,8 +51,8 @@ def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
     """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4).
 
     ``rho[i] = 1 / <s_i, y_i>``; ``gamma`` is the initial scaling of H. Each update
-    of q and the next inner product share one pass over memory. q is overwritten
-    with the result, which is returned.
+    of q and the next inner product share one pass over memory. q (a fresh array
+    of the caller's) may be overwritten; the result is returned.
     """
     # lazy: the Numba kernels load on first use, so that importing the
     # optimisers (the command line's --method choices) stays free of Numba
@@ -217,7 +217,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 dirn = -gamma0 * Z(g)
             t = 1.0
             for _ in range(ls.max_halvings):
-                un = np.empty_like(u)
+                un = np.empty(u.shape)
                 step_project_disk(u.reshape(cells), t, dirn.reshape(cells), u_max,
                                   un.reshape(cells))
                 Jn, dn = _evaluate(J, un)
