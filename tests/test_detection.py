@@ -667,3 +667,19 @@ def test_fft_backend_errors(monkeypatch):
     with pytest.raises(ConfigError, match=r"adjointdoc\[fast\]"):
         with transforms.use_backend("ducc0"):
             pass
+
+
+def test_fft_backend_choice_is_per_thread():
+    """A use_backend block in one thread does not switch the sweeps of another."""
+    import threading
+
+    default = transforms.backend()
+    other = "scipy" if default == "ducc0" else default
+    seen = []
+    with transforms.use_backend(other):
+        t = threading.Thread(target=lambda: seen.append(transforms.backend()))
+        t.start()
+        t.join()
+        assert transforms.backend() == other
+    assert seen == [default]
+    assert transforms.backend() == default

@@ -23,6 +23,7 @@ Two backends compute the same transforms (they agree to round-off):
 from __future__ import annotations
 
 from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numpy as np
 import scipy.fft as sfft
@@ -38,7 +39,9 @@ __all__ = ["BACKENDS", "available_backends", "backend", "use_backend",
            "rfft_rows_into", "irfft_rows"]
 
 BACKENDS = ("ducc0", "scipy")
-_state = {"backend": "ducc0" if ducc0 is not None else "scipy"}
+# a context variable, not a module global: a use_backend block in one thread (a
+# Dask worker runs tasks in threads) leaves the sweeps of the others alone
+_backend = ContextVar("adjointdoc_fft_backend", default="ducc0" if ducc0 is not None else "scipy")
 
 
 def available_backends() -> tuple[str, ...]:
@@ -47,13 +50,15 @@ def available_backends() -> tuple[str, ...]:
 
 
 def backend() -> str:
-    """Name of the backend in use."""
-    return _state["backend"]
+    """Name of the backend in use (in this thread / context)."""
+    return _backend.get()
 
 
 @contextmanager
 def use_backend(name: str):
     """Run the sweep's transforms on backend ``name`` inside the ``with`` block.
+
+    The choice holds for the current thread (context) only.
 
     Raises
     ------
@@ -65,12 +70,11 @@ def use_backend(name: str):
     if name not in available_backends():
         raise ConfigError("FFT backend 'ducc0' is not installed; install it with "
                           "pip install 'adjointdoc[fast]', or use 'scipy'")
-    before = _state["backend"]
-    _state["backend"] = name
+    token = _backend.set(name)
     try:
         yield
     finally:
-        _state["backend"] = before
+        _backend.reset(token)
 
 
 def rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int,
@@ -98,7 +102,7 @@ def rfft_rows_into(x: np.ndarray, Y: np.ndarray, Px: int, workers: int,
         ``rfft2`` of x zero-padded to (Py, Px): Y itself.
     """
     B, ny, nx = x.shape
-    if _state["backend"] == "scipy":
+    if _backend.get() == "scipy":
         # NumPy writes into a view of Y (scipy.fft returns a new array, whose copy
         # into Y cost a fifth of the transform); the y pass runs in place on Y
         np.fft.rfft(x, n=Px, axis=-1, out=Y[:, :ny, :])
@@ -139,7 +143,7 @@ def irfft_rows(Y: np.ndarray, Px: int, ny: int, workers: int,
     ndarray, shape (B, ny, Px)
         Rows ``0 .. ny-1`` of the inverse transform, normalised by 1 / (Py Px).
     """
-    if _state["backend"] == "scipy":
+    if _backend.get() == "scipy":
         Y = sfft.ifft(Y, axis=-2, overwrite_x=True, workers=workers)
         return sfft.irfft(Y[:, :ny, :], n=Px, axis=-1, workers=workers)
     B = Y.shape[0]
