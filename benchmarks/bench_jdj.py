@@ -62,7 +62,7 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
         precision: str = "double", store_bytes: int | None = None) -> dict:
     from dataclasses import replace
 
-    from adjointdoc.adjoint import ReducedFunctional, backward_sweep
+    from adjointdoc.adjoint import STORE_BYTES, ReducedFunctional, backward_sweep
     from adjointdoc.doc import doc_functional
     from adjointdoc.objectives import ControlEffort, TerminalPotential
     from adjointdoc.scenario import Scenario
@@ -77,9 +77,8 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
         if serial:  # the threaded and serial kernels give the same numbers, bit for bit
             p = TransportProblem(p.grid, p.interval, p.n_intervals, p.speed_bound,
                                  discretization=replace(p.discretization, parallel=False))
-        if store_bytes is None:
-            return ReducedFunctional(p, J.phi0, obj)
-        return ReducedFunctional(p, J.phi0, obj, store_bytes=store_bytes)
+        return ReducedFunctional(p, J.phi0, obj,
+                                 store_bytes=STORE_BYTES if store_bytes is None else store_bytes)
 
     def control(J, sc):
         rng = np.random.default_rng(0)

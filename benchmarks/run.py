@@ -355,6 +355,7 @@ def targets(res: dict) -> dict:
 
     big = "512x512"  # in both the quick and the full table
     jdj = res.get("jdj_256", {})
+    low = res.get("jdj_256_single_lowmem", {})
     jax = res.get("jax", {})
     doc = res.get("doc", {})
     quick = doc.get("grid") != [128, 128]
@@ -368,8 +369,8 @@ def targets(res: dict) -> dict:
         "effort_kernel_over_numpy": res["effort"]["numpy_over_kernel"],
         "jdj_256_seconds": jdj.get("seconds"),
         "jdj_256_peak_gb": jdj.get("peak_gb"),
-        "jdj_256_single_lowmem_seconds": res.get("jdj_256_single_lowmem", {}).get("seconds"),
-        "jdj_256_single_lowmem_peak_gb": res.get("jdj_256_single_lowmem", {}).get("peak_gb"),
+        "jdj_256_single_lowmem_seconds": low.get("seconds"),
+        "jdj_256_single_lowmem_peak_gb": low.get("peak_gb"),
         "numba_over_jax_gradient": jax.get("numba_over_jax_gradient"),
         # the quick run solves Scenario.quick(), not the paper's grid: no figure
         "doc_converged_seconds": doc.get("doc_converged_seconds") if not quick else None,

@@ -604,8 +604,14 @@ def test_heading_chunks_do_not_change_the_result(small, monkeypatch):
     P1, d1 = probability_and_derivative(phi, model, grid)
     assert P1 == pytest.approx(P, rel=1e-14)
     np.testing.assert_allclose(d1, d, rtol=1e-13, atol=1e-16 * np.max(np.abs(d)))
-    # to round-off, not bit for bit: ducc0's y pass puts columns of several rows of a
-    # batch into one SIMD vector, so a row's rounding depends on its batch
+    # bit for bit on scipy.fft; to round-off on ducc0, whose y pass puts columns of
+    # several spectra of a batch into one SIMD vector (a spectrum's rounding depends
+    # on its batch)
+    with transforms.use_backend("scipy"):
+        one_pair = coverage(phi, model, grid)
+        monkeypatch.undo()  # the default chunks again
+        np.testing.assert_array_equal(coverage(phi, model, grid), one_pair)
+        monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)
     np.testing.assert_allclose(coverage(phi, model, grid), c, rtol=0,
                                atol=1e-14 * np.abs(c).max())
     assert [j1 - j0 for j0, j1, _ in sweep._coverage_chunks(*sweep._series(
@@ -640,6 +646,11 @@ def test_padded_transforms_match_numpy(backend, dtype, scratch):
     np.testing.assert_allclose(back, np.fft.irfft2(ref, s=(Py, Px))[:, :ny], atol=tol * 10)
 
 
+needs_two_backends = pytest.mark.skipif(len(transforms.available_backends()) < 2,
+                                        reason="ducc0 is not installed (extra 'fast')")
+
+
+@needs_two_backends
 def test_fft_backends_give_the_same_sweep(small):
     """P_t, its derivative and the coverage agree to round-off on every installed backend."""
     sc, model, grid = small
@@ -669,12 +680,14 @@ def test_fft_backend_errors(monkeypatch):
             pass
 
 
+@needs_two_backends
 def test_fft_backend_choice_is_per_thread():
     """A use_backend block in one thread does not switch the sweeps of another."""
     import threading
 
     default = transforms.backend()
-    other = "scipy" if default == "ducc0" else default
+    other = "scipy"
+    assert default == "ducc0"
     seen = []
     with transforms.use_backend(other):
         t = threading.Thread(target=lambda: seen.append(transforms.backend()))

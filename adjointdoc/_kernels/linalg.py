@@ -125,6 +125,11 @@ def free_directions(v, u, g, u_max, eps, out):
 # as min(1, u_max / |u|): LLVM then vectorises the loop (2.4x faster at 128^2 than
 # with a branch), and the factor is the same number in every case, so are the
 # results (|u| = 0 gives u_max / 0 = inf under NumPy's error model, and f = 1).
+@njit(cache=True, inline="always", error_model="numpy")
+def _disk_factor(ux, uy, u_max):
+    return min(1.0, u_max / np.sqrt(ux * ux + uy * uy))
+
+
 @njit(cache=True, error_model="numpy")
 def project_disk(u, u_max, out):
     """``out = u min(1, u_max / |u|)`` per cell: the projection onto the disk; u, out (K, 2, C)."""
@@ -134,7 +139,7 @@ def project_disk(u, u_max, out):
         for c in range(C):
             ux = ux_[c]
             uy = uy_[c]
-            f = min(1.0, u_max / np.sqrt(ux * ux + uy * uy))
+            f = _disk_factor(ux, uy, u_max)
             ox[c] = ux * f
             oy[c] = uy * f
 
@@ -153,7 +158,7 @@ def step_project_disk(u, t, d, u_max, out):
         for c in range(C):
             ux = ux_[c] + t * dx_[c]
             uy = uy_[c] + t * dy_[c]
-            f = min(1.0, u_max / np.sqrt(ux * ux + uy * uy))
+            f = _disk_factor(ux, uy, u_max)
             ox[c] = ux * f
             oy[c] = uy * f
 

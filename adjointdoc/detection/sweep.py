@@ -77,7 +77,9 @@ def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):
     return phi, re, im, model.window_index, ks.shape, False
 
 
-_BATCH_BYTES = 1 << 19  # spectra transformed together: small enough to stay in cache
+#: spectra transformed together (bytes): one spectrum at 128^2, so that a transform's
+#: passes stay in a core's 2 MiB L2 (nine spectra, 3.9 MB, went out to the L3)
+_BATCH_BYTES = 1 << 19
 #: the coverage spectra of one chunk of heading pairs, at most (bytes): at 256
 #: cells a side two pairs in double precision are 125 MB, one pair 62 MB, which
 #: lowers the peak and was faster too (1.63 against 1.84 s for the sweep)

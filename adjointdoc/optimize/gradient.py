@@ -106,6 +106,6 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
             step = float(np.sqrt(ss))
             alpha = ss / sy if sy > 0 else 2 * alpha
             u, Jv, d, g = un, Jn, dn, dn / w
-            rec(u, Jv, d, step)
+            rec(u, Jv, d, step, gradient=g)
             run.good(it, u, Jv, alpha=alpha, reference=stop.reference)
     return _finish(run, rec, stop, u, Jv, maxiter, method)

@@ -176,6 +176,6 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
             step = np.sqrt(ss)
             u, Jv, d, g = un, Jn, dn, dn / w
             f = sweep(u, g, alpha)
-            rec(u, Jv, d, step)
+            rec(u, Jv, d, step, gradient=g)
             keep(it, u, Jv, alpha)
     return _finish(run, rec, stop, u, Jv, maxiter, method)
