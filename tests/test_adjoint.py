@@ -548,6 +548,58 @@ def test_optimiser_kernels_match_numpy(rng):
     np.testing.assert_allclose(q, u + 0.3 * d, rtol=0, atol=4e-16 * np.max(np.abs(q)))
 
 
+def test_density_scaling_kernels_match_numpy(rng):
+    """The start matrix H0 = gamma D of the density scaling against NumPy."""
+    from adjointdoc._kernels.linalg import density_metric, dot_cells, scale_cells
+
+    K, C = 4, 1003
+    phi = rng.random((K + 1, C))
+    phi[:, :50] = 0.0  # empty cells: D = 1 / shift, finite
+    D = np.empty((K, C))
+    density_metric(phi, 0.2, D)
+    np.testing.assert_allclose(D, 1.0 / (0.5 * (phi[:-1] + phi[1:]) + 0.2), rtol=1e-15)
+    np.testing.assert_array_equal(D[:, :50], 1.0 / 0.2)
+    v = rng.normal(size=(K, 2, C))
+    ref = 0.7 * D[:, None] * v
+    scale_cells(v, 0.7, D)
+    np.testing.assert_allclose(v, ref, rtol=1e-15)
+    a = rng.normal(size=(K, 2, C)).astype(np.float32)
+    b = rng.normal(size=(K, 2, C)).astype(np.float32)
+    expected = np.sum(a.astype(float) * D[:, None] * b.astype(float))
+    assert dot_cells(a, D, b) == pytest.approx(expected, rel=1e-12)
+
+
+def test_lbfgs_density_scaling_reaches_the_optimum_in_fewer_iterations():
+    """Both start matrices converge to the same J; the density scaling gets there faster.
+
+    On the LQ problem the density ranges over orders of magnitude, so the L2
+    curvature does too: the scaled start matrix must still give descent
+    directions, stop on the same tolerance at the same optimum (the J test's
+    resolution), and reach the scalar start's final J in well under its
+    iterations (measured: 239 against 684 to the end).
+    """
+    J, u_exact, J_star = lq_problem(12)
+    runs = {s: projected_lbfgs(J, np.zeros(J.shape), maxiter=1000, rtol=0.0, ftol=1e-7,
+                               scaling=s)
+            for s in ("density", "scalar")}
+    a, b = runs["density"], runs["scalar"]
+    assert a.status == b.status == "converged"
+    assert np.all(np.diff(a.history["objective"]) <= 0)
+    assert a.J == pytest.approx(b.J, rel=1e-4)
+    reach = int(np.argmax(np.asarray(a.history["objective"]) <= b.J))
+    assert a.history["objective"][reach] <= b.J and reach < b.n_iter / 2
+    print(f"LQ: density {a.n_iter} it (scalar's J after {reach}), scalar {b.n_iter} it")
+
+
+def test_lbfgs_rejects_an_unknown_scaling():
+    J = _small_lq(8)
+    with pytest.raises(ValidationError, match=r"unknown scaling 'diagonal'.*'density', 'scalar'"):
+        projected_lbfgs(J, np.zeros(J.shape), scaling="diagonal")
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ValidationError, match=r"density_shift=.* must be a finite number > 0"):
+            projected_lbfgs(J, np.zeros(J.shape), density_shift=bad)
+
+
 def test_disk_projection_kernels_match_numpy(rng):
     """The projection onto the speed disk, and the fused trial point P(u + t d), against NumPy.
 

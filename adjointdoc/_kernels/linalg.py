@@ -90,6 +90,43 @@ def axpy(q, alpha, x):
         q[i] += alpha * x[i]
 
 
+# The density scaling of the L-BFGS start matrix, H0 = gamma D, with one factor per
+# interval and cell for both components: D commutes with the rim projections of
+# the free directions, and with the disk projection.
+@njit(cache=True)
+def density_metric(phi, shift, out):
+    """``out[k, c] = 1 / ((phi[k, c] + phi[k + 1, c]) / 2 + shift)``; phi (K + 1, C), out (K, C)."""
+    K, C = out.shape
+    for k in range(K):
+        a, b, o = phi[k], phi[k + 1], out[k]
+        for c in range(C):
+            o[c] = 1.0 / (0.5 * (a[c] + b[c]) + shift)
+
+
+@njit(cache=True)
+def scale_cells(v, gamma, D):
+    """``v[k, i, c] *= gamma D[k, c]`` in place; v (K, 2, C), D (K, C)."""
+    K, _, C = v.shape
+    for k in range(K):
+        x, y, d = v[k, 0], v[k, 1], D[k]
+        for c in range(C):
+            f = gamma * d[c]
+            x[c] *= f
+            y[c] *= f
+
+
+@njit(cache=True, fastmath=_REASSOC)
+def dot_cells(a, D, b):
+    """``sum a[k, i, c] D[k, c] b[k, i, c]`` (float64 products); a, b (K, 2, C), D (K, C)."""
+    K, _, C = a.shape
+    acc = 0.0
+    for k in range(K):
+        ax, ay, bx, by, d = a[k, 0], a[k, 1], b[k, 0], b[k, 1], D[k]
+        for c in range(C):
+            acc += d[c] * (np.float64(ax[c]) * bx[c] + np.float64(ay[c]) * by[c])
+    return acc
+
+
 @njit(cache=True)
 def free_directions(v, u, g, u_max, eps, out):
     """``out = Z v``: v with its radial part removed in the active cells of the disk.

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.choices import check_choice
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
@@ -21,7 +24,15 @@ from adjointdoc.optimize.run import (
 )
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
-__all__ = ["projected_lbfgs"]
+__all__ = ["projected_lbfgs", "SCALINGS", "DENSITY_SHIFT"]
+
+#: the start matrix H0 of the L-BFGS recursion: ``gamma D`` with the density scaling
+#: D, or ``gamma I``
+SCALINGS = ("density", "scalar")
+#: the density scaling's shift, in units of the mean density: ``D = 1 / (phi + c mean phi)``
+#: (0.1, 0.3 and 1 took 61, 61 and 60 iterations on the paper's finest grid, all
+#: ending higher than the scalar start's 68)
+DENSITY_SHIFT = 0.3
 
 
 def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
@@ -47,12 +58,13 @@ def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
 
 
 def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
-              gamma: float) -> np.ndarray:
+              start) -> np.ndarray:
     """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4).
 
-    ``rho[i] = 1 / <s_i, y_i>``; ``gamma`` is the initial scaling of H. Each update
-    of q and the next inner product share one pass over memory. q (a fresh array
-    of the caller's) may be overwritten; the result is returned.
+    ``rho[i] = 1 / <s_i, y_i>``; ``start(v)`` applies the start matrix H0 to v
+    in place and returns it. Each update of q and the next inner product share
+    one pass over memory. q (a fresh array of the caller's) may be overwritten;
+    the result is returned.
     """
     # lazy: the Numba kernels load on first use, so that importing the
     # optimisers (the command line's --method choices) stays free of Numba
@@ -61,7 +73,7 @@ def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
     f = q.reshape(-1)  # q is the caller's fresh Z g: updated in place
     m = len(S)
     if m == 0:
-        return gamma * q
+        return start(q)
     sf = [s.reshape(-1) for s in S]
     yf = [y.reshape(-1) for y in Y]
     alpha = [0.0] * m
@@ -72,7 +84,7 @@ def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
             d = axpy_dot(f, -alpha[i], yf[i], sf[i - 1])
         else:
             axpy(f, -alpha[i], yf[i])
-    f *= gamma
+    start(q)
     d = dot(yf[0], f)
     for i in range(m):
         beta = rho[i] * w * d
@@ -89,7 +101,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                     reference_residual: float | None = None, m: int = 10, callback=None,
                     checkpointing: Checkpointing | None = None,
                     line_search: LineSearch | None = None,
-                    pairs: list | None = None) -> OptimizeResult:
+                    pairs: list | None = None, scaling: str = "density",
+                    density_shift: float = DENSITY_SHIFT) -> OptimizeResult:
     """Projected L-BFGS on the speed disk ``|u| <= u_max`` (the default optimiser).
 
     Parameters
@@ -125,6 +138,13 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         Curvature pairs to start the memory with (oldest first), e.g. those of
         a coarser grid interpolated to this one; pairs without ``<s, y> > 0``
         are dropped.
+    scaling : {"density", "scalar"}
+        The start matrix of the recursion: ``H0 = gamma D`` with
+        ``D = 1 / (phi_bar + density_shift mean(phi))`` per interval and cell
+        (``phi_bar`` the interval's mean density at the current iterate), or
+        ``H0 = gamma I``.
+    density_shift : float
+        The shift of the density scaling, in units of the mean density (> 0).
 
     Returns
     -------
@@ -134,8 +154,9 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     Notes
     -----
     Every iterate is on the disk. The direction is ``d = -Z H Z g`` where H is
-    the L-BFGS inverse Hessian of the L2 metric (initial scaling
-    ``<s, y> / <y, y>``) and Z removes the radial component in the cells of
+    the L-BFGS inverse Hessian of the L2 metric, started from ``H0 = gamma D``
+    (``gamma = <s, y> / <y, D y>`` of the newest pair), and Z removes the
+    radial component in the cells of
     the epsilon-active set: ``|u| >= u_max - eps`` with ``-g`` pointing out of
     the disk, ``eps = u_max min(1e-3, r / r_ref)`` (Bertsekas' two-metric
     projection, with the disk's normal in place of a coordinate axis). The step
@@ -143,13 +164,28 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     ``J(u+) <= J(u) + c <g, u+ - u>`` (``c = line_search.armijo``; t halved from 1
     otherwise, at most ``line_search.max_halvings`` times); a pair (s, y) enters
     the memory when ``<s, y>`` is positive. If d is not a descent direction the
-    memory is dropped and d = -g (scaled so
+    memory is dropped and d = -D g (scaled so
     that the largest change is 0.1 u_max).
+
+    Why the density scaling: the control acts through the flux ``phi u``, so
+    the derivative in a cell scales with its density (the effort's Hessian is
+    exactly ``eps phi``), and over a density that spans orders of magnitude the
+    L2 curvature does too. ``D`` undoes that scale per cell; the shift keeps
+    it bounded in empty cells. Being one factor per cell for both components,
+    it commutes with Z and with the disk projection. On the paper's scenario
+    the finest grid reached the scalar start's final J in 25 iterations
+    instead of 68 (``docs/optimisation.md``).
     """
     method = "projected_lbfgs"
     u_max, maxiter = _common(J, u_max, maxiter)
     if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
         raise ValidationError(f"m={m!r} curvature pairs must be an integer >= 1 (e.g. m=10)")
+    check_choice("scaling", scaling, SCALINGS)
+    if (isinstance(density_shift, bool) or not isinstance(density_shift, int | float)
+            or not (np.isfinite(density_shift) and density_shift > 0)):
+        raise ValidationError(f"density_shift={density_shift!r} must be a finite number > 0 "
+                              f"(in units of the mean density, e.g. {DENSITY_SHIFT})")
+    density = scaling == "density"
     w = _weight(J)
     rec = _Recorder(J, u_max, "disk", callback)
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
@@ -162,9 +198,34 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     spare: list[tuple[np.ndarray, np.ndarray]] = []  # rows for the next pair
     # lazy: the Numba kernels load on the first iteration, so that importing the
     # optimisers (the command line's --method choices) stays free of Numba
-    from adjointdoc._kernels.linalg import dot_step, pair_into, step_project_disk
+    from adjointdoc._kernels.linalg import (
+        density_metric,
+        dot_cells,
+        dot_step,
+        pair_into,
+        scale_cells,
+        step_project_disk,
+    )
 
-    cells = (J.shape[0], 2, -1)
+    K = J.shape[0]
+    cells = (K, 2, -1)
+    D = np.empty((K, J.shape[2] * J.shape[3])) if density else None
+
+    def h0(v, gamma):
+        """``v = gamma D v`` (or ``gamma v``) in place: the start matrix."""
+        if D is None:
+            v *= gamma
+        else:
+            scale_cells(v.reshape(cells), gamma, D)
+        return v
+
+    def first_scale(g):
+        """gamma of a start without curvature: the largest change of u is 0.1 u_max."""
+        if D is None:
+            big = float(np.max(np.abs(g)))
+        else:
+            big = float(np.max(np.abs(g).reshape(cells).max(axis=1) * D))
+        return 0.1 * u_max / max(big, 1e-300)
 
     def keep(it, u, Jv):
         arrays = {f"s{i}": s for i, s in enumerate(S)} | {f"y{i}": y for i, y in enumerate(Y)}
@@ -172,7 +233,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
 
     with run.guard():
         if run.resume_from is not None:
-            ck, u, Jv, d = _resumed(run, J, stop)
+            ck, u, Jv, d = _resumed(run, J, stop, keep_state=density)
             n_pairs = int(ck.state["pairs"])
             S = [np.ascontiguousarray(ck.arrays[f"s{i}"], np.float32) for i in range(n_pairs)]
             Y = [np.ascontiguousarray(ck.arrays[f"y{i}"], np.float32) for i in range(n_pairs)]
@@ -181,7 +242,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 yy[0] = _dot(w, Y[-1], Y[-1])
             start = ck.iteration + 1
         else:
-            u, Jv, d = _start(J, u0, u_max, "disk", rec, stop)
+            u, Jv, d = _start(J, u0, u_max, "disk", rec, stop, keep_state=density)
             start = 1
             for s_, y_ in (pairs or [])[-m:]:
                 s_ = np.ascontiguousarray(s_, np.float32)
@@ -205,22 +266,32 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 return out
             r_rel = rec.history["residual"][-1] / max(stop.reference, 1e-300)
             Z = _free(u, g, u_max, u_max * min(1e-3, r_rel))
-            gamma0 = 0.1 * u_max / max(float(np.max(np.abs(g))), 1e-300)
-            gamma = 1.0 / (rho[-1] * yy[0]) if S else gamma0
-            dirn = Z(_two_loop(Z(g), S, Y, rho, w, gamma))
+            if D is not None:
+                # the density path of u, kept by its evaluation (u is the point evaluated last)
+                phi = J.state(u)
+                density_metric(phi.reshape(K + 1, -1), density_shift * float(np.mean(phi)), D)
+                del phi
+            if not S:
+                gamma = first_scale(g)
+            elif D is None:
+                gamma = 1.0 / (rho[-1] * yy[0])
+            else:
+                y = Y[-1].reshape(cells)
+                gamma = 1.0 / (rho[-1] * w * dot_cells(y, D, y))
+            dirn = Z(_two_loop(Z(g), S, Y, rho, w, partial(h0, gamma=gamma)))
             np.negative(dirn, out=dirn)
             if not _dot(w, g, dirn) < 0.0:
                 # the curvature model points uphill on the free directions: start afresh
                 S.clear()
                 Y.clear()
                 rho.clear()
-                dirn = -gamma0 * Z(g)
+                dirn = h0(Z(g), -first_scale(g))
             t = 1.0
             for _ in range(ls.max_halvings):
                 un = np.empty(u.shape)
                 step_project_disk(u.reshape(cells), t, dirn.reshape(cells), u_max,
                                   un.reshape(cells))
-                Jn, dn = _evaluate(J, un)
+                Jn, dn = _evaluate(J, un, keep_state=density)
                 if Jn <= Jv + ls.armijo * w * dot_step(g.reshape(-1), un.reshape(-1),
                                                        u.reshape(-1)):
                     break

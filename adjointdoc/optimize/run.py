@@ -239,11 +239,11 @@ class _Run:
         return ck
 
 
-def _restart(run: _Run, J: ReducedFunctional):
+def _restart(run: _Run, J: ReducedFunctional, keep_state: bool = False):
     """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
     ck = run.resume(run.resume_from, J)
     u = np.array(ck.control, dtype=float)
-    Jv, d = _evaluate(J, u)
+    Jv, d = _evaluate(J, u, keep_state=keep_state)
     _check_resumed(ck, Jv)
     return ck, u, Jv, d
 
@@ -291,16 +291,16 @@ def _common(J, u_max, maxiter):
     return u_max, maxiter
 
 
-def _start(J, u0, u_max, kind, rec, stop):
+def _start(J, u0, u_max, kind, rec, stop, keep_state=False):
     u = project(np.asarray(u0, dtype=float).copy(), u_max, kind)
-    Jv, d = _evaluate(J, u)
+    Jv, d = _evaluate(J, u, keep_state=keep_state)
     rec(u, Jv, d, 0.0)
     stop.start()
     return u, Jv, d
 
 
-def _resumed(run, J, stop):
-    ck, u, Jv, d = _restart(run, J)
+def _resumed(run, J, stop, keep_state=False):
+    ck, u, Jv, d = _restart(run, J, keep_state)
     h = run.rec.history
     h.setdefault("seconds", [float("nan")] * len(h["objective"]))
     stop.reference = float(ck.state.get("reference", run.rec.history["residual"][0]))
