@@ -21,14 +21,28 @@ import time
 
 import numpy as np
 
+#: pause before each timed call (s): XLA's worker threads spin for a while after a
+#: call returns, and a threaded Numba run that starts at once shares its cores
+#: with them (measured: 0.072 s right after a JAX call, 0.049 s 50 ms later)
+SETTLE = 0.1
 
-def _best(f, repeat: int) -> float:
-    f()
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
+
+def _best(fs, repeat: int) -> list[float]:
+    """Best time of each function over ``repeat`` rounds, the functions interleaved.
+
+    Interleaved, so that a burst of load on the shared machine falls on every
+    contestant alike rather than on whichever ran during it; each call starts
+    after :data:`SETTLE` seconds, so that no contestant runs in another's wake.
+    """
+    for f in fs:
         f()
-        best = min(best, time.perf_counter() - t)
+    best = [np.inf] * len(fs)
+    for _ in range(repeat):
+        for i, f in enumerate(fs):
+            time.sleep(SETTLE)
+            t = time.perf_counter()
+            f()
+            best[i] = min(best[i], time.perf_counter() - t)
     return best
 
 
@@ -86,7 +100,7 @@ def jax_gradient(p, phi0, pot, u):
     return np.asarray(run()), run
 
 
-def measure(n: int = 256, steps: int = 100, repeat: int = 3) -> dict:
+def measure(n: int = 256, steps: int = 100, repeat: int = 7) -> dict:
     """Seconds per gradient for Numba and JAX, their ratio and the derivatives' difference.
 
     ``numba_over_jax_gradient`` uses the faster of Numba's threaded and serial
@@ -111,9 +125,7 @@ def measure(n: int = 256, steps: int = 100, repeat: int = 3) -> dict:
     d_numba = numba_grad()
     d_jax, run = jax_gradient(p, phi0, pot, u)
     diff = float(np.max(np.abs(d_jax - d_numba)) / np.max(np.abs(d_numba)))
-    t_numba = _best(numba_grad, repeat)
-    t_serial = _best(numba_serial_grad, repeat)
-    t_jax = _best(run, repeat)
+    t_numba, t_serial, t_jax = _best([numba_grad, numba_serial_grad, run], repeat)
     return {"grid": f"{n}x{n}", "steps": steps, "threaded": p.parallel,
             "numba_gradient_s": t_numba, "numba_serial_gradient_s": t_serial,
             "jax_gradient_s": t_jax, "numba_over_jax_gradient": t_jax / min(t_numba, t_serial),
