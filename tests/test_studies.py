@@ -300,6 +300,12 @@ def test_classical_small_solve_and_crossover():
     assert crossover([5, 10, 20], [1.0, 4.0, 16.0], [2.0, 2.0, 2.0]) == pytest.approx(
         np.sqrt(50), rel=1e-12)
     assert np.isnan(crossover([5, 10], [1.0, 1.0], [2.0, 2.0]))
+    # a flip back and forth: the crossover is the last change of sign (between 20 and
+    # 40, where log(tc / td) goes from log(1/4) to log(4): the geometric midpoint)
+    assert crossover([5, 10, 20, 40], [3.0, 1.0, 1.0, 8.0], [2.0, 2.0, 4.0, 2.0]) == pytest.approx(
+        np.sqrt(800), rel=1e-12)
+    assert crossover([5, 10], [3.0, 3.0], [2.0, 2.0]) == 5.0  # slower everywhere
+    assert np.isnan(crossover([5, 10, 20], [3.0, 3.0, 1.0], [2.0, 2.0, 2.0]))  # not at the end
 
 
 def test_classical_without_casadi(monkeypatch):

@@ -24,18 +24,21 @@ __all__ = ["race", "summarize", "schedule", "time_to_level", "time_to_fraction",
 
 
 def crossover(Ns: np.ndarray, t_classical: np.ndarray, t_doc: np.ndarray) -> float:
-    """N where the classical time first exceeds DOC's, interpolated in log-log.
+    """N above which classical needs longer than DOC at every N of the grid (log-log).
 
-    Returns the first grid N if classical is already slower there, and NaN if
-    it is never slower on the grid.
+    The comparison may flip more than once (at small N both finish in a
+    fraction of a second), so the crossover is the last change of sign,
+    interpolated in log-log between the last N where classical is not slower
+    and the next one. Returns the first grid N if classical is slower
+    everywhere, and NaN if it is not slower at the largest N.
     """
     Ns, tc, td = (np.asarray(a, dtype=float) for a in (Ns, t_classical, t_doc))
     slower = tc > td
-    if not slower.any():
+    if not slower[-1]:
         return float("nan")
-    i = int(np.argmax(slower))
-    if i == 0:
+    if slower.all():
         return float(Ns[0])
+    i = int(np.flatnonzero(~slower)[-1]) + 1  # first N of the final run of "slower"
     # log(tc / td) changes sign between i - 1 and i
     a, b = np.log(tc[i - 1] / td[i - 1]), np.log(tc[i] / td[i])
     s = a / (a - b)
