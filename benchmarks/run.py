@@ -30,7 +30,10 @@ recorded with the results.
 * the import time of the package with a warm Numba cache;
 * the converged DOC solve of the paper's scenario: wall time, the same in forward
   solves, one J + dJ against one forward solve, and the static optimum
-  (benchmarks/bench_doc.py; ``--quick`` solves ``Scenario.quick()``).
+  (benchmarks/bench_doc.py; ``--quick`` solves ``Scenario.quick()``);
+* the race of DOC against classical control (``studies/doc_vs_classical.py``, 12
+  minutes with CasADi + IPOPT): ``--race`` runs it; otherwise the crossovers are read
+  from its last result file, with the time it was written (``race`` says which).
 
 ``targets`` in the output holds one figure per target under a stable key;
 :data:`TARGETS` gives each key's meaning and limit.
@@ -379,10 +382,54 @@ def targets(res: dict) -> dict:
     }
 
 
+#: the race's result file, as ``studies/doc_vs_classical.py`` writes it from the root
+RACE_FILE = Path(__file__).resolve().parent.parent / "study_output/doc_vs_classical/race.nc"
+#: the race's figures reported under stable keys (no limit: the issue is where they fall)
+RACE_KEYS = {
+    "race_crossover_n_own_best": ("crossover_n_agents", "N above which classical needs longer "
+                                  "than DOC to 95 % of its own best P_t (fresh tracks)"),
+    "race_crossover_n_gain": ("crossover_n_agents_gain", "the same for 95 % of the gain over "
+                              "the start"),
+    "race_crossover_n_common": ("crossover_n_agents_common", "the same for 95 % of the lower "
+                                "of the two bests"),
+}
+
+
+def race(run: bool) -> dict:
+    """The race's crossovers: run the study (``run``) or read its last result file."""
+    root = RACE_FILE.parent.parent.parent
+    if run:
+        script = root / "studies" / "doc_vs_classical.py"
+        done = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True,
+                              text=True)
+        if done.returncode != 0:
+            return {"error": done.stderr.strip().splitlines()[-1] if done.stderr else
+                    f"exit {done.returncode}"}
+    if not RACE_FILE.exists():
+        return {"skipped": f"no race result at {RACE_FILE}; run python benchmarks/run.py "
+                           f"--race (or python studies/doc_vs_classical.py, 12 min, needs "
+                           f"pip install -e .[classical])"}
+    from adjointdoc.classical import summarize
+    from adjointdoc.io import read_netcdf
+
+    ds = summarize(read_netcdf(RACE_FILE), 0.95)
+    shown = RACE_FILE.relative_to(root) if RACE_FILE.is_relative_to(root) else RACE_FILE
+    out = {"source": "measured in this run" if run else
+           f"read from {shown}, written "
+           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime(RACE_FILE.stat().st_mtime))}",
+           "n_agents": [int(n) for n in ds.n_agents.values],
+           "load_average": ds.attrs.get("load_average")}
+    for key, (attr, _) in RACE_KEYS.items():
+        out[key] = float(ds.attrs[attr])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, a few minutes")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--race", action="store_true",
+                    help="run the DOC-vs-classical race (12 min) instead of reading its result")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import bench_doc
@@ -420,9 +467,12 @@ def main(argv=None) -> int:
         res["agents"] = bench_agents.run(quick=True if args.quick else False)
     except Exception as e:  # the agents benchmark is optional here; report why it failed
         res["agents"] = {"error": f"{type(e).__name__}: {e}"}
+    res["race"] = race(args.race)
     res["machine"]["load_average_after"] = os.getloadavg()
     res["targets"] = targets(res)
+    res["targets"].update({k: res["race"].get(k) for k in RACE_KEYS})
     res["target_limits"] = {k: f"{op} {lim}" for k, (_, op, lim) in TARGETS.items()}
+    res["target_limits"].update(dict.fromkeys(RACE_KEYS, "reported"))
     if args.json:
         print(json.dumps(res, indent=1, default=float))
     else:
@@ -469,6 +519,11 @@ def _print(res):
         v = res["targets"][k]
         shown = "not measured" if v is None else f"{v:.3g}"
         print(f"  {k:<36} {shown:>12}  (target {op} {lim}: {what})")
+    r = res["race"]
+    print(f"\nthe race against classical control ({r.get('source', r)}):")
+    for k, (_, what) in RACE_KEYS.items():
+        v = res["targets"][k]
+        print(f"  {k:<36} {'not measured' if v is None else f'{v:.3g}':>12}  ({what})")
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ def test_classical_history_records_the_iterates():
         solve_classical(sc, max_seconds=0)
 
 
-def test_race_smoke():
+def test_race_smoke(tmp_path, monkeypatch):
     from adjointdoc.classical import race
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.scenario import random_mixture_density
@@ -75,5 +75,22 @@ def test_race_smoke():
     assert float(ds.P_t_analytic.sel(n_agents=3, solver="doc")[0]) == pytest.approx(P0, rel=1e-12)
     assert np.isnan(ds.P_t_analytic.sel(solver="classical")).all()
     assert ds.attrs["eval_seed"] == 777_001 and float(ds.agent_seconds[0]) > 0
+    # benchmarks/run.py reports the crossovers of a stored race under its stable keys
+    import sys
+    from pathlib import Path
+
+    from adjointdoc.io import write_netcdf
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import run as bench_run
+
+    path = write_netcdf(ds, tmp_path / "race.nc")
+    monkeypatch.setattr(bench_run, "RACE_FILE", path)
+    got = bench_run.race(False)
+    assert got["n_agents"] == [3] and "read from" in got["source"]
+    for key, (attr, _) in bench_run.RACE_KEYS.items():
+        assert got[key] == pytest.approx(ds.attrs[attr], nan_ok=True)
+    monkeypatch.setattr(bench_run, "RACE_FILE", tmp_path / "none.nc")
+    assert "no race result" in bench_run.race(False)["skipped"]
     with pytest.raises(ConfigError, match=r"Ns=\[2\] are below gamma=3"):
         race((2,), sc.replace(gamma=3))
