@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -131,6 +134,29 @@ def measure(n: int = 256, steps: int = 100, repeat: int = 7) -> dict:
             "jax_gradient_s": t_jax, "numba_over_jax_gradient": t_jax / min(t_numba, t_serial),
             "numba_threaded_over_jax_gradient": t_jax / t_numba,
             "numba_serial_over_jax_gradient": t_jax / t_serial, "max_rel_diff": diff}
+
+
+def measure_fresh(n: int = 256, steps: int = 100, omp_wait_policy: str | None = None,
+                  timeout: float = 900) -> dict:
+    """:func:`measure` in a fresh interpreter, with the OpenMP wait policy a user has.
+
+    ``benchmarks/run.py`` sets passive waiting for its own in-process figures;
+    under it the threaded Numba gradient pays a thread wake-up per parallel
+    region (measured: 0.083 against 0.051 s). The race is run with the OpenMP
+    layer's default policy (``omp_wait_policy=None``), as a user runs the
+    package, or with the one given.
+    """
+    env = dict(os.environ)
+    env.pop("OMP_WAIT_POLICY", None)
+    if omp_wait_policy is not None:
+        env["OMP_WAIT_POLICY"] = omp_wait_policy
+    cmd = [sys.executable, __file__, "--n", str(n), "--steps", str(steps)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    if res.returncode != 0:
+        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
+    out = json.loads(res.stdout)
+    out["omp_wait_policy"] = omp_wait_policy or "default"
+    return out
 
 
 if __name__ == "__main__":

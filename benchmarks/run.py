@@ -25,7 +25,8 @@ recorded with the results.
   peak memory (benchmarks/bench_jdj.py), in double precision with the default
   kept substeps, and with the detection sweep in float32, with and without them;
 * the Numba gradient against ``jax.grad`` of the same discretisation
-  (benchmarks/bench_jax.py; skipped with a message when JAX is not installed);
+  (benchmarks/bench_jax.py, in a fresh process with the OpenMP layer's default wait
+  policy; skipped with a message when JAX is not installed);
 * agents: cost per agent-step from 10^3 to 10^5 (benchmarks/bench_agents.py);
 * the import time of the package with a warm Numba cache;
 * the converged DOC solve of the paper's scenario: wall time, the same in forward
@@ -431,6 +432,7 @@ def main(argv=None) -> int:
     ap.add_argument("--race", action="store_true",
                     help="run the DOC-vs-classical race (12 min) instead of reading its result")
     args = ap.parse_args(argv)
+    user_omp = os.environ.get("OMP_WAIT_POLICY")  # the JAX race runs with the user's policy
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import bench_doc
     import bench_jax
@@ -458,7 +460,7 @@ def main(argv=None) -> int:
                                                          store_bytes=0)
         res["jdj_256_transport"] = bench_jdj.measure(256, "transport")
         res["jdj_256_transport_serial"] = bench_jdj.measure(256, "transport", serial=True)
-    res["jax"] = bench_jax.measure(n=128 if args.quick else 256)
+    res["jax"] = bench_jax.measure_fresh(n=128 if args.quick else 256, omp_wait_policy=user_omp)
     res["import"] = import_time()
     res["doc"] = bench_doc.measure(args.quick)
     try:

@@ -49,3 +49,14 @@ def test_jdj_benchmark_runs_in_a_fresh_process():
     res = bench_jdj.measure(32, "full")
     assert "error" not in res, res
     assert _positive(res["seconds"]) and _positive(res["peak_gb"]), res
+
+
+def test_jax_race_runs_in_a_fresh_process():
+    """The JAX race in its own interpreter: both gradients agree, the ratio is positive."""
+    pytest.importorskip("jax")
+    import bench_jax
+
+    res = bench_jax.measure_fresh(16, 4, omp_wait_policy="PASSIVE")
+    assert "error" not in res, res
+    assert res["omp_wait_policy"] == "PASSIVE" and _positive(res["numba_over_jax_gradient"])
+    assert res["max_rel_diff"] < 1e-12, res
