@@ -385,7 +385,7 @@ def targets(res: dict) -> dict:
 
 #: the race's result file, as ``studies/doc_vs_classical.py`` writes it from the root
 RACE_FILE = Path(__file__).resolve().parent.parent / "study_output/doc_vs_classical/race.nc"
-#: the race's figures reported under stable keys (no limit: the issue is where they fall)
+#: the race's figures reported under stable keys (no limit: what is reported is where they fall)
 RACE_KEYS = {
     "race_crossover_n_own_best": ("crossover_n_agents", "N above which classical needs longer "
                                   "than DOC to 95 % of its own best P_t (fresh tracks)"),
