@@ -130,16 +130,28 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
 
 def measure(n: int = 256, part: str = "full", serial: bool = False,
             precision: str = "double", store_bytes: int | None = None,
-            timeout: float = 1800) -> dict:
-    """:func:`run` in a fresh interpreter (so that its peak memory is its own)."""
-    env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
+            timeout: float = 1800, omp_wait_policy: str | None = None) -> dict:
+    """:func:`run` in a fresh interpreter (so that its peak memory is its own).
+
+    The interpreter has the OpenMP layer's default wait policy, as a user has it
+    (``omp_wait_policy=None``), or the one given: ``benchmarks/run.py`` sets passive
+    waiting for its own in-process figures, and under it the threaded kernels pay
+    a thread wake-up per parallel region (measured at 256^2: 3.07-3.29 s against
+    2.51-2.53 s for one J + dJ).
+    """
+    env = dict(os.environ)
+    env.pop("OMP_WAIT_POLICY", None)
+    if omp_wait_policy is not None:
+        env["OMP_WAIT_POLICY"] = omp_wait_policy
     cmd = [sys.executable, __file__, "--n", str(n), "--part", part, "--precision", precision]
     cmd += ["--serial"] if serial else []
     cmd += [] if store_bytes is None else ["--store-bytes", str(store_bytes)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if res.returncode != 0:
         return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
-    return json.loads(res.stdout)
+    out = json.loads(res.stdout)
+    out["omp_wait_policy"] = omp_wait_policy or "default"
+    return out
 
 
 if __name__ == "__main__":

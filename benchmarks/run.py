@@ -21,9 +21,10 @@ recorded with the results.
 * the control-effort kernels against their NumPy twin;
 * finite differences against the adjoint at 10, 100 and 1000 control parameters;
 * P_t + its derivative against one forward solve on the scenario grid;
-* one J + dJ of the DOC functional at 256^2 in a fresh process: time, parts and
-  peak memory (benchmarks/bench_jdj.py), in double precision with the default
-  kept substeps, and with the detection sweep in float32, with and without them;
+* one J + dJ of the DOC functional at 256^2 in a fresh process with the user's
+  OpenMP wait policy: time, parts and peak memory (benchmarks/bench_jdj.py), in
+  double precision with the default kept substeps (also under passive waiting),
+  and with the detection sweep in float32, with and without them;
 * the Numba gradient against ``jax.grad`` of the same discretisation
   (benchmarks/bench_jax.py, in a fresh process with the OpenMP layer's default wait
   policy; skipped with a message when JAX is not installed);
@@ -48,6 +49,7 @@ import os
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -451,15 +453,18 @@ def main(argv=None) -> int:
     if args.quick:
         res["jdj_256"] = {"skipped": "--quick: run without it for the 256^2 J + dJ"}
     else:
-        res["jdj_256"] = bench_jdj.measure(256, "full")
-        res["jdj_256_serial"] = bench_jdj.measure(256, "full", serial=True)
+        # in fresh processes with the user's OpenMP wait policy (the default unless set)
+        jdj = partial(bench_jdj.measure, 256, omp_wait_policy=user_omp)
+        res["jdj_256"] = jdj("full")
+        res["jdj_256_serial"] = jdj("full", serial=True)
+        # the threaded figure under passive waiting, as run.py's own figures run
+        res["jdj_256_passive"] = bench_jdj.measure(256, "full", omp_wait_policy="PASSIVE")
         # the detection sweep in float32: half the kernel spectra, the only ones held
-        res["jdj_256_single"] = bench_jdj.measure(256, "full", precision="single")
+        res["jdj_256_single"] = jdj("full", precision="single")
         # ... and the substeps recomputed instead of kept: the smallest-memory setting
-        res["jdj_256_single_lowmem"] = bench_jdj.measure(256, "full", precision="single",
-                                                         store_bytes=0)
-        res["jdj_256_transport"] = bench_jdj.measure(256, "transport")
-        res["jdj_256_transport_serial"] = bench_jdj.measure(256, "transport", serial=True)
+        res["jdj_256_single_lowmem"] = jdj("full", precision="single", store_bytes=0)
+        res["jdj_256_transport"] = jdj("transport")
+        res["jdj_256_transport_serial"] = jdj("transport", serial=True)
     res["jax"] = bench_jax.measure_fresh(n=128 if args.quick else 256, omp_wait_policy=user_omp)
     res["import"] = import_time()
     res["doc"] = bench_doc.measure(args.quick)
@@ -506,7 +511,8 @@ def _print(res):
     print(f"\nP_t + derivative on {d['grid']} x {d['intervals']} intervals: "
           f"{d['P_t_and_derivative_s'] * 1e3:.0f} ms = {d['ratio']:.1f} forward solves "
           f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval)")
-    for key in ("jdj_256", "jdj_256_serial", "jdj_256_single", "jdj_256_single_lowmem",
+    for key in ("jdj_256", "jdj_256_serial", "jdj_256_passive", "jdj_256_single",
+                "jdj_256_single_lowmem",
                 "jdj_256_transport", "jdj_256_transport_serial", "jax"):
         print(f"\n{key}: {res.get(key)}")
     print(f"\nimport adjointdoc: {res['import']['import_adjointdoc_s'] * 1e3:.0f} ms")

@@ -49,6 +49,9 @@ def test_jdj_benchmark_runs_in_a_fresh_process():
     res = bench_jdj.measure(32, "full")
     assert "error" not in res, res
     assert _positive(res["seconds"]) and _positive(res["peak_gb"]), res
+    assert res["omp_wait_policy"] == "default"
+    passive = bench_jdj.measure(32, "full", omp_wait_policy="PASSIVE")
+    assert "error" not in passive and passive["omp_wait_policy"] == "PASSIVE", passive
 
 
 def test_jax_race_runs_in_a_fresh_process():
