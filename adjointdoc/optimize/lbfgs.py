@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
 
 import numpy as np
@@ -30,8 +31,8 @@ __all__ = ["projected_lbfgs", "SCALINGS", "DENSITY_SHIFT"]
 #: D, or ``gamma I``
 SCALINGS = ("density", "scalar")
 #: the density scaling's shift, in units of the mean density: ``D = 1 / (phi + c mean phi)``
-#: (0.1, 0.3 and 1 took 61, 61 and 60 iterations on the paper's finest grid, all
-#: ending higher than the scalar start's 68)
+#: (in prototype runs 0.1, 0.3 and 1 took 61, 61 and 60 iterations on the paper's
+#: finest grid, the scalar start 68, and all three ended at a lower J than it)
 DENSITY_SHIFT = 0.3
 
 
@@ -58,7 +59,7 @@ def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
 
 
 def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
-              start) -> np.ndarray:
+              start: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """L-BFGS two-loop recursion ``H q`` in the L2 metric (Nocedal & Wright, Alg. 7.4).
 
     ``rho[i] = 1 / <s_i, y_i>``; ``start(v)`` applies the start matrix H0 to v
@@ -173,7 +174,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     L2 curvature does too. ``D`` undoes that scale per cell; the shift keeps
     it bounded in empty cells. Being one factor per cell for both components,
     it commutes with Z and with the disk projection. On the paper's scenario
-    the finest grid reached the scalar start's final J in 25 iterations
+    the finest grid reached the scalar start's final J in 24 iterations
     instead of 68 (``docs/optimisation.md``).
     """
     method = "projected_lbfgs"
