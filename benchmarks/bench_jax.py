@@ -16,10 +16,6 @@ so the race is between two programs that compute the same numbers.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -140,23 +136,14 @@ def measure_fresh(n: int = 256, steps: int = 100, omp_wait_policy: str | None = 
                   timeout: float = 900) -> dict:
     """:func:`measure` in a fresh interpreter, with the OpenMP wait policy a user has.
 
-    ``benchmarks/run.py`` sets passive waiting for its own in-process figures;
-    under it the threaded Numba gradient pays a thread wake-up per parallel
-    region (measured: 0.083 against 0.051 s). The race is run with the OpenMP
-    layer's default policy (``omp_wait_policy=None``), as a user runs the
-    package, or with the one given.
+    Under ``benchmarks/run.py``'s passive waiting the threaded Numba gradient
+    pays a thread wake-up per parallel region (measured: 0.083 against 0.051 s),
+    so the race runs with the OpenMP layer's default policy
+    (``omp_wait_policy=None``) or the one given (see ``benchmarks/fresh.py``).
     """
-    env = dict(os.environ)
-    env.pop("OMP_WAIT_POLICY", None)
-    if omp_wait_policy is not None:
-        env["OMP_WAIT_POLICY"] = omp_wait_policy
-    cmd = [sys.executable, __file__, "--n", str(n), "--steps", str(steps)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
-    if res.returncode != 0:
-        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
-    out = json.loads(res.stdout)
-    out["omp_wait_policy"] = omp_wait_policy or "default"
-    return out
+    from fresh import run_json
+
+    return run_json([__file__, "--n", str(n), "--steps", str(steps)], omp_wait_policy, timeout)
 
 
 if __name__ == "__main__":
@@ -164,4 +151,6 @@ if __name__ == "__main__":
     ap.add_argument("--n", type=int, default=256)
     ap.add_argument("--steps", type=int, default=100)
     a = ap.parse_args()
-    print(json.dumps(measure(a.n, a.steps), indent=1))
+    from fresh import emit
+
+    emit(measure(a.n, a.steps))

@@ -31,10 +31,6 @@ figure is the better of two steady-state evaluations.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -134,24 +130,17 @@ def measure(n: int = 256, part: str = "full", serial: bool = False,
     """:func:`run` in a fresh interpreter (so that its peak memory is its own).
 
     The interpreter has the OpenMP layer's default wait policy, as a user has it
-    (``omp_wait_policy=None``), or the one given: ``benchmarks/run.py`` sets passive
-    waiting for its own in-process figures, and under it the threaded kernels pay
-    a thread wake-up per parallel region (measured at 256^2: 3.07-3.29 s against
+    (``omp_wait_policy=None``), or the one given (see ``benchmarks/fresh.py``):
+    under ``benchmarks/run.py``'s passive waiting the threaded kernels pay a
+    thread wake-up per parallel region (measured at 256^2: 3.07-3.29 s against
     2.51-2.53 s for one J + dJ).
     """
-    env = dict(os.environ)
-    env.pop("OMP_WAIT_POLICY", None)
-    if omp_wait_policy is not None:
-        env["OMP_WAIT_POLICY"] = omp_wait_policy
-    cmd = [sys.executable, __file__, "--n", str(n), "--part", part, "--precision", precision]
+    from fresh import run_json
+
+    cmd = [__file__, "--n", str(n), "--part", part, "--precision", precision]
     cmd += ["--serial"] if serial else []
     cmd += [] if store_bytes is None else ["--store-bytes", str(store_bytes)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
-    if res.returncode != 0:
-        return {"error": res.stderr.strip().splitlines()[-1] if res.stderr else "failed"}
-    out = json.loads(res.stdout)
-    out["omp_wait_policy"] = omp_wait_policy or "default"
-    return out
+    return run_json(cmd, omp_wait_policy, timeout)
 
 
 if __name__ == "__main__":
@@ -164,5 +153,6 @@ if __name__ == "__main__":
     ap.add_argument("--store-bytes", type=int, default=None,
                     help="memory for kept substeps (default the ReducedFunctional's)")
     a = ap.parse_args()
-    print(json.dumps(run(a.n, a.part, serial=a.serial, precision=a.precision,
-                         store_bytes=a.store_bytes)))
+    from fresh import emit
+
+    emit(run(a.n, a.part, serial=a.serial, precision=a.precision, store_bytes=a.store_bytes))

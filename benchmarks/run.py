@@ -56,6 +56,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import fresh  # noqa: E402
+
 #: key -> (what it is, comparison, limit); "x over y" of two programs is a speed-up
 TARGETS = {
     "gradient_over_forward_donor_100x1": ("gradient / forward into a reused buffer, donor, "
@@ -385,8 +387,10 @@ def targets(res: dict) -> dict:
     }
 
 
-#: the race's result file, as ``studies/doc_vs_classical.py`` writes it from the root
-RACE_FILE = Path(__file__).resolve().parent.parent / "study_output/doc_vs_classical/race.nc"
+#: the repository root, where ``studies/doc_vs_classical.py`` runs
+ROOT = Path(__file__).resolve().parent.parent
+#: the race's result file, as that study writes it
+RACE_FILE = ROOT / "study_output/doc_vs_classical/race.nc"
 #: the race's figures reported under stable keys (no limit: what is reported is where they fall)
 RACE_KEYS = {
     "race_crossover_n_own_best": ("crossover_n_agents", "N above which classical needs longer "
@@ -400,14 +404,11 @@ RACE_KEYS = {
 
 def race(run: bool) -> dict:
     """The race's crossovers: run the study (``run``) or read its last result file."""
-    root = RACE_FILE.parent.parent.parent
     if run:
-        script = root / "studies" / "doc_vs_classical.py"
-        done = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True,
-                              text=True)
+        done = subprocess.run([sys.executable, str(ROOT / "studies" / "doc_vs_classical.py")],
+                              cwd=ROOT, capture_output=True, text=True)
         if done.returncode != 0:
-            return {"error": done.stderr.strip().splitlines()[-1] if done.stderr else
-                    f"exit {done.returncode}"}
+            return {"error": fresh.failure(done)}
     if not RACE_FILE.exists():
         return {"skipped": f"no race result at {RACE_FILE}; run python benchmarks/run.py "
                            f"--race (or python studies/doc_vs_classical.py, 12 min, needs "
@@ -416,7 +417,7 @@ def race(run: bool) -> dict:
     from adjointdoc.io import read_netcdf
 
     ds = summarize(read_netcdf(RACE_FILE), 0.95)
-    shown = RACE_FILE.relative_to(root) if RACE_FILE.is_relative_to(root) else RACE_FILE
+    shown = RACE_FILE.relative_to(ROOT) if RACE_FILE.is_relative_to(ROOT) else RACE_FILE
     out = {"source": "measured in this run" if run else
            f"read from {shown}, written "
            f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime(RACE_FILE.stat().st_mtime))}",

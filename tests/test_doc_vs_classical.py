@@ -90,6 +90,17 @@ def test_race_smoke(tmp_path, monkeypatch):
     assert got["n_agents"] == [3] and "read from" in got["source"]
     for key, (attr, _) in bench_run.RACE_KEYS.items():
         assert got[key] == pytest.approx(ds.attrs[attr], nan_ok=True)
+    # with one N every crossover is 3 or NaN: distinct values check that each key
+    # reads its own attribute
+    import adjointdoc.classical as classical
+
+    def distinct(d, fraction):
+        return d.assign_attrs({attr: float(i + 10)
+                               for i, (attr, _) in enumerate(bench_run.RACE_KEYS.values())})
+
+    monkeypatch.setattr(classical, "summarize", distinct)
+    got = bench_run.race(False)
+    assert [got[k] for k in bench_run.RACE_KEYS] == [10.0, 11.0, 12.0]
     monkeypatch.setattr(bench_run, "RACE_FILE", tmp_path / "none.nc")
     assert "no race result" in bench_run.race(False)["skipped"]
     with pytest.raises(ConfigError, match=r"Ns=\[2\] are below gamma=3"):
