@@ -59,7 +59,8 @@ def transport_problem(scenario: Scenario, grid: Grid | None = None) -> Transport
 
 def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
                    phi0: np.ndarray | None = None, eps: float | None = None,
-                   workers: int = 1, precision: str = "double") -> ReducedFunctional:
+                   workers: int = 1, precision: str = "double",
+                   spectra_bytes: int | None = None) -> ReducedFunctional:
     """Reduced functional ``J(u) = -P_t(phi(u)) + eps * effort(u)``.
 
     Parameters
@@ -71,12 +72,16 @@ def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
         Threads of the P_t transforms and loops.
     precision : {"double", "single"}
         Of the P_t transforms (see :class:`TrackDetectionObjective`).
+    spectra_bytes : int, optional
+        Memory for the P_t kernel spectra kept between evaluations (see
+        :class:`TrackDetectionObjective`).
     """
     problem = transport_problem(scenario)
     model = TargetModel.from_scenario(scenario) if model is None else model
     phi0 = random_mixture_density(scenario, problem.grid) if phi0 is None else phi0
     eps = scenario.control_effort if eps is None else eps
-    objective = TrackDetectionObjective(model, workers=workers, precision=precision)
+    objective = TrackDetectionObjective(model, workers=workers, precision=precision,
+                                        spectra_bytes=spectra_bytes)
     if eps > 0:
         objective = objective + ControlEffort(eps)
     return ReducedFunctional(problem, phi0, objective)

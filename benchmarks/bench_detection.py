@@ -7,6 +7,9 @@ one process and interleaved, the forward solve of the scenario (the default
 
 * P_t + derivative of its density path, double precision, ``workers=1`` and 2;
 * the same in single precision (``precision="single"``);
+* the same with the kernel spectra transformed in every call, chunk by chunk
+  (``spectra_bytes=0``, on a model of its own, whose spectra are never kept):
+  what a grid whose spectra exceed the memory budget pays, here at 128^2;
 * P_t alone;
 * a static density by the one-window path and by the full path (the constant
   series), whose ratio is the static speed-up.
@@ -55,6 +58,7 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
         ``pt_derivative_ms``, ``pt_derivative_over_forward`` (double,
         ``workers=1``), ``pt_derivative_over_forward_workers2``,
         ``pt_derivative_over_forward_single`` and ``..._single_workers2``,
+        ``pt_derivative_over_forward_streamed`` (spectra not kept),
         ``pt_derivative_over_forward_cpu`` (the same ratio in process CPU time,
         which load on the other cores disturbs less), ``pt_over_forward``,
         ``pt_static_over_forward``, ``pt_static_speedup`` (full path / static
@@ -78,9 +82,13 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
     spec.planes(False, "double")
     setup_ms = 1e3 * (time.perf_counter() - t)
 
-    def pd(x, workers=1, precision="double"):
-        return lambda: probability_and_derivative(x, model, grid, workers=workers,
-                                                  precision=precision)
+    def pd(x, workers=1, precision="double", on=model, spectra_bytes=None):
+        return lambda: probability_and_derivative(x, on, grid, workers=workers,
+                                                  precision=precision,
+                                                  spectra_bytes=spectra_bytes)
+
+    # a model of its own: with no kept planes in its cache, budget 0 streams them
+    streamed = TargetModel.from_scenario(sc)
 
     cases = {
         "forward": lambda: problem.forward(phi0, u, validate=False),
@@ -88,6 +96,7 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
         "double_w2": pd(phi, 2),
         "single": pd(phi, 1, "single"),
         "single_w2": pd(phi, 2, "single"),
+        "streamed": pd(phi, on=streamed, spectra_bytes=0),
         "P": lambda: probability(phi, model, grid),
         "static": pd(phi0),
         "static_full": pd(const),
@@ -113,6 +122,7 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
         "pt_derivative_over_forward_workers2": wall["double_w2"] / tf,
         "pt_derivative_over_forward_single": wall["single"] / tf,
         "pt_derivative_over_forward_single_workers2": wall["single_w2"] / tf,
+        "pt_derivative_over_forward_streamed": wall["streamed"] / tf,
         "pt_derivative_over_forward_cpu": cpu["double"] / cpu["forward"],
         "pt_over_forward": wall["P"] / tf,
         "pt_static_over_forward": wall["static"] / tf,

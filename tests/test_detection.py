@@ -597,8 +597,8 @@ def test_heading_chunks_do_not_change_the_result(small, monkeypatch):
     phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
     P, d = probability_and_derivative(phi, model, grid)
     c = coverage(phi, model, grid)
-    chunks = [j1 - j0 for j0, j1, _ in sweep._coverage_chunks(*sweep._series(
-        phi, model, grid, "double")[:5], 1, kd.correlate)]
+    chunks = [c[1] - c[0] for c in sweep._coverage_chunks(*sweep._series(
+        phi, model, grid, "double")[:4], 1, kd.correlate)]
     assert chunks == [2, 2]
     monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)  # one heading pair per chunk
     P1, d1 = probability_and_derivative(phi, model, grid)
@@ -614,8 +614,80 @@ def test_heading_chunks_do_not_change_the_result(small, monkeypatch):
         monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)
     np.testing.assert_allclose(coverage(phi, model, grid), c, rtol=0,
                                atol=1e-14 * np.abs(c).max())
-    assert [j1 - j0 for j0, j1, _ in sweep._coverage_chunks(*sweep._series(
-        phi, model, grid, "double")[:5], 1, kd.correlate)] == [1, 1, 1, 1]
+    assert [c[1] - c[0] for c in sweep._coverage_chunks(*sweep._series(
+        phi, model, grid, "double")[:4], 1, kd.correlate)] == [1, 1, 1, 1]
+
+
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_streamed_kernel_spectra_give_the_same_numbers(precision):
+    """Spectra over the memory budget are transformed chunk by chunk: the same numbers, bit for bit.
+
+    A fresh model (so no planes are cached) is swept with a budget of 0 bytes,
+    then with the default, which keeps the planes; coverage, P_t and the
+    derivative agree exactly, the streamed sweep never builds the kept planes,
+    and a later sweep with budget 0 uses the kept ones (they are not dropped).
+    """
+    from adjointdoc.detection import kernels as kk
+
+    sc = small_scenario(n_headings=8, n_speeds=2, horizon_hours=4.0, window_hours=2.0,
+                        window_stride_intervals=4)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
+    ks = kk.spectra(model, grid)
+    assert 0 < ks.piece_nbytes(precision) <= kk.SPECTRA_BYTES
+    streamed = (probability_and_derivative(phi, model, grid, precision=precision,
+                                           spectra_bytes=0),
+                coverage(phi, model, grid, precision=precision, spectra_bytes=0))
+    assert not ks.kept(precision) and not ks.kept("double")
+    assert len(ks._raster) == 4 * 2  # heading pairs x speeds, rasterised once
+    (P0, d0), c0 = streamed
+    P1, d1 = probability_and_derivative(phi, model, grid, precision=precision)
+    assert ks.kept(precision)
+    assert P1 == P0
+    np.testing.assert_array_equal(d1, d0)
+    np.testing.assert_array_equal(coverage(phi, model, grid, precision=precision), c0)
+    # the planes of a chunk are those of the kept planes, bit for bit
+    shape = (1, *ks.plane_shape(False)[1:])
+    fresh = kk.KernelSpectra(model, grid)
+    dtype = np.float32 if precision == "single" else np.float64
+    buf = (np.empty(shape, dtype), np.empty(shape, dtype))
+    re, im = ks.planes(False, precision)
+    for j in range(4):
+        a, b = fresh.pieces(j, j + 1, precision, buf)
+        np.testing.assert_array_equal(a, re[j : j + 1])
+        np.testing.assert_array_equal(b, im[j : j + 1])
+    assert probability(phi, model, grid, precision=precision, spectra_bytes=0) == P1
+
+
+def test_kernel_spectra_equal_the_padded_rfft2():
+    """The pruned kernel transform (the x pass on the kernel's rows only) is rfft2, bit for bit."""
+    import scipy.fft as sfft
+
+    from adjointdoc.detection import kernels as kk
+
+    sc = small_scenario(n_headings=8, n_speeds=2)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    ks = kk.KernelSpectra(model, grid)
+    re, im = ks.planes(False, "double")
+    Py, Px = ks.shape
+    for j in range(4):
+        for v in range(2):
+            K, (oy, ox) = kk.piece_kernels(model, grid, j, v)
+            pad = np.zeros((K.shape[0], Py, Px))
+            kk._place(pad, K, oy, ox, grid.ny, grid.nx)
+            ref = sfft.rfft2(pad).reshape(K.shape[0], -1)
+            np.testing.assert_array_equal(re[j, v], ref.real)
+            np.testing.assert_array_equal(im[j, v], ref.imag)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "big"])
+def test_spectra_budget_is_checked(small, bad):
+    sc, model, grid = small
+    phi = moving_blob(grid, model.n_intervals)
+    with pytest.raises(ConfigError, match="spectra_bytes.*integer >= 0"):
+        probability(phi, model, grid, spectra_bytes=bad)
+    with pytest.raises(ConfigError, match="spectra_bytes"):
+        TrackDetectionObjective(model, spectra_bytes=bad)
 
 
 # ---------------------------------------------------------- FFT backends

@@ -355,6 +355,47 @@ def test_memory_estimate_bounds_what_numpy_allocates():
         assert peak <= est.memory_bytes <= 4 * peak, method
 
 
+def test_memory_estimate_follows_the_kernel_spectra_budget(monkeypatch):
+    """Over the budget the estimate holds one chunk of kernel spectra, as the sweep does.
+
+    The sweep's own chunk buffers at a budget of 0 bytes (a fresh model, so no
+    planes are kept) are at most the estimate's item, which is below the kept
+    spectra; the streamed estimate also prices the kernel transforms of every
+    sweep.
+    """
+    from adjointdoc.detection import TargetModel, probability_and_derivative, sweep
+    from adjointdoc.detection.kernels import spectra
+    from adjointdoc.resources import estimate_run
+    from adjointdoc.resources import model as rm
+
+    sc = Scenario.quick()
+
+    def item(est, name, work=False):
+        return next(i.amount for i in (est.work if work else est.memory)
+                    if i.what.startswith(name))
+
+    kept = estimate_run(sc, maxiter=10)
+    monkeypatch.setattr(rm, "SPECTRA_BYTES", 0)
+    streamed = estimate_run(sc, maxiter=10)
+    assert item(streamed, "kernel spectra") < item(kept, "kernel spectra")
+    assert item(streamed, "detection FFTs", True) > item(kept, "detection FFTs", True)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    seen = []
+    chunk = sweep._Kernels.chunk
+
+    def spy(self, j0, j1):
+        out = chunk(self, j0, j1)
+        seen.append(self._buf[0].nbytes + self._buf[1].nbytes)
+        return out
+
+    monkeypatch.setattr(sweep._Kernels, "chunk", spy)
+    phi = np.full((model.n_intervals, *grid.shape), 1.0 / grid.area)
+    probability_and_derivative(phi, model, grid, spectra_bytes=0)
+    whole = spectra(model, grid).piece_nbytes("double")
+    assert seen and max(seen) < whole
+    assert max(seen) <= item(streamed, "kernel spectra")
+
+
 @pytest.mark.parametrize("key", ["nx", "ny", "horizon_hours", "u_max_kmh", "n_headings",
                                  "n_speeds", "kernel_supersample", "heading_modes",
                                  "speed_max_kmh", "sensor_range_km"])

@@ -4,7 +4,9 @@
 sub-grid, :func:`subcell_points`) lying in piece ``m`` of the stadium of a
 track of heading theta and speed V. :func:`spectra` gives the zero-padded real
 FFTs the detection sweep runs on, computed once per (target model, grid), each
-arithmetic on first use, and kept while the model lives.
+arithmetic on first use, and kept while the model lives, or, when they
+exceed a memory budget (:data:`SPECTRA_BYTES`), transformed one chunk of
+heading pairs at a time by each sweep (:meth:`KernelSpectra.pieces`).
 """
 
 from __future__ import annotations
@@ -16,12 +18,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.fft as sfft
 
+from adjointdoc._kernels import detection as kd
 from adjointdoc.grid import Grid
 
 if TYPE_CHECKING:  # pragma: no cover
     from adjointdoc.detection.model import TargetModel
 
-__all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra"]
+__all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra", "SPECTRA_BYTES"]
+
+#: the piece spectra are kept between sweeps when they take at most this many bytes
+#: in the sweep's arithmetic: 125 MB at 128 cells a side are kept, the 500 MB at 256
+#: (double) are transformed again by every sweep, one chunk of heading pairs at a
+#: time, from the rasterised kernels (22 MB): the same numbers, bit for bit
+SPECTRA_BYTES = 1 << 28
 
 
 @lru_cache(maxsize=16)
@@ -134,6 +143,22 @@ class KernelSpectra:
             sfft.next_fast_len(grid.nx + int(ext_x), real=True),
         )
         self._planes: dict[tuple[bool, str], tuple[np.ndarray, np.ndarray]] = {}
+        # the rasterised kernels, kept only once a sweep transforms them chunk by chunk
+        self._raster: dict[tuple[int, int], tuple[np.ndarray, tuple[int, int]]] = {}
+
+    def plane_shape(self, static: bool) -> tuple[int, int, int, int]:
+        """Shape (heading pairs, speeds, pieces, F) of :meth:`planes`; one piece if static."""
+        Py, Px = self.shape
+        return (self._J, self._V, 1 if static else self._M, Py * (Px // 2 + 1))
+
+    def piece_nbytes(self, precision: str) -> int:
+        """Bytes of the (re, im) piece planes in ``precision`` ("double" or "single")."""
+        item = 4 if precision == "single" else 8
+        return 2 * item * int(np.prod(self.plane_shape(False)))
+
+    def kept(self, precision: str) -> bool:
+        """Whether the piece planes of ``precision`` are held (built by :meth:`planes`)."""
+        return (False, precision) in self._planes
 
     def planes(self, static: bool, precision: str) -> tuple[np.ndarray, np.ndarray]:
         """The (re, im) planes a sweep runs on, computed once per (static, precision).
@@ -158,6 +183,70 @@ class KernelSpectra:
                                               else np.float64)
         return self._planes[key]
 
+    def pieces(self, j0: int, j1: int, precision: str,
+               out: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The piece planes of heading pairs ``j0 <= j < j1``, without keeping them all.
+
+        Parameters
+        ----------
+        j0, j1 : int
+        precision : {"double", "single"}
+        out : (ndarray, ndarray), each shape (>= j1 - j0, n_speeds, M, F)
+            Real planes of the arithmetic of ``precision``, overwritten (unless
+            the planes are kept, whose slices are returned instead).
+
+        Returns
+        -------
+        re, im : ndarray, shape (j1 - j0, n_speeds, M, F)
+            ``planes(False, precision)[j0:j1]``, bit for bit.
+
+        Notes
+        -----
+        A chunk is transformed from the rasterised kernels (kept: a few MB),
+        or rounded from the double planes if those are held. This is what lets
+        a sweep at 256 cells a side run in double precision with 62 MB of
+        spectra at a time instead of 500 MB, for about 0.3 s per sweep.
+        """
+        kept = self._planes.get((False, precision))
+        if kept is not None:
+            return kept[0][j0:j1], kept[1][j0:j1]
+        re, im = out[0][: j1 - j0], out[1][: j1 - j0]
+        double = self._planes.get((False, "double"))
+        for jj, j in enumerate(range(j0, j1)):
+            for v in range(self._V):
+                if double is not None:
+                    re[jj, v], im[jj, v] = double[0][j, v], double[1][j, v]
+                    continue
+                for m0, m1, Z in self._spectra(j, v, _batch(*self.shape), keep=True):
+                    _split(Z, re[jj, v, m0:m1], im[jj, v, m0:m1])
+        return re, im
+
+    def _spectra(self, j: int, v: int, batch: int, keep: bool = False):
+        """Yield ``(m0, m1, Z)``: spectra of pieces ``m0 <= m < m1`` of pair j, speed v.
+
+        ``Z`` (m1 - m0, F) is complex128, in a scratch of ``batch`` spectra that
+        the next batch overwrites. The x pass transforms only the rows the
+        kernel touches (the others are zero and transform to zero); with
+        ``keep`` the rasterised kernel is kept for the next call.
+        """
+        raster = self._raster.get((j, v))
+        if raster is None:
+            raster = _piece_kernels(*self._args[(j, v)])
+            if keep:
+                self._raster[(j, v)] = raster
+        K, (oy, ox) = raster
+        Py, Px = self.shape
+        rows, block = _placed_rows(K, oy, ox, *self._n, Py, Px)
+        M = K.shape[0]
+        Y = np.empty((min(batch, M), Py, Px // 2 + 1), dtype=np.complex128)
+        for m0 in range(0, M, Y.shape[0]):
+            m1 = min(M, m0 + Y.shape[0])
+            y = Y[: m1 - m0]
+            y[:] = 0.0
+            y[:, rows] = sfft.rfft(block[m0:m1], axis=-1, workers=1)
+            r = sfft.fft(y, axis=-2, overwrite_x=True, workers=1)
+            yield m0, m1, r.reshape(m1 - m0, -1)
+
     def _compute(self, static: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
         pieces = self._planes.get((False, "double"))
         if pieces is not None:  # the same numbers from the double pieces, no rasterisation
@@ -170,17 +259,51 @@ class KernelSpectra:
         F = Py * (Px // 2 + 1)
         re = np.empty((J, V, 1 if static else M, F), dtype=dtype)
         im = np.empty_like(re)
-        pad = np.zeros((M, Py, Px))
-        for (j, v), args in self._args.items():
-            K, (oy, ox) = _piece_kernels(*args)
-            pad[:] = 0.0
-            _place(pad, K, oy, ox, *self._n)
-            spec = sfft.rfft2(pad, workers=1).reshape(M, F)
-            if static:
-                spec = spec.sum(axis=0, keepdims=True)
-            re[j, v] = spec.real
-            im[j, v] = spec.imag
+        for j, v in self._args:
+            if static:  # summed over all pieces at once, as the pieces' planes are
+                (_, _, Z), = self._spectra(j, v, M)
+                _split(Z.sum(axis=0, keepdims=True), re[j, v], im[j, v])
+            else:
+                for m0, m1, Z in self._spectra(j, v, _batch(Py, Px)):
+                    _split(Z, re[j, v, m0:m1], im[j, v, m0:m1])
         return re, im
+
+
+def _split(Z: np.ndarray, re: np.ndarray, im: np.ndarray) -> None:
+    """``re, im = Z.real, Z.imag`` (rounded to the planes' dtype), in one pass for float64.
+
+    float32 planes take NumPy's copies: one more signature of the compiled
+    split would be compiled for a path that runs once per model.
+    """
+    if re.dtype == np.float64:
+        kd.split(Z, re, im)
+    else:
+        re[...], im[...] = Z.real, Z.imag
+
+
+def _batch(Py: int, Px: int) -> int:
+    """Piece spectra transformed together: about 2 MiB (one at 256 cells a side)."""
+    return max(1, (1 << 21) // (16 * Py * (Px // 2 + 1)))
+
+
+def _placed_rows(K: np.ndarray, oy: int, ox: int, ny: int, nx: int, Py: int,
+                 Px: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the padded domain a kernel touches, and their contents.
+
+    Returns
+    -------
+    rows : ndarray, shape (R,)
+        Distinct row indices ``d_y mod Py`` (offsets clipped to ``|d| < n``).
+    block : ndarray, shape (M, R, Px)
+        Those rows of the padded kernel: offsets d at index ``d mod P``.
+    """
+    by, bx = K.shape[1:]
+    jy, jx = np.arange(by) + oy, np.arange(bx) + ox
+    ky, kx = np.abs(jy) < ny, np.abs(jx) < nx
+    # distinct rows and columns: P >= n + max|d| keeps the offsets apart mod P
+    block = np.zeros((K.shape[0], int(ky.sum()), Px))
+    block[:, :, jx[kx] % Px] = K[:, ky][:, :, kx]
+    return jy[ky] % Py, block
 
 
 def _place(pad: np.ndarray, K: np.ndarray, oy: int, ox: int, ny: int, nx: int) -> None:

@@ -6,7 +6,12 @@ import numpy as np
 
 from adjointdoc.detection.function import check_form
 from adjointdoc.detection.model import TargetModel
-from adjointdoc.detection.sweep import check_precision, probability, probability_and_derivative
+from adjointdoc.detection.sweep import (
+    check_precision,
+    check_spectra_bytes,
+    probability,
+    probability_and_derivative,
+)
 from adjointdoc.errors import ValidationError
 from adjointdoc.objectives import Objective
 
@@ -26,6 +31,9 @@ class TrackDetectionObjective(Objective):
         Threads of scipy.fft and of the compiled frequency loops.
     precision : {"double", "single"}
         See :func:`probability`.
+    spectra_bytes : int, optional
+        Memory for the kernel spectra kept between evaluations, see
+        :func:`probability` (the numbers do not depend on it).
 
     Notes
     -----
@@ -37,12 +45,13 @@ class TrackDetectionObjective(Objective):
     name = "track_detection"
 
     def __init__(self, model: TargetModel, form: str | None = None, workers: int = 1,
-                 precision: str = "double"):
+                 precision: str = "double", spectra_bytes: int | None = None):
         form = form or model.detection_form
         check_form(form)
         check_precision(precision)
         self.model, self.form, self.workers = model, form, int(workers)
         self.precision = precision
+        self.spectra_bytes = check_spectra_bytes(spectra_bytes)
 
     def _check(self, phi, problem):
         K = self.model.n_intervals
@@ -58,7 +67,7 @@ class TrackDetectionObjective(Objective):
         phi = self._check(phi, problem)
         K = self.model.n_intervals
         return -probability(phi[:K], self.model, problem.grid, self.form, self.workers,
-                            self.precision)
+                            self.precision, self.spectra_bytes)
 
     def derivative(self, phi, u, problem):
         return self.value_and_derivative(phi, u, problem)[1:]
@@ -67,7 +76,8 @@ class TrackDetectionObjective(Objective):
         phi = self._check(phi, problem)
         K = self.model.n_intervals
         P, dP = probability_and_derivative(
-            phi[:K], self.model, problem.grid, self.form, self.workers, self.precision
+            phi[:K], self.model, problem.grid, self.form, self.workers, self.precision,
+            self.spectra_bytes,
         )
         g = np.zeros_like(phi)
         g[:K] = -dP

@@ -18,14 +18,14 @@ import numpy as np
 from adjointdoc._kernels import detection as kd
 from adjointdoc.choices import PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
-from adjointdoc.detection.kernels import spectra
+from adjointdoc.detection.kernels import SPECTRA_BYTES, spectra
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.transforms import irfft_rows, rfft_rows_into
 from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 
 __all__ = ["coverage", "direct_coverage", "probability", "probability_and_derivative",
-           "check_precision"]
+           "check_precision", "check_spectra_bytes"]
 
 
 @contextmanager
@@ -61,20 +61,63 @@ def check_precision(precision: str) -> None:
                           f"transforms (relative error < 1e-6)") from None
 
 
-def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str):
-    """The density series and spectra the sweep runs on, and whether phi is static.
+class _Kernels:
+    """The kernel planes of one sweep, kept between sweeps or transformed chunk by chunk.
+
+    The piece planes are held (and cached with the spectra) when they take at
+    most ``spectra_bytes``, or when they are already held; otherwise
+    :meth:`chunk` transforms those of each chunk of heading pairs into one
+    reused buffer. Both give the same numbers, bit for bit. The whole-stadium
+    planes of a static density are M times smaller and always kept.
+    """
+
+    def __init__(self, ks, static: bool, precision: str, spectra_bytes: int):
+        self._ks, self._precision = ks, precision
+        self.shape = ks.plane_shape(static)
+        self.dtype = np.dtype(np.float32 if precision == "single" else np.float64)
+        self.streamed = (not static and not ks.kept(precision)
+                         and ks.piece_nbytes(precision) > spectra_bytes)
+        self._planes = None if self.streamed else ks.planes(static, precision)
+        self._buf = None
+
+    def chunk(self, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Planes (re, im) of heading pairs ``j0 <= j < j1``, shape (j1 - j0, V, M, F)."""
+        if not self.streamed:
+            return self._planes[0][j0:j1], self._planes[1][j0:j1]
+        if self._buf is None or self._buf[0].shape[0] < j1 - j0:
+            shape = (j1 - j0, *self.shape[1:])
+            self._buf = (np.empty(shape, self.dtype), np.empty(shape, self.dtype))
+        return self._ks.pieces(j0, j1, self._precision, self._buf)
+
+
+def check_spectra_bytes(spectra_bytes) -> int:
+    """The memory budget of the kept kernel spectra, checked (``None``: the default)."""
+    if spectra_bytes is None:
+        return SPECTRA_BYTES
+    if isinstance(spectra_bytes, bool) or not isinstance(spectra_bytes, (int, np.integer)) \
+            or spectra_bytes < 0:
+        raise ConfigError(f"spectra_bytes={spectra_bytes!r} must be an integer >= 0 (bytes of "
+                          f"kernel spectra kept between sweeps; 0 transforms them in every "
+                          f"sweep, None is the default {SPECTRA_BYTES})")
+    return int(spectra_bytes)
+
+
+def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str,
+            spectra_bytes: int | None = None):
+    """The density series and kernel planes the sweep runs on, and whether phi is static.
 
     A static density meets the same kernel in all M intervals of every window, so
     its coverage is one correlation with the whole stadium, the same for every
     window: one interval against the summed spectra, with one window start.
     """
     check_precision(precision)
+    budget = check_spectra_bytes(spectra_bytes)
     phi, static = _density_series(phi_k, model, grid)
     ks = spectra(model, grid)
-    re, im = ks.planes(static, precision)
+    kernels = _Kernels(ks, static, precision, budget)
     if static:
-        return phi[None], re, im, np.zeros(1, dtype=np.int64), ks.shape, True
-    return phi, re, im, model.window_index, ks.shape, False
+        return phi[None], kernels, np.zeros(1, dtype=np.int64), ks.shape, True
+    return phi, kernels, model.window_index, ks.shape, False
 
 
 #: spectra transformed together (bytes): one spectrum at 128^2, so that a transform's
@@ -91,20 +134,22 @@ def _batch_rows(row_bytes: int) -> int:
     return max(1, _BATCH_BYTES // row_bytes)
 
 
-def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
-    """Yield ``(j0, j1, C)``: the coverage spectra of heading pairs ``j0 <= j < j1``.
+def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
+    """Yield ``(j0, j1, C, kr, ki)``: the coverage spectra of heading pairs ``j0 <= j < j1``.
 
     ``C`` has shape (j1 - j0, 2, n_speeds, n_windows, F): the spectra of the
     correlation sums ``c / dA`` of heading j (index 1 = 0) and of its opposite
     ``j + n/2`` (index 1 = 1). The buffer is reused by the next chunk and is at
     most the size of the density spectra and at most ``_CHUNK_BYTES`` (but one
     pair), so memory stays O(K grid) whatever the number of headings and speeds.
+    ``kr, ki`` are the chunk's kernel planes (:meth:`_Kernels.chunk`), valid
+    until the next chunk.
     """
     Kt, ny, nx = series.shape
-    J, V, _, F = re.shape
+    J, V, _, F = kernels.shape
     W = starts.size
     Py, Px = shape
-    real = re.dtype
+    real = kernels.dtype
     cplx = np.result_type(real, 1j)
     pr, pi = np.empty((Kt, F), dtype=real), np.empty((Kt, F), dtype=real)
     # in cache-sized batches through one small buffer: the complex spectra of the
@@ -124,8 +169,9 @@ def _coverage_chunks(series, re, im, starts, shape, workers, correlate):
     for j0 in range(0, J, nj):
         j1 = min(J, j0 + nj)
         C = buf[: j1 - j0]
-        correlate(pr, pi, re[j0:j1], im[j0:j1], starts, C)
-        yield j0, j1, C
+        kr, ki = kernels.chunk(j0, j1)
+        correlate(pr, pi, kr, ki, starts, C)
+        yield j0, j1, C, kr, ki
 
 
 def _row_batches(C, shape, ny, workers):
@@ -153,6 +199,7 @@ def coverage(
     grid: Grid,
     workers: int = 1,
     precision: str = "double",
+    spectra_bytes: int | None = None,
 ) -> np.ndarray:
     """Coverage factors by FFT for every window, heading, speed and start cell.
 
@@ -166,6 +213,8 @@ def coverage(
         Threads of scipy.fft and of the compiled frequency loops.
     precision : {"double", "single"}
         Arithmetic of the transforms and frequency loops, see :func:`probability`.
+    spectra_bytes : int, optional
+        See :func:`probability`.
 
     Returns
     -------
@@ -178,12 +227,14 @@ def coverage(
     periodic domain of size ``P >= n + max|offset|``, which makes the circular
     correlation equal the linear one for every start cell.
     """
-    series, re, im, starts, shape, static = _series(phi_k, model, grid, precision)
+    series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
+                                                     spectra_bytes)
     nh2 = model.heading.size // 2
     W = starts.size
     out = np.empty((W, 2 * nh2, model.speed.size, *grid.shape))
     with _threads(workers) as (correlate, _):
-        for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
+        for j0, j1, C, _, _ in _coverage_chunks(series, kernels, starts, shape, workers,
+                                                correlate):
             corr = np.empty((C.size // C.shape[-1], *grid.shape))
             for r0, r1, cb, _ in _row_batches(C, shape, grid.ny, workers):
                 corr[r0:r1] = cb[..., : grid.nx]
@@ -259,6 +310,7 @@ def probability(
     form: str | None = None,
     workers: int = 1,
     precision: str = "double",
+    spectra_bytes: int | None = None,
 ) -> float:
     """Track-detection probability P_t of a density series.
 
@@ -278,6 +330,13 @@ def probability(
         and frequency loops in float32 (the sums over cells and the final
         gradient transform stay float64): faster, with a relative error of
         P_t and of its derivative below 1e-6.
+    spectra_bytes : int, optional
+        Memory for the kernel spectra kept between calls (default
+        :data:`~adjointdoc.detection.kernels.SPECTRA_BYTES`, 256 MiB). Spectra
+        that need more are transformed again in every call, one chunk of
+        heading pairs at a time: the same numbers, bit for bit, with less
+        memory (at 256 cells a side in double precision, 62 MB at a time
+        instead of 500 MB) and about 0.3 s more per call there.
 
     Returns
     -------
@@ -291,7 +350,7 @@ def probability(
     the whole-stadium kernels and the heading weights summed over the windows.
     """
     form = form or model.detection_form
-    return _evaluate(phi_k, model, grid, form, workers, False, precision)[0]
+    return _evaluate(phi_k, model, grid, form, workers, False, precision, spectra_bytes)[0]
 
 
 def probability_and_derivative(
@@ -301,6 +360,7 @@ def probability_and_derivative(
     form: str | None = None,
     workers: int = 1,
     precision: str = "double",
+    spectra_bytes: int | None = None,
 ) -> tuple[float, np.ndarray]:
     """P_t and its exact derivative with respect to every density entry.
 
@@ -312,6 +372,8 @@ def probability_and_derivative(
     form : {"poisson", "binomial"}, optional
     workers : int
     precision : {"double", "single"}
+        See :func:`probability`.
+    spectra_bytes : int, optional
         See :func:`probability`.
 
     Returns
@@ -333,15 +395,17 @@ def probability_and_derivative(
     over k directly.
     """
     form = form or model.detection_form
-    return _evaluate(phi_k, model, grid, form, workers, True, precision)
+    return _evaluate(phi_k, model, grid, form, workers, True, precision, spectra_bytes)
 
 
-def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
+def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
+              spectra_bytes=None):
     """Forward sweep over chunks of heading pairs and, if ``want_grad``, the transposed sweep."""
     check_form(form)
-    series, re, im, starts, shape, static = _series(phi_k, model, grid, precision)
+    series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
+                                                     spectra_bytes)
     w = _static_weights(model, grid) if static else _quadrature_weights(model, grid)
-    Kt, F = series.shape[0], re.shape[-1]
+    Kt, F = series.shape[0], kernels.shape[-1]
     Py, Px = shape
     ny, nx = grid.shape
     nh2 = model.heading.size // 2
@@ -355,7 +419,8 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
     # whole sweep; one per batch costs about 1 us, against 43 us for the exp)
     quiet = np.errstate(over="ignore") if form == "poisson" else nullcontext()
     with _threads(workers) as (correlate, convolve), quiet:
-        for j0, j1, C in _coverage_chunks(series, re, im, starts, shape, workers, correlate):
+        for j0, j1, C, kr, ki in _coverage_chunks(series, kernels, starts, shape, workers,
+                                                  correlate):
             # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
             wc = np.stack([w[:, j0:j1], w[:, j0 + nh2 : j1 + nh2]], axis=1)  # (W, 2, nj, V)
             wc = np.ascontiguousarray(wc.transpose(2, 1, 3, 0)).reshape(-1)
@@ -376,7 +441,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double"):
                 if want_grad:
                     rfft_rows_into(rows, Cb, Px, workers)
             if want_grad:
-                convolve(C, re[j0:j1], im[j0:j1], starts, grad_hat)
+                convolve(C, kr, ki, starts, grad_hat)
     if not want_grad:
         return P, None
     dP = np.empty((Kt, ny, nx))

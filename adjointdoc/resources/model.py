@@ -8,6 +8,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import scipy.fft as sfft
+
+from adjointdoc.detection.kernels import SPECTRA_BYTES
+from adjointdoc.detection.sweep import _CHUNK_BYTES
 from adjointdoc.errors import ValidationError
 from adjointdoc.methods import COSTS
 from adjointdoc.resources.limits import GB, Item
@@ -73,6 +77,11 @@ def _ceil(x: float) -> float:
     return math.ceil(x) if math.isfinite(x) else math.inf
 
 
+def _fast_len(n: float) -> float:
+    """scipy.fft's fast real-transform length at or above n (n itself past 2^40 cells)."""
+    return float(sfft.next_fast_len(math.ceil(n), real=True)) if 1 <= n < 2.0**40 else n
+
+
 def _log2(n: float) -> float:
     return math.log2(n) if 1 < n < math.inf else (math.inf if n == math.inf else 1.0)
 
@@ -110,10 +119,21 @@ class _Sizes:
         self.kernel_cells = ((L + 2 * r) / dx + 2) * ((L + 2 * r) / dy + 2)
         ext_x = min(self.nx - 1, (L + r) / dx + 1)
         ext_y = min(self.ny - 1, (L + r) / dy + 1)
-        self.N = (self.ny + ext_y) * (self.nx + ext_x)  # padded FFT domain
-        self.Fx = (self.ny + ext_y) * ((self.nx + ext_x) / 2 + 1)
+        # the padded FFT domain, rounded up to the transform's fast length as the sweep does
+        py, px = _fast_len(self.ny + ext_y), _fast_len(self.nx + ext_x)
+        self.N = py * px
+        self.Fx = py * (math.floor(px / 2) + 1 if math.isfinite(px) else px)
         self.half = self.nh / 2 * self.nv  # kernels stored: headings j < n_headings / 2
         self.effort = f.get("control_effort", 0.0) > 0
+        # the piece spectra are kept if they fit in the budget, else every sweep
+        # transforms those of one chunk of heading pairs at a time (the sweep's rule)
+        self.spectra_bytes = _C16 * self.half * self.M * self.Fx
+        self.streamed = self.spectra_bytes > SPECTRA_BYTES
+        if self.streamed:
+            pair = 2 * self.nv * self.W * self.Fx * _C16  # one pair's coverage spectra
+            nj = max(1.0, min(self.nh / 2, math.floor(
+                min(self.K * self.Fx * _C16, _CHUNK_BYTES) / pair)))
+            self.spectra_bytes = _C16 * nj * self.nv * self.M * self.Fx
 
 
 def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
@@ -125,8 +145,9 @@ def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
              4 * _F8 * z.W * z.p * z.nh, ("heading_modes", "n_headings", "horizon_hours")),
         Item(f"speed quadrature ({z.nv:.4g} x {z.nv:.4g} eigenproblem)",
              3 * _F8 * z.nv**2, ("n_speeds",)),
-        Item(f"kernel spectra ({z.half:.4g} kernels x {z.M:.4g} pieces x {z.Fx:.4g} "
-             f"frequencies, complex)", _C16 * z.half * z.M * z.Fx + _F8 * z.M * z.N, kern),
+        Item(f"kernel spectra ({'one chunk of ' if z.streamed else ''}{z.half:.4g} kernels x "
+             f"{z.M:.4g} pieces x {z.Fx:.4g} frequencies, complex)",
+             z.spectra_bytes + _F8 * z.M * z.N, kern),
         Item(f"rasterised kernels ({z.half:.4g} kernels x {z.M:.4g} pieces x "
              f"{z.kernel_cells:.4g} cells)", _F8 * z.half * z.M * z.kernel_cells, kern),
         Item(f"kernel rasterisation ({z.kernel_cells:.4g} cells x {z.S2:.4g} sub-samples)",
@@ -154,6 +175,8 @@ def _detection_items(z: _Sizes, evaluations: float, gradient: bool,
                 g * _C16 * z.K * z.Fx + _F8 * z.K * z.N
                 + 4 * _F8 * z.W * z.N + 4 * _C16 * z.W * z.Fx + 2 * _F8 * z.W * z.C, dkeys)]
     ffts = g * z.K + 2 * g * z.W * z.half
+    if z.streamed:  # the kernel spectra, transformed again by every sweep
+        ffts += z.half * z.M
     work = [
         Item(f"detection FFTs ({evaluations:.4g} evaluations x {ffts:.4g} FFTs of "
              f"{z.N:.4g} points)", evaluations * ffts * z.N * _log2(z.N), dkeys, NS_FFT),
