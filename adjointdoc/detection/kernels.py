@@ -29,7 +29,7 @@ __all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra", "SPECT
 #: the piece spectra are kept between sweeps when they take at most this many bytes
 #: in the sweep's arithmetic: 125 MB at 128 cells a side are kept, the 500 MB at 256
 #: (double) are transformed again by every sweep, one chunk of heading pairs at a
-#: time, from the rasterised kernels (22 MB): the same numbers, bit for bit
+#: time, from the rasterised kernels (3 MB): the same numbers, bit for bit
 SPECTRA_BYTES = 1 << 28
 
 
@@ -81,6 +81,16 @@ def _piece_box(theta, V, r, dt, M, dx, dy):
 
 def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
     """Rasterise the M stadium pieces on the cell offsets (see :func:`piece_kernels`)."""
+    counts, n, origin = _piece_counts(theta, V, r, dt, M, dx, dy, S)
+    return counts / n, origin
+
+
+def _piece_counts(theta, V, r, dt, M, dx, dy, S):
+    """Sub-samples of each cell inside each piece, shape (M, by, bx), of ``n = S*S``.
+
+    The counts are kept in the smallest unsigned type that holds n (a byte
+    for the default S = 6), an eighth of the float kernel ``counts / n``.
+    """
     c, s = np.cos(theta), np.sin(theta)
     L = V * dt * M
     iy, ix = _piece_box(theta, V, r, dt, M, dx, dy)
@@ -96,8 +106,8 @@ def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
         (np.arange(by)[:, None] * bx + np.arange(bx)[None, :])[..., None], (by, bx, n)
     )
     key = piece * (by * bx) + cell
-    counts = np.bincount(key[inside], minlength=M * by * bx).astype(float)
-    return counts.reshape(M, by, bx) / n, (int(iy[0]), int(ix[0]))
+    counts = np.bincount(key[inside], minlength=M * by * bx).astype(np.min_scalar_type(n))
+    return counts.reshape(M, by, bx), n, (int(iy[0]), int(ix[0]))
 
 
 def _kernel_args(model: TargetModel, grid: Grid, i_heading: int, i_speed: int) -> tuple:
@@ -143,8 +153,9 @@ class KernelSpectra:
             sfft.next_fast_len(grid.nx + int(ext_x), real=True),
         )
         self._planes: dict[tuple[bool, str], tuple[np.ndarray, np.ndarray]] = {}
-        # the rasterised kernels, kept only once a sweep transforms them chunk by chunk
-        self._raster: dict[tuple[int, int], tuple[np.ndarray, tuple[int, int]]] = {}
+        # the rasterised kernels (as sub-sample counts), kept only once a sweep
+        # transforms them chunk by chunk
+        self._raster: dict[tuple[int, int], tuple[np.ndarray, int, tuple[int, int]]] = {}
 
     def plane_shape(self, static: bool) -> tuple[int, int, int, int]:
         """Shape (heading pairs, speeds, pieces, F) of :meth:`planes`; one piece if static."""
@@ -202,7 +213,8 @@ class KernelSpectra:
 
         Notes
         -----
-        A chunk is transformed from the rasterised kernels (kept: a few MB),
+        A chunk is transformed from the rasterised kernels (kept as sub-sample
+        counts: 3 MB at 256 cells a side),
         or rounded from the double planes if those are held. This is what lets
         a sweep at 256 cells a side run in double precision with 62 MB of
         spectra at a time instead of 500 MB, for about 0.3 s per sweep.
@@ -231,10 +243,11 @@ class KernelSpectra:
         """
         raster = self._raster.get((j, v))
         if raster is None:
-            raster = _piece_kernels(*self._args[(j, v)])
+            raster = _piece_counts(*self._args[(j, v)])
             if keep:
                 self._raster[(j, v)] = raster
-        K, (oy, ox) = raster
+        counts, n, (oy, ox) = raster
+        K = counts / n  # float64, as piece_kernels gives it
         Py, Px = self.shape
         rows, block = _placed_rows(K, oy, ox, *self._n, Py, Px)
         M = K.shape[0]
