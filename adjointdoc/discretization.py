@@ -16,7 +16,11 @@ __all__ = ["Discretization", "POSITIVITY_LIMIT", "PARALLEL_MIN_CELLS"]
 
 #: largest CFL number (outflow rate times dt) that keeps phi >= 0
 POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
-#: cells above which the threaded kernels pay (at 128^2 the serial kernels were faster)
+#: cells above which the threads are the default. At 128^2 they paid on 2 free cores
+#: (one J + dJ of the paper's functional 0.81 times the serial time; the paper run's
+#: solve 49.0 and 51.1 s against 55.5 s) but not reliably: one threaded solve took
+#: 120 s on the shared machine, and with the other core busy threads lost at every
+#: size (1.1-1.6x at 128^2). Below 128^2 they lost on free cores too
 PARALLEL_MIN_CELLS = 200 * 200
 
 
