@@ -381,14 +381,14 @@ def test_memory_estimate_follows_the_kernel_spectra_budget(monkeypatch):
     assert item(streamed, "detection FFTs", True) > item(kept, "detection FFTs", True)
     model, grid = TargetModel.from_scenario(sc), sc.grid
     seen = []
-    chunk = sweep._Kernels.chunk
+    chunk = sweep.SweepPlanes.chunk
 
     def spy(self, j0, j1):
         out = chunk(self, j0, j1)
         seen.append(self._buf[0].nbytes + self._buf[1].nbytes)
         return out
 
-    monkeypatch.setattr(sweep._Kernels, "chunk", spy)
+    monkeypatch.setattr(sweep.SweepPlanes, "chunk", spy)
     phi = np.full((model.n_intervals, *grid.shape), 1.0 / grid.area)
     probability_and_derivative(phi, model, grid, spectra_bytes=0)
     whole = spectra(model, grid).piece_nbytes("double")

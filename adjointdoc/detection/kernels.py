@@ -19,12 +19,14 @@ import numpy as np
 import scipy.fft as sfft
 
 from adjointdoc._kernels import detection as kd
+from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 
 if TYPE_CHECKING:  # pragma: no cover
     from adjointdoc.detection.model import TargetModel
 
-__all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra", "SPECTRA_BYTES"]
+__all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra", "SweepPlanes",
+           "SPECTRA_BYTES", "check_spectra_bytes"]
 
 #: the piece spectra are kept between sweeps when they take at most this many bytes
 #: in the sweep's arithmetic: 125 MB at 128 cells a side are kept, the 500 MB at 256
@@ -354,6 +356,66 @@ def piece_kernels(model: TargetModel, grid: Grid, i_heading: int,
         by, bx = K.shape[1:]
         return K[:, ::-1, ::-1].copy(), (-(oy + by - 1), -(ox + bx - 1))
     return _piece_kernels(*_kernel_args(model, grid, i_heading, i_speed))
+
+
+class SweepPlanes:
+    """The kernel planes of one sweep, kept between sweeps or transformed chunk by chunk.
+
+    The piece planes are held (and cached with the spectra) when they take at
+    most ``spectra_bytes``, or when they are already held; otherwise
+    :meth:`chunk` transforms those of each chunk of heading pairs into one
+    reused buffer. Both give the same numbers, bit for bit. The whole-stadium
+    planes of a static density are M times smaller and always kept.
+
+    Parameters
+    ----------
+    ks : KernelSpectra
+        The spectra of the sweep's (model, grid).
+    static : bool
+        Whole-stadium planes (a static density) instead of the pieces.
+    precision : {"double", "single"}
+    spectra_bytes : int
+        The budget for kept piece planes (see :data:`SPECTRA_BYTES`).
+
+    Attributes
+    ----------
+    shape : (int, int, int, int)
+        (heading pairs, speeds, pieces, F) of the whole set of planes.
+    dtype : numpy.dtype
+        float64 or float32.
+    streamed : bool
+        Whether :meth:`chunk` transforms the planes instead of slicing kept ones.
+    """
+
+    def __init__(self, ks: KernelSpectra, static: bool, precision: str, spectra_bytes: int):
+        self._ks, self._precision = ks, precision
+        self.shape = ks.plane_shape(static)
+        self.dtype = np.dtype(np.float32 if precision == "single" else np.float64)
+        self.streamed = (not static and not ks.kept(precision)
+                         and ks.piece_nbytes(precision) > spectra_bytes)
+        self._planes = None if self.streamed else ks.planes(static, precision)
+        self._buf = None
+
+    def chunk(self, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Planes (re, im) of heading pairs ``j0 <= j < j1``, shape (j1 - j0, V, M, F)."""
+        if not self.streamed:
+            return self._planes[0][j0:j1], self._planes[1][j0:j1]
+        if self._buf is None or self._buf[0].shape[0] < j1 - j0:
+            shape = (j1 - j0, *self.shape[1:])
+            self._buf = (np.empty(shape, self.dtype), np.empty(shape, self.dtype))
+        return self._ks.pieces(j0, j1, self._precision, self._buf)
+
+
+def check_spectra_bytes(spectra_bytes) -> int:
+    """The memory budget of the kept kernel spectra, checked (``None``: the default)."""
+    if spectra_bytes is None:
+        return SPECTRA_BYTES
+    if isinstance(spectra_bytes, bool) or not isinstance(spectra_bytes, (int, np.integer)) \
+            or spectra_bytes < 0:
+        raise ConfigError(f"spectra_bytes={spectra_bytes!r} must be an integer >= 0 (bytes of "
+                          f"kernel spectra kept between sweeps; 0 transforms them in every "
+                          f"sweep, None is the default {SPECTRA_BYTES})")
+    return int(spectra_bytes)
 
 
 #: spectra per live target model, then per grid: the model is frozen data, so its

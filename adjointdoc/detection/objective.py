@@ -5,13 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from adjointdoc.detection.function import check_form
+from adjointdoc.detection.kernels import check_spectra_bytes
 from adjointdoc.detection.model import TargetModel
-from adjointdoc.detection.sweep import (
-    check_precision,
-    check_spectra_bytes,
-    probability,
-    probability_and_derivative,
-)
+from adjointdoc.detection.sweep import check_precision, probability, probability_and_derivative
 from adjointdoc.errors import ValidationError
 from adjointdoc.objectives import Objective
 

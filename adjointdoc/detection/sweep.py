@@ -18,14 +18,14 @@ import numpy as np
 from adjointdoc._kernels import detection as kd
 from adjointdoc.choices import PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
-from adjointdoc.detection.kernels import SPECTRA_BYTES, spectra
+from adjointdoc.detection.kernels import SweepPlanes, check_spectra_bytes, spectra
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.transforms import irfft_rows, rfft_rows_into
 from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 
 __all__ = ["coverage", "direct_coverage", "probability", "probability_and_derivative",
-           "check_precision", "check_spectra_bytes"]
+           "check_precision", "pairs_per_chunk"]
 
 
 @contextmanager
@@ -61,47 +61,6 @@ def check_precision(precision: str) -> None:
                           f"transforms (relative error < 1e-6)") from None
 
 
-class _Kernels:
-    """The kernel planes of one sweep, kept between sweeps or transformed chunk by chunk.
-
-    The piece planes are held (and cached with the spectra) when they take at
-    most ``spectra_bytes``, or when they are already held; otherwise
-    :meth:`chunk` transforms those of each chunk of heading pairs into one
-    reused buffer. Both give the same numbers, bit for bit. The whole-stadium
-    planes of a static density are M times smaller and always kept.
-    """
-
-    def __init__(self, ks, static: bool, precision: str, spectra_bytes: int):
-        self._ks, self._precision = ks, precision
-        self.shape = ks.plane_shape(static)
-        self.dtype = np.dtype(np.float32 if precision == "single" else np.float64)
-        self.streamed = (not static and not ks.kept(precision)
-                         and ks.piece_nbytes(precision) > spectra_bytes)
-        self._planes = None if self.streamed else ks.planes(static, precision)
-        self._buf = None
-
-    def chunk(self, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
-        """Planes (re, im) of heading pairs ``j0 <= j < j1``, shape (j1 - j0, V, M, F)."""
-        if not self.streamed:
-            return self._planes[0][j0:j1], self._planes[1][j0:j1]
-        if self._buf is None or self._buf[0].shape[0] < j1 - j0:
-            shape = (j1 - j0, *self.shape[1:])
-            self._buf = (np.empty(shape, self.dtype), np.empty(shape, self.dtype))
-        return self._ks.pieces(j0, j1, self._precision, self._buf)
-
-
-def check_spectra_bytes(spectra_bytes) -> int:
-    """The memory budget of the kept kernel spectra, checked (``None``: the default)."""
-    if spectra_bytes is None:
-        return SPECTRA_BYTES
-    if isinstance(spectra_bytes, bool) or not isinstance(spectra_bytes, (int, np.integer)) \
-            or spectra_bytes < 0:
-        raise ConfigError(f"spectra_bytes={spectra_bytes!r} must be an integer >= 0 (bytes of "
-                          f"kernel spectra kept between sweeps; 0 transforms them in every "
-                          f"sweep, None is the default {SPECTRA_BYTES})")
-    return int(spectra_bytes)
-
-
 def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str,
             spectra_bytes: int | None = None):
     """The density series and kernel planes the sweep runs on, and whether phi is static.
@@ -114,7 +73,7 @@ def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str,
     budget = check_spectra_bytes(spectra_bytes)
     phi, static = _density_series(phi_k, model, grid)
     ks = spectra(model, grid)
-    kernels = _Kernels(ks, static, precision, budget)
+    kernels = SweepPlanes(ks, static, precision, budget)
     if static:
         return phi[None], kernels, np.zeros(1, dtype=np.int64), ks.shape, True
     return phi, kernels, model.window_index, ks.shape, False
@@ -127,6 +86,15 @@ _BATCH_BYTES = 1 << 19
 #: cells a side two pairs in double precision are 125 MB, one pair 62 MB, which
 #: lowers the peak and was faster too (1.63 against 1.84 s for the sweep)
 _CHUNK_BYTES = 1 << 25
+
+
+def pairs_per_chunk(J, V, W, Kt, F, itemsize):
+    """Heading pairs whose coverage spectra one chunk of the sweep holds.
+
+    At most the density spectra's size and ``_CHUNK_BYTES``, but one pair at
+    least. Works on floats too (the resource estimate's sizes, ``inf`` included).
+    """
+    return max(1, min(J, min(Kt * F * itemsize, _CHUNK_BYTES) // (2 * V * W * F * itemsize)))
 
 
 def _batch_rows(row_bytes: int) -> int:
@@ -142,7 +110,7 @@ def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
     ``j + n/2`` (index 1 = 1). The buffer is reused by the next chunk and is at
     most the size of the density spectra and at most ``_CHUNK_BYTES`` (but one
     pair), so memory stays O(K grid) whatever the number of headings and speeds.
-    ``kr, ki`` are the chunk's kernel planes (:meth:`_Kernels.chunk`), valid
+    ``kr, ki`` are the chunk's kernel planes (:meth:`SweepPlanes.chunk`), valid
     until the next chunk.
     """
     Kt, ny, nx = series.shape
@@ -162,9 +130,7 @@ def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
         x = series[r0:r1].astype(real, copy=False)
         Phi = rfft_rows_into(x, Y[: r1 - r0], Px, workers, pad)
         kd.split(Phi, pr[r0:r1], pi[r0:r1])
-    # at most the density spectra's size and _CHUNK_BYTES, but one pair at least
-    item = np.dtype(cplx).itemsize
-    nj = max(1, min(J, min(Kt * F * item, _CHUNK_BYTES) // (2 * V * W * F * item)))
+    nj = int(pairs_per_chunk(J, V, W, Kt, F, np.dtype(cplx).itemsize))
     buf = np.empty((nj, 2, V, W, F), dtype=cplx)
     for j0 in range(0, J, nj):
         j1 = min(J, j0 + nj)

@@ -11,7 +11,7 @@ from typing import Any
 import scipy.fft as sfft
 
 from adjointdoc.detection.kernels import SPECTRA_BYTES
-from adjointdoc.detection.sweep import _CHUNK_BYTES
+from adjointdoc.detection.sweep import pairs_per_chunk
 from adjointdoc.errors import ValidationError
 from adjointdoc.methods import COSTS
 from adjointdoc.resources.limits import GB, Item
@@ -130,9 +130,7 @@ class _Sizes:
         self.spectra_bytes = _C16 * self.half * self.M * self.Fx
         self.streamed = self.spectra_bytes > SPECTRA_BYTES
         if self.streamed:
-            pair = 2 * self.nv * self.W * self.Fx * _C16  # one pair's coverage spectra
-            nj = max(1.0, min(self.nh / 2, math.floor(
-                min(self.K * self.Fx * _C16, _CHUNK_BYTES) / pair)))
+            nj = pairs_per_chunk(self.nh / 2, self.nv, self.W, self.K, self.Fx, _C16)
             self.spectra_bytes = _C16 * nj * self.nv * self.M * self.Fx
 
 
