@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from adjointdoc.errors import NumericalError, ValidationError
+from adjointdoc.errors import NumericalError, check_count
 from adjointdoc.objectives import Objective
 from adjointdoc.transport import TransportProblem
 
@@ -176,14 +176,11 @@ class ReducedFunctional:
 
     def __init__(self, problem: TransportProblem, phi0: np.ndarray, objective: Objective, *,
                  store_bytes: int = STORE_BYTES):
-        if isinstance(store_bytes, bool) or not isinstance(store_bytes, int | np.integer) \
-                or store_bytes < 0:
-            raise ValidationError(f"store_bytes={store_bytes!r} must be an integer >= 0 "
-                                  f"(bytes for the kept substeps; 0 recomputes them)")
+        self.store_bytes = check_count("store_bytes", store_bytes,
+                                       "bytes for the kept substeps; 0 recomputes them")
         self.problem = problem
         self.phi0 = problem.check_density(phi0)
         self.objective = objective
-        self.store_bytes = int(store_bytes)
         self.n_forward = 0
         self.n_backward = 0
         self._cache_u: np.ndarray | None = None

@@ -8,6 +8,7 @@ Messages name the parameter, the value, the allowed range and the fix.
 from __future__ import annotations
 
 import difflib
+import numbers
 
 __all__ = [
     "AdjointdocError",
@@ -19,6 +20,7 @@ __all__ = [
     "OutputError",
     "ResourceError",
     "did_you_mean",
+    "check_count",
 ]
 
 
@@ -69,3 +71,15 @@ class ResourceError(ValidationError):
     Raised before anything is allocated; the message names the key that drives
     the cost, the estimate, the limit and the option that raises it.
     """
+
+
+def check_count(name: str, value, meaning: str, error: type[Exception] | None = None,
+                fix: str = "") -> int:
+    """``value`` as an int if it is an integer >= 0 (not a bool), else ``error``.
+
+    The message reads ``"{name}={value!r} must be an integer >= 0 ({meaning}){fix}"``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise (error or ValidationError)(
+            f"{name}={value!r} must be an integer >= 0 ({meaning}){fix}")
+    return int(value)

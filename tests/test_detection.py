@@ -659,6 +659,31 @@ def test_streamed_kernel_spectra_give_the_same_numbers(precision):
     assert probability(phi, model, grid, precision=precision, spectra_bytes=0) == P1
 
 
+def test_streamed_spectra_in_one_pair_chunks(monkeypatch):
+    """Streamed spectra, one heading pair per chunk (the chunk buffer reused), as kept ones.
+
+    On scipy.fft the chunkings agree bit for bit (see the chunk test above).
+    """
+    import adjointdoc.detection.sweep as sweep
+    from adjointdoc.detection.kernels import spectra
+
+    sc = small_scenario(n_headings=8, n_speeds=2, horizon_hours=4.0, window_hours=2.0,
+                        window_stride_intervals=4)
+    model, grid = TargetModel.from_scenario(sc), sc.grid
+    phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
+    with transforms.use_backend("scipy"):
+        monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)
+        P0, d0 = probability_and_derivative(phi, model, grid, spectra_bytes=0)
+        c0 = coverage(phi, model, grid, spectra_bytes=0)
+        assert not spectra(model, grid).kept("double")  # streamed, not kept
+        monkeypatch.undo()
+        P1, d1 = probability_and_derivative(phi, model, grid)
+        c1 = coverage(phi, model, grid)
+    assert P0 == P1
+    np.testing.assert_array_equal(d0, d1)
+    np.testing.assert_array_equal(c0, c1)
+
+
 def test_kernel_spectra_equal_the_padded_rfft2():
     """The pruned kernel transform (the x pass on the kernel's rows only) is rfft2, bit for bit."""
     import scipy.fft as sfft
@@ -673,8 +698,12 @@ def test_kernel_spectra_equal_the_padded_rfft2():
     for j in range(4):
         for v in range(2):
             K, (oy, ox) = kk.piece_kernels(model, grid, j, v)
-            pad = np.zeros((K.shape[0], Py, Px))
-            kk._place(pad, K, oy, ox, grid.ny, grid.nx)
+            pad = np.zeros((K.shape[0], Py, Px))  # offset d at index d mod P, |d| < n
+            for a in range(K.shape[1]):
+                for b in range(K.shape[2]):
+                    dy, dx = oy + a, ox + b
+                    if abs(dy) < grid.ny and abs(dx) < grid.nx:
+                        pad[:, dy % Py, dx % Px] += K[:, a, b]
             ref = sfft.rfft2(pad).reshape(K.shape[0], -1)
             np.testing.assert_array_equal(re[j, v], ref.real)
             np.testing.assert_array_equal(im[j, v], ref.imag)

@@ -19,7 +19,8 @@ import numpy as np
 import scipy.fft as sfft
 
 from adjointdoc._kernels import detection as kd
-from adjointdoc.errors import ConfigError
+from adjointdoc.detection.transforms import batch_rows
+from adjointdoc.errors import ConfigError, check_count
 from adjointdoc.grid import Grid
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -205,8 +206,7 @@ class KernelSpectra:
         j0, j1 : int
         precision : {"double", "single"}
         out : (ndarray, ndarray), each shape (>= j1 - j0, n_speeds, M, F)
-            Real planes of the arithmetic of ``precision``, overwritten (unless
-            the planes are kept, whose slices are returned instead).
+            Real planes of the arithmetic of ``precision``, overwritten.
 
         Returns
         -------
@@ -215,31 +215,25 @@ class KernelSpectra:
 
         Notes
         -----
-        A chunk is transformed from the rasterised kernels (kept as sub-sample
-        counts: 3 MB at 256 cells a side),
-        or rounded from the double planes if those are held. This is what lets
+        A chunk is transformed from the rasterised kernels, kept as sub-sample
+        counts (3 MB at 256 cells a side); kept planes are sliced by
+        :class:`SweepPlanes` instead. This is what lets
         a sweep at 256 cells a side run in double precision with 62 MB of
         spectra at a time instead of 500 MB, for about 0.3 s per sweep.
         """
-        kept = self._planes.get((False, precision))
-        if kept is not None:
-            return kept[0][j0:j1], kept[1][j0:j1]
         re, im = out[0][: j1 - j0], out[1][: j1 - j0]
-        double = self._planes.get((False, "double"))
         for jj, j in enumerate(range(j0, j1)):
             for v in range(self._V):
-                if double is not None:
-                    re[jj, v], im[jj, v] = double[0][j, v], double[1][j, v]
-                    continue
-                for m0, m1, Z in self._spectra(j, v, _batch(*self.shape), keep=True):
+                for m0, m1, Z in self._spectra(j, v, keep=True):
                     _split(Z, re[jj, v, m0:m1], im[jj, v, m0:m1])
         return re, im
 
-    def _spectra(self, j: int, v: int, batch: int, keep: bool = False):
+    def _spectra(self, j: int, v: int, keep: bool = False, whole: bool = False):
         """Yield ``(m0, m1, Z)``: spectra of pieces ``m0 <= m < m1`` of pair j, speed v.
 
-        ``Z`` (m1 - m0, F) is complex128, in a scratch of ``batch`` spectra that
-        the next batch overwrites. The x pass transforms only the rows the
+        ``Z`` (m1 - m0, F) is complex128, in a scratch of a batch of spectra
+        (:func:`batch_rows`, or all M with ``whole``) that the next batch
+        overwrites. The x pass transforms only the rows the
         kernel touches (the others are zero and transform to zero); with
         ``keep`` the rasterised kernel is kept for the next call.
         """
@@ -253,7 +247,9 @@ class KernelSpectra:
         Py, Px = self.shape
         rows, block = _placed_rows(K, oy, ox, *self._n, Py, Px)
         M = K.shape[0]
-        Y = np.empty((min(batch, M), Py, Px // 2 + 1), dtype=np.complex128)
+        F = Py * (Px // 2 + 1)
+        Y = np.empty((M if whole else min(batch_rows(16 * F), M), Py, Px // 2 + 1),
+                     dtype=np.complex128)
         for m0 in range(0, M, Y.shape[0]):
             m1 = min(M, m0 + Y.shape[0])
             y = Y[: m1 - m0]
@@ -276,10 +272,10 @@ class KernelSpectra:
         im = np.empty_like(re)
         for j, v in self._args:
             if static:  # summed over all pieces at once, as the pieces' planes are
-                (_, _, Z), = self._spectra(j, v, M)
+                (_, _, Z), = self._spectra(j, v, whole=True)
                 _split(Z.sum(axis=0, keepdims=True), re[j, v], im[j, v])
             else:
-                for m0, m1, Z in self._spectra(j, v, _batch(Py, Px)):
+                for m0, m1, Z in self._spectra(j, v):
                     _split(Z, re[j, v, m0:m1], im[j, v, m0:m1])
         return re, im
 
@@ -294,11 +290,6 @@ def _split(Z: np.ndarray, re: np.ndarray, im: np.ndarray) -> None:
         kd.split(Z, re, im)
     else:
         re[...], im[...] = Z.real, Z.imag
-
-
-def _batch(Py: int, Px: int) -> int:
-    """Piece spectra transformed together: about 2 MiB (one at 256 cells a side)."""
-    return max(1, (1 << 21) // (16 * Py * (Px // 2 + 1)))
 
 
 def _placed_rows(K: np.ndarray, oy: int, ox: int, ny: int, nx: int, Py: int,
@@ -319,17 +310,6 @@ def _placed_rows(K: np.ndarray, oy: int, ox: int, ny: int, nx: int, Py: int,
     block = np.zeros((K.shape[0], int(ky.sum()), Px))
     block[:, :, jx[kx] % Px] = K[:, ky][:, :, kx]
     return jy[ky] % Py, block
-
-
-def _place(pad: np.ndarray, K: np.ndarray, oy: int, ox: int, ny: int, nx: int) -> None:
-    """Write kernel offsets d (clipped to |d| < n) at index d mod P of ``pad``."""
-    Py, Px = pad.shape[-2:]
-    by, bx = K.shape[1:]
-    jy = np.arange(by) + oy
-    jx = np.arange(bx) + ox
-    ky, kx = np.abs(jy) < ny, np.abs(jx) < nx
-    sub = K[:, ky][:, :, kx]
-    pad[:, (jy[ky] % Py)[:, None], (jx[kx] % Px)[None, :]] += sub
 
 
 def piece_kernels(model: TargetModel, grid: Grid, i_heading: int,
@@ -410,12 +390,9 @@ def check_spectra_bytes(spectra_bytes) -> int:
     """The memory budget of the kept kernel spectra, checked (``None``: the default)."""
     if spectra_bytes is None:
         return SPECTRA_BYTES
-    if isinstance(spectra_bytes, bool) or not isinstance(spectra_bytes, (int, np.integer)) \
-            or spectra_bytes < 0:
-        raise ConfigError(f"spectra_bytes={spectra_bytes!r} must be an integer >= 0 (bytes of "
-                          f"kernel spectra kept between sweeps; 0 transforms them in every "
-                          f"sweep, None is the default {SPECTRA_BYTES})")
-    return int(spectra_bytes)
+    return check_count("spectra_bytes", spectra_bytes,
+                       f"bytes of kernel spectra kept between sweeps; 0 transforms them in "
+                       f"every sweep, None is the default {SPECTRA_BYTES}", ConfigError)
 
 
 #: spectra per live target model, then per grid: the model is frozen data, so its

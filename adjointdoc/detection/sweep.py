@@ -20,7 +20,7 @@ from adjointdoc.choices import PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
 from adjointdoc.detection.kernels import SweepPlanes, check_spectra_bytes, spectra
 from adjointdoc.detection.model import TargetModel
-from adjointdoc.detection.transforms import irfft_rows, rfft_rows_into
+from adjointdoc.detection.transforms import batch_rows, irfft_rows, rfft_rows_into
 from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 
@@ -79,9 +79,6 @@ def _series(phi_k: np.ndarray, model: TargetModel, grid: Grid, precision: str,
     return phi, kernels, model.window_index, ks.shape, False
 
 
-#: spectra transformed together (bytes): one spectrum at 128^2, so that a transform's
-#: passes stay in a core's 2 MiB L2 (nine spectra, 3.9 MB, went out to the L3)
-_BATCH_BYTES = 1 << 19
 #: the coverage spectra of one chunk of heading pairs, at most (bytes): at 256
 #: cells a side two pairs in double precision are 125 MB, one pair 62 MB, which
 #: lowers the peak and was faster too (1.63 against 1.84 s for the sweep)
@@ -95,11 +92,6 @@ def pairs_per_chunk(J, V, W, Kt, F, itemsize):
     least. Works on floats too (the resource estimate's sizes, ``inf`` included).
     """
     return max(1, min(J, min(Kt * F * itemsize, _CHUNK_BYTES) // (2 * V * W * F * itemsize)))
-
-
-def _batch_rows(row_bytes: int) -> int:
-    """Spectra per batch of the transforms (at least one)."""
-    return max(1, _BATCH_BYTES // row_bytes)
 
 
 def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
@@ -122,7 +114,7 @@ def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
     pr, pi = np.empty((Kt, F), dtype=real), np.empty((Kt, F), dtype=real)
     # in cache-sized batches through one small buffer: the complex spectra of the
     # whole series are never formed
-    nb = _batch_rows(Py * (Px // 2 + 1) * np.dtype(cplx).itemsize)
+    nb = batch_rows(Py * (Px // 2 + 1) * np.dtype(cplx).itemsize)
     Y = np.empty((min(nb, Kt), Py, Px // 2 + 1), dtype=cplx)
     pad = np.zeros((min(nb, Kt), ny, Px), dtype=real)
     for r0 in range(0, Kt, nb):
@@ -152,7 +144,7 @@ def _row_batches(C, shape, ny, workers):
     Py, Px = shape
     R = C.size // (Py * (Px // 2 + 1))
     rows = C.reshape(R, Py, Px // 2 + 1)
-    nb = _batch_rows(rows[0].nbytes)
+    nb = batch_rows(rows[0].nbytes)
     out = np.empty((min(nb, R), ny, Px), dtype=np.empty(0, C.dtype).real.dtype)
     for r0 in range(0, R, nb):
         r1 = min(R, r0 + nb)

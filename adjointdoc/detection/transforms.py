@@ -36,9 +36,19 @@ except ImportError:  # pragma: no cover - depends on the installation
     ducc0 = None
 
 __all__ = ["BACKENDS", "available_backends", "backend", "use_backend",
-           "rfft_rows_into", "irfft_rows"]
+           "rfft_rows_into", "irfft_rows", "batch_rows"]
 
 BACKENDS = ("ducc0", "scipy")
+#: spectra transformed together (bytes): one spectrum at 128^2, so that a transform's
+#: passes stay in a core's 2 MiB L2 (nine spectra, 3.9 MB, went out to the L3)
+BATCH_BYTES = 1 << 19
+
+
+def batch_rows(row_bytes: int) -> int:
+    """Spectra of ``row_bytes`` each per batch of the transforms (at least one)."""
+    return max(1, BATCH_BYTES // row_bytes)
+
+
 # a context variable, not a module global: a use_backend block in one thread (a
 # Dask worker runs tasks in threads) leaves the sweeps of the others alone
 _backend = ContextVar("adjointdoc_fft_backend", default="ducc0" if ducc0 is not None else "scipy")

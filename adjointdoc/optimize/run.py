@@ -25,7 +25,7 @@ from adjointdoc.checkpoint import (
     save_checkpoint,
 )
 from adjointdoc.controls import project
-from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError
+from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError, check_count
 from adjointdoc.interrupts import clear_stop, stop_requested
 from adjointdoc.optimize.result import CONVERGED, MAXITER, OptimizeResult
 from adjointdoc.optimize.strategies import Checkpointing
@@ -44,12 +44,8 @@ def _residual(J, u, d, u_max, kind, gradient=None):
 
 
 def _check_iterations(maxiter) -> int:
-    if isinstance(maxiter, bool) or not isinstance(maxiter, int | np.integer) or maxiter < 0:
-        raise ValidationError(
-            f"maxiter={maxiter!r} must be an integer >= 0 (the largest number of iterations); "
-            f"use e.g. maxiter=200"
-        )
-    return int(maxiter)
+    return check_count("maxiter", maxiter, "the largest number of iterations",
+                       fix="; use e.g. maxiter=200")
 
 
 def _check_tolerances(rtol, atol, ftol, window) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.controls import project
-from adjointdoc.errors import ValidationError
+from adjointdoc.errors import ValidationError, check_count
 from adjointdoc.objectives import ControlEffort, WeightedSum
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
@@ -94,8 +94,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
             "(the scenario key control_effort) or use projected_lbfgs"
         )
     u_max, maxiter = _common(J, u_max, maxiter)
-    if isinstance(memory, bool) or not isinstance(memory, int | np.integer) or memory < 0:
-        raise ValidationError(f"memory={memory!r} must be an integer >= 0 (sweeps kept)")
+    check_count("memory", memory, "sweeps kept")
     w = _weight(J)
     rec = _Recorder(J, u_max, "disk", callback)
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)

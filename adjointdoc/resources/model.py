@@ -127,11 +127,10 @@ class _Sizes:
         self.effort = f.get("control_effort", 0.0) > 0
         # the piece spectra are kept if they fit in the budget, else every sweep
         # transforms those of one chunk of heading pairs at a time (the sweep's rule)
-        self.spectra_bytes = _C16 * self.half * self.M * self.Fx
-        self.streamed = self.spectra_bytes > SPECTRA_BYTES
-        if self.streamed:
-            nj = pairs_per_chunk(self.nh / 2, self.nv, self.W, self.K, self.Fx, _C16)
-            self.spectra_bytes = _C16 * nj * self.nv * self.M * self.Fx
+        self.streamed = _C16 * self.half * self.M * self.Fx > SPECTRA_BYTES
+        # the kernels held: all of them, or one chunk of heading pairs
+        self.spectra_kernels = (pairs_per_chunk(self.nh / 2, self.nv, self.W, self.K, self.Fx,
+                                                _C16) * self.nv if self.streamed else self.half)
 
 
 def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
@@ -143,9 +142,10 @@ def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
              4 * _F8 * z.W * z.p * z.nh, ("heading_modes", "n_headings", "horizon_hours")),
         Item(f"speed quadrature ({z.nv:.4g} x {z.nv:.4g} eigenproblem)",
              3 * _F8 * z.nv**2, ("n_speeds",)),
-        Item(f"kernel spectra ({'one chunk of ' if z.streamed else ''}{z.half:.4g} kernels x "
-             f"{z.M:.4g} pieces x {z.Fx:.4g} frequencies, complex)",
-             z.spectra_bytes + _F8 * z.M * z.N, kern),
+        Item(f"kernel spectra ({z.spectra_kernels:.4g} kernels"
+             f"{' (one chunk of heading pairs)' if z.streamed else ''} x {z.M:.4g} pieces x "
+             f"{z.Fx:.4g} frequencies, complex)",
+             _C16 * z.spectra_kernels * z.M * z.Fx + _F8 * z.M * z.N, kern),
         Item(f"rasterised kernels ({z.half:.4g} kernels x {z.M:.4g} pieces x "
              f"{z.kernel_cells:.4g} cells)", _F8 * z.half * z.M * z.kernel_cells, kern),
         Item(f"kernel rasterisation ({z.kernel_cells:.4g} cells x {z.S2:.4g} sub-samples)",
