@@ -181,7 +181,6 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
     ny, nx = phi.shape
     gx = np.empty(nx + 1)  # flux cotangent on the x faces of row j
     gy0 = np.empty(nx)
-    gy1 = np.empty(nx)
     gx[0] = 0.0
     gx[nx] = 0.0
     for j in range(j0, j1):
@@ -201,28 +200,32 @@ def _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, j0, j1, phi_bar, ax_bar, ay_ba
                 below, here = phi[j - 1, i], phi[j, i]
                 ay_bar[j, i] = (0.0 if fresh else ay_bar[j, i]) + g * (
                     below if a >= 0.0 else here)
-        if j == ny - 1:
-            gy1[:] = 0.0
-        else:
-            for i in range(nx):
-                gy1[i] = cy * (lam[j + 1, i] - lam[j, i])
-        for i in range(nx):
-            phi_bar[j, i] = (
-                lam[j, i]
-                + min(ax[j, i], 0.0) * gx[i]
-                + max(ax[j, i + 1], 0.0) * gx[i + 1]
-                + (min(ay[j, i], 0.0) * gy0[i] if j > 0 else 0.0)
-                + (max(ay[j + 1, i], 0.0) * gy1[i] if j < ny - 1 else 0.0)
-            )
-        if extra is not None:
-            _scale_add_row(phi_bar[j], extra[j], scale)
+        # the flux cotangents of the faces above, cy (lam_{j+1} - lam_j), are formed
+        # where they are used, and the SSP-RK2 source is added in the same write
+        _donor_adjoint_write(lam, ax, ay, gx, gy0, cy, j, phi_bar[j], extra, scale)
 
 
 @njit(cache=True, inline="always")
-def _scale_add_row(row, extra, scale):
-    # row = scale (row + extra): how the SSP-RK2 transpose folds in its lam/2 terms
-    for i in range(row.shape[0]):
-        row[i] = scale * (row[i] + extra[i])
+def _donor_adjoint_write(lam, ax, ay, gx, gy0, cy, j, out, extra, scale):
+    # row j of phi_bar (the wall rows add 0.0 for their missing face, as before)
+    ny, nx = lam.shape
+    lo = j > 0
+    if j < ny - 1:
+        for i in range(nx):
+            v = (lam[j, i]
+                 + min(ax[j, i], 0.0) * gx[i]
+                 + max(ax[j, i + 1], 0.0) * gx[i + 1]
+                 + (min(ay[j, i], 0.0) * gy0[i] if lo else 0.0)
+                 + max(ay[j + 1, i], 0.0) * (cy * (lam[j + 1, i] - lam[j, i])))
+            out[i] = v if extra is None else scale * (v + extra[j, i])
+    else:
+        for i in range(nx):
+            v = (lam[j, i]
+                 + min(ax[j, i], 0.0) * gx[i]
+                 + max(ax[j, i + 1], 0.0) * gx[i + 1]
+                 + (min(ay[j, i], 0.0) * gy0[i] if lo else 0.0)
+                 + 0.0)
+            out[i] = v if extra is None else scale * (v + extra[j, i])
 
 
 @njit(cache=True)
