@@ -8,7 +8,10 @@ Usage::
 ``measure(quick)`` returns a dict with stable keys; ``benchmarks/run.py`` calls it:
 
 * ``doc_converged_seconds`` — wall time of ``solve_adjoint_doc`` (projected L-BFGS on
-  the speed disk, coarse to fine, stopped on ``DOC_TOLERANCE``), set-up included;
+  the speed disk, coarse to fine, stopped on ``DOC_TOLERANCE``), set-up included: the
+  best of ``repeat`` solves (default 2), each listed in ``doc_converged_seconds_runs``;
+  ``doc_runs_identical`` says whether they took the same iterates (they should: the
+  solve is deterministic);
 * ``doc_status``, ``doc_P_t``, ``doc_levels`` (per level: grid, iterations, seconds);
 * ``doc_forward_solves`` — the same time in forward solves of the finest grid,
   measured side by side (robust to the machine's load);
@@ -18,8 +21,9 @@ Usage::
   ``static_optimum_status``;
 * ``load_avg`` — the 1-minute load average at the start.
 
-The solve is one run, not a minimum of repeats: it takes a minute. Compare
-``doc_forward_solves`` across machines, not seconds.
+A solve takes about a minute, so the minimum is over two runs only; on this
+shared machine one run can take 10 % longer than the next with the same iterates.
+Compare ``doc_forward_solves`` across machines, not seconds.
 """
 
 from __future__ import annotations
@@ -32,16 +36,24 @@ import time
 import numpy as np
 
 
-def measure(quick: bool = False) -> dict:
+def measure(quick: bool = False, repeat: int = 2) -> dict:
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import doc_functional, solve_adjoint_doc, solve_static_optimum
     from adjointdoc.scenario import Scenario
 
     sc = Scenario.quick() if quick else Scenario()
     out: dict = {"load_avg": os.getloadavg()[0], "grid": [sc.nx, sc.ny]}
-    t = time.perf_counter()
-    res, J = solve_adjoint_doc(sc)
-    out["doc_converged_seconds"] = time.perf_counter() - t
+    runs, ends = [], []
+    for _ in range(max(1, repeat)):
+        t = time.perf_counter()
+        r, J = solve_adjoint_doc(sc)
+        runs.append(time.perf_counter() - t)
+        ends.append((r.J, tuple(lv.iterations for lv in r.levels)))
+        if runs[-1] == min(runs):
+            res = r
+    out["doc_converged_seconds"] = min(runs)
+    out["doc_converged_seconds_runs"] = runs
+    out["doc_runs_identical"] = len(set(ends)) == 1
     model = TargetModel.from_scenario(sc)
     out["doc_P_t"] = float(probability(J.state(res.u)[:-1], model, sc.grid))
     out["doc_status"] = res.status
@@ -82,8 +94,12 @@ def measure(quick: bool = False) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="Scenario.quick() (default: off)")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="solves timed, the best reported (default 2)")
     args = ap.parse_args(argv)
-    print(json.dumps(measure(args.quick), indent=1, default=float))
+    if args.repeat < 1:
+        ap.error(f"--repeat {args.repeat}: give at least 1 solve (e.g. --repeat 2)")
+    print(json.dumps(measure(args.quick, args.repeat), indent=1, default=float))
     return 0
 
 

@@ -17,6 +17,7 @@ BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 sys.path.insert(0, str(BENCH))
 
 import bench_detection  # noqa: E402
+import bench_doc  # noqa: E402
 import bench_jdj  # noqa: E402
 import run as bench_run  # noqa: E402
 
@@ -42,6 +43,15 @@ def test_detection_benchmark_runs_and_single_precision_stays_close():
     res = bench_detection.measure(quick=True, repeat=1)
     assert _positive(res["pt_derivative_over_forward"]), res
     assert res["pt_float32_rel_error"] < 1e-6, res  # the documented bound of the float32 path
+
+
+def test_doc_benchmark_repeats_the_same_solve_and_reports_the_best():
+    res = bench_doc.measure(quick=True, repeat=2)
+    runs = res["doc_converged_seconds_runs"]
+    assert len(runs) == 2 and all(_positive(t) for t in runs), res
+    assert res["doc_converged_seconds"] == min(runs)
+    # the solve is deterministic: both runs took the same iterates to the same J
+    assert res["doc_runs_identical"] and res["doc_status"] == "converged", res
 
 
 @pytest.mark.slow
