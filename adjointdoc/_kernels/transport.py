@@ -459,24 +459,24 @@ def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base=None):
 
 @njit(cache=True, inline="always")
 def _limiter_partials_row(prev, cur, nxt, sb, dm, dp, limiter, frozen):
-    # dm = sb ds/dd^-, dp = sb ds/dd^+ at d^- = cur - prev, d^+ = nxt - cur; the
-    # limiter is chosen outside the loops so that each loop vectorises
-    n = cur.shape[0]
+    # dm = sb ds/dd^-, dp = sb ds/dd^+ at d^- = cur - prev, d^+ = nxt - cur. The loops
+    # of the limiter partials take the partials as a function argument and are
+    # dispatched here, outside the loop: each limiter compiles a loop of its own,
+    # which vectorises (a switch on the limiter inside the loop was 10 % slower)
     if limiter == MINMOD:
-        for i in range(n):
-            p, q = _minmod_partials(cur[i] - prev[i], nxt[i] - cur[i])
-            dm[i] = sb[i] * p
-            dp[i] = sb[i] * q
+        _limiter_partials_loop(prev, cur, nxt, sb, dm, dp, _minmod_partials)
     elif frozen:
-        for i in range(n):
-            p, q = _vanleer_frozen(cur[i] - prev[i], nxt[i] - cur[i])
-            dm[i] = sb[i] * p
-            dp[i] = sb[i] * q
+        _limiter_partials_loop(prev, cur, nxt, sb, dm, dp, _vanleer_frozen)
     else:
-        for i in range(n):
-            p, q = _vanleer_partials(cur[i] - prev[i], nxt[i] - cur[i])
-            dm[i] = sb[i] * p
-            dp[i] = sb[i] * q
+        _limiter_partials_loop(prev, cur, nxt, sb, dm, dp, _vanleer_partials)
+
+
+@njit(cache=True, inline="always")
+def _limiter_partials_loop(prev, cur, nxt, sb, dm, dp, partials):
+    for i in range(cur.shape[0]):
+        p, q = partials(cur[i] - prev[i], nxt[i] - cur[i])
+        dm[i] = sb[i] * p
+        dp[i] = sb[i] * q
 
 
 @njit(cache=True, inline="always")
@@ -565,35 +565,26 @@ def _muscl_adjoint_x_row(phi, ax, lam, cx, limiter, frozen, j, ax_bar, acc, sx, 
 def _states_partials_row_x(p, a, g, acc, dm, dp, limiter, frozen):
     # cells 1 .. nx-2 of a row: acc = lb + rb (cell i is the left state of face i+1
     # and the right state of face i) and the slope-cotangent products dm/dp, at
-    # offset one (zero pads at both ends), in one loop per limiter
-    nx = p.shape[0]
+    # offset one (zero pads at both ends), in one loop (dispatched as in
+    # _limiter_partials_row)
     if limiter == MINMOD:
-        for i in range(1, nx - 1):
-            lb = max(a[i + 1], 0.0) * g[i + 1]
-            rb = min(a[i], 0.0) * g[i]
-            acc[i] = lb + rb
-            sb = 0.5 * (lb - rb)
-            q0, q1 = _minmod_partials(p[i] - p[i - 1], p[i + 1] - p[i])
-            dm[i + 1] = sb * q0
-            dp[i + 1] = sb * q1
+        _states_partials_x_loop(p, a, g, acc, dm, dp, _minmod_partials)
     elif frozen:
-        for i in range(1, nx - 1):
-            lb = max(a[i + 1], 0.0) * g[i + 1]
-            rb = min(a[i], 0.0) * g[i]
-            acc[i] = lb + rb
-            sb = 0.5 * (lb - rb)
-            q0, q1 = _vanleer_frozen(p[i] - p[i - 1], p[i + 1] - p[i])
-            dm[i + 1] = sb * q0
-            dp[i + 1] = sb * q1
+        _states_partials_x_loop(p, a, g, acc, dm, dp, _vanleer_frozen)
     else:
-        for i in range(1, nx - 1):
-            lb = max(a[i + 1], 0.0) * g[i + 1]
-            rb = min(a[i], 0.0) * g[i]
-            acc[i] = lb + rb
-            sb = 0.5 * (lb - rb)
-            q0, q1 = _vanleer_partials(p[i] - p[i - 1], p[i + 1] - p[i])
-            dm[i + 1] = sb * q0
-            dp[i + 1] = sb * q1
+        _states_partials_x_loop(p, a, g, acc, dm, dp, _vanleer_partials)
+
+
+@njit(cache=True, inline="always")
+def _states_partials_x_loop(p, a, g, acc, dm, dp, partials):
+    for i in range(1, p.shape[0] - 1):
+        lb = max(a[i + 1], 0.0) * g[i + 1]
+        rb = min(a[i], 0.0) * g[i]
+        acc[i] = lb + rb
+        sb = 0.5 * (lb - rb)
+        q0, q1 = partials(p[i] - p[i - 1], p[i + 1] - p[i])
+        dm[i + 1] = sb * q0
+        dp[i + 1] = sb * q1
 
 
 @njit(cache=True, inline="always")
@@ -639,34 +630,25 @@ def _muscl_adjoint_y_row(phi, ay, lam, cy, limiter, frozen, r, face, ay_bar, sy,
 @njit(cache=True, inline="always")
 def _states_partials_row_y(phi, ay, lam, cy, r, rb, lr, dm, dp, limiter, frozen):
     # interior row r: lr = lb + rb and the slope-cotangent products dm/dp in one loop
-    # (sb = (lb - rb) / 2 is the slope's cotangent); one loop per limiter, chosen
-    # outside, so that each vectorises
-    nx = phi.shape[1]
-    p0, p1, p2, l0, l1, a1 = phi[r - 1], phi[r], phi[r + 1], lam[r], lam[r + 1], ay[r + 1]
+    # (sb = (lb - rb) / 2 is the slope's cotangent; dispatched as in _limiter_partials_row)
     if limiter == MINMOD:
-        for i in range(nx):
-            lb = max(a1[i], 0.0) * (cy * (l1[i] - l0[i]))
-            lr[i] = lb + rb[i]
-            sb = 0.5 * (lb - rb[i])
-            p, q = _minmod_partials(p1[i] - p0[i], p2[i] - p1[i])
-            dm[i] = sb * p
-            dp[i] = sb * q
+        _states_partials_y_loop(phi, ay, lam, cy, r, rb, lr, dm, dp, _minmod_partials)
     elif frozen:
-        for i in range(nx):
-            lb = max(a1[i], 0.0) * (cy * (l1[i] - l0[i]))
-            lr[i] = lb + rb[i]
-            sb = 0.5 * (lb - rb[i])
-            p, q = _vanleer_frozen(p1[i] - p0[i], p2[i] - p1[i])
-            dm[i] = sb * p
-            dp[i] = sb * q
+        _states_partials_y_loop(phi, ay, lam, cy, r, rb, lr, dm, dp, _vanleer_frozen)
     else:
-        for i in range(nx):
-            lb = max(a1[i], 0.0) * (cy * (l1[i] - l0[i]))
-            lr[i] = lb + rb[i]
-            sb = 0.5 * (lb - rb[i])
-            p, q = _vanleer_partials(p1[i] - p0[i], p2[i] - p1[i])
-            dm[i] = sb * p
-            dp[i] = sb * q
+        _states_partials_y_loop(phi, ay, lam, cy, r, rb, lr, dm, dp, _vanleer_partials)
+
+
+@njit(cache=True, inline="always")
+def _states_partials_y_loop(phi, ay, lam, cy, r, rb, lr, dm, dp, partials):
+    p0, p1, p2, l0, l1, a1 = phi[r - 1], phi[r], phi[r + 1], lam[r], lam[r + 1], ay[r + 1]
+    for i in range(phi.shape[1]):
+        lb = max(a1[i], 0.0) * (cy * (l1[i] - l0[i]))
+        lr[i] = lb + rb[i]
+        sb = 0.5 * (lb - rb[i])
+        q0, q1 = partials(p1[i] - p0[i], p2[i] - p1[i])
+        dm[i] = sb * q0
+        dp[i] = sb * q1
 
 
 @njit(cache=True, inline="always")
