@@ -531,6 +531,27 @@ def test_projected_lbfgs_resume_is_exact(tmp_path):
     assert _no_clock(res.history) == _no_clock(full.history) and res.status == full.status
 
 
+def test_projected_lbfgs_resumes_a_checkpoint_without_rho(tmp_path):
+    """A checkpoint that lacks the pairs' 1/<s, y> recomputes them from the pairs.
+
+    That is the same to round-off, not bit for bit (another loop sums the
+    products), so the iterates agree to a relative 1e-9, not exactly.
+    """
+    full, saved, _ = _interrupt_and_resume(projected_lbfgs, tmp_path, 6, maxiter=12,
+                                           rtol=1e-12)
+    assert len(saved.state["rho"]) == saved.state["pairs"] == 5
+    state = {k: v for k, v in saved.state.items() if k not in ("rho", "yy")}
+    old = tmp_path / "old.npz"
+    save_checkpoint(old, Checkpoint(control=saved.control, iteration=saved.iteration,
+                                    method=saved.method, J=saved.J, history=saved.history,
+                                    scenario=saved.scenario, rng_state=saved.rng_state,
+                                    state=state, arrays=saved.arrays))
+    res = projected_lbfgs(lq_problem(12)[0], None, checkpointing=Checkpointing(old, resume=old),
+                          maxiter=12, rtol=1e-12)
+    assert res.status == full.status and len(res.history["objective"]) == 13
+    np.testing.assert_allclose(res.u, full.u, rtol=1e-9, atol=1e-12 * np.abs(full.u).max())
+
+
 def test_lbfgsb_resume_reaches_the_same_optimum(tmp_path):
     """Restarting loses the curvature pairs: J agrees within tolerance, not the iterates."""
     full, saved, res = _interrupt_and_resume(lbfgsb, tmp_path, 5, maxiter=60, rtol=1e-5)

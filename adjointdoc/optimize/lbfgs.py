@@ -230,7 +230,11 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
 
     def keep(it, u, Jv):
         arrays = {f"s{i}": s for i, s in enumerate(S)} | {f"y{i}": y for i, y in enumerate(Y)}
-        run.good(it, u, Jv, arrays=arrays, reference=stop.reference, pairs=len(S))
+        # rho and <y, y> as this run computed them (in pair_into's pass): recomputed
+        # from the stored pairs by another loop, they can differ in the last bit, and
+        # the resumed run would then leave the iterates of the uninterrupted one
+        run.good(it, u, Jv, arrays=arrays, reference=stop.reference, pairs=len(S),
+                 rho=list(rho), yy=yy[0])
 
     with run.guard():
         if run.resume_from is not None:
@@ -238,9 +242,13 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             n_pairs = int(ck.state["pairs"])
             S = [np.ascontiguousarray(ck.arrays[f"s{i}"], np.float32) for i in range(n_pairs)]
             Y = [np.ascontiguousarray(ck.arrays[f"y{i}"], np.float32) for i in range(n_pairs)]
-            rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
-            if Y:
-                yy[0] = _dot(w, Y[-1], Y[-1])
+            if "rho" in ck.state:
+                rho = [float(r) for r in ck.state["rho"]]
+                yy[0] = float(ck.state["yy"])
+            else:  # a checkpoint that predates them: the same to round-off
+                rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
+                if Y:
+                    yy[0] = _dot(w, Y[-1], Y[-1])
             start = ck.iteration + 1
         else:
             u, Jv, d = _start(J, u0, u_max, "disk", rec, stop, keep_state=density)
