@@ -23,6 +23,9 @@ threaded ones wait for the busy core at every step and lose).
 
 The kernels are compiled (or loaded from the on-disk cache) on a small grid
 first; ``baseline_gb`` is the resident size after that, before the evaluation.
+``--warm`` does only that, for every kernel a measurement can run;
+:func:`measure` runs it once in a process of its own before its first
+measurement, so that no measured process compiles (compiling takes memory).
 ``seconds`` is the best of ``repeat`` evaluations; the first also computes the
 kernel spectra of the grid (once per model and grid), so with the default 3 the
 figure is the better of two steady-state evaluations.
@@ -54,39 +57,68 @@ def _peak_gb() -> float:
     return _status_gb("VmHWM")
 
 
-def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
-        precision: str = "double", store_bytes: int | None = None) -> dict:
+def _functional(sc, part="full", precision="double", parallel=None, store_bytes=None):
+    """The benchmark's reduced functional on scenario ``sc`` (see the module docstring).
+
+    ``parallel`` forces the threaded (True) or one-thread (False) transport
+    kernels; ``None`` leaves the choice to the grid size.
+    """
     from dataclasses import replace
 
-    from adjointdoc.adjoint import STORE_BYTES, ReducedFunctional, backward_sweep
+    from adjointdoc.adjoint import STORE_BYTES, ReducedFunctional
     from adjointdoc.doc import doc_functional
     from adjointdoc.objectives import ControlEffort, TerminalPotential
-    from adjointdoc.scenario import Scenario
     from adjointdoc.transport import TransportProblem
 
-    def functional(sc):
-        J = doc_functional(sc, precision=precision)
-        obj, p = J.objective, J.problem
-        if part == "transport":
-            X, Y = p.grid.mesh()
-            obj = TerminalPotential((X - 45.0) ** 2 / 1000) + ControlEffort(sc.control_effort)
-        if serial:  # the threaded and serial kernels give the same numbers, bit for bit
-            p = TransportProblem(p.grid, p.interval, p.n_intervals, p.speed_bound,
-                                 discretization=replace(p.discretization, parallel=False))
-        return ReducedFunctional(p, J.phi0, obj,
-                                 store_bytes=STORE_BYTES if store_bytes is None else store_bytes)
+    J = doc_functional(sc, precision=precision)
+    obj, p = J.objective, J.problem
+    if part == "transport":
+        X, Y = p.grid.mesh()
+        obj = TerminalPotential((X - 45.0) ** 2 / 1000) + ControlEffort(sc.control_effort)
+    if parallel is not None:  # the threaded and serial kernels give the same numbers
+        p = TransportProblem(p.grid, p.interval, p.n_intervals, p.speed_bound,
+                             discretization=replace(p.discretization, parallel=parallel))
+    return ReducedFunctional(p, J.phi0, obj,
+                             store_bytes=STORE_BYTES if store_bytes is None else store_bytes)
 
-    def control(J, sc):
-        rng = np.random.default_rng(0)
-        return rng.uniform(-0.5, 0.5, J.shape) * sc.u_max_kmh
+
+def _control(J, sc):
+    rng = np.random.default_rng(0)
+    return rng.uniform(-0.5, 0.5, J.shape) * sc.u_max_kmh
+
+
+def warm() -> dict:
+    """Compile (or load from the on-disk cache) every kernel a measurement can run.
+
+    One J + dJ on the small grid for each part, arithmetic and kind of transport
+    kernels (one-thread and threaded, which the small grid alone would not pick).
+    """
+    from adjointdoc.scenario import Scenario
 
     small = Scenario.quick()
-    Jw = functional(small)
-    Jw.value_and_derivative(control(Jw, small))  # compile or load the kernels
-    del Jw
+    t = time.perf_counter()
+    for part in ("full", "transport"):
+        for precision in ("double", "single"):
+            for parallel in (False, True):
+                J = _functional(small, part, precision, parallel)
+                J.value_and_derivative(_control(J, small))
+    return {"warm_s": time.perf_counter() - t}
+
+
+def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
+        precision: str = "double", store_bytes: int | None = None) -> dict:
+    from adjointdoc.adjoint import backward_sweep
+    from adjointdoc.scenario import Scenario
+
     sc = Scenario(nx=n, ny=n)
-    J = functional(sc)
-    u = control(J, sc)
+    J = _functional(sc, part, precision, False if serial else None, store_bytes)
+    # the kernels this evaluation runs, compiled or loaded first (the threaded ones
+    # too, which the small grid alone would not pick)
+    small = Scenario.quick()
+    Jw = _functional(small, part, precision, J.problem.parallel, store_bytes)
+    Jw.value_and_derivative(_control(Jw, small))
+    del Jw
+    u = _control(J, sc)
     baseline = _rss_gb()
     times = []
     for _ in range(repeat):
@@ -124,6 +156,10 @@ def run(n: int = 256, part: str = "full", repeat: int = 3, serial: bool = False,
             "peak_gb": peak, "baseline_gb": baseline, "parts": parts}
 
 
+#: whether this process has had the kernels compiled (or loaded) by :func:`warm`
+_WARMED = False
+
+
 def measure(n: int = 256, part: str = "full", serial: bool = False,
             precision: str = "double", store_bytes: int | None = None,
             timeout: float = 1800, omp_wait_policy: str | None = None) -> dict:
@@ -134,9 +170,20 @@ def measure(n: int = 256, part: str = "full", serial: bool = False,
     under ``benchmarks/run.py``'s passive waiting the threaded kernels pay a
     thread wake-up per parallel region (measured at 256^2: 3.07-3.29 s against
     2.51-2.53 s for one J + dJ).
+
+    The first call runs :func:`warm` in a fresh interpreter of its own: on a new
+    checkout the kernels are not yet in the on-disk cache, and a measurement that
+    compiled them would count the compiler's memory in its peak (measured: 1.81
+    GB at 256^2 against 0.945 GB with a warm cache).
     """
     from fresh import run_json
 
+    global _WARMED
+    if not _WARMED:
+        w = run_json([__file__, "--warm"], omp_wait_policy, timeout)
+        if "error" in w:
+            return {"error": f"warming the kernels failed: {w['error']}"}
+        _WARMED = True
     cmd = [__file__, "--n", str(n), "--part", part, "--precision", precision]
     cmd += ["--serial"] if serial else []
     cmd += [] if store_bytes is None else ["--store-bytes", str(store_bytes)]
@@ -152,7 +199,12 @@ if __name__ == "__main__":
                     help="arithmetic of the detection sweep")
     ap.add_argument("--store-bytes", type=int, default=None,
                     help="memory for kept substeps (default the ReducedFunctional's)")
+    ap.add_argument("--warm", action="store_true",
+                    help="only compile (or load) every kernel a measurement runs, then exit")
     a = ap.parse_args()
     from fresh import emit
 
+    if a.warm:
+        emit(warm())
+        raise SystemExit(0)
     emit(run(a.n, a.part, serial=a.serial, precision=a.precision, store_bytes=a.store_bytes))
