@@ -59,7 +59,7 @@ def transport_problem(scenario: Scenario, grid: Grid | None = None) -> Transport
 
 def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
                    phi0: np.ndarray | None = None, eps: float | None = None,
-                   workers: int = 1, precision: str = "double",
+                   workers: int | None = None, precision: str = "double",
                    spectra_bytes: int | None = None) -> ReducedFunctional:
     """Reduced functional ``J(u) = -P_t(phi(u)) + eps * effort(u)``.
 
@@ -68,8 +68,9 @@ def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
     eps : float, optional
         Weight of the control effort ``(eps/2) int phi |u|^2``; default
         ``scenario.control_effort``.
-    workers : int
-        Threads of the P_t transforms and loops.
+    workers : int, optional
+        Threads of the P_t transforms and loops; default as many as Numba runs
+        (see :func:`adjointdoc.detection.probability`).
     precision : {"double", "single"}
         Of the P_t transforms (see :class:`TrackDetectionObjective`).
     spectra_bytes : int, optional
@@ -126,7 +127,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       rtol: float | None = None, ftol: float | None = None,
                       window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
-                      workers: int = 1, callback=None, on_level=None,
+                      workers: int | None = None, callback=None, on_level=None,
                       checkpointing: Checkpointing | None = None, carry_pairs: bool = True,
                       precision: str = "double",
                       **options) -> tuple[OptimizeResult, ReducedFunctional]:
@@ -267,7 +268,8 @@ class StaticResult:
 
 
 def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: int, ftol: float,
-                  window: int, workers: int) -> tuple[np.ndarray, float, list, str, str, int]:
+                  window: int, workers: int | None
+                  ) -> tuple[np.ndarray, float, list, str, str, int]:
     """Maximise P_t over softmax densities on one grid (see :func:`solve_static_optimum`)."""
 
     theta0 = np.log(np.maximum(start, 1e-300 + 1e-12 * start.max())).ravel()
@@ -316,7 +318,7 @@ def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: in
 def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None,
                          start: np.ndarray | None = None, maxiter: int = 300,
                          levels: int | None = None, ftol: float | None = None,
-                         window: int | None = None, workers: int = 1) -> StaticResult:
+                         window: int | None = None, workers: int | None = None) -> StaticResult:
     """Maximise P_t over stationary densities (no dynamics), coarse to fine.
 
     Parameters

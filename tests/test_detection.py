@@ -398,6 +398,30 @@ def test_parallel_loops_agree(small):
     np.testing.assert_allclose(d1, d2, rtol=1e-13, atol=1e-16)
 
 
+def test_default_workers_are_numbas_threads(small):
+    """workers=None runs the sweep on the threads Numba runs: the same P_t to round-off."""
+    import numba
+
+    from adjointdoc.detection.sweep import _sweep_workers
+
+    _, model, grid = small
+    phi = moving_blob(grid, model.n_intervals)
+    before = numba.get_num_threads()
+    assert _sweep_workers(None) == before
+    try:
+        numba.set_num_threads(1)
+        assert _sweep_workers(None) == 1
+    finally:
+        numba.set_num_threads(before)
+    P1 = probability(phi, model, grid, workers=1)
+    assert abs(probability(phi, model, grid) - P1) < 1e-15 * P1
+    for bad in (0, -2, 1.5, True, "2"):
+        with pytest.raises(ConfigError, match=r"integer >= 1, or None"):
+            probability(phi, model, grid, workers=bad)
+    with pytest.raises(ConfigError, match=r"integer >= 1, or None"):
+        TrackDetectionObjective(model, workers=0)
+
+
 # ---------------------------------------------------------- Poisson vs binomial
 def test_binomial_approaches_poisson_as_n_grows():
     lam = np.linspace(0.05, 8.0, 400)

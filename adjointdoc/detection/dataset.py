@@ -17,7 +17,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = ["evaluate_dataset"]
 
 
-def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int = 1, *,
+def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int | None = None, *,
                      sizes: dict | None = None) -> dict[str, Any]:
     """P_t of the ``density`` series stored in a solution Dataset.
 
@@ -29,7 +29,8 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int = 1, 
         written by :meth:`TargetModel.to_dataset_vars` / :meth:`TargetModel.to_attrs`.
     form : {"poisson", "binomial"}, optional
         Defaults to the stored ``detection_form``.
-    workers : int
+    workers : int, optional
+        Threads of each sweep (see :func:`probability`).
     sizes : dict, optional
         What :func:`adjointdoc.solution_check.validate_solution` returned for
         ``ds``, when the caller has checked it already (the file is not checked

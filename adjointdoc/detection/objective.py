@@ -7,7 +7,12 @@ import numpy as np
 from adjointdoc.detection.function import check_form
 from adjointdoc.detection.kernels import check_spectra_bytes
 from adjointdoc.detection.model import TargetModel
-from adjointdoc.detection.sweep import check_precision, probability, probability_and_derivative
+from adjointdoc.detection.sweep import (
+    check_precision,
+    check_workers,
+    probability,
+    probability_and_derivative,
+)
 from adjointdoc.errors import ValidationError
 from adjointdoc.objectives import Objective
 
@@ -23,8 +28,10 @@ class TrackDetectionObjective(Objective):
     model : TargetModel
     form : {"poisson", "binomial"}, optional
         Defaults to ``model.detection_form``.
-    workers : int
-        Threads of scipy.fft and of the compiled frequency loops.
+    workers : int, optional
+        Threads of the transforms and of the compiled frequency loops; default (None)
+        as many as Numba runs (``numba.get_num_threads()``: the machine's cores, 1 in
+        a study's worker processes). Any count gives the same numbers to round-off.
     precision : {"double", "single"}
         See :func:`probability`.
     spectra_bytes : int, optional
@@ -40,12 +47,13 @@ class TrackDetectionObjective(Objective):
 
     name = "track_detection"
 
-    def __init__(self, model: TargetModel, form: str | None = None, workers: int = 1,
+    def __init__(self, model: TargetModel, form: str | None = None, workers: int | None = None,
                  precision: str = "double", spectra_bytes: int | None = None):
         form = form or model.detection_form
         check_form(form)
         check_precision(precision)
-        self.model, self.form, self.workers = model, form, int(workers)
+        self.model, self.form = model, form
+        self.workers = None if workers is None else check_workers(workers)
         self.precision = precision
         self.spectra_bytes = check_spectra_bytes(spectra_bytes)
 

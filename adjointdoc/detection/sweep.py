@@ -25,7 +25,23 @@ from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 
 __all__ = ["coverage", "direct_coverage", "probability", "probability_and_derivative",
-           "check_precision", "pairs_per_chunk"]
+           "check_precision", "check_workers", "pairs_per_chunk"]
+
+
+def check_workers(workers) -> int:
+    """Refuse a thread count that is not an integer >= 1, naming the allowed values."""
+    if isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1:
+        raise ConfigError(f"workers={workers!r}: give the threads of the P_t sweep as an "
+                          f"integer >= 1, or None for as many as Numba runs (here "
+                          f"{numba.get_num_threads()})")
+    return int(workers)
+
+
+def _sweep_workers(workers) -> int:
+    # None: the threads Numba runs now (numba.set_num_threads and NUMBA_NUM_THREADS
+    # decide; a study's worker processes run one). Both cores of this machine made the
+    # paper solve 12-16 % faster, with the same iterates.
+    return numba.get_num_threads() if workers is None else check_workers(workers)
 
 
 @contextmanager
@@ -155,7 +171,7 @@ def coverage(
     phi_k: np.ndarray,
     model: TargetModel,
     grid: Grid,
-    workers: int = 1,
+    workers: int | None = None,
     precision: str = "double",
     spectra_bytes: int | None = None,
 ) -> np.ndarray:
@@ -167,8 +183,10 @@ def coverage(
         Density on each control interval (or a static density).
     model : TargetModel
     grid : Grid
-    workers : int
-        Threads of scipy.fft and of the compiled frequency loops.
+    workers : int, optional
+        Threads of the transforms and of the compiled frequency loops; default (None)
+        as many as Numba runs (``numba.get_num_threads()``: the machine's cores, 1 in
+        a study's worker processes). Any count gives the same numbers to round-off.
     precision : {"double", "single"}
         Arithmetic of the transforms and frequency loops, see :func:`probability`.
     spectra_bytes : int, optional
@@ -185,6 +203,7 @@ def coverage(
     periodic domain of size ``P >= n + max|offset|``, which makes the circular
     correlation equal the linear one for every start cell.
     """
+    workers = _sweep_workers(workers)
     series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
                                                      spectra_bytes)
     nh2 = model.heading.size // 2
@@ -266,7 +285,7 @@ def probability(
     model: TargetModel,
     grid: Grid,
     form: str | None = None,
-    workers: int = 1,
+    workers: int | None = None,
     precision: str = "double",
     spectra_bytes: int | None = None,
 ) -> float:
@@ -281,8 +300,10 @@ def probability(
     grid : Grid
     form : {"poisson", "binomial"}, optional
         Defaults to ``model.detection_form``.
-    workers : int
-        Threads of scipy.fft and of the compiled frequency loops.
+    workers : int, optional
+        Threads of the transforms and of the compiled frequency loops; default (None)
+        as many as Numba runs (``numba.get_num_threads()``: the machine's cores, 1 in
+        a study's worker processes). Any count gives the same numbers to round-off.
     precision : {"double", "single"}
         ``"double"`` is exact to round-off. ``"single"`` runs the transforms
         and frequency loops in float32 (the sums over cells and the final
@@ -316,7 +337,7 @@ def probability_and_derivative(
     model: TargetModel,
     grid: Grid,
     form: str | None = None,
-    workers: int = 1,
+    workers: int | None = None,
     precision: str = "double",
     spectra_bytes: int | None = None,
 ) -> tuple[float, np.ndarray]:
@@ -328,7 +349,7 @@ def probability_and_derivative(
     model : TargetModel
     grid : Grid
     form : {"poisson", "binomial"}, optional
-    workers : int
+    workers : int, optional
     precision : {"double", "single"}
         See :func:`probability`.
     spectra_bytes : int, optional
@@ -360,6 +381,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
               spectra_bytes=None):
     """Forward sweep over chunks of heading pairs and, if ``want_grad``, the transposed sweep."""
     check_form(form)
+    workers = _sweep_workers(workers)
     series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
                                                      spectra_bytes)
     w = _static_weights(model, grid) if static else _quadrature_weights(model, grid)

@@ -175,7 +175,7 @@ def solve_flyable_mixture(
     seed: int | None = None,
     path_tol: float = 1e-2,
     transport_maxiter: int = 500,
-    workers: int = 1,
+    workers: int | None = None,
     callback: Any = None,
 ) -> FlyableResult:
     """Plan a mixture path the vehicles can fly, fly it on the speed disk, and score the flight.
@@ -202,8 +202,8 @@ def solve_flyable_mixture(
         Relative L2 error scale of the flight, see :func:`realise_path`.
     transport_maxiter : int
         Iteration limit of each interval's flight.
-    workers : int
-        Threads of scipy.fft.
+    workers : int, optional
+        Threads of the P_t sweeps (see :func:`adjointdoc.detection.probability`).
     callback : callable, optional
         ``callback(stage, index, value)``: ``("nlp", iteration, P_t)`` after every
         SLSQP iteration and ``("flight", k, iterations)`` after interval k is flown.

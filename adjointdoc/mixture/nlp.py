@@ -60,9 +60,9 @@ class _KnotProblem:
     the means alone.
     """
 
-    def __init__(self, grid, model, B, sigma, mu0, w0, workers=1, free_weights=True):
+    def __init__(self, grid, model, B, sigma, mu0, w0, workers=None, free_weights=True):
         self.grid, self.model, self.B, self.sigma = grid, model, B, float(sigma)
-        self.mu0, self.w0, self.workers = mu0, w0, int(workers)
+        self.mu0, self.w0, self.workers = mu0, w0, workers
         self.free_weights = bool(free_weights)
         self.z = mu0.shape[0]
         self.N = B.shape[1] - 1
@@ -250,7 +250,7 @@ def solve_mixture(
     knot_every: int | None = None,
     ftol: float = 1e-9,
     floor_rel: float = 1e-8,
-    workers: int = 1,
+    workers: int | None = None,
     callback: Any = None,
 ) -> MixtureResult:
     """Solve the Section IV mixture NLP (19)-(21) from the random initial mixture.
@@ -277,8 +277,8 @@ def solve_mixture(
         SLSQP tolerance on the objective ``-P_t / P_t_initial``.
     floor_rel : float
         Density floor of the velocity recovery, see :func:`recover_velocity`.
-    workers : int
-        Threads of scipy.fft.
+    workers : int, optional
+        Threads of the P_t sweeps (see :func:`adjointdoc.detection.probability`).
     callback : callable, optional
         ``callback(iteration, P_t)`` after every SLSQP iteration (progress logs).
 
