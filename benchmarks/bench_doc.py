@@ -8,7 +8,8 @@ Usage::
 ``measure(quick)`` returns a dict with stable keys; ``benchmarks/run.py`` calls it:
 
 * ``doc_converged_seconds`` — wall time of ``solve_adjoint_doc`` (projected L-BFGS on
-  the speed disk, coarse to fine, stopped on ``DOC_TOLERANCE``), set-up included: the
+  the speed disk, coarse to fine, stopped on ``DOC_TOLERANCE``, the P_t sweep on its
+  default threads: as many as Numba runs), set-up included: the
   best of ``repeat`` solves (default 2), each listed in ``doc_converged_seconds_runs``;
   ``doc_runs_identical`` says whether they took the same iterates (they should: the
   solve is deterministic);
