@@ -97,11 +97,11 @@ def warm() -> dict:
 
     small = Scenario.quick()
     t = time.perf_counter()
-    for part in ("full", "transport"):
-        for precision in ("double", "single"):
-            for parallel in (False, True):
-                J = _functional(small, part, precision, parallel)
-                J.value_and_derivative(_control(J, small))
+    # the transport part has no detection term, so its arithmetic changes nothing
+    for part, precision in (("full", "double"), ("full", "single"), ("transport", "double")):
+        for parallel in (False, True):
+            J = _functional(small, part, precision, parallel)
+            J.value_and_derivative(_control(J, small))
     return {"warm_s": time.perf_counter() - t}
 
 

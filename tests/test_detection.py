@@ -398,19 +398,33 @@ def test_parallel_loops_agree(small):
     np.testing.assert_allclose(d1, d2, rtol=1e-13, atol=1e-16)
 
 
-def test_default_workers_are_numbas_threads(small):
+def test_default_workers_are_numbas_threads(small, monkeypatch):
     """workers=None runs the sweep on the threads Numba runs: the same P_t to round-off."""
     import numba
 
-    from adjointdoc.detection.sweep import _sweep_workers
-
     _, model, grid = small
     phi = moving_blob(grid, model.n_intervals)
+    calls = []
+    threaded = kd.correlate_parallel
+
+    def spy(*args):
+        calls.append(numba.get_num_threads())
+        return threaded(*args)
+
+    monkeypatch.setattr(kd, "correlate_parallel", spy)
     before = numba.get_num_threads()
-    assert _sweep_workers(None) == before
+    probability(phi, model, grid, workers=1)
+    assert calls == []  # one worker: the one-thread loops
+    probability(phi, model, grid)
+    if before > 1:  # the threaded loops, on all of Numba's threads
+        assert calls and set(calls) == {before}
+    else:
+        assert calls == []
+    calls.clear()
     try:
-        numba.set_num_threads(1)
-        assert _sweep_workers(None) == 1
+        numba.set_num_threads(1)  # the default follows Numba's thread count
+        probability(phi, model, grid)
+        assert calls == []
     finally:
         numba.set_num_threads(before)
     P1 = probability(phi, model, grid, workers=1)

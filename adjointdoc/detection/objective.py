@@ -29,9 +29,7 @@ class TrackDetectionObjective(Objective):
     form : {"poisson", "binomial"}, optional
         Defaults to ``model.detection_form``.
     workers : int, optional
-        Threads of the transforms and of the compiled frequency loops; default (None)
-        as many as Numba runs (``numba.get_num_threads()``: the machine's cores, 1 in
-        a study's worker processes). Any count gives the same numbers to round-off.
+        Threads of each sweep, see :func:`probability` (default: as many as Numba runs).
     precision : {"double", "single"}
         See :func:`probability`.
     spectra_bytes : int, optional

@@ -184,9 +184,7 @@ def coverage(
     model : TargetModel
     grid : Grid
     workers : int, optional
-        Threads of the transforms and of the compiled frequency loops; default (None)
-        as many as Numba runs (``numba.get_num_threads()``: the machine's cores, 1 in
-        a study's worker processes). Any count gives the same numbers to round-off.
+        See :func:`probability`.
     precision : {"double", "single"}
         Arithmetic of the transforms and frequency loops, see :func:`probability`.
     spectra_bytes : int, optional
