@@ -125,11 +125,12 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
     ax, ay = problem.faces(u)
     sch, lim, stp = problem.discretization.codes()
     store = np.empty((s,) + g.shape)
+    no_stages = np.empty((0,) + g.shape)
     out = np.empty(g.shape)
     grad = np.zeros(problem.control_shape)
     for k in range(K):
         kt.advance(phi[k], ax[k], ay[k], problem.dt / g.dx, problem.dt / g.dy, s, sch, lim, stp,
-                   out, store)
+                   out, store, no_stages)
         for m in range(s):
             w = (m + 0.5) / s
             lam_t = (1 - w) * lam[k] + w * lam[k + 1]

@@ -88,10 +88,10 @@ def _step_pair(scheme, limiter, frozen, parallel):
         ayb = np.zeros_like(ay)
         if scheme == kt.DONOR:
             f = kt.donor_step_adjoint_parallel if parallel else kt.donor_step_adjoint
-            f(phi, ax, ay, lam, cx, cy, pb, axb, ayb)
+            f(phi, ax, ay, lam, cx, cy, pb, axb, ayb, None, 1.0, False)
         else:
             f = kt.muscl_step_adjoint_parallel if parallel else kt.muscl_step_adjoint
-            f(phi, ax, ay, lam, cx, cy, limiter, frozen, pb, axb, ayb)
+            f(phi, ax, ay, lam, cx, cy, limiter, frozen, pb, axb, ayb, None, 1.0, False)
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
 
@@ -157,12 +157,14 @@ def _advance_pair(scheme, stepper, threaded, stages=False):
         fwd = kt.advance_threaded if threaded else kt.advance
         bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
         # with ``stages`` the forward keeps the SSP-RK2 stages and the adjoint uses them
-        stg = np.empty((nsub,) + phi.shape) if stages else None
+        stg = np.empty(((nsub if stages else 0),) + phi.shape)
         fwd(phi, ax, ay, cx, cy, nsub, scheme, kt.VANLEER, stepper, out, store, stg)
         pb = np.empty_like(phi)
         axb = np.zeros_like(ax)
         ayb = np.zeros_like(ay)
-        bwd(store, ax, ay, lam, cx, cy, scheme, kt.VANLEER, stepper, False, pb, axb, ayb, stg)
+        # the signature of the backward sweep's call, with a zero source (adds 0 exactly)
+        bwd(store, ax, ay, lam, cx, cy, scheme, kt.VANLEER, stepper, False, pb, axb, ayb, stg,
+            np.zeros_like(phi), False, True)
         return float(np.sum(dp * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                + np.sum(day * ayb))
 
@@ -194,7 +196,7 @@ def _faces_kernel_pair(rng):
     kt.faces_from_cells(u, np.empty((0, 0, 0)), ax, ay)
     bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
     ub = np.empty_like(u)
-    kt.faces_from_cells_adjoint(bx, by, ub)
+    kt.faces_from_cells_adjoint(bx, by, ub, 0.5)
     return float(np.sum(ax * bx) + np.sum(ay * by)), float(np.sum(u * ub))
 
 

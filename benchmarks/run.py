@@ -163,26 +163,29 @@ def kernel_table(sizes, repeat):
         t("stream_parallel", lambda: stream_3in_1out_parallel(a, b, c, out))
         t("donor_numpy", lambda: R.euler_step(phi, ax, ay, 0.1, 0.1, 0, 0))
         t("donor_serial", lambda: kt.donor_step(phi, ax, ay, 0.1, 0.1, out))
-        t("donor_parallel", lambda: kt.donor_step_parallel(phi, ax, ay, 0.1, 0.1, out))
+        t("donor_parallel", lambda: kt.donor_step_parallel(phi, ax, ay, 0.1, 0.1, out, None))
         t("muscl_minmod_serial", lambda: kt.muscl_step(phi, ax, ay, 0.1, 0.1, 0, out))
         t("muscl_vanleer_serial", lambda: kt.muscl_step(phi, ax, ay, 0.1, 0.1, 1, out))
         t("muscl_vanleer_parallel",
-          lambda: kt.muscl_step_parallel(phi, ax, ay, 0.1, 0.1, 1, out))
+          lambda: kt.muscl_step_parallel(phi, ax, ay, 0.1, 0.1, 1, out, None))
         t("muscl_numpy", lambda: R.euler_step(phi, ax, ay, 0.1, 0.1, 1, 1))
         store = np.empty((0, n, n))
         # ten substeps per call, so the per-call copies of the driver do not count
         t("muscl_ssprk2_substep_serial",
-          lambda: kt.advance(phi, ax, ay, 0.1, 0.1, 10, 1, 1, 1, out, store))
+          lambda: kt.advance(phi, ax, ay, 0.1, 0.1, 10, 1, 1, 1, out, store, store))
         ns["muscl_ssprk2_substep_serial"] /= 10
         t("donor_adjoint_serial",
-          lambda: kt.donor_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb))
+          lambda: kt.donor_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb, None, 1.0,
+                                        False))
         t("donor_adjoint_parallel",
-          lambda: kt.donor_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb))
+          lambda: kt.donor_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb, None,
+                                                 1.0, False))
         t("muscl_adjoint_serial",
-          lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb))
+          lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb, None,
+                                        1.0, False))
         t("muscl_adjoint_parallel",
           lambda: kt.muscl_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb,
-                                                 ayb))
+                                                 ayb, None, 1.0, False))
         ns["ratio_muscl_adjoint_vs_forward_serial"] = (
             ns["muscl_adjoint_serial"] / ns["muscl_vanleer_serial"])
         ns["ratio_muscl_adjoint_vs_forward_parallel"] = (

@@ -137,7 +137,7 @@ def test_faces_from_cells_transpose(ny, nx, drift, seed):
         ax, ay = ax - wx, ay - wy
     bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
     ub = np.empty_like(u)
-    kt.faces_from_cells_adjoint(bx, by, ub)
+    kt.faces_from_cells_adjoint(bx, by, ub, 0.5)
     lhs = float(np.sum(ax * bx) + np.sum(ay * by))
     assert abs(lhs - float(np.sum(u * ub))) <= 1e-12 * max(1.0, abs(lhs))
 

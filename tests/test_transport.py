@@ -185,9 +185,15 @@ def test_numba_step_matches_numpy_twin(rng, scheme, limiter, par):
     phi, ax, ay = random_step_inputs(rng)
     out = np.empty_like(phi)
     if scheme == 0:
-        (kt.donor_step_parallel if par else kt.donor_step)(phi, ax, ay, 0.1, 0.07, out)
+        if par:
+            kt.donor_step_parallel(phi, ax, ay, 0.1, 0.07, out, None)
+        else:
+            kt.donor_step(phi, ax, ay, 0.1, 0.07, out)
     else:
-        (kt.muscl_step_parallel if par else kt.muscl_step)(phi, ax, ay, 0.1, 0.07, limiter, out)
+        if par:
+            kt.muscl_step_parallel(phi, ax, ay, 0.1, 0.07, limiter, out, None)
+        else:
+            kt.muscl_step(phi, ax, ay, 0.1, 0.07, limiter, out)
     ref = R.euler_step(phi, ax, ay, 0.1, 0.07, scheme, limiter)
     assert np.max(np.abs(out - ref)) <= 1e-14 * np.max(np.abs(ref))
 
@@ -203,10 +209,10 @@ def test_numba_adjoint_matches_numpy_twin(rng, scheme, limiter, frozen, par):
     ayb = np.zeros_like(ay)
     if scheme == 0:
         f = kt.donor_step_adjoint_parallel if par else kt.donor_step_adjoint
-        f(phi, ax, ay, lam, 0.1, 0.07, pb, axb, ayb)
+        f(phi, ax, ay, lam, 0.1, 0.07, pb, axb, ayb, None, 1.0, False)
     else:
         f = kt.muscl_step_adjoint_parallel if par else kt.muscl_step_adjoint
-        f(phi, ax, ay, lam, 0.1, 0.07, limiter, frozen, pb, axb, ayb)
+        f(phi, ax, ay, lam, 0.1, 0.07, limiter, frozen, pb, axb, ayb, None, 1.0, False)
     rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.07, scheme, limiter, frozen)
     for a, b in ((pb, rpb), (axb, raxb), (ayb, rayb)):
         assert np.max(np.abs(a - b)) <= 1e-14 * np.max(np.abs(b))
@@ -235,7 +241,8 @@ def test_interval_driver_matches_numpy_twin(rng, stepper, threaded):
         assert np.all(np.isnan(stages))  # Euler has no stages to keep
     # without a store the driver ping-pongs through scratch: the same numbers
     out2 = np.empty_like(phi)
-    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out2, np.empty((0,) + phi.shape))
+    empty = np.empty((0,) + phi.shape)
+    run(phi, ax, ay, 0.1, 0.07, 3, 1, 1, stepper, out2, empty, empty)
     assert np.array_equal(out, out2)
 
 
@@ -250,14 +257,15 @@ def test_fresh_face_cotangents_equal_accumulating_into_zeros(rng, scheme, steppe
     store = np.empty((3,) + phi.shape)
     fwd = kt.advance_threaded if threaded else kt.advance
     bwd = kt.advance_adjoint_threaded if threaded else kt.advance_adjoint
-    fwd(phi, ax, ay, 0.1, 0.07, 3, scheme, 1, stepper, np.empty_like(phi), store)
+    no_stages = np.empty((0,) + phi.shape)
+    fwd(phi, ax, ay, 0.1, 0.07, 3, scheme, 1, stepper, np.empty_like(phi), store, no_stages)
     outs = []
     for fresh in (False, True):
         axb = np.zeros_like(ax) if not fresh else rng.standard_normal(ax.shape)
         ayb = np.zeros_like(ay) if not fresh else rng.standard_normal(ay.shape)
         lam0 = np.empty_like(phi)
-        bwd(store, ax, ay, lam, 0.1, 0.07, scheme, 1, stepper, False, lam0, axb, ayb, None, src,
-            fresh)
+        bwd(store, ax, ay, lam, 0.1, 0.07, scheme, 1, stepper, False, lam0, axb, ayb, no_stages,
+            src, fresh, True)
         outs.append((lam0, axb[:, 1:-1], ayb[1:-1]))
     for a, b in zip(*outs, strict=True):
         assert np.array_equal(a, b)
@@ -274,7 +282,7 @@ def test_fused_donor_adjoint_equals_its_three_passes(rng, par):
     pb, axb, ayb, ub = (np.empty_like(phi), np.empty_like(ax), np.empty_like(ay),
                         np.empty_like(u))
     kt.donor_step_adjoint(phi, ax, ay, lam, 0.1, 0.07, pb, axb, ayb, src, 1.0, True)
-    kt.faces_from_cells_adjoint(axb, ayb, ub)
+    kt.faces_from_cells_adjoint(axb, ayb, ub, 0.5)
     lam_out, ub2 = np.empty_like(phi), np.empty_like(u)
     f = kt.donor_step_adjoint_cells_parallel if par else kt.donor_step_adjoint_cells
     total = f(phi, u, lam, 0.1, 0.07, lam_out, ub2, src)
@@ -298,22 +306,23 @@ def test_rk2_adjoint_unhalved_face_cotangents(rng, par, nsub):
     fwd = kt.advance_threaded if par else kt.advance
     bwd = kt.advance_adjoint_threaded if par else kt.advance_adjoint
     store = np.empty((nsub, ny, nx))
+    no_stages = np.empty((0, ny, nx))
     fwd(phi0, ax, ay, 0.1, 0.07, nsub, kt.MUSCL, kt.VANLEER, kt.SSPRK2, np.empty_like(phi0),
-        store, None)
+        store, no_stages)
 
     def pull(source, halve):
         out, bx, by = np.empty_like(lam), np.zeros_like(ax), np.zeros_like(ay)
         bwd(store, ax, ay, lam, 0.1, 0.07, kt.MUSCL, kt.VANLEER, kt.SSPRK2, False, out, bx, by,
-            None, source, True, halve)
+            no_stages, source, True, halve)
         return out, bx, by
 
-    out, bx, by = pull(None, True)
+    out, bx, by = pull(np.empty((0, 0)), True)
     out_s, bx2, by2 = pull(src, False)
     assert np.array_equal(out_s, out + src)
     assert np.array_equal(bx2[:, 1:-1], 2.0 * bx[:, 1:-1])
     assert np.array_equal(by2[1:-1], 2.0 * by[1:-1])
     ub, ub2 = np.empty_like(u), np.empty_like(u)
-    kt.faces_from_cells_adjoint(bx, by, ub)
+    kt.faces_from_cells_adjoint(bx, by, ub, 0.5)
     kt.faces_from_cells_adjoint(bx2, by2, ub2, 0.25)
     assert np.array_equal(ub2, ub)
 
@@ -327,7 +336,7 @@ def test_face_kernel_matches_cell_to_face(rng):
     assert np.max(np.abs(ax - rx)) <= 1e-15 and np.max(np.abs(ay - ry)) <= 1e-15
     bx, by = rng.standard_normal(ax.shape), rng.standard_normal(ay.shape)
     ub = np.empty_like(u)
-    kt.faces_from_cells_adjoint(bx, by, ub)
+    kt.faces_from_cells_adjoint(bx, by, ub, 0.5)
     assert np.max(np.abs(ub - cell_to_face_adjoint(bx, by))) <= 1e-15
 
 
@@ -483,7 +492,8 @@ def test_limiters_finite_in_denormal_tails(limiter, frozen):
     ax, ay = rng.standard_normal((n, n + 1)), rng.standard_normal((n + 1, n))
     lam = rng.standard_normal((n, n))
     pb, axb, ayb = np.empty_like(phi), np.zeros_like(ax), np.zeros_like(ay)
-    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb)
+    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb, None, 1.0,
+                          False)
     assert np.isfinite(pb).all() and np.isfinite(axb).all() and np.isfinite(ayb).all()
     with np.errstate(invalid="raise", divide="raise", over="raise"):
         rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, limiter, frozen)

@@ -37,7 +37,7 @@ from adjointdoc._kernels.transport import (
 )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _face_states(phi, ax, ay, scheme, limiter, sx, sy):
     ny, nx = phi.shape
     s = np.zeros(nx)  # x slopes of row j (donor: zero, so one loop serves both schemes)
@@ -85,7 +85,7 @@ def face_states(phi, ax, ay, scheme, limiter, sx, sy):
     _face_states(phi, ax, ay, scheme, limiter, sx, sy)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _face_states_adjoint(phi, ax, ay, bx, by, scheme, limiter, frozen, phi_bar):
     ny, nx = phi.shape
     # lb: cotangent of the left state of the face right of each cell, rb: of the right
@@ -145,7 +145,7 @@ def face_states_adjoint(phi, ax, ay, bx, by, scheme, limiter, frozen, phi_bar):
     _face_states_adjoint(phi, ax, ay, bx, by, scheme, limiter, frozen, phi_bar)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _effort_interval(phi, u, w, scheme, limiter, frozen, c, phi_bar, u_bar):
     # c sum_faces S a^2 for one interval; phi_bar = S'^T (c a^2) and u_bar from the
     # face cotangent 2 c S a (the upwind side is piecewise constant in u)

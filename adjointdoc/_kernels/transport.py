@@ -26,6 +26,15 @@ buffers once. Kernels are module-level functions (one per flag set) so the
 on-disk cache works: the cache ignores a change of flags, and kernels made by a
 factory share one cache entry and evict each other.
 
+One signature per kernel: Numba compiles a kernel once per call signature, and an
+omitted default, ``None``, an array and a literal constant are four types. So the
+public kernels take no defaults, an absent array is an empty one (``store``,
+``stages``, ``source``), and the large row functions of the MUSCL step and its
+transpose are compiled functions shared by the serial and threaded kernels
+(called with ``np.int64(0)``, not the literal 0, which would be a type of its own),
+not inlined into each: Numba inlines by copying the callee's IR, which took most of
+the compile time.
+
 The module is longer than the package's other modules on purpose: every forward
 kernel has its transpose right below it, and the serial and threaded variants
 (one function per flag set, for the cache) sit together, so that a change of a
@@ -160,10 +169,11 @@ def donor_step(phi, ax, ay, cx, cy, out):
 
 
 @njit(cache=True, parallel=True)
-def donor_step_parallel(phi, ax, ay, cx, cy, out, base=None):
+def donor_step_parallel(phi, ax, ay, cx, cy, out, base):
     """Thread-parallel twin of :func:`donor_step` (rows split into chunks).
 
-    With ``base`` (ny, nx) it writes the SSP-RK2 average ``(base + E(phi)) / 2``.
+    With ``base`` (ny, nx) it writes the SSP-RK2 average ``(base + E(phi)) / 2``;
+    ``base=None`` writes ``E(phi)``.
     """
     ny = phi.shape[0]
     nchunk = min(ny, 32)
@@ -229,8 +239,8 @@ def _donor_adjoint_write(lam, ax, ay, gx, gy0, cy, j, out, extra, scale):
 
 
 @njit(cache=True)
-def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                       scale=1.0, fresh=False):
+def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
+                       fresh):
     """Transpose of :func:`donor_step`, with the face-velocity derivative.
 
     Notes
@@ -240,15 +250,16 @@ def donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=
     (plus y) and ``a_bar_{i+1/2} += g_{i+1/2} phi_upwind``. ``phi_bar`` is
     overwritten; ``ax_bar``/``ay_bar`` are accumulated (with ``fresh``, their
     interior faces overwritten: no zeroing pass). With ``extra`` (ny, nx) the
-    result is ``scale (phi_bar + extra)`` instead, in the same pass.
+    result is ``scale (phi_bar + extra)`` instead, in the same pass; ``extra=None``
+    (and ``scale=1.0``) writes ``phi_bar`` itself.
     """
     _donor_adjoint_rows(phi, ax, ay, lam, cx, cy, 0, phi.shape[0], phi_bar, ax_bar, ay_bar,
                         extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True)
-def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra=None,
-                                scale=1.0, fresh=False):
+def donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
+                                scale, fresh):
     """Thread-parallel twin of :func:`donor_step_adjoint`.
 
     Row j owns the x faces of row j and the y face between rows j-1 and j, so
@@ -385,7 +396,7 @@ def _slope_row_y(phi, j, limiter, s):
             s[i] = _vanleer(phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out, base, blend):
     ny, nx = phi.shape
     sx = np.empty(nx)
@@ -442,11 +453,12 @@ def muscl_step(phi, ax, ay, cx, cy, limiter, out):
     ``phi_R = phi_{i+1} - s_{i+1}/2``; upwind flux as in :func:`donor_step`.
     ``limiter`` is 0 (minmod) or 1 (van Leer).
     """
-    _muscl_rows(phi, ax, ay, cx, cy, limiter, 0, phi.shape[0], out, phi, False)
+    _muscl_rows(phi, ax, ay, cx, cy, limiter, np.int64(0), phi.shape[0], out, phi,
+                np.bool_(False))
 
 
 @njit(cache=True, parallel=True)
-def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base=None):
+def muscl_step_parallel(phi, ax, ay, cx, cy, limiter, out, base):
     """Thread-parallel twin of :func:`muscl_step`; ``base`` as in :func:`donor_step_parallel`."""
     ny = phi.shape[0]
     nchunk = min(ny, 32)
@@ -675,7 +687,7 @@ def _gather_row(j, ny, lam, acc, dmx, dpx, lr, dmy, dpy, zero, out, extra, scale
                                                        - dm_above[i]) + ex[i])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_bar, ax_bar,
                         ay_bar, extra, scale, fresh):
     # rows j0..j1-1 in one pass: the y terms of row j need rows j-1 and j+1, which a
@@ -705,7 +717,7 @@ def _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, j0, j1, phi_b
 # and that branch keeps LLVM from vectorising the limiter partials (3x slower)
 @njit(cache=True, error_model="numpy")
 def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar, ay_bar,
-                       extra=None, scale=1.0, fresh=False):
+                       extra, scale, fresh):
     """Transpose of the linearisation of :func:`muscl_step`, serial.
 
     Notes
@@ -719,13 +731,13 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     velocity cotangents accumulated; ``extra``/``scale``/``fresh`` as in
     :func:`donor_step_adjoint`.
     """
-    _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, 0, phi.shape[0], phi_bar,
-                        ax_bar, ay_bar, extra, scale, fresh)
+    _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, np.int64(0), phi.shape[0],
+                        phi_bar, ax_bar, ay_bar, extra, scale, fresh)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
-                                ay_bar, extra=None, scale=1.0, fresh=False):
+                                ay_bar, extra, scale, fresh):
     """Thread-parallel twin of :func:`muscl_step_adjoint`.
 
     Each chunk of rows recomputes the y terms of the row on either side of it
@@ -754,7 +766,7 @@ def _euler(phi, ax, ay, cx, cy, scheme, limiter, out):
 
 @njit(cache=True)
 def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                   phi_bar, ax_bar, ay_bar, extra, scale, fresh=False):
+                   phi_bar, ax_bar, ay_bar, extra, scale, fresh):
     if scheme == DONOR:
         donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
                            fresh)
@@ -777,7 +789,8 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
         if scheme == DONOR:
             _donor_rows(stage, ax, ay, cx, cy, 0, ny, out, phi, True)
         else:
-            _muscl_rows(stage, ax, ay, cx, cy, limiter, 0, ny, out, phi, True)
+            _muscl_rows(stage, ax, ay, cx, cy, limiter, np.int64(0), ny, out, phi,
+                        np.bool_(True))
 
 
 @njit(cache=True, inline="always")
@@ -852,7 +865,7 @@ def _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, s
 
 
 @njit(cache=True)
-def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages=None):
+def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages):
     """Advance ``nsub`` substeps with fixed face velocities (serial).
 
     Parameters
@@ -863,15 +876,11 @@ def advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, st
     store : (nsub, ny, nx) or (0, ny, nx)
         If non-empty, receives the density at the start of every substep
         (what the backward sweep needs).
-    stages : (nsub, ny, nx), optional
-        With SSP-RK2, receives every intermediate ``E(phi)``, so that the
-        backward sweep need not recompute it.
+    stages : (nsub, ny, nx) or (0, ny, nx)
+        If non-empty and with SSP-RK2, receives every intermediate ``E(phi)``,
+        so that the backward sweep need not recompute it.
     """
-    if stages is None:
-        _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store,
-                 np.empty((0, 1, 1)))
-    else:
-        _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages)
+    _advance(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store, stages)
 
 
 @njit(cache=True, inline="always")
@@ -881,6 +890,7 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
     ny, nx = lam_end.shape
     rk2 = stepper == SSPRK2
     have = stages.shape[0] > 0
+    has_source = source.shape[0] > 0
     stage = np.empty((ny, nx)) if (rk2 and not have) else np.empty((1, 1))
     stage_bar = np.empty((ny, nx)) if rk2 else np.empty((1, 1))
     tmp = np.empty((ny, nx)) if nsub > 1 else lam_start
@@ -898,7 +908,7 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
                 _euler(store[s], ax, ay, cx, cy, scheme, limiter, st)
             _rk2_adjoint_doubled(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen, dst,
                                  ax_bar, ay_bar, st, stage_bar, first)
-        elif s == 0 and source is not None:  # add the source in the last write
+        elif s == 0 and has_source:  # add the source in the last write
             _euler_adjoint(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                            dst, ax_bar, ay_bar, source, 1.0, first)
         else:
@@ -909,7 +919,7 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
         if halve:
             _scale(ax_bar, 0.5)
             _scale(ay_bar, 0.5)
-        if source is not None:
+        if has_source:
             for j in range(ny):
                 for i in range(nx):
                     lam_start[j, i] += source[j, i]
@@ -917,26 +927,21 @@ def _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, f
 
 @njit(cache=True)
 def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                    lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False,
-                    halve=True):
+                    lam_start, ax_bar, ay_bar, stages, source, fresh, halve):
     """Transpose of :func:`advance`: pull ``lam_end`` back through all substeps.
 
     ``store`` holds the substep start states written by :func:`advance`, and
-    ``stages`` (optional) its SSP-RK2 intermediates, which are recomputed
-    otherwise. ``lam_start`` is overwritten (it must not alias ``lam_end``),
-    plus ``source`` (ny, nx) if given (the adjoint source of the interval's
-    start); ``ax_bar``/``ay_bar`` are accumulated, or with ``fresh`` their
-    interior faces overwritten (the wall entries are left as they are).
+    ``stages`` its SSP-RK2 intermediates, or (0, ny, nx) to recompute them.
+    ``lam_start`` is overwritten (it must not alias ``lam_end``), plus
+    ``source`` (ny, nx), the adjoint source of the interval's start (a (0, 0)
+    array for none); ``ax_bar``/``ay_bar`` are accumulated, or with ``fresh``
+    their interior faces overwritten (the wall entries are left as they are).
     ``halve=False`` (SSP-RK2 only) leaves the face cotangents at twice their
     value, skipping two passes: for a caller that scales them anyway, as the
-    backward sweep does in the transposed face map.
+    backward sweep does in the transposed face map; Euler takes ``halve=True``.
     """
-    if stages is None:
-        _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                         lam_start, ax_bar, ay_bar, np.empty((0, 1, 1)), source, fresh, halve)
-    else:
-        _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                         lam_start, ax_bar, ay_bar, stages, source, fresh, halve)
+    _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
+                     lam_start, ax_bar, ay_bar, stages, source, fresh, halve)
 
 
 # Threaded drivers. They loop in Python on purpose: a cached serial @njit
@@ -945,7 +950,7 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
 # (> 200^2 cells, >= 40 us per step) the Python call overhead is below 3 %.
 
 
-def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out, base=None):
+def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out, base):
     if scheme == DONOR:
         donor_step_parallel(phi, ax, ay, cx, cy, out, base)
     else:
@@ -953,10 +958,10 @@ def _euler_threaded(phi, ax, ay, cx, cy, scheme, limiter, out, base=None):
 
 
 def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, store,
-                     stages=None):
+                     stages):
     """Thread-parallel twin of :func:`advance`."""
     keep = store.shape[0] > 0
-    keep_stages = stages is not None and stages.shape[0] > 0 and stepper == SSPRK2
+    keep_stages = stages.shape[0] > 0 and stepper == SSPRK2
     stage = None if (stepper == EULER or keep_stages) else np.empty_like(phi0)
     tmp = np.empty_like(phi0) if (nsub > 1 and not keep) else out
     if keep:
@@ -968,16 +973,16 @@ def advance_threaded(phi0, ax, ay, cx, cy, nsub, scheme, limiter, stepper, out, 
         else:
             dst = out if (nsub - 1 - s) % 2 == 0 else tmp
         if stepper == EULER:
-            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, dst)
+            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, dst, None)
         else:
             st = stages[s] if keep_stages else stage
-            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, st)
+            _euler_threaded(src, ax, ay, cx, cy, scheme, limiter, st, None)
             _euler_threaded(st, ax, ay, cx, cy, scheme, limiter, dst, src)  # fused average
         src = dst
 
 
 def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
-                            phi_bar, ax_bar, ay_bar, extra=None, scale=1.0, fresh=False):
+                            phi_bar, ax_bar, ay_bar, extra, scale, fresh):
     if scheme == DONOR:
         donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
                                     scale, fresh)
@@ -987,12 +992,12 @@ def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
-                             lam_start, ax_bar, ay_bar, stages=None, source=None, fresh=False,
-                             halve=True):
+                             lam_start, ax_bar, ay_bar, stages, source, fresh, halve):
     """Thread-parallel twin of :func:`advance_adjoint`."""
     nsub = store.shape[0]
     rk2 = stepper == SSPRK2
-    have = stages is not None and stages.shape[0] > 0
+    have = stages.shape[0] > 0
+    source = source if source.shape[0] > 0 else None
     stage = np.empty_like(lam_end) if (rk2 and not have) else None
     stage_bar = np.empty_like(lam_end) if rk2 else None
     tmp = np.empty_like(lam_end) if nsub > 1 else lam_start
@@ -1006,11 +1011,11 @@ def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, st
         if rk2:
             st = stages[s] if have else stage
             if not have:
-                _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, st)
+                _euler_threaded(store[s], ax, ay, cx, cy, scheme, limiter, st, None)
             _euler_adjoint_threaded(st, ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     stage_bar, ax_bar, ay_bar, None, 1.0, first)
             _euler_adjoint_threaded(store[s], ax, ay, stage_bar, cx, cy, scheme, limiter,
-                                    frozen, dst, ax_bar, ay_bar, src, 0.5)
+                                    frozen, dst, ax_bar, ay_bar, src, 0.5, False)
         else:
             _euler_adjoint_threaded(store[s], ax, ay, src, cx, cy, scheme, limiter, frozen,
                                     dst, ax_bar, ay_bar, source if s == 0 else None, 1.0,
@@ -1053,12 +1058,12 @@ def faces_from_cells(u, w, ax, ay):
 
 
 @njit(cache=True)
-def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar, weight=0.5):
+def faces_from_cells_adjoint(ax_bar, ay_bar, u_bar, weight):
     """Transpose of :func:`faces_from_cells` in ``u``: ``u_bar`` (2, ny, nx) is overwritten.
 
     Returns the sum of ``u_bar``, which is finite when every entry is: a NaN/inf
     check at no extra pass (one partial sum per column, so the loops vectorise).
-    ``weight`` is that of the face average, 1/2; a caller whose cotangents are
+    ``weight`` is that of the face average, 0.5; a caller whose cotangents are
     twice the true ones (``advance_adjoint(..., halve=False)``) passes 1/4, which
     gives the same numbers (scaling by a power of two is exact).
     """
