@@ -91,7 +91,8 @@ def _step_pair(scheme, limiter, frozen, parallel):
             f(phi, ax, ay, lam, cx, cy, pb, axb, ayb, None, 1.0, False)
         else:
             f = kt.muscl_step_adjoint_parallel if parallel else kt.muscl_step_adjoint
-            f(phi, ax, ay, lam, cx, cy, limiter, frozen, pb, axb, ayb, None, 1.0, False)
+            f(phi, ax, ay, lam, cx, cy, limiter, frozen, pb, axb, ayb, np.empty((0, 0)), 1.0,
+              False)
         return float(np.sum(tl * lam)), float(np.sum(dphi * pb) + np.sum(dax * axb)
                                                 + np.sum(day * ayb))
 

@@ -170,6 +170,7 @@ def kernel_table(sizes, repeat):
           lambda: kt.muscl_step_parallel(phi, ax, ay, 0.1, 0.1, 1, out, None))
         t("muscl_numpy", lambda: R.euler_step(phi, ax, ay, 0.1, 0.1, 1, 1))
         store = np.empty((0, n, n))
+        no_extra = np.empty((0, 0))  # the step adjoints' "no source"
         # ten substeps per call, so the per-call copies of the driver do not count
         t("muscl_ssprk2_substep_serial",
           lambda: kt.advance(phi, ax, ay, 0.1, 0.1, 10, 1, 1, 1, out, store, store))
@@ -181,11 +182,11 @@ def kernel_table(sizes, repeat):
           lambda: kt.donor_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb, None,
                                                  1.0, False))
         t("muscl_adjoint_serial",
-          lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb, None,
-                                        1.0, False))
+          lambda: kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb, ayb,
+                                        no_extra, 1.0, False))
         t("muscl_adjoint_parallel",
           lambda: kt.muscl_step_adjoint_parallel(phi, ax, ay, lam, 0.1, 0.1, 1, False, pb, axb,
-                                                 ayb, None, 1.0, False))
+                                                 ayb, no_extra, 1.0, False))
         ns["ratio_muscl_adjoint_vs_forward_serial"] = (
             ns["muscl_adjoint_serial"] / ns["muscl_vanleer_serial"])
         ns["ratio_muscl_adjoint_vs_forward_parallel"] = (

@@ -212,7 +212,8 @@ def test_numba_adjoint_matches_numpy_twin(rng, scheme, limiter, frozen, par):
         f(phi, ax, ay, lam, 0.1, 0.07, pb, axb, ayb, None, 1.0, False)
     else:
         f = kt.muscl_step_adjoint_parallel if par else kt.muscl_step_adjoint
-        f(phi, ax, ay, lam, 0.1, 0.07, limiter, frozen, pb, axb, ayb, None, 1.0, False)
+        f(phi, ax, ay, lam, 0.1, 0.07, limiter, frozen, pb, axb, ayb, np.empty((0, 0)), 1.0,
+          False)
     rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.07, scheme, limiter, frozen)
     for a, b in ((pb, rpb), (axb, raxb), (ayb, rayb)):
         assert np.max(np.abs(a - b)) <= 1e-14 * np.max(np.abs(b))
@@ -492,8 +493,8 @@ def test_limiters_finite_in_denormal_tails(limiter, frozen):
     ax, ay = rng.standard_normal((n, n + 1)), rng.standard_normal((n + 1, n))
     lam = rng.standard_normal((n, n))
     pb, axb, ayb = np.empty_like(phi), np.zeros_like(ax), np.zeros_like(ay)
-    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb, None, 1.0,
-                          False)
+    kt.muscl_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, limiter, frozen, pb, axb, ayb,
+                          np.empty((0, 0)), 1.0, False)
     assert np.isfinite(pb).all() and np.isfinite(axb).all() and np.isfinite(ayb).all()
     with np.errstate(invalid="raise", divide="raise", over="raise"):
         rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, limiter, frozen)

@@ -29,11 +29,12 @@ factory share one cache entry and evict each other.
 One signature per kernel: Numba compiles a kernel once per call signature, and an
 omitted default, ``None``, an array and a literal constant are four types. So the
 public kernels take no defaults, an absent array is an empty one (``store``,
-``stages``, ``source``), and the large row functions of the MUSCL step and its
-transpose are compiled functions shared by the serial and threaded kernels
-(called with ``np.int64(0)``, not the literal 0, which would be a type of its own),
-not inlined into each: Numba inlines by copying the callee's IR, which took most of
-the compile time.
+``stages``, ``source``), and the large row function of the MUSCL transpose is
+a compiled function shared by the serial and threaded kernels (called with
+``np.int64(0)``, not the literal 0, which would be a type of its own), not inlined
+into each: Numba inlines by copying the callee's IR, which took most of the compile
+time. The forward row functions stay inlined (as compiled functions they ran
+2-3 % slower, and they compile in seconds).
 
 The module is longer than the package's other modules on purpose: every forward
 kernel has its transpose right below it, and the serial and threaded variants
@@ -396,7 +397,7 @@ def _slope_row_y(phi, j, limiter, s):
             s[i] = _vanleer(phi[j, i] - phi[j - 1, i], phi[j + 1, i] - phi[j, i])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _muscl_rows(phi, ax, ay, cx, cy, limiter, j0, j1, out, base, blend):
     ny, nx = phi.shape
     sx = np.empty(nx)
@@ -453,8 +454,7 @@ def muscl_step(phi, ax, ay, cx, cy, limiter, out):
     ``phi_R = phi_{i+1} - s_{i+1}/2``; upwind flux as in :func:`donor_step`.
     ``limiter`` is 0 (minmod) or 1 (van Leer).
     """
-    _muscl_rows(phi, ax, ay, cx, cy, limiter, np.int64(0), phi.shape[0], out, phi,
-                np.bool_(False))
+    _muscl_rows(phi, ax, ay, cx, cy, limiter, 0, phi.shape[0], out, phi, False)
 
 
 @njit(cache=True, parallel=True)
@@ -666,7 +666,8 @@ def _states_partials_y_loop(phi, ay, lam, cy, r, rb, lr, dm, dp, partials):
 @njit(cache=True, inline="always")
 def _gather_row(j, ny, lam, acc, dmx, dpx, lr, dmy, dpy, zero, out, extra, scale):
     # row j of phi_bar = lam + the x part (acc and its slope terms) + the y part from
-    # the ring (_gather_row_y), and with ``extra`` scale (phi_bar + extra), one pass
+    # the ring (_gather_row_y), and with ``extra`` scale (phi_bar + extra), one pass;
+    # an empty ``extra`` is none (a runtime test per row: one compiled row function)
     nx = acc.shape[0]
     k = j % 3
     base = lam[j]
@@ -675,7 +676,7 @@ def _gather_row(j, ny, lam, acc, dmx, dpx, lr, dmy, dpy, zero, out, extra, scale
     dpj = dpy[k]
     dp_below = dpy[(j - 1) % 3] if j > 0 else zero
     dm_above = dmy[(j + 1) % 3] if j < ny - 1 else zero
-    if extra is None:
+    if extra.shape[0] == 0:
         for i in range(nx):
             a = acc[i] + (dmx[i + 1] - dpx[i + 1] + dpx[i] - dmx[i + 2])
             out[i] = base[i] + a + lrj[i] + (dmj[i] - dpj[i] + dp_below[i] - dm_above[i])
@@ -729,7 +730,8 @@ def muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_ba
     ``s = w^- d^- + w^+ d^+``, ``w^- = |d^+|/(|d^-|+|d^+|)``); minmod's smooth
     derivative already equals its frozen selection. ``phi_bar`` is overwritten,
     velocity cotangents accumulated; ``extra``/``scale``/``fresh`` as in
-    :func:`donor_step_adjoint`.
+    :func:`donor_step_adjoint`, except that no ``extra`` is a (0, 0) array, not
+    ``None``: one signature of this large kernel.
     """
     _muscl_adjoint_rows(phi, ax, ay, lam, cx, cy, limiter, frozen, np.int64(0), phi.shape[0],
                         phi_bar, ax_bar, ay_bar, extra, scale, fresh)
@@ -771,8 +773,9 @@ def _euler_adjoint(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
         donor_step_adjoint(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra, scale,
                            fresh)
     else:
+        ex = np.empty((0, 0)) if extra is None else extra
         muscl_step_adjoint(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                           phi_bar, ax_bar, ay_bar, extra, scale, fresh)
+                           phi_bar, ax_bar, ay_bar, ex, scale, fresh)
 
 
 @njit(cache=True)
@@ -789,8 +792,7 @@ def substep(phi, ax, ay, cx, cy, scheme, limiter, stepper, out, stage):
         if scheme == DONOR:
             _donor_rows(stage, ax, ay, cx, cy, 0, ny, out, phi, True)
         else:
-            _muscl_rows(stage, ax, ay, cx, cy, limiter, np.int64(0), ny, out, phi,
-                        np.bool_(True))
+            _muscl_rows(stage, ax, ay, cx, cy, limiter, 0, ny, out, phi, True)
 
 
 @njit(cache=True, inline="always")
@@ -987,8 +989,9 @@ def _euler_adjoint_threaded(phi, ax, ay, lam, cx, cy, scheme, limiter, frozen,
         donor_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, phi_bar, ax_bar, ay_bar, extra,
                                     scale, fresh)
     else:
-        muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen,
-                                    phi_bar, ax_bar, ay_bar, extra, scale, fresh)
+        muscl_step_adjoint_parallel(phi, ax, ay, lam, cx, cy, limiter, frozen, phi_bar, ax_bar,
+                                    ay_bar, np.empty((0, 0)) if extra is None else extra,
+                                    scale, fresh)
 
 
 def advance_adjoint_threaded(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
