@@ -28,13 +28,13 @@ factory share one cache entry and evict each other.
 
 One signature per kernel: Numba compiles a kernel once per call signature, and an
 omitted default, ``None``, an array and a literal constant are four types. So the
-public kernels take no defaults, an absent array is an empty one (``store``,
-``stages``, ``source``), and the large row function of the MUSCL transpose is
-a compiled function shared by the serial and threaded kernels (called with
-``np.int64(0)``, not the literal 0, which would be a type of its own), not inlined
-into each: Numba inlines by copying the callee's IR, which took most of the compile
-time. The forward row functions stay inlined (as compiled functions they ran
-2-3 % slower, and they compile in seconds).
+public kernels take no defaults, and an absent array is an empty one (``store``,
+``stages``, ``source``, the MUSCL transpose's ``extra``). The large row function of
+the MUSCL transpose is a compiled function shared by the serial and threaded
+kernels (called with ``np.int64(0)``, not the literal 0, which would be a type of
+its own), not inlined into each: Numba inlines by copying the callee's IR, which
+took most of the compile time. The forward row functions stay inlined (as compiled
+functions they ran 2-3 % slower, and they compile in seconds).
 
 The module is longer than the package's other modules on purpose: every forward
 kernel has its transpose right below it, and the serial and threaded variants
@@ -940,7 +940,7 @@ def advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, fr
     their interior faces overwritten (the wall entries are left as they are).
     ``halve=False`` (SSP-RK2 only) leaves the face cotangents at twice their
     value, skipping two passes: for a caller that scales them anyway, as the
-    backward sweep does in the transposed face map; Euler takes ``halve=True``.
+    backward sweep does in the transposed face map; Euler ignores it.
     """
     _advance_adjoint(store, ax, ay, lam_end, cx, cy, scheme, limiter, stepper, frozen,
                      lam_start, ax_bar, ay_bar, stages, source, fresh, halve)
