@@ -169,11 +169,11 @@ def kernel_table(sizes, repeat):
         t("muscl_vanleer_parallel",
           lambda: kt.muscl_step_parallel(phi, ax, ay, 0.1, 0.1, 1, out, None))
         t("muscl_numpy", lambda: R.euler_step(phi, ax, ay, 0.1, 0.1, 1, 1))
-        store = np.empty((0, n, n))
-        no_extra = np.empty((0, 0))  # the step adjoints' "no source"
+        none = np.empty((0, n, n))  # no substeps or stages kept
+        no_extra = np.empty((0, 0))  # the MUSCL step adjoint's "no source"
         # ten substeps per call, so the per-call copies of the driver do not count
         t("muscl_ssprk2_substep_serial",
-          lambda: kt.advance(phi, ax, ay, 0.1, 0.1, 10, 1, 1, 1, out, store, store))
+          lambda: kt.advance(phi, ax, ay, 0.1, 0.1, 10, 1, 1, 1, out, none, none))
         ns["muscl_ssprk2_substep_serial"] /= 10
         t("donor_adjoint_serial",
           lambda: kt.donor_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, pb, axb, ayb, None, 1.0,

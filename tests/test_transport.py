@@ -499,3 +499,45 @@ def test_limiters_finite_in_denormal_tails(limiter, frozen):
     with np.errstate(invalid="raise", divide="raise", over="raise"):
         rpb, raxb, rayb = R.euler_step_adjoint(phi, ax, ay, lam, 0.1, 0.1, 1, limiter, frozen)
     assert np.max(np.abs(pb - rpb)) <= 1e-14 * np.max(np.abs(rpb))
+
+
+_SIGNATURES_SCRIPT = """
+import dataclasses, json
+import numpy as np
+from adjointdoc import verification
+from adjointdoc._kernels import effort as ke, transport as kt
+from adjointdoc.adjoint import ReducedFunctional
+from adjointdoc.costate import continuous_gradient
+from adjointdoc.doc import doc_functional
+from adjointdoc.scenario import Scenario
+from adjointdoc.transport import TransportProblem
+
+verification.dot_test()  # every registered pair, serial and threaded
+sc = Scenario.quick()
+J = doc_functional(sc)
+for parallel in (False, True):  # the solver's gradient, both kinds of kernels
+    d = dataclasses.replace(sc.discretization, parallel=parallel)
+    p = TransportProblem(sc.grid, sc.interval_hours, sc.n_intervals, sc.u_max_kmh,
+                         discretization=d)
+    u = np.full(p.control_shape, 0.01)
+    ReducedFunctional(p, J.phi0, J.objective).value_and_derivative(u)
+    continuous_gradient(p, J.phi0, u, J.objective)
+kernels = {"advance": kt, "advance_adjoint": kt, "muscl_step_adjoint": kt,
+           "muscl_step_adjoint_parallel": kt, "faces_from_cells_adjoint": kt,
+           "effort_path": ke, "effort_path_parallel": ke}
+print(json.dumps({n: len(getattr(m, n).signatures) for n, m in kernels.items()}))
+"""
+
+
+def test_the_large_kernels_compile_one_signature():
+    """The solver, the dot-test registry and the costate call each large kernel with one
+    signature: another (an omitted default, None for an array) would compile it again,
+    tens of seconds on a first run. In a fresh process, so that no other test's calls count."""
+    import json
+    import subprocess
+
+    res = subprocess.run([sys.executable, "-c", _SIGNATURES_SCRIPT], capture_output=True,
+                         text=True, timeout=900)
+    assert res.returncode == 0, res.stderr
+    counts = json.loads(res.stdout.strip().splitlines()[-1])
+    assert counts == dict.fromkeys(counts, 1)
