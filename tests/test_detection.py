@@ -345,6 +345,37 @@ def test_frequency_kernels_are_transposes():
         assert abs(lhs - rhs) < 1e-12 * abs(lhs)
 
 
+def test_compiled_exp_is_within_one_ulp_of_libm():
+    """exp(-lam) of the Poisson kernel against NumPy's (libm) exp, normal and subnormal range."""
+    from numba import njit
+
+    from adjointdoc._kernels.exp import exp_neg
+
+    @njit(fastmath=True)  # a fastmath caller, as the kernel is: the reduction must stay exact
+    def run(lam, out):
+        for i in range(lam.size):
+            out[i] = exp_neg(lam[i])
+
+    rng = np.random.default_rng(3)
+    lam = np.concatenate([[0.0, 5e-324, 1e-300, 1e-17, 0.5 * np.log(2), np.log(2)],
+                          np.geomspace(1e-16, 760.0, 20001), rng.uniform(0, 760, 200000),
+                          np.arange(1, 1100) * np.log(2)])  # k ln 2: the reduction's seams
+    out = np.empty_like(lam)
+    run(lam, out)
+    ref = np.exp(-lam)
+    normal = ref >= np.finfo(float).tiny
+    assert out[0] == 1.0 and np.all(out[normal] <= 1.0)
+    ulps = np.abs(out[normal] - ref[normal]) / np.spacing(ref[normal])
+    assert ulps.max() <= 1.0, ulps.max()
+    # below the normal range one subnormal step, and 0 where libm gives 0
+    assert np.max(np.abs(out[~normal] - ref[~normal])) <= 5e-324
+    assert np.all(out[ref == 0.0] == 0.0) and np.any(ref == 0.0)
+    edge = np.array([np.inf, np.nan, 1e300])
+    res = np.empty(3)
+    run(edge, res)
+    assert res[0] == 0.0 and np.isnan(res[1]) and res[2] == 0.0
+
+
 @pytest.mark.parametrize("gamma", [1, 2, 3, 5])
 def test_poisson_kernel_matches_the_incomplete_gamma(gamma):
     """Both branches of the compiled Poisson terms (tail series below 1/4) and the clip at 0."""
@@ -358,7 +389,7 @@ def test_poisson_kernel_matches_the_incomplete_gamma(gamma):
 
     def run(lam_row):
         corr = np.concatenate([lam_row / coef, [7.0, 7.0, 7.0]])[None, None]  # 3 pad columns
-        P = kd.poisson_terms(corr, np.exp(-coef * corr[..., :-3]), coef, gamma, weight)
+        P = kd.poisson_terms(corr, lam_row.size, coef, gamma, weight)
         return P, corr[0, 0]
 
     P, g = run(lam)

@@ -580,7 +580,7 @@ def test_valid_edge_values_survive_the_model_the_probability_and_the_file(tmp_pa
     c = np.array([0.0, 1e-300, 1e-3, 0.5, 1.0, float(sc.window_intervals)])[None, None, :]
     N = float(sc.n_agents)
     corr = c.copy()  # overwritten with the gradient weights
-    total = poisson_terms(corr, np.exp(-N * c), N, sc.gamma, np.ones(1))
+    total = poisson_terms(corr, corr.shape[2], N, sc.gamma, np.ones(1))
     assert np.isfinite(total) and np.all(np.isfinite(corr))
     ds = xr.Dataset(model.to_dataset_vars(), attrs={**model.to_attrs(), "seed": sc.seed,
                                                     "scenario": json.dumps(sc.to_dict())})

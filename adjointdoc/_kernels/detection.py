@@ -37,6 +37,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from adjointdoc._kernels.exp import exp_neg
+
 BLOCK = 512  # frequencies per cache block: 72 density rows x 512 x 16 B ~ 0.6 MB
 
 
@@ -203,48 +205,48 @@ TAIL_TERMS = 12  # lambda < 1/4: 12 more terms leave less than 0.25^12 / 13! ~ 2
 
 
 @njit(cache=True, fastmath=True)
-def poisson_terms(corr, e, coef, gamma, weight):
+def poisson_terms(corr, nx, coef, gamma, weight):
     """``sum_r weight[r] sum F(lambda[r])``; overwrites ``corr`` with the gradient weights.
 
     Parameters
     ----------
-    corr : (R, ny, P) correlation sums; the first nx = ``e.shape[2]`` columns
-        are used, ``lambda = coef * corr`` clipped at zero. On return
+    corr : (R, ny, P) correlation sums; the first ``nx`` columns are used,
+        ``lambda = coef * corr`` clipped at zero. On return
         ``corr[r, :, :nx] = weight[r] coef dF/dlambda`` and the other columns
         are zero, ready for the padded forward transform.
-    e : (R, ny, nx) ``exp(-coef corr)``, from NumPy's vectorised exp
+    nx : int, the live columns (the grid's), nx <= P
     coef : float, ``N dA`` (lambda per unit correlation sum)
     gamma : int
     weight : (R,) quadrature weights
 
     Notes
     -----
+    With ``e = exp(-lambda)``,
     ``F = P(Poisson(lambda) >= gamma) = 1 - e sum_{z<gamma} lambda^z / z!`` and
     ``dF/dlambda = e lambda^(gamma-1) / (gamma-1)!``. For small lambda the
     difference cancels, so below ``TAIL_BELOW`` F is the tail
     ``e sum_{z>=gamma} lambda^z / z!`` (fixed length); it is only computed for
     rows that need it. Each loop runs over contiguous cells with a fixed trip
-    count, so it vectorises.
+    count, so it vectorises, the exponential included (:func:`exp_neg`).
     """
     R, ny, P = corr.shape
-    nx = e.shape[2]
     lam = np.empty(nx)
     er = np.empty(nx)
     t = np.empty(nx)
     s = np.empty(nx)
-    u = np.empty(nx)
-    tail = np.empty(nx)
+    # the tail's Horner factors 1 / (gamma + k), k = 1 .. TAIL_TERMS
+    q = 1.0 / (gamma + np.arange(1.0, TAIL_TERMS + 1.0))
+    inv_g = 1.0 / gamma
     total = 0.0
     for r in range(R):
         sub = 0.0
         gw = weight[r] * coef
         for y in range(ny):
             c = corr[r, y]
-            ey = e[r, y]
             small = False
             for x in range(nx):
-                lam[x] = max(coef * c[x], 0.0)
-                er[x] = min(ey[x], 1.0)  # exp(-max(lambda, 0))
+                lam[x] = max(coef * c[x], 0.0)  # a NaN stays NaN (and reaches the total)
+                er[x] = exp_neg(lam[x])
                 t[x] = 1.0
                 s[x] = 1.0
                 small |= lam[x] < TAIL_BELOW
@@ -254,17 +256,16 @@ def poisson_terms(corr, e, coef, gamma, weight):
                     t[x] *= lam[x] * inv
                     s[x] += t[x]
             if small:
-                inv = 1.0 / gamma
+                # tail = sum_{z = gamma .. gamma + TAIL_TERMS} lambda^z / z!, by Horner:
+                # t lambda / gamma (1 + lambda / (gamma + 1) (1 + ...)); the inner loop has a
+                # fixed trip count, so LLVM unrolls it and vectorises the loop over x
                 for x in range(nx):
-                    u[x] = t[x] * lam[x] * inv
-                    tail[x] = u[x]
-                for z in range(gamma + 1, gamma + 1 + TAIL_TERMS):
-                    inv = 1.0 / z
-                    for x in range(nx):
-                        u[x] *= lam[x] * inv
-                        tail[x] += u[x]
-                for x in range(nx):
-                    sub += er[x] * tail[x] if lam[x] < TAIL_BELOW else 1.0 - er[x] * s[x]
+                    a = lam[x]
+                    h = 1.0
+                    for k in range(TAIL_TERMS - 1, -1, -1):
+                        h = 1.0 + a * q[k] * h
+                    tail = t[x] * a * inv_g * h
+                    sub += er[x] * tail if a < TAIL_BELOW else 1.0 - er[x] * s[x]
             else:
                 for x in range(nx):
                     sub += 1.0 - er[x] * s[x]

@@ -10,7 +10,7 @@ transformed back and convolved with the same kernel spectra.
 
 from __future__ import annotations
 
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 
 import numba
 import numpy as np
@@ -391,12 +391,7 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
     if want_grad:
         grad_hat = np.zeros((Kt, F), dtype=np.complex128)
     P = 0.0
-    e_buf = None
-    # a correlation sum below zero by round-off overflows exp(-lambda) for large
-    # N dA: harmless, poisson_terms clips it at exp(-0) = 1 (one context for the
-    # whole sweep; one per batch costs about 1 us, against 43 us for the exp)
-    quiet = np.errstate(over="ignore") if form == "poisson" else nullcontext()
-    with _threads(workers) as (correlate, convolve), quiet:
+    with _threads(workers) as (correlate, convolve):
         for j0, j1, C, kr, ki in _coverage_chunks(series, kernels, starts, shape, workers,
                                                   correlate):
             # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
@@ -405,11 +400,9 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
             for r0, r1, rows, Cb in _row_batches(C, shape, ny, workers):
                 wr = wc[r0:r1]
                 if form == "poisson":
-                    if e_buf is None:  # one scratch for all batches (the first is the largest)
-                        e_buf = np.empty((r1 - r0, ny, nx), dtype=rows.dtype)
-                    e = np.multiply(rows[..., :nx], -coef, out=e_buf[: r1 - r0])
-                    np.exp(e, out=e)
-                    P += kd.poisson_terms(rows, e, coef, model.gamma, wr)
+                    # exp(-lambda) in the kernel: a correlation sum below zero by
+                    # round-off is clipped at lambda = 0 before it, so nothing overflows
+                    P += kd.poisson_terms(rows, nx, coef, model.gamma, wr)
                 else:
                     F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
                                                  model.gamma, form)
