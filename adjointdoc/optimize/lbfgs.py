@@ -34,6 +34,15 @@ SCALINGS = ("density", "scalar")
 #: (in prototype runs 0.1, 0.3 and 1 took 61, 61 and 60 iterations on the paper's
 #: finest grid, the scalar start 68, and all three ended at a lower J than it)
 DENSITY_SHIFT = 0.3
+#: width of the epsilon-active band below the rim, in units of u_max. A cell in it
+#: whose descent points out of the disk moves along the rim only. The band was
+#: ``min(1e-3, r / r_ref)``, which shrinks with the residual: on the paper's finer
+#: grids that left cells just inside the rim free, the quasi-Newton step carried them
+#: past it, the projection cut the step, and most steps then needed one or two halvings
+#: (2.2-2.7 evaluations per iteration in 6 of 9 solves of the paper's problem at 64^2
+#: and 128^2 whose starts differed by round-off; the other 3 took one). With 1 % all 6
+#: solves tried took one (docs/optimisation.md).
+ACTIVE_BAND = 1e-2
 
 
 def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
@@ -159,7 +168,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     (``gamma = <s, y> / <y, D y>`` of the newest pair), and Z removes the
     radial component in the cells of
     the epsilon-active set: ``|u| >= u_max - eps`` with ``-g`` pointing out of
-    the disk, ``eps = u_max min(1e-3, r / r_ref)`` (Bertsekas' two-metric
+    the disk, ``eps = ACTIVE_BAND u_max`` (Bertsekas' two-metric
     projection, with the disk's normal in place of a coordinate axis). The step
     ``u+ = P(u + t d)`` is accepted when
     ``J(u+) <= J(u) + c <g, u+ - u>`` (``c = line_search.armijo``; t halved from 1
@@ -273,8 +282,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 out = run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
                 out.pairs = list(zip(S, Y, strict=True))
                 return out
-            r_rel = rec.history["residual"][-1] / max(stop.reference, 1e-300)
-            Z = _free(u, g, u_max, u_max * min(1e-3, r_rel))
+            Z = _free(u, g, u_max, u_max * ACTIVE_BAND)
             if D is not None:
                 # the density path of u, kept by its evaluation (u is the point evaluated last)
                 phi = J.state(u)
