@@ -569,6 +569,39 @@ def test_density_scaling_kernels_match_numpy(rng):
     assert dot_cells(a, D, b) == pytest.approx(expected, rel=1e-12)
 
 
+def test_active_cells_take_the_scaled_gradient_step_radially(rng):
+    """Z removes the radial part in the active band; the push adds -gamma D (g . n) n there.
+
+    Together they are the two-metric direction: tangential (quasi-Newton) part kept
+    everywhere, radial part from the model in free cells and from the scaled
+    gradient in active ones (which point outward, so the projection cuts them at
+    the rim). Against a NumPy twin, on cells inside, in and out of the band.
+    """
+    from adjointdoc._kernels.linalg import free_directions, push_active_radial
+
+    K, C, u_max, eps, gamma = 3, 997, 2.0, 0.02, 0.4
+    ang = rng.uniform(0, 2 * np.pi, (K, C))
+    rad = rng.choice([0.0, 0.5, u_max - 0.03, u_max - 0.01, u_max], (K, C))
+    u = np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
+    g = rng.normal(size=(K, 2, C))
+    D = rng.uniform(0.5, 2.0, (K, C))
+    v = rng.normal(size=(K, 2, C))
+    s = np.hypot(u[:, 0], u[:, 1])
+    gu = np.einsum("kic,kic->kc", g, u)
+    active = (s >= u_max - eps) & (s > 0) & (gu < 0)
+    n = u / np.where(s > 0, s, 1.0)[:, None]
+    ref = v - np.where(active, np.einsum("kic,kic->kc", v, n), 0.0)[:, None] * n
+    ref += np.where(active, -gamma * D * gu / np.where(s > 0, s, 1.0), 0.0)[:, None] * n
+    out = np.empty_like(v)
+    assert free_directions(v, u, g, u_max, eps, out) == active.sum() > 100
+    assert push_active_radial(out, u, g, u_max, eps, gamma, D) == active.sum()
+    np.testing.assert_allclose(out, ref, rtol=1e-13, atol=1e-14)
+    # in the active cells the radial part is the scaled gradient's alone, and points out
+    radial = np.einsum("kic,kic->kc", out, n)[active]
+    np.testing.assert_allclose(radial, (-gamma * D * gu / s)[active], rtol=1e-12)
+    assert np.all(radial > 0.0)
+
+
 def test_lbfgs_density_scaling_reaches_the_optimum_in_fewer_iterations():
     """Both start matrices converge to the same J; the density scaling gets there faster.
 

@@ -158,6 +158,32 @@ def free_directions(v, u, g, u_max, eps, out):
     return n_active
 
 
+@njit(cache=True)
+def push_active_radial(d, u, g, u_max, eps, gamma, D):
+    """``d += -gamma D (g . n) n`` in the active cells of :func:`free_directions`.
+
+    The diagonal part of the two-metric projection: an active cell (``|u| >=
+    u_max - eps``, ``g . u < 0``) has no radial part in ``Z H Z g``, and takes the
+    scaled gradient step outward instead, which the disk projection then cuts at
+    the rim. ``d, u, g`` (K, 2, C), ``D`` (K, C). Returns the number of active cells.
+    """
+    K, _, C = u.shape
+    n_active = 0
+    lim = u_max - eps
+    for k in range(K):
+        for c in range(C):
+            ux = u[k, 0, c]
+            uy = u[k, 1, c]
+            s = np.sqrt(ux * ux + uy * uy)
+            gu = g[k, 0, c] * ux + g[k, 1, c] * uy
+            if s >= lim and s > 0.0 and gu < 0.0:
+                f = -gamma * D[k, c] * gu / (s * s)  # -gamma D (g . n) / |u|, along u
+                d[k, 0, c] += f * ux
+                d[k, 1, c] += f * uy
+                n_active += 1
+    return n_active
+
+
 # The projections take the rows of one interval as 1-D views and write the factor
 # as min(1, u_max / |u|): LLVM then vectorises the loop (2.4x faster at 128^2 than
 # with a branch), and the factor is the same number in every case, so are the

@@ -35,13 +35,14 @@ SCALINGS = ("density", "scalar")
 #: finest grid, the scalar start 68, and all three ended at a lower J than it)
 DENSITY_SHIFT = 0.3
 #: width of the epsilon-active band below the rim, in units of u_max. A cell in it
-#: whose descent points out of the disk moves along the rim only. The band was
-#: ``min(1e-3, r / r_ref)``, which shrinks with the residual: on the paper's finer
-#: grids that left cells just inside the rim free, the quasi-Newton step carried them
-#: past it, the projection cut the step, and most steps then needed one or two halvings
-#: (2.2-2.7 evaluations per iteration in 6 of 9 solves of the paper's problem at 64^2
-#: and 128^2 whose starts differed by round-off; the other 3 took one). With 1 % all 6
-#: solves tried took one (docs/optimisation.md).
+#: whose descent points out of the disk moves along the rim in the quasi-Newton step
+#: and takes the scaled gradient step outward (cut at the rim by the projection). The
+#: band was ``min(1e-3, r / r_ref)``, which shrinks with the residual: on the paper's
+#: finer grids that left cells just inside the rim free, the quasi-Newton step carried
+#: them past it, the projection cut the step, and most steps then needed one or two
+#: halvings (2.2-2.7 evaluations per iteration in 6 of 9 solves of the paper's problem
+#: at 64^2 and 128^2 whose starts differed by round-off; the other 3 took one). With
+#: 1 % every solve tried took one (docs/optimisation.md).
 ACTIVE_BAND = 1e-2
 
 
@@ -168,7 +169,8 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     (``gamma = <s, y> / <y, D y>`` of the newest pair), and Z removes the
     radial component in the cells of
     the epsilon-active set: ``|u| >= u_max - eps`` with ``-g`` pointing out of
-    the disk, ``eps = ACTIVE_BAND u_max`` (Bertsekas' two-metric
+    the disk, ``eps = ACTIVE_BAND u_max``; there d gets instead the radial part
+    of the scaled gradient step ``-gamma D g`` (Bertsekas' two-metric
     projection, with the disk's normal in place of a coordinate axis). The step
     ``u+ = P(u + t d)`` is accepted when
     ``J(u+) <= J(u) + c <g, u+ - u>`` (``c = line_search.armijo``; t halved from 1
@@ -213,6 +215,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         dot_cells,
         dot_step,
         pair_into,
+        push_active_radial,
         scale_cells,
         step_project_disk,
     )
@@ -220,6 +223,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     K = J.shape[0]
     cells = (K, 2, -1)
     D = np.empty((K, J.shape[2] * J.shape[3])) if density else None
+    ones = None if density else np.ones((K, J.shape[2] * J.shape[3]))  # D of the scalar start
 
     def h0(v, gamma):
         """``v = gamma D v`` (or ``gamma v``) in place: the start matrix."""
@@ -302,7 +306,11 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 S.clear()
                 Y.clear()
                 rho.clear()
-                dirn = h0(Z(g), -first_scale(g))
+                gamma = first_scale(g)
+                dirn = h0(Z(g), -gamma)
+            # the active cells' radial part: the scaled gradient step, out to the rim
+            push_active_radial(dirn.reshape(cells), u.reshape(cells), g.reshape(cells), u_max,
+                               u_max * ACTIVE_BAND, gamma, ones if D is None else D)
             t = 1.0
             for _ in range(ls.max_halvings):
                 un = np.empty(u.shape)
