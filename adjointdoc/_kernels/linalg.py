@@ -127,6 +127,16 @@ def dot_cells(a, D, b):
     return acc
 
 
+@njit(cache=True, inline="always")
+def _rim_cell(u, g, k, c, lim):
+    """``(ux, uy, |u|, g . u, active)`` of cell c of interval k (the test of both below)."""
+    ux = u[k, 0, c]
+    uy = u[k, 1, c]
+    s = np.sqrt(ux * ux + uy * uy)
+    gu = g[k, 0, c] * ux + g[k, 1, c] * uy
+    return ux, uy, s, gu, (s >= lim and s > 0.0 and gu < 0.0)
+
+
 @njit(cache=True)
 def free_directions(v, u, g, u_max, eps, out):
     """``out = Z v``: v with its radial part removed in the active cells of the disk.
@@ -138,15 +148,12 @@ def free_directions(v, u, g, u_max, eps, out):
     """
     K, _, C = u.shape
     n_active = 0
-    lim = u_max - eps
     for k in range(K):
         for c in range(C):
-            ux = u[k, 0, c]
-            uy = u[k, 1, c]
-            s = np.sqrt(ux * ux + uy * uy)
+            ux, uy, s, _, active = _rim_cell(u, g, k, c, u_max - eps)
             vx = v[k, 0, c]
             vy = v[k, 1, c]
-            if s >= lim and s > 0.0 and g[k, 0, c] * ux + g[k, 1, c] * uy < 0.0:
+            if active:
                 nx = ux / s
                 ny = uy / s
                 r = vx * nx + vy * ny
@@ -169,14 +176,10 @@ def push_active_radial(d, u, g, u_max, eps, gamma, D):
     """
     K, _, C = u.shape
     n_active = 0
-    lim = u_max - eps
     for k in range(K):
         for c in range(C):
-            ux = u[k, 0, c]
-            uy = u[k, 1, c]
-            s = np.sqrt(ux * ux + uy * uy)
-            gu = g[k, 0, c] * ux + g[k, 1, c] * uy
-            if s >= lim and s > 0.0 and gu < 0.0:
+            ux, uy, s, gu, active = _rim_cell(u, g, k, c, u_max - eps)
+            if active:
                 f = -gamma * D[k, c] * gu / (s * s)  # -gamma D (g . n) / |u|, along u
                 d[k, 0, c] += f * ux
                 d[k, 1, c] += f * uy
