@@ -120,3 +120,25 @@ def test_doc_optimum_satisfies_projected_condition():
     assert res.history["objective"][-1] < res.history["objective"][0]
     # the control respects the AUV speed disk everywhere
     assert np.hypot(res.u[:, 0], res.u[:, 1]).max() <= sc.u_max_kmh * (1 + 1e-12)
+
+
+def test_doc_solve_takes_about_one_evaluation_per_iteration():
+    """Coarse to fine on ``Scenario.quick()``: the finest grid's unit steps are accepted.
+
+    From this start (1e-9 noise on the coarsest grid, seed 3) the earlier active band
+    of the projected L-BFGS, ``u_max min(1e-3, r / r_ref)``, let the quasi-Newton step
+    carry cells just inside the rim past it; the projection cut the step and most
+    iterations then halved it: 279 evaluations for 98 finest iterations. With the
+    1 % band and the radial gradient step of the active cells, five starts took
+    1.01-1.06 evaluations per iteration. The solve must also converge on the disk.
+    """
+    from adjointdoc.doc import continuation_grids
+
+    sc = Scenario.quick()
+    nx, ny = continuation_grids(sc)[0]
+    u0 = 1e-9 * np.random.default_rng(3).standard_normal((sc.n_intervals, 2, ny, nx))
+    res, J = solve_adjoint_doc(sc, u0=u0)
+    assert res.status == "converged"
+    finest = res.levels[-1]
+    assert J.n_forward <= 1.25 * (finest.iterations + 1), (J.n_forward, finest.iterations)
+    assert np.hypot(res.u[:, 0], res.u[:, 1]).max() <= sc.u_max_kmh * (1 + 1e-12)
