@@ -521,7 +521,9 @@ for parallel in (False, True):  # the solver's gradient, both kinds of kernels
                          discretization=d)
     u = np.full(p.control_shape, 0.01)
     ReducedFunctional(p, J.phi0, J.objective).value_and_derivative(u)
-    continuous_gradient(p, J.phi0, u, J.objective)
+continuous_gradient(p, J.phi0, u, J.objective)  # serial kernels whatever the problem's flag
+# the public kernels only: a compiled helper they call shows no signature of its own
+# when they come from the on-disk cache, so its count would not mean anything
 kernels = {"advance": kt, "advance_adjoint": kt, "muscl_step_adjoint": kt,
            "muscl_step_adjoint_parallel": kt, "faces_from_cells_adjoint": kt,
            "effort_path": ke, "effort_path_parallel": ke}

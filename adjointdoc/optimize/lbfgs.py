@@ -222,6 +222,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
 
     K = J.shape[0]
     cells = (K, 2, -1)
+    band = u_max * ACTIVE_BAND  # the epsilon of the active set, for Z and the radial step
     D = np.empty((K, J.shape[2] * J.shape[3])) if density else None
     ones = None if density else np.ones((K, J.shape[2] * J.shape[3]))  # D of the scalar start
 
@@ -286,7 +287,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 out = run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
                 out.pairs = list(zip(S, Y, strict=True))
                 return out
-            Z = _free(u, g, u_max, u_max * ACTIVE_BAND)
+            Z = _free(u, g, u_max, band)
             if D is not None:
                 # the density path of u, kept by its evaluation (u is the point evaluated last)
                 phi = J.state(u)
@@ -310,7 +311,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 dirn = h0(Z(g), -gamma)
             # the active cells' radial part: the scaled gradient step, out to the rim
             push_active_radial(dirn.reshape(cells), u.reshape(cells), g.reshape(cells), u_max,
-                               u_max * ACTIVE_BAND, gamma, ones if D is None else D)
+                               band, gamma, ones if D is None else D)
             t = 1.0
             for _ in range(ls.max_halvings):
                 un = np.empty(u.shape)
