@@ -248,11 +248,11 @@ class ReducedFunctional:
                 out = np.empty(shape)
         else:
             out = self._buffer("phi", shape)
+        # the mass of each level, summed while the level is in cache, catches NaN and inf
+        mass = np.empty(self.problem.n_intervals + 1)
         phi = self.problem.forward(self.phi0, u, validate=False, out=out, substeps=substeps,
-                                   stages=stages)
+                                   stages=stages, sums=mass)
         self.n_forward += 1
-        # mass per interval: a cheap pass that also catches NaN and inf
-        mass = phi.sum(axis=(1, 2))
         if not np.all(np.isfinite(mass)):
             k = int(np.argmin(np.isfinite(mass)))
             raise NumericalError(

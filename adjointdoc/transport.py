@@ -263,7 +263,8 @@ class TransportProblem:
     def forward(self, phi0: np.ndarray, u: np.ndarray | None = None, *,
                 validate: bool = True, out: np.ndarray | None = None,
                 substeps: np.ndarray | None = None,
-                stages: np.ndarray | None = None) -> np.ndarray:
+                stages: np.ndarray | None = None,
+                sums: np.ndarray | None = None) -> np.ndarray:
         """Densities at the interval boundaries.
 
         Parameters
@@ -280,6 +281,10 @@ class TransportProblem:
         stages : ndarray, shape (m, s, ny, nx), optional
             With SSP-RK2, receives the intermediate stage of every substep of the
             last m intervals.
+        sums : ndarray, shape (K + 1,), optional
+            Receives the sum over the cells of every ``phi_k`` (NaN or inf if any
+            entry is), taken as soon as ``phi_k`` is written, while it is in cache:
+            a caller's finite-value check at no further pass over the path.
 
         Returns
         -------
@@ -287,6 +292,7 @@ class TransportProblem:
         """
         # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels import transport as kt
+        from adjointdoc._kernels.linalg import field_sum
 
         if u is None:
             u = self.zero_control()
@@ -306,7 +312,11 @@ class TransportProblem:
             phi = out
         first_sub = self._stored_from(substeps, "substeps")
         first_stage = self._stored_from(stages, "stages")
+        if sums is not None and sums.shape != (K + 1,):
+            raise ShapeError(f"sums must have shape (K + 1,) = {(K + 1,)}, got {sums.shape}")
         phi[0] = phi0
+        if sums is not None:
+            sums[0] = field_sum(phi[0])
         empty = np.empty((0,) + g.shape)
         cx, cy = self.dt / g.dx, self.dt / g.dy
         run = kt.advance_threaded if self.parallel else kt.advance
@@ -319,6 +329,8 @@ class TransportProblem:
             store = substeps[k - first_sub] if k >= first_sub else empty
             stg = stages[k - first_stage] if k >= first_stage else empty
             run(phi[k], ax, ay, cx, cy, s, sch, lim, stp, phi[k + 1], store, stg)
+            if sums is not None:
+                sums[k + 1] = field_sum(phi[k + 1])
         return phi
 
     def _stored_from(self, store: np.ndarray | None, name: str) -> int:

@@ -384,11 +384,13 @@ def test_forward_sweep_inf_is_a_fault():
     calls = {"n": 0}
 
     def bad_forward(phi0, u=None, **kwargs):
+        # an inf in the last interval's control makes the kernels write NaN and inf into
+        # phi_K itself, where the check made during the sweep must see it
         calls["n"] += 1
-        phi = forward(phi0, u, **kwargs)
         if calls["n"] > 3:
-            phi[-1, 0, 0] = np.inf
-        return phi
+            u = u.copy()
+            u[-1, 0, 0, 0] = np.inf
+        return forward(phi0, u, **kwargs)
 
     object.__setattr__(J.problem, "forward", bad_forward)
     with pytest.raises(NumericalError, match=r"projected_gradient iteration \d+: the forward "

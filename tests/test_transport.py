@@ -54,6 +54,23 @@ def test_mass_conserved_over_10000_steps(disc, rng):
     assert phi.min() >= 0.0
 
 
+@pytest.mark.parametrize("disc", [DISCS[0], DISCS[-1]], ids=[IDS[0], IDS[-1]])
+def test_forward_sums_are_the_level_sums_and_carry_nan(disc, rng):
+    g = Grid(19, 13, 90.0, 60.0)
+    p = TransportProblem(g, 0.4, 5, 6.0, discretization=disc)
+    u = rng.uniform(-6.0, 6.0, p.control_shape)
+    phi0 = g.normalize(rng.random(g.shape))
+    sums = np.empty(p.n_intervals + 1)
+    phi = p.forward(phi0, u, sums=sums)
+    np.testing.assert_allclose(sums, phi.sum(axis=(1, 2)), rtol=1e-13)
+    # a non-finite control on interval 3 makes phi_4 and phi_5 non-finite, not phi_0..3
+    u[3, 0, 6, 9] = np.nan
+    p.forward(phi0, u, validate=False, sums=sums)
+    np.testing.assert_array_equal(np.isfinite(sums), [True] * 4 + [False] * 2)
+    with pytest.raises(ShapeError, match=r"sums must have shape \(K \+ 1,\) = \(6,\)"):
+        p.forward(phi0, u, validate=False, sums=np.empty(5))
+
+
 @settings(max_examples=40, deadline=None)
 @given(
     nx=st.integers(3, 17),
