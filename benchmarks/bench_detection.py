@@ -47,6 +47,37 @@ def _interleaved_best(cases: dict, repeat: int) -> tuple[dict, dict]:
     return wall, cpu
 
 
+def transforms_only(model: TargetModel, grid, n_rows: int, workers: int = 1):
+    """A callable that runs the real 2-D transforms of one P_t + derivative, and nothing else.
+
+    The same transforms, shapes and batches as the sweep: the forward transform
+    of each of the ``n_rows`` densities (zero-padded) and the inverse of each
+    row of the gradient, and for every coverage row (window x heading x speed)
+    its inverse and the forward transform of its gradient weights. The
+    frequency loops, F and the sums are left out, so its time is a lower bound
+    of the sweep's with these transforms.
+    """
+    from adjointdoc.detection.transforms import batch_rows, irfft_rows, rfft_rows_into
+
+    Py, Px = spectra(model, grid).shape
+    ny, nx = grid.shape
+    R = model.heading.size * model.speed.size * model.n_windows
+    nb = batch_rows(Py * (Px // 2 + 1) * 16)
+    rng = np.random.default_rng(0)
+    dens, rows = rng.random((nb, ny, nx)), rng.random((nb, ny, Px))
+    Y = np.empty((nb, Py, Px // 2 + 1), dtype=complex)
+    pad = np.zeros((nb, ny, Px))
+    out = np.empty((nb, ny, Px))
+
+    def run():
+        for x, count in ((dens, n_rows), (rows, R)):  # one forward + one inverse per row
+            for r0 in range(0, count, nb):
+                b = min(nb, count - r0)
+                rfft_rows_into(x[:b], Y[:b], Px, workers, pad)
+                irfft_rows(Y[:b], Px, ny, workers, out)
+    return run
+
+
 def measure(quick: bool = False, repeat: int | None = None) -> dict:
     """Time P_t and its derivative against the forward solve; return the figures.
 

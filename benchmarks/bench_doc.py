@@ -18,6 +18,9 @@ Usage::
   measured side by side (robust to the machine's load);
 * ``jdj_over_forward`` — one J + dJ (``value_and_derivative``) at the optimum
   against one forward solve, interleaved, best of 5 (``jdj_seconds`` its time);
+* ``jdj_floor_over_forward`` — a lower bound of the same for this design: the
+  transport gradient (``jdj_transport_over_forward``) plus the P_t sweep's
+  transforms alone (``jdj_transforms_over_forward``), see ``_jdj_floor``;
 * ``static_optimum_seconds``, ``static_optimum_P_t``, ``static_optimum_evaluations``,
   ``static_optimum_status``;
 * ``load_avg`` — the 1-minute load average at the start.
@@ -83,6 +86,7 @@ def measure(quick: bool = False, repeat: int = 2) -> dict:
         jdj = min(jdj, time.perf_counter() - t0)
     out["jdj_seconds"] = jdj
     out["jdj_over_forward"] = jdj / fwd
+    out.update(_jdj_floor(Jf, model, u))
     t = time.perf_counter()
     st = solve_static_optimum(sc, model=model)
     out["static_optimum_seconds"] = time.perf_counter() - t
@@ -90,6 +94,53 @@ def measure(quick: bool = False, repeat: int = 2) -> dict:
     out["static_optimum_status"] = st.status
     out["static_optimum_evaluations"] = st.evaluations
     return out
+
+
+def _jdj_floor(J, model, u, repeat: int = 5) -> dict:
+    """A lower bound of one J + dJ in forward solves, for this design and machine.
+
+    Two parts that every evaluation runs whatever its objective's other terms
+    cost: the transport gradient (the forward solve that keeps the substeps
+    within ``store_bytes``, and the backward sweep from them) and the real
+    transforms of the P_t sweep alone (``bench_detection.transforms_only``, on
+    the sweep's default threads). The frequency loops, F, the control effort and
+    the optimiser's passes are counted as free. Each is timed interleaved with
+    the forward solve, best of ``repeat``.
+    """
+    import numba
+    from bench_detection import transforms_only
+
+    from adjointdoc.adjoint import backward_sweep
+
+    p = J.problem
+    m_sub, m_stage = J._store_plan()
+    tail = (p.substeps,) + p.grid.shape
+    sub = np.empty((m_sub,) + tail) if m_sub else None
+    stg = np.empty((m_stage,) + tail) if m_stage else None
+    path = np.empty((p.n_intervals + 1,) + p.grid.shape)
+    du = np.empty(p.control_shape)
+    _, dphi, _ = J.objective.value_and_derivative(J.state(u, cache=False), u, p)
+
+    def transport():
+        p.forward(J.phi0, u, validate=False, out=path, substeps=sub, stages=stg)
+        backward_sweep(p, path, u, dphi, keep_costate=False, substeps=sub, stages=stg, out=du)
+
+    cases = {"forward": lambda: p.forward(J.phi0, u, validate=False),
+             "transport": transport,
+             "transforms": transforms_only(model, p.grid, p.n_intervals,
+                                           workers=numba.get_num_threads())}
+    best = dict.fromkeys(cases, np.inf)
+    for f in cases.values():
+        f()
+    for _ in range(repeat):
+        for k, f in cases.items():
+            t0 = time.perf_counter()
+            f()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    tr = best["transport"] / best["forward"]
+    ff = best["transforms"] / best["forward"]
+    return {"jdj_transport_over_forward": tr, "jdj_transforms_over_forward": ff,
+            "jdj_floor_over_forward": tr + ff}
 
 
 def main(argv=None) -> int:
