@@ -525,7 +525,10 @@ def _print(res):
     dc = res["doc"]
     print(f"\nconverged DOC on {dc['grid']}: {dc['doc_converged_seconds']:.1f} s = "
           f"{dc['doc_forward_solves']:.0f} forward solves, {dc['doc_status']}, "
-          f"P_t {dc['doc_P_t']:.4f}; one J + dJ = {dc['jdj_over_forward']:.1f} forward solves; "
+          f"P_t {dc['doc_P_t']:.4f}; one J + dJ = {dc['jdj_over_forward']:.1f} forward solves "
+          f"(at least {dc['jdj_floor_over_forward']:.1f} by this design: the transport gradient "
+          f"{dc['jdj_transport_over_forward']:.1f} + the P_t transforms alone "
+          f"{dc['jdj_transforms_over_forward']:.1f}); "
           f"static optimum {dc['static_optimum_seconds']:.1f} s, {dc['static_optimum_status']}")
     print("\ntargets:")
     for k, (what, op, lim) in TARGETS.items():

@@ -52,6 +52,36 @@ def test_doc_benchmark_repeats_the_same_solve_and_reports_the_best():
     assert res["doc_converged_seconds"] == min(runs)
     # the solve is deterministic: both runs took the same iterates to the same J
     assert res["doc_runs_identical"] and res["doc_status"] == "converged", res
+    assert all(_positive(res[k]) for k in ("jdj_floor_over_forward", "jdj_transport_over_forward",
+                                           "jdj_transforms_over_forward")), res
+
+
+def test_floor_runs_the_transforms_of_the_sweep(monkeypatch):
+    """``transforms_only`` transforms as many rows each way as P_t + derivative does."""
+    import numpy as np
+
+    from adjointdoc.detection import TargetModel, probability_and_derivative, sweep, transforms
+    from adjointdoc.scenario import Scenario
+
+    sc = Scenario.quick()
+    model = TargetModel.from_scenario(sc)
+    phi = np.stack([sc.grid.uniform()] * model.n_intervals)
+    counts = {}
+
+    def counting(fn, key):
+        def wrapped(Y, *args, **kwargs):
+            counts[key] = counts.get(key, 0) + Y.shape[0]
+            return fn(Y, *args, **kwargs)
+        return wrapped
+
+    for mod, tag in ((sweep, "sweep"), (transforms, "floor")):
+        monkeypatch.setattr(mod, "rfft_rows_into", counting(transforms.rfft_rows_into,
+                                                            f"{tag} forward"))
+        monkeypatch.setattr(mod, "irfft_rows", counting(transforms.irfft_rows, f"{tag} inverse"))
+    probability_and_derivative(phi, model, sc.grid, workers=1)
+    bench_detection.transforms_only(model, sc.grid, model.n_intervals)()
+    assert counts["sweep forward"] == counts["floor forward"] > 0, counts
+    assert counts["sweep inverse"] == counts["floor inverse"] > 0, counts
 
 
 @pytest.mark.slow
