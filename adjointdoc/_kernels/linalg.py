@@ -45,7 +45,7 @@ def field_sum(phi):
 
     The forward sweep's finite-value check: taken right after the transport kernel
     wrote the field, while it is in cache, it replaces a pass over the whole
-    (K + 1) n^2 path from memory (4 against 14-17 ms for 101 fields of 512^2).
+    (K + 1) n^2 path from memory (4.4 against 13-19 ms for 101 fields of 512^2).
     """
     acc = 0.0
     ny, nx = phi.shape
