@@ -100,8 +100,9 @@ def _jdj_floor(J, model, u, repeat: int = 5) -> dict:
     """A lower bound of one J + dJ in forward solves, for this design and machine.
 
     Two parts that every evaluation runs whatever its objective's other terms
-    cost: the transport gradient (the forward solve that keeps the substeps
-    within ``store_bytes``, and the backward sweep from them) and the real
+    cost: the transport gradient (a ``ReducedFunctional`` of the same problem and
+    ``store_bytes`` with a zero terminal potential, whose J + dJ is the forward
+    solve that keeps the substeps and the backward sweep from them) and the real
     transforms of the P_t sweep alone (``bench_detection.transforms_only``, on
     the sweep's default threads). The frequency loops, F, the control effort and
     the optimiser's passes are counted as free. Each is timed interleaved with
@@ -110,23 +111,14 @@ def _jdj_floor(J, model, u, repeat: int = 5) -> dict:
     import numba
     from bench_detection import transforms_only
 
-    from adjointdoc.adjoint import backward_sweep
+    from adjointdoc.adjoint import ReducedFunctional
+    from adjointdoc.objectives import TerminalPotential
 
     p = J.problem
-    m_sub, m_stage = J._store_plan()
-    tail = (p.substeps,) + p.grid.shape
-    sub = np.empty((m_sub,) + tail) if m_sub else None
-    stg = np.empty((m_stage,) + tail) if m_stage else None
-    path = np.empty((p.n_intervals + 1,) + p.grid.shape)
-    du = np.empty(p.control_shape)
-    _, dphi, _ = J.objective.value_and_derivative(J.state(u, cache=False), u, p)
-
-    def transport():
-        p.forward(J.phi0, u, validate=False, out=path, substeps=sub, stages=stg)
-        backward_sweep(p, path, u, dphi, keep_costate=False, substeps=sub, stages=stg, out=du)
-
+    transport = ReducedFunctional(p, J.phi0, TerminalPotential(np.zeros(p.grid.shape)),
+                                  store_bytes=J.store_bytes)
     cases = {"forward": lambda: p.forward(J.phi0, u, validate=False),
-             "transport": transport,
+             "transport": lambda: transport.value_and_derivative(u),
              "transforms": transforms_only(model, p.grid, p.n_intervals,
                                            workers=numba.get_num_threads())}
     best = dict.fromkeys(cases, np.inf)

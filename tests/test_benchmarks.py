@@ -69,9 +69,9 @@ def test_floor_runs_the_transforms_of_the_sweep(monkeypatch):
     counts = {}
 
     def counting(fn, key):
-        def wrapped(Y, *args, **kwargs):
-            counts[key] = counts.get(key, 0) + Y.shape[0]
-            return fn(Y, *args, **kwargs)
+        def wrapped(rows, *args, **kwargs):  # real rows forward, spectra inverse
+            counts[key] = counts.get(key, 0) + rows.shape[0]
+            return fn(rows, *args, **kwargs)
         return wrapped
 
     for mod, tag in ((sweep, "sweep"), (transforms, "floor")):
