@@ -1,7 +1,7 @@
 """The named choices of the configuration, each defined once.
 
 The transport's scheme, limiter and stepper (name -> kernel code), the
-detection forms and the arithmetic of the detection sweep. :class:`Scenario`,
+detection forms, the coverage models and the arithmetic of the detection sweep. :class:`Scenario`,
 :class:`Discretization`, the detection functions and the command line all take
 their allowed values from here, and :func:`check_choice` gives every one the
 same error.
@@ -12,7 +12,8 @@ from __future__ import annotations
 from adjointdoc._kernels import codes
 from adjointdoc.errors import ValidationError, did_you_mean
 
-__all__ = ["SCHEMES", "LIMITERS", "STEPPERS", "DETECTION_FORMS", "PRECISIONS", "check_choice"]
+__all__ = ["SCHEMES", "LIMITERS", "STEPPERS", "DETECTION_FORMS", "COVERAGE_MODELS",
+           "PRECISIONS", "check_choice"]
 
 #: spatial schemes: donor cell (first-order upwind) and MUSCL (limited, second order)
 SCHEMES = {"donor": codes.DONOR, "muscl": codes.MUSCL}
@@ -22,6 +23,9 @@ LIMITERS = {"minmod": codes.MINMOD, "vanleer": codes.VANLEER}
 STEPPERS = {"euler": codes.EULER, "ssprk2": codes.SSPRK2}
 #: the detection function F: the paper's Poisson form (29) and the exact binomial one
 DETECTION_FORMS = ("poisson", "binomial")
+#: the coverage factor: distinct sensors within range (the default), or the paper's piece
+#: sum (28), which counts a moving sensor once per piece of the track it lies in
+COVERAGE_MODELS = ("distinct", "piece_sum")
 #: arithmetic of the detection sweep: float64, or float32 transforms
 PRECISIONS = ("double", "single")
 

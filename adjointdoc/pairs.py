@@ -20,12 +20,14 @@ from collections.abc import Callable
 
 import numpy as np
 
+from adjointdoc._kernels import detection as kd
 from adjointdoc._kernels import effort as ke
 from adjointdoc._kernels import reference as R
 from adjointdoc._kernels import transport as kt
 from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
 
-__all__ = ["PAIRS", "COVERS", "register_pair", "face_states_pair", "effort_pair"]
+__all__ = ["PAIRS", "COVERS", "register_pair", "face_states_pair", "effort_pair",
+           "front_fields_pair", "correlate_front_pair"]
 
 #: name -> function(rng) returning (<A x, y>, <x, A^T y>)
 PAIRS: dict[str, Callable[[np.random.Generator], tuple[float, float]]] = {}
@@ -249,3 +251,90 @@ def effort_pair(rng, scheme, parallel, drift=True, K=3, ny=9, nx=11):
 register_pair("effort_path/donor")(lambda rng: effort_pair(rng, kt.DONOR, False))
 register_pair("effort_path/muscl/vanleer")(lambda rng: effort_pair(rng, kt.MUSCL, False))
 register_pair("effort_path_parallel/muscl/vanleer")(lambda rng: effort_pair(rng, kt.MUSCL, True))
+
+
+# ----------------------------------------------------- distinct-sensor coverage
+def front_fields_pair(rng, scheme, limiter, K=3, ny=9, nx=11, eps=0.7):
+    """``(<F' d, g>, <d, F'^T g>)`` of the distinct model's fields, d = (dphi, dvel).
+
+    The tangent is built from the NumPy twins (the face states from either side
+    and their tangent, the cell-to-face average, the rounded upwind weights); the
+    transpose is the Numba ``front_fields_adjoint``.
+    """
+    phi = rng.random((K + 1, ny, nx)) + 0.1
+    vel = rng.standard_normal((K, 2, ny, nx)) * 3.0
+    dphi, dvel = rng.standard_normal(phi.shape), rng.standard_normal(vel.shape)
+    g = rng.standard_normal((6, K, ny, nx))
+    pb, dpb = 0.5 * (phi[:-1] + phi[1:]), 0.5 * (dphi[:-1] + dphi[1:])
+    ax, ay = cell_to_face(vel)
+    dax, day = cell_to_face(dvel)
+    ix, iy = (Ellipsis, slice(1, -1)), (Ellipsis, slice(1, -1), slice(None))
+    up, dn = (np.ones_like(ax), np.ones_like(ay)), (-np.ones_like(ax), -np.ones_like(ay))
+    (lx, ly), (rx, ry) = (R.upwind_states(pb, *s, scheme, limiter) for s in (up, dn))
+    (dlx, dly), (drx, dry) = (R.upwind_states_tlm(pb, *s, dpb, scheme, limiter) for s in (up, dn))
+
+    def rounded(a, da, face, left, right, dleft, dright):
+        """The rounded upwind flux on the interior faces and its tangent."""
+        b, db = a[face], da[face]
+        r = np.sqrt(b * b + eps * eps)
+        A, dA = b * b / r, b * (b * b + 2 * eps * eps) / r**3
+        F, dF = np.zeros(a.shape), np.zeros(a.shape)
+        F[face] = 0.5 * b * (left + right) + 0.5 * A * (left - right)
+        dF[face] = (0.5 * db * (left + right) + 0.5 * b * (dleft + dright)
+                    + 0.5 * dA * db * (left - right) + 0.5 * A * (dleft - dright))
+        return F, dF
+
+    Fx, dFx = rounded(ax, dax, ix, lx, rx, dlx, drx)
+    Fy, dFy = rounded(ay, day, iy, ly, ry, dly, dry)
+
+    def avg_x(a):
+        return 0.5 * (a[..., :-1] + a[..., 1:])
+
+    def avg_y(a):
+        return 0.5 * (a[..., :-1, :] + a[..., 1:, :])
+
+    fx, fy, dfx, dfy = avg_x(Fx), avg_y(Fy), avg_x(dFx), avg_y(dFy)
+    cx, cy, dcx, dcy = avg_x(ax), avg_y(ay), avg_x(dax), avg_y(day)
+    tangent = [dpb, dfx, dfy, dfx * cx + fx * dcx,
+               0.5 * (dfx * cy + fx * dcy + dfy * cx + fy * dcx), dfy * cy + fy * dcy]
+    lhs = float(sum(np.sum(t * g[i]) for i, t in enumerate(tangent)))
+    bphi, bvel = np.empty_like(phi), np.empty_like(vel)
+    kd.front_fields_adjoint(phi, vel, g, scheme, limiter, eps, bphi, bvel)
+    return lhs, float(np.sum(dphi * bphi) + np.sum(dvel * bvel))
+
+
+register_pair("front_fields/donor")(lambda rng: front_fields_pair(rng, kt.DONOR, kt.MINMOD))
+register_pair("front_fields/muscl/minmod")(
+    lambda rng: front_fields_pair(rng, kt.MUSCL, kt.MINMOD))
+register_pair("front_fields/muscl/vanleer")(
+    lambda rng: front_fields_pair(rng, kt.MUSCL, kt.VANLEER))
+
+
+def correlate_front_pair(rng, parallel, K=7, W=3, M=2, J=2, V=3, F=300):
+    """``(Re <G, C x>, Re <C^H G, x>)`` of the distinct model's frequency loops.
+
+    ``C`` is ``correlate_front`` (complex-linear in its field, window and cap
+    spectra) and ``C^H`` is ``convolve_front``; F spans three frequency blocks.
+    """
+    def crandn(*shape):
+        return rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+
+    x, q, c = crandn(3, K, F), crandn(3, W, F), crandn(2, W, F)
+    kern = crandn(J, V, M + 3, F)
+    G = crandn(J, 2, V, W, F)
+    starts = np.array([0, 2, 5])[:W]
+    th = rng.uniform(0, np.pi, J)
+    cs, sn, iv = np.cos(th), np.sin(th), 1.0 / rng.uniform(8.0, 30.0, V)
+    correlate, convolve = ((kd.correlate_front_parallel, kd.convolve_front_parallel) if parallel
+                           else (kd.correlate_front, kd.convolve_front))
+    out = np.empty(G.shape, dtype=complex)
+    parts = [a.copy() for z in (x, q, c) for a in (z.real, z.imag)]
+    correlate(*parts, kern.real.copy(), kern.imag.copy(), cs, sn, iv, starts, out)
+    gf, gq, gc = (np.zeros(a.shape, dtype=complex) for a in (x, q, c))
+    convolve(G, kern.real.copy(), kern.imag.copy(), cs, sn, iv, starts, gf, gq, gc)
+    rhs = np.vdot(gf, x) + np.vdot(gq, q) + np.vdot(gc, c)
+    return float(np.vdot(G, out).real), float(rhs.real)
+
+
+register_pair("correlate_front")(lambda rng: correlate_front_pair(rng, False))
+register_pair("correlate_front_parallel")(lambda rng: correlate_front_pair(rng, True))

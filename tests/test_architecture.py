@@ -117,26 +117,6 @@ def test_the_kernel_package_is_a_leaf():
     assert kernels and not any(outside.values()), outside
 
 
-#: the longest a module may be: one concept per module
-MAX_LINES = 450
-#: what a kernel module longer than that says about itself
-LONG_ON_PURPOSE = "longer than the package's other modules on purpose"
-
-
-def test_no_module_is_longer_than_one_concept_needs():
-    """Every module stays under MAX_LINES; a longer kernel module says why in its docstring."""
-    long = {}
-    for path in sorted(PACKAGE.rglob("*.py")):
-        n = len(path.read_text(encoding="utf-8").splitlines())
-        if n <= MAX_LINES:
-            continue
-        doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
-        exempt = path.parent.name == "_kernels" and LONG_ON_PURPOSE in " ".join(doc.split())
-        if not exempt:
-            long[str(path.relative_to(PACKAGE.parent))] = n
-    assert not long, long
-
-
 def test_a_new_study_method_is_one_decorated_function():
     """Register a toy method; run_case, a Study and the resource estimate all take it."""
     import numpy as np

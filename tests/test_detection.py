@@ -28,8 +28,13 @@ from adjointdoc.verification import taylor_test
 
 # ------------------------------------------------------------------ fixtures
 def small_scenario(**kw) -> Scenario:
-    """3 intervals of 30 min, 1 h windows starting every interval (2 windows)."""
+    """3 intervals of 30 min, 1 h windows starting every interval (2 windows).
+
+    The paper's piece sum: this file tests its sweep (the distinct-sensor model
+    has its own file, test_distinct.py).
+    """
     base = dict(
+        coverage_model="piece_sum",
         Lx=30.0,
         Ly=27.0,
         nx=30,
@@ -147,7 +152,7 @@ def test_probability_paths_agree(small):
         )
         ref = float(np.einsum("sjv,sjvyx->", w, F)) / grid.nx / grid.ny
         P1 = probability(phi, model, grid, form=form)
-        P2, _ = probability_and_derivative(phi, model, grid, form=form)
+        P2, _, _ = probability_and_derivative(phi, model, grid, form=form)
         assert abs(P1 - ref) < 1e-13 and abs(P2 - ref) < 1e-13
 
 
@@ -256,7 +261,7 @@ def test_taylor_remainder_is_second_order(small, form):
     def J(p):
         return -probability(p, model, grid, form=form)
 
-    P, dP = probability_and_derivative(phi, model, grid, form=form)
+    P, dP, _ = probability_and_derivative(phi, model, grid, form=form)
     res = taylor_test(J, phi, d, h0=0.5, n=5, derivative=lambda p: -dP)
     assert res.passed(), res.summary()
     assert 2.1 > res.rate > 1.9, res.summary()
@@ -271,9 +276,9 @@ def test_static_path_equals_the_full_path(form, stride):
     model, grid = TargetModel.from_scenario(sc), sc.grid
     assert model.n_windows == (3 if stride == 1 else 2)
     phi = grid.normalize(grid.gaussian((15.0, 12.0), 40.0) + 0.2 * grid.uniform())
-    P1, d1 = probability_and_derivative(phi, model, grid, form=form)
+    P1, d1, _ = probability_and_derivative(phi, model, grid, form=form)
     full = np.broadcast_to(phi, (model.n_intervals, *grid.shape))
-    P2, d2 = probability_and_derivative(full, model, grid, form=form)
+    P2, d2, _ = probability_and_derivative(full, model, grid, form=form)
     assert d1.shape == grid.shape and d2.shape == full.shape
     assert 0.05 < P2 < 0.95 and abs(P1 - P2) < 1e-15
     assert probability(phi, model, grid, form=form) == pytest.approx(P2, rel=1e-15, abs=0)
@@ -306,7 +311,7 @@ def test_objective_places_minus_derivative(small):
     u = np.zeros((K, 2, *grid.shape))
     obj = TrackDetectionObjective(model)
     J, gphi, gu = obj.value_and_derivative(phi, u, pb)
-    P, dP = probability_and_derivative(phi[:K], model, grid)
+    P, dP, _ = probability_and_derivative(phi[:K], model, grid)
     assert J == pytest.approx(-P, abs=1e-14) and obj.value(phi, u, pb) == pytest.approx(J)
     assert gu is None and np.all(gphi[K] == 0)
     np.testing.assert_allclose(gphi[:K], -dP, rtol=1e-12, atol=1e-16)
@@ -408,8 +413,8 @@ def test_single_precision_error_is_below_1e6(small, static):
     _, model, grid = small
     phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
     phi = phi[0] if static else phi
-    P, d = probability_and_derivative(phi, model, grid)
-    Ps, ds = probability_and_derivative(phi, model, grid, precision="single")
+    P, d, _ = probability_and_derivative(phi, model, grid)
+    Ps, ds, _ = probability_and_derivative(phi, model, grid, precision="single")
     assert abs(Ps - P) < 1e-6 * P
     assert np.max(np.abs(ds - d)) < 1e-6 * np.max(np.abs(d))
     assert probability(phi, model, grid, precision="single") == Ps
@@ -423,8 +428,8 @@ def test_single_precision_error_is_below_1e6(small, static):
 def test_parallel_loops_agree(small):
     _, model, grid = small
     phi = moving_blob(grid, model.n_intervals)
-    P1, d1 = probability_and_derivative(phi, model, grid, workers=1)
-    P2, d2 = probability_and_derivative(phi, model, grid, workers=2)
+    P1, d1, _ = probability_and_derivative(phi, model, grid, workers=1)
+    P2, d2, _ = probability_and_derivative(phi, model, grid, workers=2)
     assert abs(P1 - P2) < 1e-15
     np.testing.assert_allclose(d1, d2, rtol=1e-13, atol=1e-16)
 
@@ -543,7 +548,8 @@ def test_dataset_round_trip_and_cli(small, tmp_path, capsys):
     with xr.open_dataset(path, engine="netcdf4") as back:
         res = evaluate_dataset(back.load())
     assert res["P_t"] == pytest.approx(probability(phi[:K], model, grid), rel=1e-12)
-    assert res["P_t_binomial"] == pytest.approx(
+    assert res["coverage_model"] == "piece_sum" and "P_t_distinct_poisson" not in res
+    assert res["P_t_piece_sum_binomial"] == pytest.approx(
         probability(phi[:K], model, grid, form="binomial"), rel=1e-12
     )
     # the command line reads the same file and prints the same number
@@ -664,13 +670,13 @@ def test_heading_chunks_do_not_change_the_result(small, monkeypatch):
                         window_stride_intervals=4)
     model, grid = TargetModel.from_scenario(sc), sc.grid
     phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
-    P, d = probability_and_derivative(phi, model, grid)
+    P, d, _ = probability_and_derivative(phi, model, grid)
     c = coverage(phi, model, grid)
     chunks = [c[1] - c[0] for c in sweep._coverage_chunks(*sweep._series(
         phi, model, grid, "double")[:4], 1, kd.correlate)]
     assert chunks == [2, 2]
     monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)  # one heading pair per chunk
-    P1, d1 = probability_and_derivative(phi, model, grid)
+    P1, d1, _ = probability_and_derivative(phi, model, grid)
     assert P1 == pytest.approx(P, rel=1e-14)
     np.testing.assert_allclose(d1, d, rtol=1e-13, atol=1e-16 * np.max(np.abs(d)))
     # bit for bit on scipy.fft; to round-off on ducc0, whose y pass puts columns of
@@ -709,8 +715,8 @@ def test_streamed_kernel_spectra_give_the_same_numbers(precision):
                 coverage(phi, model, grid, precision=precision, spectra_bytes=0))
     assert not ks.kept(precision) and not ks.kept("double")
     assert len(ks._raster) == 4 * 2  # heading pairs x speeds, rasterised once
-    (P0, d0), c0 = streamed
-    P1, d1 = probability_and_derivative(phi, model, grid, precision=precision)
+    (P0, d0, _), c0 = streamed
+    P1, d1, _ = probability_and_derivative(phi, model, grid, precision=precision)
     assert ks.kept(precision)
     assert P1 == P0
     np.testing.assert_array_equal(d1, d0)
@@ -742,11 +748,11 @@ def test_streamed_spectra_in_one_pair_chunks(monkeypatch):
     phi = moving_blob(grid, model.n_intervals) + 0.3 / grid.area
     with transforms.use_backend("scipy"):
         monkeypatch.setattr(sweep, "_CHUNK_BYTES", 1)
-        P0, d0 = probability_and_derivative(phi, model, grid, spectra_bytes=0)
+        P0, d0, _ = probability_and_derivative(phi, model, grid, spectra_bytes=0)
         c0 = coverage(phi, model, grid, spectra_bytes=0)
         assert not spectra(model, grid).kept("double")  # streamed, not kept
         monkeypatch.undo()
-        P1, d1 = probability_and_derivative(phi, model, grid)
+        P1, d1, _ = probability_and_derivative(phi, model, grid)
         c1 = coverage(phi, model, grid)
     assert P0 == P1
     np.testing.assert_array_equal(d0, d1)
@@ -828,7 +834,7 @@ def test_fft_backends_give_the_same_sweep(small):
     runs = {}
     for name in transforms.available_backends():
         with transforms.use_backend(name):
-            runs[name] = (*probability_and_derivative(phi, model, grid),
+            runs[name] = (*probability_and_derivative(phi, model, grid)[:2],
                           coverage(phi, model, grid))
     P, d, c = runs["scipy"]
     for name, (P1, d1, c1) in runs.items():

@@ -1,8 +1,11 @@
-"""The piece kernels of the track stadium, and their spectra cached per (model, grid).
+"""The kernels of the track stadium, and their spectra cached per (model, grid).
 
 ``K_{theta,V,m}`` is the fraction of each cell (sampled on a jittered ``S x S``
 sub-grid, :func:`subcell_points`) lying in piece ``m`` of the stadium of a
-track of heading theta and speed V. :func:`spectra` gives the zero-padded real
+track of heading theta and speed V: the paper's piece sum. The distinct-sensor
+coverage runs on the same stadium split into the rectangles swept by the
+target's perpendicular diameter in each interval and the two end caps
+(:func:`front_kernels`). :func:`spectra` gives the zero-padded real
 FFTs the detection sweep runs on, computed once per (target model, grid), each
 arithmetic on first use, and kept while the model lives, or, when they
 exceed a memory budget (:data:`SPECTRA_BYTES`), transformed one chunk of
@@ -26,8 +29,8 @@ from adjointdoc.grid import Grid
 if TYPE_CHECKING:  # pragma: no cover
     from adjointdoc.detection.model import TargetModel
 
-__all__ = ["subcell_points", "piece_kernels", "spectra", "KernelSpectra", "SweepPlanes",
-           "SPECTRA_BYTES", "check_spectra_bytes"]
+__all__ = ["subcell_points", "piece_kernels", "front_kernels", "spectra",
+           "KernelSpectra", "SweepPlanes", "SPECTRA_BYTES", "check_spectra_bytes"]
 
 #: the piece spectra are kept between sweeps when they take at most this many bytes
 #: in the sweep's arithmetic: 125 MB at 128 cells a side are kept, the 500 MB at 256
@@ -88,11 +91,14 @@ def _piece_kernels(theta, V, r, dt, M, dx, dy, S):
     return counts / n, origin
 
 
-def _piece_counts(theta, V, r, dt, M, dx, dy, S):
+def _piece_counts(theta, V, r, dt, M, dx, dy, S, caps=False):
     """Sub-samples of each cell inside each piece, shape (M, by, bx), of ``n = S*S``.
 
     The counts are kept in the smallest unsigned type that holds n (a byte
-    for the default S = 6), an eighth of the float kernel ``counts / n``.
+    for the default S = 6), an eighth of the float kernel ``counts / n``. With
+    ``caps`` the two end caps get pieces of their own (shape (M + 2, by, bx)):
+    the half disk behind x0 (index M) and the one ahead of the track's end
+    (index M + 1), cut from pieces 0 and M - 1.
     """
     c, s = np.cos(theta), np.sin(theta)
     L = V * dt * M
@@ -104,13 +110,35 @@ def _piece_counts(theta, V, r, dt, M, dx, dy, S):
     b = Y * c - X * s
     inside = (a - np.clip(a, 0.0, L)) ** 2 + b**2 <= r * r
     piece = np.clip(np.floor(a / (V * dt)), 0, M - 1).astype(np.int64)
+    if caps:
+        piece = np.where(a < 0.0, M, np.where(a > L, M + 1, piece))
+    P = M + 2 if caps else M
     by, bx, n = iy.size, ix.size, su.size
     cell = np.broadcast_to(
         (np.arange(by)[:, None] * bx + np.arange(bx)[None, :])[..., None], (by, bx, n)
     )
     key = piece * (by * bx) + cell
-    counts = np.bincount(key[inside], minlength=M * by * bx).astype(np.min_scalar_type(n))
-    return counts.reshape(M, by, bx), n, (int(iy[0]), int(ix[0]))
+    counts = np.bincount(key[inside], minlength=P * by * bx).astype(np.min_scalar_type(n))
+    return counts.reshape(P, by, bx), n, (int(iy[0]), int(ix[0]))
+
+
+def _front_raster(theta, V, r, dt, M, dx, dy, S):
+    """The crossing pieces and end caps of one stadium (see :func:`front_kernels`).
+
+    Returns
+    -------
+    counts : ndarray, shape (M + 3, by, bx), unsigned
+        Sub-samples of each cell in the rectangle piece m < M, the rear cap
+        (index M), the front cap (index M + 1) and the whole rectangle
+        (index M + 2, the sum of the pieces).
+    n : int
+        Sub-samples per cell, ``S * S``.
+    origin : (int, int)
+        Cell offset of ``[:, 0, 0]``.
+    """
+    counts, n, origin = _piece_counts(theta, V, r, dt, M, dx, dy, S, caps=True)
+    whole = counts[:M].sum(axis=0, keepdims=True, dtype=np.int64).astype(counts.dtype)
+    return np.concatenate([counts, whole]), n, origin
 
 
 def _kernel_args(model: TargetModel, grid: Grid, i_heading: int, i_speed: int) -> tuple:
@@ -155,10 +183,11 @@ class KernelSpectra:
             sfft.next_fast_len(grid.ny + int(ext_y), real=True),
             sfft.next_fast_len(grid.nx + int(ext_x), real=True),
         )
-        self._planes: dict[tuple[bool, str], tuple[np.ndarray, np.ndarray]] = {}
+        self._planes: dict[tuple, tuple[np.ndarray, ...]] = {}
         # the rasterised kernels (as sub-sample counts), kept only once a sweep
         # transforms them chunk by chunk
         self._raster: dict[tuple[int, int], tuple[np.ndarray, int, tuple[int, int]]] = {}
+        self._front_raster: dict[tuple[int, int], tuple] = {}
 
     def plane_shape(self, static: bool) -> tuple[int, int, int, int]:
         """Shape (heading pairs, speeds, pieces, F) of :meth:`planes`; one piece if static."""
@@ -233,19 +262,25 @@ class KernelSpectra:
 
         ``Z`` (m1 - m0, F) is complex128, in a scratch of a batch of spectra
         (:func:`batch_rows`, or all M with ``whole``) that the next batch
-        overwrites. The x pass transforms only the rows the
-        kernel touches (the others are zero and transform to zero); with
-        ``keep`` the rasterised kernel is kept for the next call.
+        overwrites (see :meth:`_transforms`); with ``keep`` the rasterised
+        kernel is kept for the next call.
         """
         raster = self._raster.get((j, v))
         if raster is None:
             raster = _piece_counts(*self._args[(j, v)])
             if keep:
                 self._raster[(j, v)] = raster
-        counts, n, (oy, ox) = raster
-        K = counts / n  # float64, as piece_kernels gives it
+        counts, n, origin = raster
+        yield from self._transforms(counts / n, origin, whole)  # float64, as piece_kernels
+
+    def _transforms(self, K: np.ndarray, origin: tuple[int, int], whole: bool = False):
+        """Yield ``(m0, m1, Z)``: the padded spectra of ``K[m0:m1]``, (m1 - m0, F) complex128.
+
+        The x pass transforms only the rows the kernel touches (the others are
+        zero and transform to zero).
+        """
         Py, Px = self.shape
-        rows, block = _placed_rows(K, oy, ox, *self._n, Py, Px)
+        rows, block = _placed_rows(K, *origin, *self._n, Py, Px)
         M = K.shape[0]
         F = Py * (Px // 2 + 1)
         Y = np.empty((M if whole else min(batch_rows(16 * F), M), Py, Px // 2 + 1),
@@ -257,6 +292,67 @@ class KernelSpectra:
             y[:, rows] = sfft.rfft(block[m0:m1], axis=-1, workers=1)
             r = sfft.fft(y, axis=-2, overwrite_x=True, workers=1)
             yield m0, m1, r.reshape(m1 - m0, -1)
+
+    # ------------------------------------------------- distinct-sensor planes
+    def front_shape(self) -> tuple[int, int, int, int]:
+        """Shape (heading pairs, speeds, M + 3, F) of :meth:`front_planes`."""
+        J, V, M, F = self.plane_shape(False)
+        return (J, V, M + 3, F)
+
+    def front_nbytes(self, precision: str) -> int:
+        """Bytes of the (re, im) front planes (:meth:`front_planes`) in ``precision``."""
+        item = 4 if precision == "single" else 8
+        return 2 * item * int(np.prod(self.front_shape()))
+
+    def front_kept(self, precision: str) -> bool:
+        """Whether the front planes of ``precision`` are held (built by :meth:`front_planes`)."""
+        return ("front", precision) in self._planes
+
+    def front_planes(self, precision: str) -> tuple[np.ndarray, np.ndarray]:
+        """The (re, im) planes of the distinct-sensor sweep, computed once per precision.
+
+        Returns
+        -------
+        re, im : ndarray, shape (n_headings // 2, n_speeds, M + 3, F)
+            Planes of the spectra of the crossing pieces, the end caps and the
+            whole rectangle (:func:`front_kernels`) of the headings
+            ``j < n_headings / 2``; those of the opposite heading are the
+            complex conjugates.
+        """
+        key = ("front", precision)
+        if key not in self._planes:
+            dtype = np.float32 if precision == "single" else np.float64
+            re = np.empty(self.front_shape(), dtype=dtype)
+            im = np.empty_like(re)
+            for j, v in self._args:
+                self._front_spectra(j, v, re[j, v], im[j, v])
+            self._planes[key] = (re, im)
+        return self._planes[key]
+
+    def front_pieces(self, j0: int, j1: int, precision: str,
+                     out: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """The front planes of heading pairs ``j0 <= j < j1``, without keeping them all.
+
+        Like :meth:`pieces`, with ``out`` of shape (>= j1 - j0, n_speeds, M + 3, F):
+        ``front_planes(precision)`` sliced to ``[j0:j1]``, bit for bit.
+        """
+        re, im = out[0][: j1 - j0], out[1][: j1 - j0]
+        for jj, j in enumerate(range(j0, j1)):
+            for v in range(self._V):
+                self._front_spectra(j, v, re[jj, v], im[jj, v], keep=True)
+        return re, im
+
+    def _front_spectra(self, j: int, v: int, re: np.ndarray, im: np.ndarray,
+                       keep: bool = False) -> None:
+        """Write the front planes of pair j, speed v into ``re, im`` (each (M + 3, F))."""
+        raster = self._front_raster.get((j, v))
+        if raster is None:
+            raster = _front_raster(*self._args[(j, v)])
+            if keep:
+                self._front_raster[(j, v)] = raster
+        counts, n, origin = raster
+        for m0, m1, Z in self._transforms(counts / n, origin):
+            _split(Z, re[m0:m1], im[m0:m1])
 
     def _compute(self, static: bool, dtype) -> tuple[np.ndarray, np.ndarray]:
         pieces = self._planes.get((False, "double"))
@@ -338,6 +434,39 @@ def piece_kernels(model: TargetModel, grid: Grid, i_heading: int,
     return _piece_kernels(*_kernel_args(model, grid, i_heading, i_speed))
 
 
+def front_kernels(model: TargetModel, grid: Grid, i_heading: int,
+                  i_speed: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """The kernels of the distinct-sensor coverage of one heading and speed node.
+
+    Returns
+    -------
+    K : ndarray, shape (M + 3, by, bx)
+        Fraction of the cell at offset ``(oy + j, ox + i)`` from x0 lying in
+        the rectangle piece m < M that the target's perpendicular diameter
+        sweeps in interval m, in the rear cap (``K[M]``: the half of the
+        detection disk behind x0), in the front cap (``K[M + 1]``: the half
+        ahead of the track's end) and in the whole rectangle
+        (``K[M + 2] = sum_m K[m]``).
+    origin : (int, int)
+        Cell offset ``(oy, ox)`` of ``K[:, 0, 0]``.
+
+    Notes
+    -----
+    The rectangle pieces and the caps split the stadium as the paper's pieces
+    do (:func:`piece_kernels`): piece 0 is ``K[0] + K[M]`` and piece M - 1 is
+    ``K[M - 1] + K[M + 1]``, sub-sample for sub-sample. Headings
+    ``j >= n_headings / 2`` are the point reflections of heading
+    ``j - n_headings / 2``.
+    """
+    nh = model.heading.size
+    if i_heading >= nh // 2:
+        K, (oy, ox) = front_kernels(model, grid, i_heading - nh // 2, i_speed)
+        by, bx = K.shape[1:]
+        return K[:, ::-1, ::-1].copy(), (-(oy + by - 1), -(ox + bx - 1))
+    counts, n, origin = _front_raster(*_kernel_args(model, grid, i_heading, i_speed))
+    return counts / n, origin
+
+
 class SweepPlanes:
     """The kernel planes of one sweep, kept between sweeps or transformed chunk by chunk.
 
@@ -356,33 +485,50 @@ class SweepPlanes:
     precision : {"double", "single"}
     spectra_bytes : int
         The budget for kept piece planes (see :data:`SPECTRA_BYTES`).
+    front : bool
+        The planes of the distinct-sensor sweep (:meth:`KernelSpectra.front_planes`)
+        instead of those of the piece sum.
 
     Attributes
     ----------
     shape : (int, int, int, int)
-        (heading pairs, speeds, pieces, F) of the whole set of planes.
+        (heading pairs, speeds, pieces, F) of the whole set of planes (M + 3
+        for the distinct model: the crossing pieces, the caps, the rectangle).
     dtype : numpy.dtype
         float64 or float32.
     streamed : bool
         Whether :meth:`chunk` transforms the planes instead of slicing kept ones.
     """
 
-    def __init__(self, ks: KernelSpectra, static: bool, precision: str, spectra_bytes: int):
-        self._ks, self._precision = ks, precision
+    def __init__(self, ks: KernelSpectra, static: bool, precision: str, spectra_bytes: int,
+                 front: bool = False):
+        self._ks, self._precision, self._front = ks, precision, front and not static
         self.shape = ks.plane_shape(static)
         self.dtype = np.dtype(np.float32 if precision == "single" else np.float64)
-        self.streamed = (not static and not ks.kept(precision)
-                         and ks.piece_nbytes(precision) > spectra_bytes)
-        self._planes = None if self.streamed else ks.planes(static, precision)
+        if self._front:
+            self.shape = ks.front_shape()
+            self.streamed = (not ks.front_kept(precision)
+                             and ks.front_nbytes(precision) > spectra_bytes)
+            self._planes = None if self.streamed else ks.front_planes(precision)
+        else:
+            self.streamed = (not static and not ks.kept(precision)
+                             and ks.piece_nbytes(precision) > spectra_bytes)
+            self._planes = None if self.streamed else ks.planes(static, precision)
         self._buf = None
 
     def chunk(self, j0: int, j1: int) -> tuple[np.ndarray, np.ndarray]:
-        """Planes (re, im) of heading pairs ``j0 <= j < j1``, shape (j1 - j0, V, M, F)."""
+        """Planes (re, im) of heading pairs ``j0 <= j < j1``, shape (j1 - j0, V, M, F).
+
+        For the distinct model's planes the third axis holds the M crossing
+        pieces, the two caps and the whole rectangle (M + 3).
+        """
         if not self.streamed:
             return self._planes[0][j0:j1], self._planes[1][j0:j1]
         if self._buf is None or self._buf[0].shape[0] < j1 - j0:
             shape = (j1 - j0, *self.shape[1:])
             self._buf = (np.empty(shape, self.dtype), np.empty(shape, self.dtype))
+        if self._front:
+            return self._ks.front_pieces(j0, j1, self._precision, self._buf)
         return self._ks.pieces(j0, j1, self._precision, self._buf)
 
 

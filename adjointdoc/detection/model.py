@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy import special
 
-from adjointdoc.choices import DETECTION_FORMS, check_choice
+from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS, check_choice
 from adjointdoc.detection.kernels import piece_kernels
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
@@ -64,6 +64,10 @@ class TargetModel:
         Sub-samples per cell and direction for the kernel rasterisation.
     detection_form : str
         Default F: ``"poisson"`` or ``"binomial"``.
+    coverage_model : str
+        Default coverage factor: ``"distinct"`` (distinct sensors within range,
+        for moving sensors) or ``"piece_sum"`` (the paper's (28)); see
+        :mod:`adjointdoc.detection.sweep`.
 
     Notes
     -----
@@ -90,6 +94,7 @@ class TargetModel:
     speed_max_kmh: float
     kernel_supersample: int = 6
     detection_form: str = "poisson"
+    coverage_model: str = "distinct"
 
     def __post_init__(self) -> None:
         for name in ("window_start", "heading", "heading_pdf", "speed", "speed_weight"):
@@ -142,6 +147,7 @@ class TargetModel:
         if np.any(self.speed <= 0) or abs(self.speed_weight.sum() - 1) > 1e-9:
             raise ValidationError("speed nodes must be positive and speed_weight must sum to one")
         check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
+        check_choice("coverage_model", self.coverage_model, COVERAGE_MODELS, ConfigError)
 
     # ------------------------------------------------------------ build
     @classmethod
@@ -208,6 +214,7 @@ class TargetModel:
             speed_max_kmh=vmax,
             kernel_supersample=scenario.kernel_supersample,
             detection_form=scenario.detection_form,
+            coverage_model=scenario.coverage_model,
         )
 
     # ------------------------------------------------------- properties
@@ -249,6 +256,7 @@ class TargetModel:
             "n_intervals": self.n_intervals,
             "kernel_supersample": self.kernel_supersample,
             "detection_form": self.detection_form,
+            "coverage_model": self.coverage_model,
         }
 
     def to_dataset_vars(self) -> dict[str, xr.Variable]:
@@ -342,6 +350,7 @@ class TargetModel:
             speed_max_kmh=float(a["speed_max_kmh"]),
             kernel_supersample=int(a.get("kernel_supersample", 6)),
             detection_form=str(a.get("detection_form", "poisson")),
+            coverage_model=str(a.get("coverage_model", "distinct")),
         )
 
     # ------------------------------------------------------------ sample

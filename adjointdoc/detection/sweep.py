@@ -1,11 +1,28 @@
 """The FFT sweep over the density series: coverage, P_t and its derivative.
 
 One sweep serves :func:`coverage` and :func:`probability_and_derivative`: the
-density spectra are correlated with the kernel spectra of a chunk of heading
-pairs (:func:`_coverage_chunks`), inverse-transformed in cache-sized batches
+spectra of the density series are correlated with the kernel spectra of a chunk
+of heading pairs, inverse-transformed in cache-sized batches
 (:func:`_row_batches`), and then either stored (the coverage) or passed
 through F, summed with the quadrature weights and, for the derivative,
 transformed back and convolved with the same kernel spectra.
+
+Two coverage models run on it (``coverage_model``):
+
+``"distinct"`` (the default)
+    The expected number of *distinct* sensors that come within r of the
+    target: the sensor mass in the detection disk at the window's start, plus
+    the inflow of sensors across the leading half of the disk's boundary,
+    relative to the moving target. It needs the sensors' velocity and is
+    exact both at rest and for sensors that travel with the target. Its
+    series are the six fields of :func:`adjointdoc._kernels.detection.front_fields`
+    and its kernels the front pieces (:func:`~adjointdoc.detection.kernels.front_kernels`).
+``"piece_sum"``
+    The paper's (28): the density of each interval summed over the piece of
+    the stadium the target sweeps then. It counts a sensor once per piece it
+    lies in, so a sensor that moves with a target is counted several times.
+
+For a density at rest the two are the same number (to round-off).
 """
 
 from __future__ import annotations
@@ -16,16 +33,17 @@ import numba
 import numpy as np
 
 from adjointdoc._kernels import detection as kd
-from adjointdoc.choices import PRECISIONS, check_choice
+from adjointdoc.choices import COVERAGE_MODELS, PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
 from adjointdoc.detection.kernels import SweepPlanes, check_spectra_bytes, spectra
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.transforms import batch_rows, irfft_rows, rfft_rows_into
-from adjointdoc.errors import ConfigError
+from adjointdoc.discretization import Discretization
+from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 
 __all__ = ["coverage", "direct_coverage", "probability", "probability_and_derivative",
-           "check_precision", "check_workers", "pairs_per_chunk"]
+           "check_precision", "check_workers", "check_coverage_model", "pairs_per_chunk"]
 
 
 def check_workers(workers) -> int:
@@ -45,27 +63,82 @@ def _sweep_workers(workers) -> int:
 
 
 @contextmanager
-def _threads(workers: int):
-    """Run the compiled loops on ``workers`` threads (the parallel twins), then restore."""
+def _threads(workers: int, front: bool = False):
+    """Run the compiled loops on ``workers`` threads (the parallel twins), then restore.
+
+    Yields the (correlate, convolve) pair of the piece sum, or of the distinct
+    model with ``front``.
+    """
     n = max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS))
     if n == 1:
-        yield kd.correlate, kd.convolve
+        yield (kd.correlate_front, kd.convolve_front) if front else (kd.correlate, kd.convolve)
         return
     before = numba.get_num_threads()
     numba.set_num_threads(n)
     try:
-        yield kd.correlate_parallel, kd.convolve_parallel
+        yield ((kd.correlate_front_parallel, kd.convolve_front_parallel) if front
+               else (kd.correlate_parallel, kd.convolve_parallel))
     finally:
         numba.set_num_threads(before)
 
 
 # ========================================================== coverage
 def _density_series(phi_k: np.ndarray, model: TargetModel, grid: Grid) -> tuple[np.ndarray, bool]:
+    """The K interval densities the piece sum runs on (the first K of a path), or a static one."""
     arr = np.asarray(phi_k)
     if arr.ndim == 2:
         grid.check_field("phi_k", arr)
         return arr, True
-    return grid.check_field("phi_k", arr, lead=(model.n_intervals,)), False
+    K = model.n_intervals
+    if arr.ndim == 3 and arr.shape[0] == K + 1:
+        return grid.check_field("phi_k", arr, lead=(K + 1,))[:K], False
+    return grid.check_field("phi_k", arr, lead=(K,)), False
+
+
+def check_coverage_model(name: str) -> str:
+    """``name`` if it names a coverage model, else a :class:`ConfigError` naming the allowed."""
+    return check_choice("coverage model", name, COVERAGE_MODELS, ConfigError)
+
+
+def _front_inputs(phi, velocity, model: TargetModel, grid: Grid):
+    """The density path (K + 1 levels) and the sensors' velocity of the distinct model."""
+    K = model.n_intervals
+    arr = np.asarray(phi)
+    if arr.ndim == 2:  # a density at rest under a velocity field that keeps it so
+        arr = np.broadcast_to(grid.check_field("phi", arr), (K + 1, *grid.shape))
+    elif arr.ndim != 3 or arr.shape[0] != K + 1:
+        raise ShapeError(
+            f"phi has shape {arr.shape}; the distinct-sensor coverage needs the density at "
+            f"all K + 1 = {K + 1} interval boundaries, shape {(K + 1, *grid.shape)} (the "
+            f"whole path, phi[:K + 1]), or coverage_model='piece_sum' for the K interval "
+            f"densities")
+    arr = grid.check_field("phi", arr, lead=(K + 1,))
+    vel = np.asarray(velocity)
+    if vel.shape != (K, 2, *grid.shape) or vel.dtype.kind not in "fiu":
+        raise ShapeError(
+            f"velocity has shape {vel.shape} and dtype {vel.dtype}; it must be the sensors' "
+            f"velocity u + w in km/h, a real array of shape (K, 2, ny, nx) = "
+            f"{(K, 2, *grid.shape)}")
+    if not np.all(np.isfinite(vel)):
+        raise ValidationError("velocity has NaN or inf values; every value must be finite "
+                              "(km/h)")
+    return (np.ascontiguousarray(arr, dtype=np.float64),
+            np.ascontiguousarray(vel, dtype=np.float64))
+
+
+def _resolve(phi_k, velocity, model: TargetModel, coverage_model: str | None) -> str:
+    """Which sweep runs: "front" (the distinct model on a moving path) or "pieces"."""
+    name = check_coverage_model(coverage_model or model.coverage_model)
+    if name == "piece_sum":
+        return "pieces"
+    if velocity is None:
+        if np.ndim(phi_k) == 2:  # at rest: the same number as the piece sum
+            return "pieces"
+        raise ValidationError(
+            "the distinct-sensor coverage of a moving density needs the sensors' velocity: "
+            "pass velocity=u + w, shape (K, 2, ny, nx) in km/h (zeros for sensors at rest), "
+            "or coverage_model='piece_sum' for the paper's piece sum")
+    return "front"
 
 
 def check_precision(precision: str) -> None:
@@ -110,6 +183,28 @@ def pairs_per_chunk(J, V, W, Kt, F, itemsize):
     return max(1, min(J, min(Kt * F * itemsize, _CHUNK_BYTES) // (2 * V * W * F * itemsize)))
 
 
+def _spectra_planes(series, shape, real, workers):
+    """Real and imaginary planes (B, F) of the padded spectra of real fields (B, ny, nx).
+
+    In cache-sized batches through one small buffer: the complex spectra of the
+    whole series are never formed.
+    """
+    B, ny, _ = series.shape
+    Py, Px = shape
+    cplx = np.result_type(real, 1j)
+    F = Py * (Px // 2 + 1)
+    pr, pi = np.empty((B, F), dtype=real), np.empty((B, F), dtype=real)
+    nb = batch_rows(F * np.dtype(cplx).itemsize)
+    Y = np.empty((min(nb, B), Py, Px // 2 + 1), dtype=cplx)
+    pad = np.zeros((min(nb, B), ny, Px), dtype=real)
+    for r0 in range(0, B, nb):
+        r1 = min(B, r0 + nb)
+        x = series[r0:r1].astype(real, copy=False)
+        Phi = rfft_rows_into(x, Y[: r1 - r0], Px, workers, pad)
+        kd.split(Phi, pr[r0:r1], pi[r0:r1])
+    return pr, pi
+
+
 def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
     """Yield ``(j0, j1, C, kr, ki)``: the coverage spectra of heading pairs ``j0 <= j < j1``.
 
@@ -121,23 +216,11 @@ def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
     ``kr, ki`` are the chunk's kernel planes (:meth:`SweepPlanes.chunk`), valid
     until the next chunk.
     """
-    Kt, ny, nx = series.shape
+    Kt = series.shape[0]
     J, V, _, F = kernels.shape
     W = starts.size
-    Py, Px = shape
-    real = kernels.dtype
-    cplx = np.result_type(real, 1j)
-    pr, pi = np.empty((Kt, F), dtype=real), np.empty((Kt, F), dtype=real)
-    # in cache-sized batches through one small buffer: the complex spectra of the
-    # whole series are never formed
-    nb = batch_rows(Py * (Px // 2 + 1) * np.dtype(cplx).itemsize)
-    Y = np.empty((min(nb, Kt), Py, Px // 2 + 1), dtype=cplx)
-    pad = np.zeros((min(nb, Kt), ny, Px), dtype=real)
-    for r0 in range(0, Kt, nb):
-        r1 = min(Kt, r0 + nb)
-        x = series[r0:r1].astype(real, copy=False)
-        Phi = rfft_rows_into(x, Y[: r1 - r0], Px, workers, pad)
-        kd.split(Phi, pr[r0:r1], pi[r0:r1])
+    cplx = np.result_type(kernels.dtype, 1j)
+    pr, pi = _spectra_planes(series, shape, kernels.dtype, workers)
     nj = int(pairs_per_chunk(J, V, W, Kt, F, np.dtype(cplx).itemsize))
     buf = np.empty((nj, 2, V, W, F), dtype=cplx)
     for j0 in range(0, J, nj):
@@ -146,6 +229,127 @@ def _coverage_chunks(series, kernels, starts, shape, workers, correlate):
         kr, ki = kernels.chunk(j0, j1)
         correlate(pr, pi, kr, ki, starts, C)
         yield j0, j1, C, kr, ki
+
+
+#: the face states that carry the distinct model's flux when no discretization is given: the
+#: scenario's default transport
+FLUX_DISCRETIZATION = Discretization("muscl", "vanleer", "ssprk2")
+#: the face speed (km/h) below which the distinct model's upwind flux rounds its switch
+#: between the two face states (:func:`adjointdoc._kernels.detection.front_fields`)
+UPWIND_WIDTH = 2.0
+
+
+class _FrontSweep:
+    """The spectra of one distinct-model sweep: its fields, window means and window ends.
+
+    ``chunks(correlate)`` yields ``(j0, j1, C, planes)`` like
+    :func:`_coverage_chunks`; ``pullback(convolve, C, planes, j0, j1)`` adds the
+    chunk's transposed sweep into ``gf`` (3, K, F), ``gq`` (3, W, F) and ``gc``
+    (2, W, F), and :meth:`derivatives` maps them back to the density path and
+    the velocity.
+
+    Notes
+    -----
+    The density ``pb`` and flux ``pb v`` enter per interval; the quadratic
+    fields ``pb v v^T`` of the flank term enter as their mean over each window
+    (:func:`_window_means`).
+    """
+
+    def __init__(self, phi, vel, model, grid, precision, spectra_bytes, workers, want_grad,
+                 discretization):
+        check_precision(precision)
+        ks = spectra(model, grid)
+        self.codes = (discretization or FLUX_DISCRETIZATION).codes()[:2]
+        self.kernels = SweepPlanes(ks, False, precision, check_spectra_bytes(spectra_bytes),
+                                   front=True)
+        self.shape, self.workers = ks.shape, workers
+        self.M = model.window_intervals
+        self.starts = model.window_index
+        self.ends = self.starts + self.M
+        self.phi, self.vel, self.grid = phi, vel, grid
+        real = self.kernels.dtype
+        K, W = vel.shape[0], self.starts.size
+        fields = np.empty((6, K, *grid.shape))
+        kd.front_fields(phi, vel, *self.codes, UPWIND_WIDTH, fields)
+        pr, pi = _spectra_planes(fields[:3].reshape(3 * K, *grid.shape), ks.shape, real,
+                                 workers)
+        F = pr.shape[1]
+        self.fr, self.fi = pr.reshape(3, K, F), pi.reshape(3, K, F)
+        means = _window_means(fields[3:], self.starts, self.M)
+        del fields
+        qr, qi = _spectra_planes(means.reshape(3 * W, *grid.shape), ks.shape, real, workers)
+        self.qr, self.qi = qr.reshape(3, W, F), qi.reshape(3, W, F)
+        cr, ci = _spectra_planes(phi[np.concatenate([self.starts, self.ends])], ks.shape,
+                                 real, workers)
+        self.cr, self.ci = cr.reshape(2, W, F), ci.reshape(2, W, F)
+        nh2 = model.heading.size // 2
+        self.cs = np.cos(model.heading[:nh2]).astype(real)
+        self.sn = np.sin(model.heading[:nh2]).astype(real)
+        self.iv = (1.0 / model.speed).astype(real)
+        if want_grad:
+            self.gf = np.zeros((3, K, F), dtype=np.complex128)
+            self.gq = np.zeros((3, W, F), dtype=np.complex128)
+            self.gc = np.zeros((2, W, F), dtype=np.complex128)
+
+    def chunks(self, correlate):
+        J, V, _, F = self.kernels.shape
+        W = self.starts.size
+        cplx = np.result_type(self.kernels.dtype, 1j)
+        # every chunk reads all the field planes and adds into all their gradients, so
+        # chunks as large as those planes: each is passed over once or twice per sweep;
+        # streamed kernel planes keep the piece sum's smaller chunks, which bound the memory
+        if self.kernels.streamed:
+            nj = int(pairs_per_chunk(J, V, W, self.vel.shape[0], F, np.dtype(cplx).itemsize))
+        else:
+            nj = max(1, min(J, 3 * self.vel.shape[0] // (2 * V * W)))
+        buf = np.empty((nj, 2, V, W, F), dtype=cplx)
+        for j0 in range(0, J, nj):
+            j1 = min(J, j0 + nj)
+            C = buf[: j1 - j0]
+            kr, ki = self.kernels.chunk(j0, j1)
+            correlate(self.fr, self.fi, self.qr, self.qi, self.cr, self.ci, kr, ki,
+                      self.cs[j0:j1], self.sn[j0:j1], self.iv, self.starts, C)
+            yield j0, j1, C, (kr, ki)
+
+    def pullback(self, convolve, C, planes, j0, j1):
+        convolve(C, *planes, self.cs[j0:j1], self.sn[j0:j1], self.iv, self.starts, self.gf,
+                 self.gq, self.gc)
+
+    def _real(self, spectra_, rows: int) -> np.ndarray:
+        """The real fields (rows, ny, nx) of gradient spectra (rows, F); overwrites them."""
+        ny, nx = self.grid.shape
+        out = np.empty((rows, ny, nx))
+        for r0, r1, batch, _ in _row_batches(spectra_.reshape(rows, -1), self.shape, ny,
+                                             self.workers):
+            out[r0:r1] = batch[..., :nx]
+        return out
+
+    def derivatives(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(dP/dphi, dP/dvel)`` of shapes (K + 1, ny, nx) and (K, 2, ny, nx)."""
+        K, W = self.vel.shape[0], self.starts.size
+        ny, nx = self.grid.shape
+        g = np.empty((6, K, ny, nx))
+        g[:3] = self._real(self.gf, 3 * K).reshape(3, K, ny, nx)
+        # the transpose of the window means: each interval gets 1/M of its windows' share
+        gq = self._real(self.gq, 3 * W).reshape(3, W, ny, nx) / self.M
+        g[3:] = 0.0
+        for w, s0 in enumerate(self.starts):
+            g[3:, s0:s0 + self.M] += gq[:, w, None]
+        dphi = np.empty((K + 1, ny, nx))
+        dvel = np.empty((K, 2, ny, nx))
+        kd.front_fields_adjoint(self.phi, self.vel, g, *self.codes, UPWIND_WIDTH, dphi, dvel)
+        levels = np.concatenate([self.starts, self.ends])
+        for r, gl in enumerate(self._real(self.gc, 2 * W)):
+            dphi[levels[r]] += gl
+        return dphi, dvel
+
+
+def _window_means(fields: np.ndarray, starts: np.ndarray, M: int) -> np.ndarray:
+    """Mean of ``fields`` (n, K, ny, nx) over the M intervals of each window: (n, W, ny, nx)."""
+    out = np.empty((fields.shape[0], starts.size, *fields.shape[2:]))
+    for w, s0 in enumerate(starts):
+        np.mean(fields[:, s0:s0 + M], axis=1, out=out[:, w])
+    return out
 
 
 def _row_batches(C, shape, ny, workers):
@@ -174,13 +378,18 @@ def coverage(
     workers: int | None = None,
     precision: str = "double",
     spectra_bytes: int | None = None,
+    *,
+    velocity: np.ndarray | None = None,
+    coverage_model: str | None = None,
+    discretization: Discretization | None = None,
 ) -> np.ndarray:
     """Coverage factors by FFT for every window, heading, speed and start cell.
 
     Parameters
     ----------
-    phi_k : ndarray, shape (K, ny, nx) or (ny, nx)
-        Density on each control interval (or a static density).
+    phi_k : ndarray, shape (K + 1, ny, nx), (K, ny, nx) or (ny, nx)
+        The density path at the interval boundaries, its K interval values
+        (piece sum only) or a static density.
     model : TargetModel
     grid : Grid
     workers : int, optional
@@ -188,6 +397,12 @@ def coverage(
     precision : {"double", "single"}
         Arithmetic of the transforms and frequency loops, see :func:`probability`.
     spectra_bytes : int, optional
+        See :func:`probability`.
+    velocity : ndarray, shape (K, 2, ny, nx), optional
+        The sensors' velocity ``u + w``, km/h; see :func:`probability`.
+    coverage_model : {"distinct", "piece_sum"}, optional
+        Defaults to ``model.coverage_model``.
+    discretization : Discretization, optional
         See :func:`probability`.
 
     Returns
@@ -199,28 +414,45 @@ def coverage(
     -----
     ``c = dA sum_m IFFT( FFT(phi_{s+m}) conj(FFT(K_m)) )`` on a zero-padded
     periodic domain of size ``P >= n + max|offset|``, which makes the circular
-    correlation equal the linear one for every start cell.
+    correlation equal the linear one for every start cell; the distinct model
+    sums the correlations of its fields with its kernels in the same way
+    (:func:`adjointdoc._kernels.detection.correlate_front`).
     """
     workers = _sweep_workers(workers)
-    series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
-                                                     spectra_bytes)
     nh2 = model.heading.size // 2
-    W = starts.size
-    out = np.empty((W, 2 * nh2, model.speed.size, *grid.shape))
-    with _threads(workers) as (correlate, _):
-        for j0, j1, C, _, _ in _coverage_chunks(series, kernels, starts, shape, workers,
-                                                correlate):
-            corr = np.empty((C.size // C.shape[-1], *grid.shape))
-            for r0, r1, cb, _ in _row_batches(C, shape, grid.ny, workers):
-                corr[r0:r1] = cb[..., : grid.nx]
-            corr = corr.reshape(j1 - j0, 2, model.speed.size, W, *grid.shape)
-            for h in (0, 1):
-                # (j, v, w, y, x) -> (w, j, v, y, x)
-                out[:, j0 + h * nh2 : j1 + h * nh2] = corr[:, h].transpose(2, 0, 1, 3, 4)
+    out = np.empty((model.n_windows, 2 * nh2, model.speed.size, *grid.shape))
+    if _resolve(phi_k, velocity, model, coverage_model) == "front":
+        phi, vel = _front_inputs(phi_k, velocity, model, grid)
+        sweep = _FrontSweep(phi, vel, model, grid, precision, spectra_bytes, workers, False,
+                            discretization)
+        shape, static, W = sweep.shape, False, sweep.starts.size
+        with _threads(workers, front=True) as (correlate, _):
+            for j0, j1, C, _ in sweep.chunks(correlate):
+                _store_chunk(out, j0, j1, C, shape, grid, workers, nh2, W)
+    else:
+        series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
+                                                         spectra_bytes)
+        W = starts.size
+        with _threads(workers) as (correlate, _):
+            for j0, j1, C, _, _ in _coverage_chunks(series, kernels, starts, shape, workers,
+                                                    correlate):
+                _store_chunk(out, j0, j1, C, shape, grid, workers, nh2, W)
     out *= grid.cell_area
     if static:  # the same coverage in every window
-        out = np.repeat(out, model.n_windows, axis=0)
+        out = np.repeat(out[:1], model.n_windows, axis=0)
     return out
+
+
+def _store_chunk(out, j0, j1, C, shape, grid, workers, nh2, W) -> None:
+    """Write the correlation sums of a chunk's spectra into ``out[:W]`` (window, heading, ...)."""
+    V = C.shape[2]
+    corr = np.empty((C.size // C.shape[-1], *grid.shape))
+    for r0, r1, cb, _ in _row_batches(C, shape, grid.ny, workers):
+        corr[r0:r1] = cb[..., : grid.nx]
+    corr = corr.reshape(j1 - j0, 2, V, W, *grid.shape)
+    for h in (0, 1):
+        # (j, v, w, y, x) -> (w, j, v, y, x)
+        out[:W, j0 + h * nh2 : j1 + h * nh2] = corr[:, h].transpose(2, 0, 1, 3, 4)
 
 
 def direct_coverage(phi_k: np.ndarray, model: TargetModel, grid: Grid) -> np.ndarray:
@@ -286,14 +518,18 @@ def probability(
     workers: int | None = None,
     precision: str = "double",
     spectra_bytes: int | None = None,
+    *,
+    velocity: np.ndarray | None = None,
+    coverage_model: str | None = None,
+    discretization: Discretization | None = None,
 ) -> float:
     """Track-detection probability P_t of a density series.
 
     Parameters
     ----------
-    phi_k : ndarray, shape (K, ny, nx) or (ny, nx)
-        Density on each control interval (``phi[:K]`` in the objective
-        convention) or a static density.
+    phi_k : ndarray, shape (K + 1, ny, nx), (K, ny, nx) or (ny, nx)
+        The density path at the K + 1 interval boundaries, a static density,
+        or (piece sum only) the K interval densities ``phi[:K]``.
     model : TargetModel
     grid : Grid
     form : {"poisson", "binomial"}, optional
@@ -314,6 +550,16 @@ def probability(
         heading pairs at a time: the same numbers, bit for bit, with less
         memory (at 256 cells a side in double precision, 62 MB at a time
         instead of 500 MB) and about 0.3 s more per call there.
+    velocity : ndarray, shape (K, 2, ny, nx), optional
+        The sensors' velocity ``u + w`` on each interval, km/h. The distinct
+        model needs it for a density that moves; a static density without it
+        is at rest.
+    coverage_model : {"distinct", "piece_sum"}, optional
+        Defaults to ``model.coverage_model``; see :mod:`adjointdoc.detection.sweep`.
+    discretization : Discretization, optional
+        The transport scheme whose upwind face states carry the distinct model's
+        flux: that of the solve that made the path (default
+        :data:`FLUX_DISCRETIZATION`, the scenario's default MUSCL).
 
     Returns
     -------
@@ -327,7 +573,8 @@ def probability(
     the whole-stadium kernels and the heading weights summed over the windows.
     """
     form = form or model.detection_form
-    return _evaluate(phi_k, model, grid, form, workers, False, precision, spectra_bytes)[0]
+    return _evaluate(phi_k, model, grid, form, workers, False, precision, spectra_bytes,
+                     velocity, coverage_model, discretization)[0]
 
 
 def probability_and_derivative(
@@ -338,19 +585,25 @@ def probability_and_derivative(
     workers: int | None = None,
     precision: str = "double",
     spectra_bytes: int | None = None,
-) -> tuple[float, np.ndarray]:
-    """P_t and its exact derivative with respect to every density entry.
+    *,
+    velocity: np.ndarray | None = None,
+    coverage_model: str | None = None,
+    discretization: Discretization | None = None,
+) -> tuple[float, np.ndarray, np.ndarray | None]:
+    """P_t and its exact derivatives with respect to every density and velocity entry.
 
     Parameters
     ----------
-    phi_k : ndarray, shape (K, ny, nx) or (ny, nx)
+    phi_k : ndarray, shape (K + 1, ny, nx), (K, ny, nx) or (ny, nx)
     model : TargetModel
     grid : Grid
     form : {"poisson", "binomial"}, optional
     workers : int, optional
     precision : {"double", "single"}
-        See :func:`probability`.
     spectra_bytes : int, optional
+    velocity : ndarray, shape (K, 2, ny, nx), optional
+    coverage_model : {"distinct", "piece_sum"}, optional
+    discretization : Discretization, optional
         See :func:`probability`.
 
     Returns
@@ -359,63 +612,107 @@ def probability_and_derivative(
     dP_dphi : ndarray, shape of ``phi_k``
         Euclidean derivative ``dP/dphi_k(x)`` (no division by cell area); for a
         static density, the sum over k.
+    dP_dvelocity : ndarray, shape (K, 2, ny, nx), or None
+        ``dP/dv_k(x)``; None when P does not depend on the velocity (the piece
+        sum, or a static density without one).
 
     Notes
     -----
-    With ``g(s,j,v,x0) = w_sjv F'(c) dA`` the derivative is the transposed sum
+    With ``g(s,j,v,x0) = w_sjv F'(c) dA`` the piece sum's derivative is the transposed sum
 
         dP/dphi_k(x) = sum_{(s,m): s+m=k} sum_{j,v} sum_{x0} g(s,j,v,x0) K_{j,v,m}(x - x0),
 
     evaluated as ``IFFT( sum FFT(g) FFT(K_m) )``: one forward FFT per
     (s, j, v), one inverse FFT per interval k. For a static density the same
     holds with one window and the whole-stadium kernels, which gives the sum
-    over k directly.
+    over k directly. The distinct model transposes its correlations in the
+    same way, into the derivatives of its six fields, and maps those back to
+    the density and velocity pointwise
+    (:func:`adjointdoc._kernels.detection.front_fields_adjoint`).
     """
     form = form or model.detection_form
-    return _evaluate(phi_k, model, grid, form, workers, True, precision, spectra_bytes)
+    return _evaluate(phi_k, model, grid, form, workers, True, precision, spectra_bytes,
+                     velocity, coverage_model, discretization)
+
+
+def _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad) -> float:
+    """P of one chunk's coverage spectra; with ``want_grad`` C then holds the weights' spectra."""
+    Px = shape[1]
+    ny, nx = grid.shape
+    nh2 = model.heading.size // 2
+    coef, dA = model.n_agents * grid.cell_area, grid.cell_area
+    # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
+    wc = np.stack([w[:, j0:j1], w[:, j0 + nh2 : j1 + nh2]], axis=1)  # (W, 2, nj, V)
+    wc = np.ascontiguousarray(wc.transpose(2, 1, 3, 0)).reshape(-1)
+    P = 0.0
+    for r0, r1, rows, Cb in _row_batches(C, shape, ny, workers):
+        wr = wc[r0:r1]
+        if form == "poisson":
+            # exp(-lambda) in the kernel: a correlation sum below zero by
+            # round-off is clipped at lambda = 0 before it, so nothing overflows
+            P += kd.poisson_terms(rows, nx, coef, model.gamma, wr)
+        else:
+            F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
+                                         model.gamma, form)
+            P += float(np.einsum("r,ryx->", wr, F_))
+            rows[..., :nx] = (wr * dA)[:, None, None] * dFc
+            rows[..., nx:] = 0.0
+        if want_grad:
+            rfft_rows_into(rows, Cb, Px, workers)
+    return P
 
 
 def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
-              spectra_bytes=None):
+              spectra_bytes=None, velocity=None, coverage_model=None, discretization=None):
     """Forward sweep over chunks of heading pairs and, if ``want_grad``, the transposed sweep."""
     check_form(form)
     workers = _sweep_workers(workers)
+    if _resolve(phi_k, velocity, model, coverage_model) == "front":
+        return _evaluate_front(phi_k, velocity, model, grid, form, workers, want_grad,
+                               precision, spectra_bytes, discretization)
     series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
                                                      spectra_bytes)
     w = _static_weights(model, grid) if static else _quadrature_weights(model, grid)
     Kt, F = series.shape[0], kernels.shape[-1]
-    Py, Px = shape
     ny, nx = grid.shape
-    nh2 = model.heading.size // 2
-    coef, dA = model.n_agents * grid.cell_area, grid.cell_area
     if want_grad:
         grad_hat = np.zeros((Kt, F), dtype=np.complex128)
     P = 0.0
     with _threads(workers) as (correlate, convolve):
         for j0, j1, C, kr, ki in _coverage_chunks(series, kernels, starts, shape, workers,
                                                   correlate):
-            # weight of row (j, h, v, w): w[w, j0 + j + h n/2, v]
-            wc = np.stack([w[:, j0:j1], w[:, j0 + nh2 : j1 + nh2]], axis=1)  # (W, 2, nj, V)
-            wc = np.ascontiguousarray(wc.transpose(2, 1, 3, 0)).reshape(-1)
-            for r0, r1, rows, Cb in _row_batches(C, shape, ny, workers):
-                wr = wc[r0:r1]
-                if form == "poisson":
-                    # exp(-lambda) in the kernel: a correlation sum below zero by
-                    # round-off is clipped at lambda = 0 before it, so nothing overflows
-                    P += kd.poisson_terms(rows, nx, coef, model.gamma, wr)
-                else:
-                    F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
-                                                 model.gamma, form)
-                    P += float(np.einsum("r,ryx->", wr, F_))
-                    rows[..., :nx] = (wr * dA)[:, None, None] * dFc
-                    rows[..., nx:] = 0.0
-                if want_grad:
-                    rfft_rows_into(rows, Cb, Px, workers)
+            P += _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad)
             if want_grad:
                 convolve(C, kr, ki, starts, grad_hat)
     if not want_grad:
-        return P, None
+        return P, None, None
     dP = np.empty((Kt, ny, nx))
     for r0, r1, rows, _ in _row_batches(grad_hat, shape, ny, workers):
         dP[r0:r1] = rows[..., :nx]
-    return P, (dP[0] if static else dP)
+    if static:
+        return P, dP[0], None
+    if np.shape(phi_k)[0] == Kt + 1:  # a whole path: the last level is not scored
+        dP = np.concatenate([dP, np.zeros((1, ny, nx))])
+    return P, dP, None
+
+
+def _evaluate_front(phi_k, velocity, model, grid, form, workers, want_grad, precision,
+                    spectra_bytes, discretization):
+    """The distinct-model sweep (see :class:`_FrontSweep`)."""
+    phi, vel = _front_inputs(phi_k, velocity, model, grid)
+    sweep = _FrontSweep(phi, vel, model, grid, precision, spectra_bytes, workers, want_grad,
+                        discretization)
+    w = _quadrature_weights(model, grid)
+    P = 0.0
+    with _threads(workers, front=True) as (correlate, convolve):
+        for j0, j1, C, planes in sweep.chunks(correlate):
+            P += _score_chunk(C, j0, j1, w, sweep.shape, model, grid, form, workers,
+                              want_grad)
+            if want_grad:
+                sweep.pullback(convolve, C, planes, j0, j1)
+    if not want_grad:
+        return P, None, None
+    dphi, dvel = sweep.derivatives()
+    if np.ndim(phi_k) == 2:  # a static density: its derivative is the sum over the path
+        dphi = dphi.sum(axis=0)
+    return P, dphi, dvel

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from adjointdoc.atomic import atomic_write_text
-from adjointdoc.choices import DETECTION_FORMS, check_choice
+from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS, check_choice
 from adjointdoc.discretization import Discretization
 from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
@@ -81,6 +81,10 @@ class Scenario:
         Transport discretisation, used by the transport solver.
     detection_form : str
         ``"poisson"`` (paper eq. 29) or ``"binomial"`` (exact Bernoulli trials).
+    coverage_model : str
+        ``"distinct"`` (the expected number of distinct sensors within range of
+        a target, for sensors that move) or ``"piece_sum"`` (the paper's
+        eq. 28, which counts a moving sensor once per piece of the track).
     control_effort : float
         Weight eps of the control-effort regulariser, >= 0.
 
@@ -121,6 +125,7 @@ class Scenario:
     limiter: str = "vanleer"
     stepper: str = "ssprk2"
     detection_form: str = "poisson"
+    coverage_model: str = "distinct"
     control_effort: float = 1e-5
 
     # ---------------------------------------------------------------- checks
@@ -138,6 +143,7 @@ class Scenario:
         except ValidationError as e:
             raise ConfigError(str(e)) from None
         check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
+        check_choice("coverage_model", self.coverage_model, COVERAGE_MODELS, ConfigError)
 
     # ------------------------------------------------------------ properties
     @property
