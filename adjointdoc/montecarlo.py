@@ -40,6 +40,9 @@ __all__ = [
     "closest_approach",
     "detect_tracks",
     "monte_carlo_probability",
+    "flow_path_probability",
+    "FLOW_PATH_AGENTS",
+    "FLOW_PATH_TARGETS",
 ]
 
 
@@ -194,7 +197,8 @@ def detect_tracks(
 
 
 def monte_carlo_probability(
-    agents_ds, model, n_targets: int, seed: int | None = 0, density: np.ndarray | None = None
+    agents_ds, model, n_targets: int, seed: int | None = 0, density: np.ndarray | None = None,
+    velocity: np.ndarray | None = None,
 ) -> dict:
     """Empirical P_t of recorded agents, for targets drawn from ``model``.
 
@@ -208,10 +212,13 @@ def monte_carlo_probability(
         number of agents, so that the macroscopic P_t is comparable.
     n_targets : int
     seed : int or None
-    density : ndarray, shape (K, ny, nx) or (ny, nx), optional
+    density : ndarray, shape (K + 1, ny, nx) or (ny, nx), optional
         The density the agents followed, on the dataset's grid. When given, the
         macroscopic :func:`adjointdoc.detection.probability` of it is returned
         as ``p_analytic`` next to the Monte Carlo value.
+    velocity : ndarray, shape (K, 2, ny, nx), optional
+        The velocity of that density (needed for a moving density under the
+        distinct-sensor coverage).
 
     Returns
     -------
@@ -248,5 +255,157 @@ def monte_carlo_probability(
         # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc.detection import probability
 
-        out["p_analytic"] = float(probability(np.asarray(density, dtype=float), model, grid))
+        out["p_analytic"] = float(probability(np.asarray(density, dtype=float), model, grid,
+                                              velocity=velocity))
     return out
+
+
+# ------------------------------------------------------------- flow paths
+#: the flow-path Monte Carlo's default sample sizes: independent agents and target tracks
+FLOW_PATH_AGENTS = 2000
+FLOW_PATH_TARGETS = 20000
+#: agent batches whose spread gives the standard error (targets and agents both vary)
+_BATCHES = 10
+
+
+def _unbiased_detection(k: np.ndarray, n: int, N: int, gamma: int, form: str) -> np.ndarray:
+    """Unbiased estimates of F(N c) from k detecting agents of n independent ones.
+
+    With c the probability that one agent detects the target, k ~ Bin(n, c).
+    A random N-subset of the n agents is N independent sensors, so the
+    hypergeometric tail ``P(Hyp(n, k, N) >= gamma)`` has expectation
+    ``P(Bin(N, c) >= gamma)`` exactly (the binomial form); a subset of
+    Poisson(N) size has a Poisson(N c) count of detectors, so mixing those tails
+    over the Poisson(N) sizes gives the Poisson form ``P(Pois(N c) >= gamma)``.
+    Plugging ``c = k / n`` into F instead would be biased by F's curvature.
+    """
+    from scipy import stats
+
+    ks = np.arange(n + 1)
+    if form == "binomial":
+        table = stats.hypergeom.sf(gamma - 1, n, ks, N)
+    else:
+        sizes = np.arange(n + 1)
+        w = stats.poisson.pmf(sizes, N)
+        keep = w > 1e-17 * w.max()
+        sizes, w = sizes[keep], w[keep]
+        table = stats.hypergeom.sf(gamma - 1, n, ks[:, None], sizes[None, :]) @ w
+    return table[k]
+
+
+def flow_path_probability(
+    phi0: np.ndarray,
+    velocity: np.ndarray,
+    model,
+    grid: Grid,
+    *,
+    n_agents: int = FLOW_PATH_AGENTS,
+    n_targets: int = FLOW_PATH_TARGETS,
+    seed: int | None = 0,
+    form: str | None = None,
+    substeps: int = 10,
+) -> dict:
+    """P_t that independent agents flying a plan's velocity field really deliver.
+
+    The truth a density plan is checked against: ``n_agents`` agents drawn
+    independently from ``phi0`` follow ``velocity`` exactly (no vehicle, no
+    correction), and targets drawn from ``model`` count the distinct agents that
+    come within ``r`` of them during their window. Those counts are mapped to the
+    model's N sensors by the detection form, without the bias of plugging the
+    counted fraction into F (:func:`_unbiased_detection`).
+
+    Parameters
+    ----------
+    phi0 : ndarray, shape (ny, nx)
+        Initial density.
+    velocity : ndarray, shape (K, 2, ny, nx)
+        The sensors' velocity ``u + w`` on each interval, km/h, at the cell
+        centres; the agents fly its face average (the velocity the transport
+        moves the density with), interpolated bilinearly between the faces.
+    model : TargetModel
+    grid : Grid
+    n_agents, n_targets : int
+        Sample sizes (defaults :data:`FLOW_PATH_AGENTS`, :data:`FLOW_PATH_TARGETS`).
+    seed : int or None
+    form : {"poisson", "binomial"}, optional
+        Defaults to ``model.detection_form``.
+    substeps : int
+        RK4 steps per control interval; the positions are recorded at each.
+
+    Returns
+    -------
+    dict
+        ``P_t``, ``stderr`` (from the spread of 10 batches of agents, so both the
+        agents and the targets count), ``coverage`` (mean fraction of agents
+        detecting a target), ``n_agents``, ``n_targets``, ``form`` and
+        ``counts`` (n_targets,), the distinct agents that detected each target.
+
+    Notes
+    -----
+    Each detection is the closest approach of the simultaneous motions within a
+    step (:func:`closest_approach`), so a sensor counts once per target however
+    often it comes within range: the distinct-sensor count of (29).
+    """
+    # lazy: Numba loads on first use, not when this module is imported
+    from adjointdoc._kernels import montecarlo as km
+    from adjointdoc.detection.function import check_form
+    from adjointdoc.errors import check_count
+    from adjointdoc.transport import cell_to_face
+
+    form = check_form(form or model.detection_form)
+    n_agents = check_count("n_agents", n_agents, "independent agents of the flow-path "
+                           "Monte Carlo", ValidationError)
+    for name, value, meaning in (("n_targets", n_targets, "target tracks"),
+                                 ("substeps", substeps, "RK4 steps per control interval")):
+        if check_count(name, value, meaning, ValidationError) < 1:
+            raise ValidationError(f"{name}={value!r} must be at least 1 ({meaning})")
+    N, gamma = model.n_agents, model.gamma
+    batch = n_agents // _BATCHES
+    need = N if form == "binomial" else int(np.ceil(N + 10 * np.sqrt(N) + 10))
+    if batch < need:
+        raise ValidationError(
+            f"n_agents={n_agents} is too few for N={N} sensors: each of the {_BATCHES} "
+            f"batches of the standard error needs at least {need} agents (the {form} form "
+            f"maps the counts to N sensors); use n_agents >= {_BATCHES * need}")
+    phi0 = grid.check_field("phi0", np.asarray(phi0, dtype=float))
+    K = model.n_intervals
+    vel = np.asarray(velocity, dtype=float)
+    if vel.shape != (K, 2, *grid.shape) or not np.all(np.isfinite(vel)):
+        raise ShapeError(f"velocity must be a finite array of shape (K, 2, ny, nx) = "
+                         f"{(K, 2, *grid.shape)} km/h; got shape {vel.shape}")
+    p = np.maximum(phi0, 0.0).ravel()
+    if not p.sum() > 0:
+        raise ValidationError("phi0 has no mass to draw agents from")
+    rng = np.random.default_rng(seed)
+    cell = rng.choice(p.size, size=batch * _BATCHES, p=p / p.sum())
+    j, i = np.divmod(cell, grid.nx)
+    x = (i + rng.random(cell.size)) * grid.dx
+    y = (j + rng.random(cell.size)) * grid.dy
+    ax, ay = cell_to_face(vel)
+    h = model.interval_hours / substeps
+    X = np.empty((K * substeps + 1, x.size))
+    Y = np.empty_like(X)
+    km.fly_flow(x, y, np.ascontiguousarray(ax), np.ascontiguousarray(ay),
+                model.interval_hours, substeps, grid.dx, grid.dy, grid.Lx, grid.Ly, X, Y)
+    targets = model.sample(n_targets, rng, region=grid)
+    first = np.round(targets["t_start"] / h).astype(np.int64)
+    V = targets["speed"]
+    top = float(np.sqrt((vel**2).sum(axis=1)).max()) if vel.size else 0.0
+    block = substeps
+    reach = model.sensor_range_km + (V + top) * block * h * (1 + 1e-9) + 1e-9
+    steps = model.window_intervals * substeps
+    counts = np.zeros((_BATCHES, n_targets), dtype=np.int64)
+    for b in range(_BATCHES):
+        sl = slice(b * batch, (b + 1) * batch)
+        km.distinct_counts(np.ascontiguousarray(X[:, sl]), np.ascontiguousarray(Y[:, sl]), h,
+                           first, targets["x0"][:, 0].copy(), targets["x0"][:, 1].copy(),
+                           V * np.cos(targets["theta"]), V * np.sin(targets["theta"]), steps,
+                           float(model.sensor_range_km), block, reach, counts[b])
+    per_batch = np.array([_unbiased_detection(c, batch, N, gamma, form).mean()
+                          for c in counts])
+    total = counts.sum(axis=0)
+    P = float(_unbiased_detection(total, batch * _BATCHES, N, gamma, form).mean())
+    return {"P_t": P, "stderr": float(per_batch.std(ddof=1) / np.sqrt(_BATCHES)),
+            "coverage": float(total.mean() / (batch * _BATCHES)),
+            "n_agents": int(batch * _BATCHES), "n_targets": int(n_targets), "form": form,
+            "counts": total}

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from adjointdoc.detection import TargetModel, probability
 from adjointdoc.errors import ShapeError, ValidationError
+from adjointdoc.grid import Grid
 from adjointdoc.montecarlo import (
     closest_approach,
     detect_tracks,
@@ -19,6 +20,7 @@ from adjointdoc.montecarlo import (
     segment_segment_distance,
 )
 from adjointdoc.scenario import Scenario
+from adjointdoc.transport import TransportProblem
 
 
 # --------------------------------------------------------------- geometry
@@ -150,7 +152,8 @@ def test_iid_static_sensors_match_analytic_probability():
     grid = sc.grid
     phi = grid.normalize(grid.gaussian((12.0, 15.0), 30.0) + 0.5 * grid.uniform())
     K = model.n_intervals
-    P = probability(np.broadcast_to(phi, (K, *grid.shape)), model, grid, form="binomial")
+    P = probability(np.broadcast_to(phi, (K, *grid.shape)), model, grid, form="binomial",
+                    coverage_model="piece_sum")
     rng = np.random.default_rng(5)
     n = 4000
     tg = model.sample(n, rng, region=grid)
@@ -212,3 +215,92 @@ def test_detector_validation_messages():
         detect_tracks(ax, ay, times, {k: v for k, v in tg.items() if k != "theta"}, 1, 1, 1)
     with pytest.raises(ShapeError, match="finite point of shape"):
         segment_segment_distance((0, 0, 0), (1, 1), (0, 1), (1, 0))
+
+
+# ------------------------------------------------------------- flow paths
+@pytest.mark.parametrize("form", ["poisson", "binomial"])
+@pytest.mark.parametrize("c", [0.004, 0.03, 0.2])
+def test_flow_path_detection_estimate_is_unbiased(form, c):
+    """Over k ~ Bin(n, c) detecting agents, the estimate's mean is F(N c) exactly.
+
+    Plugging the fraction k / n into F would be biased by F's curvature: that bias
+    is shown to exceed the estimate's error by orders of magnitude.
+    """
+    from scipy import stats
+
+    from adjointdoc.detection import detection_function
+    from adjointdoc.montecarlo import _unbiased_detection
+
+    n, N, gamma = 300, 20, 3
+    k = np.arange(n + 1)
+    pk = stats.binom.pmf(k, n, c)
+    exact = float(detection_function(np.array(c), N, gamma, form)[0])
+    mean = float(pk @ _unbiased_detection(k, n, N, gamma, form))
+    assert mean == pytest.approx(exact, rel=1e-9, abs=1e-14)
+    plug_in = float(pk @ detection_function(k / n, N, gamma, form)[0])
+    assert abs(plug_in - exact) > 1e3 * abs(mean - exact)
+
+
+def drifting_swarm():
+    """A density swept east by a shear with a northward drift, and its transport."""
+    sc = Scenario(Lx=40.0, Ly=30.0, nx=40, ny=30, horizon_hours=2.0, interval_minutes=20.0,
+                  window_hours=1.0, sensor_range_km=3.0, speed_min_kmh=8.0, speed_max_kmh=12.0,
+                  n_headings=8, n_speeds=2, kernel_supersample=4, n_agents=20, gamma=2,
+                  heading_kappa=2.0)
+    g = sc.grid
+    p = TransportProblem(g, sc.interval_hours, sc.n_intervals, 6.0,
+                         discretization=sc.discretization)
+    phi0 = g.normalize(g.gaussian((12.0, 15.0), 20.0) + 0.2 * g.uniform())
+    _, Y = g.mesh()
+    u = np.zeros(p.control_shape)
+    u[:, 0] = 4.0 * np.exp(-(((Y - 15.0) / 10.0) ** 2))
+    u[:, 1] = 1.5
+    return sc, TargetModel.from_scenario(sc), phi0, u, p.forward(phi0, u)
+
+
+def test_flow_paths_deliver_what_the_distinct_model_promises():
+    """2,000 agents flying the field: the distinct model within 3 standard errors.
+
+    The paper's piece sum, which counts a moving sensor once per piece, promises
+    more than the agents deliver, by many standard errors.
+    """
+    from adjointdoc.montecarlo import flow_path_probability
+
+    sc, model, phi0, u, phi = drifting_swarm()
+    fp = flow_path_probability(phi0, u, model, sc.grid, seed=1)
+    assert fp["n_agents"] == 2000 and fp["n_targets"] == 20000 and fp["counts"].shape == (20000,)
+    assert 0 < fp["stderr"] < 0.005
+    distinct = probability(phi, model, sc.grid, velocity=u)
+    pieces = probability(phi, model, sc.grid, coverage_model="piece_sum")
+    assert abs(distinct - fp["P_t"]) < 3 * fp["stderr"], (distinct, fp)
+    assert pieces - fp["P_t"] > 5 * fp["stderr"], (pieces, fp)
+
+
+def test_flow_path_agents_keep_to_the_region_and_the_field():
+    """Agents follow the face velocities: a uniform eastward field moves them east, walls hold."""
+    from adjointdoc._kernels import montecarlo as km
+
+    g = Grid(20, 10, 20.0, 10.0)
+    K, sub = 3, 10
+    ax = np.zeros((K, g.ny, g.nx + 1))
+    ay = np.zeros((K, g.ny + 1, g.nx))
+    ax[:, :, 1:-1] = 3.0  # interior faces east at 3 km/h, the walls closed
+    x = np.array([2.0, 18.9, 10.0])
+    y = np.array([5.0, 5.0, 0.1])
+    X, Y = np.empty((K * sub + 1, 3)), np.empty((K * sub + 1, 3))
+    km.fly_flow(x, y, ax, ay, 1.0, sub, g.dx, g.dy, g.Lx, g.Ly, X, Y)
+    assert X[-1, 0] == pytest.approx(2.0 + 3 * 3.0, rel=1e-9)  # inside: exactly the field
+    assert np.all(X <= g.Lx) and np.all(X >= 0) and np.all(np.diff(X[:, 1]) >= 0)
+    np.testing.assert_allclose(Y, np.broadcast_to(y, Y.shape))
+
+
+def test_flow_path_refuses_bad_input():
+    from adjointdoc.montecarlo import flow_path_probability
+
+    sc, model, phi0, u, _ = drifting_swarm()
+    with pytest.raises(ValidationError, match=r"n_agents=500 is too few for N=20 sensors"):
+        flow_path_probability(phi0, u, model, sc.grid, n_agents=500)
+    with pytest.raises(ShapeError, match=r"velocity must be a finite array of shape"):
+        flow_path_probability(phi0, u[:, 0], model, sc.grid)
+    with pytest.raises(ValidationError, match="n_targets=0 must be at least 1"):
+        flow_path_probability(phi0, u, model, sc.grid, n_targets=0)

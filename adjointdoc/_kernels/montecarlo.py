@@ -8,7 +8,7 @@ Positions in km, times in hours.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 # ------------------------------------------------------- Monte Carlo detection
@@ -125,3 +125,106 @@ def detect_counts(ax, ay, times, t_start, x0x, x0y, vtx, vty, tau, r, seen, coun
                     seen[j] = True
                     c += 1
         counts[k] = c
+
+
+# ------------------------------------------------------------ flow-path agents
+@njit(cache=True, inline="always")
+def face_velocity(ax, ay, px, py, dx, dy):
+    """Bilinear interpolation of the face velocities at (px, py): the field the scheme moves.
+
+    ``ax`` (ny, nx + 1) lives at ``x = i dx, y = (j + 1/2) dy`` and ``ay``
+    (ny + 1, nx) at ``x = (i + 1/2) dx, y = j dy``; positions outside the
+    interpolation lattice take its edge values (the walls' normal velocity is zero).
+    """
+    ny = ax.shape[0]
+    nx = ax.shape[1] - 1
+    fx = min(max(px / dx, 0.0), float(nx))
+    fy = min(max(py / dy - 0.5, 0.0), ny - 1.0)
+    i0 = min(int(fx), nx - 1)
+    j0 = min(int(fy), max(ny - 2, 0))
+    tx = fx - i0
+    ty = fy - j0
+    j1 = min(j0 + 1, ny - 1)
+    vx = ((1.0 - ty) * ((1.0 - tx) * ax[j0, i0] + tx * ax[j0, i0 + 1])
+          + ty * ((1.0 - tx) * ax[j1, i0] + tx * ax[j1, i0 + 1]))
+    fx = min(max(px / dx - 0.5, 0.0), nx - 1.0)
+    fy = min(max(py / dy, 0.0), float(ny))
+    i0 = min(int(fx), max(nx - 2, 0))
+    j0 = min(int(fy), ny - 1)
+    tx = fx - i0
+    ty = fy - j0
+    i1 = min(i0 + 1, nx - 1)
+    vy = ((1.0 - ty) * ((1.0 - tx) * ay[j0, i0] + tx * ay[j0, i1])
+          + ty * ((1.0 - tx) * ay[j0 + 1, i0] + tx * ay[j0 + 1, i1]))
+    return vx, vy
+
+
+@njit(cache=True, parallel=True)
+def fly_flow(x, y, ax, ay, interval, substeps, dx, dy, Lx, Ly, out_x, out_y):
+    """Agents that follow the face velocity field exactly, by RK4, recorded at every substep.
+
+    ``x, y`` (N,) are the starts; ``ax, ay`` (K, ...) the face velocities of each
+    interval; ``out_x, out_y`` (K * substeps + 1, N) are written. Positions are
+    kept inside [0, Lx] x [0, Ly] (the walls' normal velocity is zero, so only
+    round-off can reach them).
+    """
+    K = ax.shape[0]
+    h = interval / substeps
+    for a in prange(x.shape[0]):
+        px = x[a]
+        py = y[a]
+        out_x[0, a] = px
+        out_y[0, a] = py
+        for k in range(K):
+            bx = ax[k]
+            by = ay[k]
+            for s in range(substeps):
+                k1x, k1y = face_velocity(bx, by, px, py, dx, dy)
+                k2x, k2y = face_velocity(bx, by, px + 0.5 * h * k1x, py + 0.5 * h * k1y, dx, dy)
+                k3x, k3y = face_velocity(bx, by, px + 0.5 * h * k2x, py + 0.5 * h * k2y, dx, dy)
+                k4x, k4y = face_velocity(bx, by, px + h * k3x, py + h * k3y, dx, dy)
+                px = min(max(px + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x), 0.0), Lx)
+                py = min(max(py + h / 6.0 * (k1y + 2.0 * k2y + 2.0 * k3y + k4y), 0.0), Ly)
+                out_x[k * substeps + s + 1, a] = px
+                out_y[k * substeps + s + 1, a] = py
+
+
+@njit(cache=True, parallel=True)
+def distinct_counts(ax, ay, h, first, x0x, x0y, vtx, vty, steps, r, block, reach, counts):
+    """Distinct sensors within r of each target, from positions recorded every ``h`` hours.
+
+    ``ax, ay`` (T, N) are the positions; target k starts at record ``first[k]`` at
+    ``(x0x, x0y)[k]``, moves with ``(vtx, vty)[k]`` and is seen for ``steps``
+    records. A sensor detects it when the closest approach of their
+    simultaneous motions within a step is ``<= r``. A block of ``block`` steps
+    is skipped for a sensor farther than ``reach`` (r plus the distance both can
+    cover in the block) from the target at the block's start.
+    """
+    T, N = ax.shape
+    for q in prange(first.shape[0]):
+        c = 0
+        f0 = first[q]
+        for j in range(N):
+            hit = False
+            for b0 in range(0, steps, block):
+                bx = x0x[q] + vtx[q] * b0 * h
+                by = x0y[q] + vty[q] * b0 * h
+                ddx = ax[f0 + b0, j] - bx
+                ddy = ay[f0 + b0, j] - by
+                if ddx * ddx + ddy * ddy > reach[q] * reach[q]:
+                    continue
+                for m in range(b0, min(b0 + block, steps)):
+                    t0 = m * h
+                    t1 = t0 + h
+                    d = closest_approach(ax[f0 + m, j], ay[f0 + m, j], ax[f0 + m + 1, j],
+                                         ay[f0 + m + 1, j], x0x[q] + vtx[q] * t0,
+                                         x0y[q] + vty[q] * t0, x0x[q] + vtx[q] * t1,
+                                         x0y[q] + vty[q] * t1)
+                    if d <= r:
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                c += 1
+        counts[q] = c
