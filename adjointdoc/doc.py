@@ -283,7 +283,7 @@ def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: in
 
     def fun(theta):
         phi = phi_of(theta)
-        P, g = probability_and_derivative(phi, model, grid, workers=workers)
+        P, g, _ = probability_and_derivative(phi, model, grid, workers=workers)
         gt = phi * (g - np.sum(g * phi) * dA)
         last["theta"], last["P"] = theta.copy(), P
         last["n"] = last.get("n", 0) + 1

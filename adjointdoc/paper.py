@@ -14,7 +14,12 @@ Stages, each timed and logged:
    feed-forward with the potential-field correction (22); the paper's mixture
    row's recovered velocity is not flyable, so its agents use the potential
    field alone. A Monte Carlo over their real trajectories measures P_t.
+   Beside it, the flow-path Monte Carlo: 2,000 independent agents drawn from
+   the row's initial density fly its velocity field exactly, the truth of
+   what the density plan delivers.
 7. Table I (CSV and Markdown), Fig. 3, the NetCDF datasets and ``summary.json``.
+   Every row is scored under the distinct-sensor coverage (the default) and the
+   paper's piece sum.
 
 Compute writes datasets; the figures are drawn from them.
 """
@@ -42,7 +47,7 @@ from adjointdoc.errors import OutputError
 from adjointdoc.grid import Grid
 from adjointdoc.io import atomic_write_text, json_attr, solution_dataset, write_netcdf
 from adjointdoc.methods import METHODS, Budget, Case, MethodResult, table_methods
-from adjointdoc.montecarlo import monte_carlo_probability
+from adjointdoc.montecarlo import flow_path_probability, monte_carlo_probability
 from adjointdoc.plotting import (
     plot_density_panels,
     plot_heading_map,
@@ -217,9 +222,17 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             agents_all[case] = agents
             mc = monte_carlo_probability(agents, model, budget.mc_targets,
                                          seed=scenario.seed + 100 + i)
+            flow = flow_path_probability(res.density[0], problem.velocity(res.control), model,
+                                         grid, n_agents=budget.flow_path_agents,
+                                         n_targets=budget.flow_path_targets,
+                                         seed=scenario.seed + 200 + i)
+            pieces = probability(res.density, model, grid, coverage_model="piece_sum")
             seconds[case] += time.perf_counter() - t
             rows.append({
                 "case": case, "label": method.label, "P_t": P,
+                "P_t_piece_sum": float(pieces),
+                "P_t_flow_path": flow["P_t"], "P_t_flow_path_stderr": flow["stderr"],
+                "flow_path_over_density": flow["P_t"] / P,
                 "P_t_monte_carlo": float(mc["p_hat"]),
                 "P_t_monte_carlo_stderr": float(mc["stderr"]),
                 "agents_over_density": float(mc["p_hat"]) / P,
@@ -229,8 +242,9 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
                 "paper_P_t": PAPER_TABLE.get(case, float("nan")),
                 "seconds": seconds[case],
             })
-            log(f"  {case}: P_t = {P:.4f}, agents' Monte Carlo {mc['p_hat']:.4f} "
-                f"+- {mc['stderr']:.4f} ({agents.attrs['controller_mode']})")
+            log(f"  {case}: P_t = {P:.4f} (piece sum {pieces:.4f}), flow paths "
+                f"{flow['P_t']:.4f} +- {flow['stderr']:.4f}, agents' Monte Carlo "
+                f"{mc['p_hat']:.4f} +- {mc['stderr']:.4f} ({agents.attrs['controller_mode']})")
 
     with log.stage("outputs"):
         by_case = {r["case"]: r for r in rows}
@@ -333,7 +347,8 @@ def effort_sensitivity(budget: Budget, log=print) -> dict:
     for eps in budget.effort_weights:
         res, J = solve_adjoint_doc(sc, eps=eps, model=model)
         out["projected_lbfgs"][f"{eps:g}"] = {
-            "P_t": probability(J.state(res.u)[:-1], model, sc.grid), "status": res.status}
+            "P_t": probability(J.state(res.u), model, sc.grid, velocity=res.u),
+            "status": res.status}
         log(f"  eps = {eps:g}: P_t = {out['projected_lbfgs'][f'{eps:g}']['P_t']:.4f} "
             f"({res.status})")
     return out
@@ -351,7 +366,8 @@ def _ratios(rows) -> dict:
 
 
 #: the columns of table1.csv
-TABLE_COLUMNS = ["case", "P_t", "P_t_monte_carlo", "P_t_monte_carlo_stderr",
+TABLE_COLUMNS = ["case", "P_t", "P_t_piece_sum", "P_t_flow_path", "P_t_flow_path_stderr",
+                 "flow_path_over_density", "P_t_monte_carlo", "P_t_monte_carlo_stderr",
                  "agents_over_density", "agents_controller", "speed_bound", "status",
                  "paper_P_t", "seconds"]
 
@@ -365,11 +381,14 @@ def _write_table(out: Path, rows) -> None:
         w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k])
                     for k in TABLE_COLUMNS})
     atomic_write_text(out / "table1.csv", buf.getvalue())
-    lines = ["| Case | P_t (density) | P_t (agents, Monte Carlo) | Speed bound | Status | Paper "
-             "| Time (s) |", "|---|---|---|---|---|---|---|"]
+    lines = ["| Case | P_t (density, distinct) | P_t (density, piece sum) | P_t (flow paths) | "
+             "P_t (agents, Monte Carlo) | Speed bound | Status | Paper | Time (s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = "" if np.isnan(r["paper_P_t"]) else f"{r['paper_P_t']:.4f}"
-        lines.append(f"| {r['label']} | {r['P_t']:.4f} | {r['P_t_monte_carlo']:.4f} ± "
+        lines.append(f"| {r['label']} | {r['P_t']:.4f} | {r['P_t_piece_sum']:.4f} | "
+                     f"{r['P_t_flow_path']:.4f} ± {r['P_t_flow_path_stderr']:.4f} | "
+                     f"{r['P_t_monte_carlo']:.4f} ± "
                      f"{r['P_t_monte_carlo_stderr']:.4f} ({r['agents_controller']}) | "
                      f"{r['speed_bound']} | {r['status']} | {paper} | {r['seconds']:.1f} |")
     atomic_write_text(out / "table1.md", "\n".join(lines) + "\n")

@@ -76,7 +76,7 @@ def probability_tracker(J) -> Callable[[np.ndarray], float] | None:
     Returns None when ``J`` has no track-detection term.
     """
     # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TrackDetectionObjective, probability
+    from adjointdoc.detection import TrackDetectionObjective
 
     obj = J.objective
     if isinstance(obj, TrackDetectionObjective):
@@ -94,8 +94,7 @@ def probability_tracker(J) -> Callable[[np.ndarray], float] | None:
     def p_t(u: np.ndarray) -> float:
         if rec.last is not None and np.array_equal(rec.last[0], u):
             return -rec.last[1]
-        K = J.problem.n_intervals
-        return probability(J.state(u)[:K], rec.term.model, J.problem.grid, rec.term.form)
+        return -rec.term.value(J.state(u), u, J.problem)
 
     return p_t
 

@@ -5,7 +5,9 @@ prints the same figures under ``detection``. ``measure`` times, side by side in
 one process and interleaved, the forward solve of the scenario (the default
 ``Scenario()``: 128^2, 72 intervals, MUSCL van Leer + SSP-RK2) and
 
-* P_t + derivative of its density path, double precision, ``workers=1`` and 2;
+* P_t + derivative of its density path, double precision, ``workers=1`` and 2,
+  under the paper's piece sum and under the distinct-sensor coverage (which
+  also needs the path's velocity);
 * the same in single precision (``precision="single"``);
 * the same with the kernel spectra transformed in every call, chunk by chunk
   (``spectra_bytes=0``, on a model of its own, whose spectra are never kept):
@@ -47,6 +49,14 @@ def _interleaved_best(cases: dict, repeat: int) -> tuple[dict, dict]:
     return wall, cpu
 
 
+def field_rows(model: TargetModel) -> int:
+    """Fields one sweep transforms each way: K densities (the piece sum), or the distinct
+    model's three fields per interval, three window means and two caps per window."""
+    if model.coverage_model == "piece_sum":
+        return model.n_intervals
+    return 3 * model.n_intervals + 5 * model.n_windows
+
+
 def transforms_only(model: TargetModel, grid, n_rows: int, workers: int = 1):
     """A callable that runs the real 2-D transforms of one P_t + derivative, and nothing else.
 
@@ -86,8 +96,11 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
     dict
         Stable keys: ``grid``, ``n_intervals``, ``substeps``, ``fft_shape``,
         ``setup_ms`` (kernel spectra, once per model and grid), ``forward_ms``,
-        ``pt_derivative_ms``, ``pt_derivative_over_forward`` (double,
+        ``pt_derivative_ms``, ``pt_derivative_over_forward`` (the piece sum, double,
         ``workers=1``), ``pt_derivative_over_forward_workers2``,
+        ``pt_distinct_derivative_over_forward`` (the distinct-sensor coverage) and
+        ``..._workers2``, ``pt_distinct_over_piece_sum`` (the two sweeps' time ratio)
+        and ``..._workers2``,
         ``pt_derivative_over_forward_single`` and ``..._single_workers2``,
         ``pt_derivative_over_forward_streamed`` (spectra not kept),
         ``pt_derivative_over_forward_cpu`` (the same ratio in process CPU time,
@@ -105,7 +118,8 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
     phi0 = random_mixture_density(sc, grid)
     u = np.full(problem.control_shape, 0.5 * sc.u_max_kmh)
     model = TargetModel.from_scenario(sc)
-    phi = np.ascontiguousarray(problem.forward(phi0, u)[:-1])
+    path = np.ascontiguousarray(problem.forward(phi0, u))
+    phi = np.ascontiguousarray(path[:-1])
     const = np.ascontiguousarray(np.broadcast_to(phi0, phi.shape))
 
     t = time.perf_counter()
@@ -116,7 +130,13 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
     def pd(x, workers=1, precision="double", on=model, spectra_bytes=None):
         return lambda: probability_and_derivative(x, on, grid, workers=workers,
                                                   precision=precision,
-                                                  spectra_bytes=spectra_bytes)
+                                                  spectra_bytes=spectra_bytes,
+                                                  coverage_model="piece_sum")
+
+    def distinct(workers):
+        return lambda: probability_and_derivative(path, model, grid, workers=workers,
+                                                  velocity=u, coverage_model="distinct",
+                                                  discretization=sc.discretization)
 
     # a model of its own: with no kept planes in its cache, budget 0 streams them
     streamed = TargetModel.from_scenario(sc)
@@ -128,7 +148,9 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
         "single": pd(phi, 1, "single"),
         "single_w2": pd(phi, 2, "single"),
         "streamed": pd(phi, on=streamed, spectra_bytes=0),
-        "P": lambda: probability(phi, model, grid),
+        "P": lambda: probability(phi, model, grid, coverage_model="piece_sum"),
+        "distinct": distinct(1),
+        "distinct_w2": distinct(2),
         "static": pd(phi0),
         "static_full": pd(const),
     }
@@ -136,8 +158,9 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
         f()
     wall, cpu = _interleaved_best(cases, repeat)
 
-    P, d = probability_and_derivative(phi, model, grid)
-    Ps, ds = probability_and_derivative(phi, model, grid, precision="single")
+    P, d, _ = probability_and_derivative(phi, model, grid, coverage_model="piece_sum")
+    Ps, ds, _ = probability_and_derivative(phi, model, grid, precision="single",
+                                           coverage_model="piece_sum")
     eP = abs(Ps - P) / abs(P)
     eg = float(np.max(np.abs(ds - d)) / np.max(np.abs(d)))
     tf = wall["forward"]
@@ -155,6 +178,10 @@ def measure(quick: bool = False, repeat: int | None = None) -> dict:
         "pt_derivative_over_forward_single_workers2": wall["single_w2"] / tf,
         "pt_derivative_over_forward_streamed": wall["streamed"] / tf,
         "pt_derivative_over_forward_cpu": cpu["double"] / cpu["forward"],
+        "pt_distinct_derivative_over_forward": wall["distinct"] / tf,
+        "pt_distinct_derivative_over_forward_workers2": wall["distinct_w2"] / tf,
+        "pt_distinct_over_piece_sum": wall["distinct"] / wall["double"],
+        "pt_distinct_over_piece_sum_workers2": wall["distinct_w2"] / wall["double_w2"],
         "pt_over_forward": wall["P"] / tf,
         "pt_static_over_forward": wall["static"] / tf,
         "pt_static_speedup": wall["static_full"] / wall["static"],

@@ -59,7 +59,7 @@ def measure(quick: bool = False, repeat: int = 2) -> dict:
     out["doc_converged_seconds_runs"] = runs
     out["doc_runs_identical"] = len(set(ends)) == 1
     model = TargetModel.from_scenario(sc)
-    out["doc_P_t"] = float(probability(J.state(res.u)[:-1], model, sc.grid))
+    out["doc_P_t"] = float(probability(J.state(res.u), model, sc.grid, velocity=res.u))
     out["doc_status"] = res.status
     out["doc_message"] = res.message
     out["doc_levels"] = [{"grid": [lv.nx, lv.ny], "iterations": lv.iterations,
@@ -109,7 +109,7 @@ def _jdj_floor(J, model, u, repeat: int = 5) -> dict:
     the forward solve, best of ``repeat``.
     """
     import numba
-    from bench_detection import transforms_only
+    from bench_detection import field_rows, transforms_only
 
     from adjointdoc.adjoint import ReducedFunctional
     from adjointdoc.objectives import TerminalPotential
@@ -119,7 +119,7 @@ def _jdj_floor(J, model, u, repeat: int = 5) -> dict:
                                   store_bytes=J.store_bytes)
     cases = {"forward": lambda: p.forward(J.phi0, u, validate=False),
              "transport": lambda: transport.value_and_derivative(u),
-             "transforms": transforms_only(model, p.grid, p.n_intervals,
+             "transforms": transforms_only(model, p.grid, field_rows(model),
                                            workers=numba.get_num_threads())}
     best = dict.fromkeys(cases, np.inf)
     for f in cases.values():

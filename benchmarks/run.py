@@ -86,6 +86,8 @@ TARGETS = {
                              "<=", 6.0),
     "pt_derivative_over_forward": ("P_t + derivative / one forward solve, scenario grid",
                                    "<=", 5.0),
+    "pt_distinct_over_piece_sum": ("P_t + derivative of the distinct-sensor coverage / that "
+                                   "of the piece sum, scenario grid, 2 threads", "<=", 2.0),
 }
 
 
@@ -388,6 +390,8 @@ def targets(res: dict) -> dict:
         "doc_converged_seconds": doc.get("doc_converged_seconds") if not quick else None,
         "jdj_128_over_forward": doc.get("jdj_over_forward") if not quick else None,
         "pt_derivative_over_forward": res["detection"].get("pt_derivative_over_forward"),
+        "pt_distinct_over_piece_sum":
+            res["detection"].get("pt_distinct_over_piece_sum_workers2"),
     }
 
 
@@ -515,7 +519,10 @@ def _print(res):
     d = res["detection"]
     print(f"\nP_t + derivative on {d['grid']} x {d['intervals']} intervals: "
           f"{d['P_t_and_derivative_s'] * 1e3:.0f} ms = {d['ratio']:.1f} forward solves "
-          f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval)")
+          f"({d['forward_s'] * 1e3:.0f} ms, {d['substeps']} substeps/interval); the "
+          f"distinct-sensor coverage {d['pt_distinct_derivative_over_forward']:.1f} forward "
+          f"solves, {d['pt_distinct_over_piece_sum']:.2f} x the piece sum "
+          f"({d['pt_distinct_over_piece_sum_workers2']:.2f} x on 2 threads)")
     for key in ("jdj_256", "jdj_256_serial", "jdj_256_passive", "jdj_256_single",
                 "jdj_256_single_lowmem",
                 "jdj_256_transport", "jdj_256_transport_serial", "jax"):

@@ -65,7 +65,9 @@ def test_floor_runs_the_transforms_of_the_sweep(monkeypatch):
 
     sc = Scenario.quick()
     model = TargetModel.from_scenario(sc)
-    phi = np.stack([sc.grid.uniform()] * model.n_intervals)
+    K, W = model.n_intervals, model.n_windows
+    phi = np.stack([sc.grid.uniform()] * (K + 1))
+    vel = np.zeros((K, 2, *sc.grid.shape))
     counts = {}
 
     def counting(fn, key):
@@ -78,8 +80,9 @@ def test_floor_runs_the_transforms_of_the_sweep(monkeypatch):
         monkeypatch.setattr(mod, "rfft_rows_into", counting(transforms.rfft_rows_into,
                                                             f"{tag} forward"))
         monkeypatch.setattr(mod, "irfft_rows", counting(transforms.irfft_rows, f"{tag} inverse"))
-    probability_and_derivative(phi, model, sc.grid, workers=1)
-    bench_detection.transforms_only(model, sc.grid, model.n_intervals)()
+    probability_and_derivative(phi, model, sc.grid, workers=1, velocity=vel)
+    # the distinct sweep's rows: three fields per interval, three window means and two caps
+    bench_detection.transforms_only(model, sc.grid, bench_detection.field_rows(model))()
     assert counts["sweep forward"] == counts["floor forward"] > 0, counts
     assert counts["sweep inverse"] == counts["floor inverse"] > 0, counts
 

@@ -114,7 +114,7 @@ def test_evaluate_reproduces_the_run(solution):
     assert out["P_t"] == pytest.approx(summary["P_t"], rel=1e-10)
     assert out["form"] == "poisson" and (out["nx"], out["ny"]) == (24, 24)
     res = cli("evaluate", solution / "solution.nc", "--form", "binomial")
-    assert res.returncode == 0 and "P_t_binomial" in res.stdout
+    assert res.returncode == 0 and "P_t_distinct_binomial" in res.stdout
 
 
 def test_plot_writes_png(solution, tmp_path):

@@ -389,9 +389,10 @@ def test_memory_estimate_follows_the_kernel_spectra_budget(monkeypatch):
         return out
 
     monkeypatch.setattr(sweep.SweepPlanes, "chunk", spy)
-    phi = np.full((model.n_intervals, *grid.shape), 1.0 / grid.area)
-    probability_and_derivative(phi, model, grid, spectra_bytes=0)
-    whole = spectra(model, grid).piece_nbytes("double")
+    phi = np.full((model.n_intervals + 1, *grid.shape), 1.0 / grid.area)
+    vel = np.zeros((model.n_intervals, 2, *grid.shape))
+    probability_and_derivative(phi, model, grid, spectra_bytes=0, velocity=vel)
+    whole = spectra(model, grid).front_nbytes("double")
     assert seen and max(seen) < whole
     assert max(seen) <= item(streamed, "kernel spectra")
 
@@ -573,9 +574,14 @@ def test_valid_edge_values_survive_the_model_the_probability_and_the_file(tmp_pa
     # all the mass in one cell: coverage factors near 1
     phi = np.zeros(g.shape)
     phi[12, 12] = 1 / g.cell_area
-    P, dP = probability_and_derivative(np.broadcast_to(phi, (sc.n_intervals, *g.shape)),
-                                       model, g)
+    P, dP, _ = probability_and_derivative(np.broadcast_to(phi, (sc.n_intervals, *g.shape)),
+                                          model, g, coverage_model="piece_sum")
     assert 0.0 <= P <= 1.0 and np.all(np.isfinite(dP))
+    # the distinct-sensor coverage of the same cell moving at the top speed
+    vel = np.full((sc.n_intervals, 2, *g.shape), sc.u_max_kmh / np.sqrt(2))
+    P, dP, dv = probability_and_derivative(np.broadcast_to(phi, (sc.n_intervals + 1, *g.shape)),
+                                           model, g, velocity=vel)
+    assert 0.0 <= P <= 1.0 and np.all(np.isfinite(dP)) and np.all(np.isfinite(dv))
     # and the Poisson terms over the whole range of c, up to the bound M of a following density
     c = np.array([0.0, 1e-300, 1e-3, 0.5, 1.0, float(sc.window_intervals)])[None, None, :]
     N = float(sc.n_agents)

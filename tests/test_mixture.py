@@ -136,7 +136,10 @@ def test_nlp_improves_on_the_random_start(solved):
     sc, grid, model, res = solved
     P_random = probability(random_mixture_density(sc, grid), model, grid)
     assert res.P_t_initial == pytest.approx(P_random, rel=1e-12)
-    assert res.P_t == pytest.approx(probability(res.density[:-1], model, grid), rel=1e-12)
+    assert res.P_t == pytest.approx(probability(res.density, model, grid,
+                                                velocity=res.velocity), rel=1e-12)
+    assert res.P_t_piece_sum == pytest.approx(
+        probability(res.density[:-1], model, grid, coverage_model="piece_sum"), rel=1e-12)
     assert res.P_t > P_random + 0.01
     np.testing.assert_allclose(res.density[0], random_mixture_density(sc, grid), atol=1e-15)
     assert res.iterations >= 1 and res.message
@@ -388,8 +391,12 @@ def test_flyable_mixture_is_flown_on_the_disk(flyable):
     flown = transport_problem(sc).forward(random_mixture_density(sc, grid), res.velocity)
     np.testing.assert_allclose(res.density, flown, rtol=0, atol=1e-14 * flown.max())
     np.testing.assert_allclose(grid.integrate(res.density), 1.0, rtol=0, atol=1e-13)
-    assert res.P_t == pytest.approx(probability(res.density[:K], model, grid), rel=1e-12)
-    assert res.P_t_path == pytest.approx(probability(res.path[:K], model, grid), rel=1e-12)
+    assert res.P_t == pytest.approx(probability(res.density, model, grid,
+                                                velocity=res.velocity), rel=1e-12)
+    carried = barycentric_velocity(grid, res.means, res.weights, sc.component_sigma_km,
+                                   sc.interval_hours)
+    assert res.P_t_path == pytest.approx(probability(res.path, model, grid, velocity=carried),
+                                         rel=1e-12)
     np.testing.assert_allclose(
         res.gap_l1, grid.cell_area * np.abs(res.density - res.path).sum(axis=(1, 2)), rtol=1e-12)
     assert res.gap_l1.max() < 0.02  # the plan is flyable: the flight misplaces < 2 % of the mass

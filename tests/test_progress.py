@@ -39,8 +39,8 @@ def test_plain_lines_show_the_exact_p_t_of_every_iterate(method):
     K = SC.n_intervals
     for p, u in zip(shown, iterates, strict=True):
         # an independent evaluation of the same iterate, to the 4 digits shown
-        assert p == pytest.approx(probability(ref.state(u)[:K], ref.objective.terms[0][1].model,
-                                              SC.grid), abs=5e-5)
+        assert p == pytest.approx(probability(ref.state(u), ref.objective.terms[0][1].model,
+                                              SC.grid, velocity=u), abs=5e-5)
     assert re.match(r"iteration 0/3: P_t = [0-9.]+, projected residual \S+, \S+ s$", lines[1])
     assert re.search(r"iteration 1/3: .*, ETA <= \S+", lines[2])
     # the wrapped objective changes neither J nor its description
@@ -52,8 +52,7 @@ def test_tracker_at_a_control_not_just_evaluated():
     J = doc_functional(SC)
     p_t = probability_tracker(J)
     u = np.full(J.problem.control_shape, 1.5)
-    direct = probability(J.state(u)[:SC.n_intervals], J.objective.terms[0][1].term.model,
-                         SC.grid)
+    direct = probability(J.state(u), J.objective.terms[0][1].term.model, SC.grid, velocity=u)
     assert p_t(u) == pytest.approx(direct, rel=1e-13)  # computed, not remembered
     J.value_and_derivative(u)
     assert p_t(u) == pytest.approx(direct, rel=1e-13)  # remembered

@@ -210,7 +210,7 @@ def race(
             ta = time.perf_counter() - ta
             p, se, _ = detect_tracks(ag.x.values, ag.y.values, ag.time.values, tracks, tau, r,
                                      gamma)
-            rows.append((it, t, c, p, se, obj, probability(phi[:K], model, grid)))
+            rows.append((it, t, c, p, se, obj, probability(phi, model, grid, velocity=u)))
         agent_seconds.append(ta)
         runs[n, "doc"] = {"rows": rows, "status": str(res.status)}
         if echo:

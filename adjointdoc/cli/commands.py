@@ -185,7 +185,7 @@ def cmd_evaluate(args) -> int:
     ds = read_netcdf(args.file, require=("density", "heading_pdf"))
     sizes = validate_solution(ds, args.file)
     resources.check(resources.estimate_evaluation(sizes), _limits(args))
-    result = evaluate_dataset(ds, form=args.form, sizes=sizes)
+    result = evaluate_dataset(ds, form=args.form, sizes=sizes, coverage_model=args.coverage)
     if args.json:
         print(json.dumps(result, indent=1, default=float))
     else:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from adjointdoc import animation
-from adjointdoc.choices import DETECTION_FORMS
+from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS
 from adjointdoc.cli.codes import EXIT_INPUT
 from adjointdoc.cli.commands import (
     CHECKPOINT,
@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", help="solution NetCDF file written by run or paper")
     s.add_argument("--form", choices=list(DETECTION_FORMS), default=None,
                    help="detection form (default: the one stored in the file)")
+    s.add_argument("--coverage", choices=list(COVERAGE_MODELS), default=None,
+                   help="coverage model of P_t (default: the one stored in the file)")
     s.add_argument("--json", action="store_true",
                    help="print JSON (default: off, one line per value)")
     _limit_options(s)

@@ -8,6 +8,7 @@ from adjointdoc.detection.function import check_form
 from adjointdoc.detection.kernels import check_spectra_bytes
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.sweep import (
+    check_coverage_model,
     check_precision,
     check_workers,
     probability,
@@ -35,22 +36,28 @@ class TrackDetectionObjective(Objective):
     spectra_bytes : int, optional
         Memory for the kernel spectra kept between evaluations, see
         :func:`probability` (the numbers do not depend on it).
+    coverage_model : {"distinct", "piece_sum"}, optional
+        Defaults to ``model.coverage_model``.
 
     Notes
     -----
-    With the path convention of :mod:`adjointdoc.objectives`, the density of
-    interval k is the left endpoint ``phi[k]``, k < K, so ``dJ/dphi[:K] =
-    -dP/dphi_k`` and ``dJ/dphi[K] = 0``; the term does not depend on u.
+    The distinct model scores the path with the sensors' velocity ``v = u + w``
+    (the problem's drift ``w``), so J depends on u directly as well as
+    through phi: ``dJ/du = -dP/dv``. The paper's piece sum takes the density of
+    interval k at its left endpoint ``phi[k]``, k < K, so there ``dJ/dphi[:K] =
+    -dP/dphi_k``, ``dJ/dphi[K] = 0`` and the term does not depend on u.
     """
 
     name = "track_detection"
 
     def __init__(self, model: TargetModel, form: str | None = None, workers: int | None = None,
-                 precision: str = "double", spectra_bytes: int | None = None):
+                 precision: str = "double", spectra_bytes: int | None = None,
+                 coverage_model: str | None = None):
         form = form or model.detection_form
         check_form(form)
         check_precision(precision)
         self.model, self.form = model, form
+        self.coverage_model = check_coverage_model(coverage_model or model.coverage_model)
         self.workers = None if workers is None else check_workers(workers)
         self.precision = precision
         self.spectra_bytes = check_spectra_bytes(spectra_bytes)
@@ -65,26 +72,33 @@ class TrackDetectionObjective(Objective):
             )
         return problem.grid.check_field("phi", phi, lead=(K + 1,))
 
+    def _motion(self, u, problem) -> dict:
+        """The sensors' velocity ``u + w`` and the scheme of the distinct model (none for the
+        piece sum): the keywords of :func:`probability`."""
+        if self.coverage_model == "piece_sum":
+            return {"coverage_model": "piece_sum"}
+        w = problem.drift
+        return {"velocity": u if w is None else u + (w if w.ndim == 4 else w[None]),
+                "coverage_model": "distinct", "discretization": problem.discretization}
+
     def value(self, phi, u, problem):
         phi = self._check(phi, problem)
-        K = self.model.n_intervals
-        return -probability(phi[:K], self.model, problem.grid, self.form, self.workers,
-                            self.precision, self.spectra_bytes)
+        return -probability(phi, self.model, problem.grid, self.form, self.workers,
+                            self.precision, self.spectra_bytes, **self._motion(u, problem))
 
     def derivative(self, phi, u, problem):
         return self.value_and_derivative(phi, u, problem)[1:]
 
     def value_and_derivative(self, phi, u, problem):
         phi = self._check(phi, problem)
-        K = self.model.n_intervals
-        P, dP = probability_and_derivative(
-            phi[:K], self.model, problem.grid, self.form, self.workers, self.precision,
-            self.spectra_bytes,
-        )
-        g = np.zeros_like(phi)
-        g[:K] = -dP
-        return -P, g, None
+        P, dphi, dv = probability_and_derivative(
+            phi, self.model, problem.grid, self.form, self.workers, self.precision,
+            self.spectra_bytes, **self._motion(u, problem))
+        np.negative(dphi, out=dphi)
+        if dv is not None:
+            np.negative(dv, out=dv)
+        return -P, dphi, dv
 
     def describe(self):
         return {"name": self.name, "form": self.form, "precision": self.precision,
-                **self.model.to_attrs()}
+                **self.model.to_attrs(), "coverage_model": self.coverage_model}

@@ -39,6 +39,9 @@ class Budget:
         L-BFGS iterations per level of the static optimum.
     mc_targets : int
         Monte Carlo target tracks per Table I row.
+    flow_path_agents, flow_path_targets : int
+        Independent agents and target tracks of each row's flow-path Monte
+        Carlo (:func:`adjointdoc.montecarlo.flow_path_probability`).
     random_seeds : int
         Seeds of the random row.
     fig1_cells : int
@@ -60,6 +63,8 @@ class Budget:
     flyable_iterations: int = 200
     static_iterations: int = 300
     mc_targets: int = 60_000
+    flow_path_agents: int = 2_000
+    flow_path_targets: int = 20_000
     random_seeds: int = 20
     fig1_cells: int = 192
     effort_weights: tuple = (0.0, 1e-5, 1e-4, 1e-3)
@@ -88,7 +93,8 @@ class Budget:
     @classmethod
     def quick(cls) -> Budget:
         """The smoke run (``adjointdoc paper --quick``): reduced grid, sampling and studies."""
-        return cls(nlp_iterations=60, mc_targets=12_000, random_seeds=5, fig1_cells=96,
+        return cls(nlp_iterations=60, mc_targets=12_000, flow_path_agents=1_500,
+                   flow_path_targets=5_000, random_seeds=5, fig1_cells=96,
                    effort_weights=(0.0, 1e-4), effort_grid=(24, 22),
                    resolution=dict(QUICK_RESOLUTION),
                    # the heading map on two kappas, two heading laws and a small grid

@@ -150,7 +150,7 @@ def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
         **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
     }
     return MethodResult(density=phi, control=res.u,
-                        P_t=float(probability(phi[:sc.n_intervals], model, sc.grid)),
+                        P_t=float(probability(phi, model, sc.grid, velocity=res.u)),
                         iterations=res.n_iter, status=res.status, message=res.message,
                         speed_bound=f"|u| <= {sc.u_max_kmh:g} km/h (disk)", extras=extras,
                         solution=res, functional=J)

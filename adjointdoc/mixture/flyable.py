@@ -214,7 +214,8 @@ def solve_flyable_mixture(
 
     Notes
     -----
-    The NLP is the paper's with the weights held at the initial mixture's::
+    The NLP is the paper's with the weights held at the initial mixture's, on
+    the paper's piece sum (its variables are densities, without a velocity)::
 
         max P_t(phi_0, ..., phi_{K-1}),  phi_k = sum_j w_{j,0} f(mu_{j,k}),
         s.t. |mu_{j,n} - mu_{j,n-1}| <= (tau_n - tau_{n-1}) u_max Dt,
@@ -225,7 +226,10 @@ def solve_flyable_mixture(
     disk. The variables are independent of the grid, so the NLP is solved
     coarse to fine on :func:`adjointdoc.doc.continuation_grids`, each level
     starting from the previous one's knots. The path is then flown by
-    :func:`realise_path` on the scenario's transport problem.
+    :func:`realise_path` on the scenario's transport problem. ``P_t_path``
+    scores the path with its barycentric velocity and ``P_t`` the flight with
+    its control, both under the model's coverage (the distinct-sensor one by
+    default).
     """
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
@@ -272,12 +276,15 @@ def solve_flyable_mixture(
     mu_k, w_k = _project_path(*prob.unpack(x), step, grid)
     means, weights = prob.levels(mu_k, w_k)
     path = mixture_series(grid, means, weights, sigma)
-    P_path = probability(path[:K], model, grid, workers=workers)
+    # the path's own transport: each component carried with its mean
+    carried = barycentric_velocity(grid, means, weights, sigma, dt)
+    P_path = probability(path, model, grid, workers=workers, velocity=carried,
+                         discretization=scenario.discretization)
 
     t = time.perf_counter()
     problem = transport_problem(scenario)
     # the certificate of the model: the path's own transport lies in the disk
-    plan_speed = float(np.max(speed(barycentric_velocity(grid, means, weights, sigma, dt))))
+    plan_speed = float(np.max(speed(carried)))
 
     def flight_callback(k, n, r):
         if callback is not None:
@@ -286,7 +293,8 @@ def solve_flyable_mixture(
     flight = realise_path(path, problem, path_tol=path_tol,
                           maxiter=transport_maxiter, callback=flight_callback)
     seconds_transport = time.perf_counter() - t
-    P_flown = probability(flight.density[:K], model, grid, workers=workers)
+    P_flown = probability(flight.density, model, grid, workers=workers,
+                          velocity=flight.velocity, discretization=problem.discretization)
     adm = admissibility(flight.velocity, u_max, flight.density, grid)
     displacement_ratio, outside = _means_checks(means, grid, u_max, dt)
 

@@ -103,7 +103,11 @@ class _KnotProblem:
             mus, ws = self.levels(*self.unpack(np.asarray(x, dtype=float)))
             phi = mixture_series(self.grid, mus, ws, self.sigma)
             K = self.K
-            P, dP = probability_and_derivative(phi[:K], self.model, self.grid, workers=self.workers)
+            # the NLP's variables are densities without a velocity: it maximises the
+            # paper's piece sum, and its result is scored with the recovered velocity
+            P, dP, _ = probability_and_derivative(phi[:K], self.model, self.grid,
+                                                  workers=self.workers,
+                                                  coverage_model="piece_sum")
             phi_bar = np.zeros_like(phi)
             phi_bar[:K] = dP
             mb, wb = mixture_vjp(self.grid, mus, ws, self.sigma, phi_bar)
@@ -290,7 +294,9 @@ def solve_mixture(
     -----
     Variables: the means and weights at the knots ``n = 1..N`` (knot 0 is the
     fixed initial mixture), interpolated linearly to every level by
-    :func:`knot_matrix`. The NLP is
+    :func:`knot_matrix`. The NLP is the paper's, on the paper's piece sum (its
+    variables are densities without a velocity, which the distinct-sensor
+    coverage needs):
 
         max P_t(phi_0, ..., phi_{K-1})
         s.t. sum_j w_{j,n} = 1,  w_{j,n} >= 0,                         (21)
@@ -301,7 +307,8 @@ def solve_mixture(
     ``B^T mixture_vjp(dP/dphi)``; the displacement Jacobian has two non-zeros
     per variable pair. After SLSQP the knots are projected onto the feasible set
     (:func:`_project_path`) so that (21) holds to round-off, and P_t is
-    recomputed at the projected point.
+    recomputed at the projected point: ``P_t_piece_sum`` as the NLP scores it,
+    ``P_t`` with the recovered velocity under the model's coverage.
     """
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
@@ -330,10 +337,12 @@ def solve_mixture(
     weights = np.clip(weights, 0.0, None)
     weights /= weights.sum(axis=1, keepdims=True)
     density = mixture_series(grid, means, weights, sigma)
-    P_final = probability(density[:K], model, grid, workers=workers)
+    P_pieces = probability(density[:K], model, grid, workers=workers,
+                           coverage_model="piece_sum")
 
     t_vel = time.perf_counter()
     rec = recover_velocity(density, grid, dt, floor_rel=floor_rel)
+    P_final = probability(density, model, grid, workers=workers, velocity=rec.velocity)
 
     R = transport_residual(density, rec.face_x, rec.face_y, grid, dt)
     fx_c, fy_c = cell_to_face(rec.velocity)
@@ -355,6 +364,7 @@ def solve_mixture(
         means=means,
         weights=weights,
         P_t=float(P_final),
+        P_t_piece_sum=float(P_pieces),
         P_t_initial=float(P_init),
         weight_sum_error=float(np.abs(weights.sum(axis=1) - 1.0).max()),
         min_weight=float(weights.min()),

@@ -24,8 +24,13 @@ class MixtureResult:
         Component means, km.
     weights : ndarray, shape (K + 1, z)
         Mixing proportions (sum one per level).
-    P_t, P_t_initial : float
-        P_t of the solution and of the initial (constant random) mixture.
+    P_t : float
+        P_t of the solution: its density path with the recovered velocity
+        (``velocity``), under the distinct-sensor coverage.
+    P_t_piece_sum : float
+        P_t of the solution under the paper's piece sum, the objective the NLP maximises.
+    P_t_initial : float
+        P_t of the initial (constant random) mixture.
     weight_sum_error : float
         ``max_k |sum_j w_{j,k} - 1|`` (constraint (21)).
     min_weight : float
@@ -71,6 +76,7 @@ class MixtureResult:
     means: np.ndarray
     weights: np.ndarray
     P_t: float
+    P_t_piece_sum: float
     P_t_initial: float
     weight_sum_error: float
     min_weight: float
@@ -98,6 +104,7 @@ class MixtureResult:
         """Scalar numbers of the result, for ``summary.json`` and logs."""
         return {
             "P_t": self.P_t,
+            "P_t_piece_sum": self.P_t_piece_sum,
             "P_t_initial": self.P_t_initial,
             "weight_sum_error": self.weight_sum_error,
             "min_weight": self.min_weight,

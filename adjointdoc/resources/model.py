@@ -61,6 +61,9 @@ NS_CELL_STAGE = {"donor": 1.5, "muscl": 4.5}
 BACKWARD_FACTOR = {"donor": 4.4, "muscl": 7.6}
 NS_FFT = 0.75
 NS_CORRELATE = 2.4
+#: the distinct-sensor coverage's frequency loops per piece: twice the products of the
+#: piece sum's (the density and the along-track flux), with its window rows
+FRONT_CORRELATE_FACTOR = 2.2
 NS_DETECTION = 1.0  # per cell and (gamma + 13): the Poisson tail loop
 NS_KERNEL_SAMPLE = 20.0
 NS_MIXTURE_CELL = 8.0
@@ -125,12 +128,25 @@ class _Sizes:
         self.Fx = py * (math.floor(px / 2) + 1 if math.isfinite(px) else px)
         self.half = self.nh / 2 * self.nv  # kernels stored: headings j < n_headings / 2
         self.effort = f.get("control_effort", 0.0) > 0
+        # the distinct-sensor coverage: M + 3 kernel planes (pieces, caps, rectangle) and
+        # three fields per interval, two window means and two caps per window
+        self.front = d.get("coverage_model", "distinct") != "piece_sum"
+        self.planes = self.M + 3 if self.front else self.M
+        self.fields = 3 * self.K + 5 * self.W if self.front else self.K
         # the piece spectra are kept if they fit in the budget, else every sweep
         # transforms those of one chunk of heading pairs at a time (the sweep's rule)
-        self.streamed = _C16 * self.half * self.M * self.Fx > SPECTRA_BYTES
+        self.streamed = _C16 * self.half * self.planes * self.Fx > SPECTRA_BYTES
         # the kernels held: all of them, or one chunk of heading pairs
         self.spectra_kernels = (pairs_per_chunk(self.nh / 2, self.nv, self.W, self.K, self.Fx,
                                                 _C16) * self.nv if self.streamed else self.half)
+        # the coverage spectra of one chunk of heading pairs (all pairs for the distinct model,
+        # up to the size of its field planes)
+        J = self.nh / 2
+        if self.front and not self.streamed:
+            nj = max(1.0, min(J, math.floor(3 * self.K / (2 * self.nv * self.W))))
+        else:
+            nj = pairs_per_chunk(J, self.nv, self.W, self.K, self.Fx, _C16)
+        self.chunk_bytes = _C16 * nj * 2 * self.nv * self.W * self.Fx
 
 
 def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
@@ -143,11 +159,11 @@ def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
         Item(f"speed quadrature ({z.nv:.4g} x {z.nv:.4g} eigenproblem)",
              3 * _F8 * z.nv**2, ("n_speeds",)),
         Item(f"kernel spectra ({z.spectra_kernels:.4g} kernels"
-             f"{' (one chunk of heading pairs)' if z.streamed else ''} x {z.M:.4g} pieces x "
+             f"{' (one chunk of heading pairs)' if z.streamed else ''} x {z.planes:.4g} pieces x "
              f"{z.Fx:.4g} frequencies, complex)",
-             _C16 * z.spectra_kernels * z.M * z.Fx + _F8 * z.M * z.N, kern),
-        Item(f"rasterised kernels ({z.half:.4g} kernels x {z.M:.4g} pieces x "
-             f"{z.kernel_cells:.4g} cells)", _F8 * z.half * z.M * z.kernel_cells, kern),
+             _C16 * z.spectra_kernels * z.planes * z.Fx + _F8 * z.planes * z.N, kern),
+        Item(f"rasterised kernels ({z.half:.4g} kernels x {z.planes:.4g} pieces x "
+             f"{z.kernel_cells:.4g} cells)", _F8 * z.half * z.planes * z.kernel_cells, kern),
         Item(f"kernel rasterisation ({z.kernel_cells:.4g} cells x {z.S2:.4g} sub-samples)",
              48.0 * z.kernel_cells * z.S2 + 48.0 * z.S2, (*kern, "kernel_supersample")),
     ]
@@ -157,8 +173,8 @@ def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
         Item(f"kernel rasterisation ({z.half:.4g} kernels x {z.kernel_cells:.4g} cells x "
              f"{z.S2:.4g} sub-samples)", z.half * z.kernel_cells * z.S2,
              (*kern, "kernel_supersample"), NS_KERNEL_SAMPLE),
-        Item(f"kernel FFTs ({z.half * z.M:.4g} of {z.N:.4g} points)",
-             z.half * z.M * z.N * _log2(z.N), kern, NS_FFT),
+        Item(f"kernel FFTs ({z.half * z.planes:.4g} of {z.N:.4g} points)",
+             z.half * z.planes * z.N * _log2(z.N), kern, NS_FFT),
     ]
     return mem, work
 
@@ -169,18 +185,22 @@ def _detection_items(z: _Sizes, evaluations: float, gradient: bool,
     dkeys = ("nx", "ny", "horizon_hours", "n_headings", "n_speeds", "window_hours",
              "window_stride_intervals", *keys)
     g = 2.0 if gradient else 1.0
-    mem = [Item(f"detection FFTs ({z.K:.4g} intervals x {z.N:.4g} padded cells)",
-                g * _C16 * z.K * z.Fx + _F8 * z.K * z.N
+    mem = [Item(f"detection FFTs ({z.fields:.4g} fields x {z.N:.4g} padded cells)",
+                g * _C16 * z.fields * z.Fx + _F8 * z.fields * z.N + z.chunk_bytes
                 + 4 * _F8 * z.W * z.N + 4 * _C16 * z.W * z.Fx + 2 * _F8 * z.W * z.C, dkeys)]
-    ffts = g * z.K + 2 * g * z.W * z.half
+    if z.front:  # the six fields of every interval and their derivatives, on the grid
+        mem.append(Item(f"distinct-sensor fields (2 x 6 x {z.K:.4g} intervals x {z.C:.4g} "
+                        f"cells)", 2 * 6 * _F8 * z.K * z.C, (*dkeys, "coverage_model")))
+    ffts = g * z.fields + 2 * g * z.W * z.half
     if z.streamed:  # the kernel spectra, transformed again by every sweep
-        ffts += z.half * z.M
+        ffts += z.half * z.planes
     work = [
         Item(f"detection FFTs ({evaluations:.4g} evaluations x {ffts:.4g} FFTs of "
              f"{z.N:.4g} points)", evaluations * ffts * z.N * _log2(z.N), dkeys, NS_FFT),
         Item(f"detection correlations ({evaluations:.4g} evaluations x {z.half:.4g} kernels "
              f"x {z.W:.4g} windows x {z.M:.4g} pieces x {z.Fx:.4g} frequencies)",
-             evaluations * g * z.half * z.W * z.M * z.Fx, dkeys, NS_CORRELATE),
+             evaluations * g * z.half * z.W * z.M * z.Fx
+             * (FRONT_CORRELATE_FACTOR if z.front else 1.0), dkeys, NS_CORRELATE),
         Item(f"detection probabilities ({evaluations:.4g} evaluations x {2 * z.half:.4g} "
              f"kernels x {z.W:.4g} windows x {z.C:.4g} cells, gamma = {z.gamma:.4g})",
              evaluations * 2 * z.half * z.W * z.C * (z.gamma + 13), (*dkeys, "gamma"),
