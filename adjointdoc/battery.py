@@ -173,7 +173,8 @@ def generic_taylor_rows(points: int = 20, seed: int = 0,
     """Taylor tests at ``points`` generic random points per objective x discretisation.
 
     The objectives are the four transport objectives of :mod:`adjointdoc.objectives`
-    and ``-P_t`` of the track-detection objective. One row per pair; it passes
+    and ``-P_t`` of the track-detection objective, under the distinct-sensor coverage
+    (which depends on u directly) and the paper's piece sum. One row per pair; it passes
     when every point does (rate 2 in the asymptotic regime, kinks crossed by
     the larger steps allowed).
     """
@@ -197,6 +198,8 @@ def generic_taylor_rows(points: int = 20, seed: int = 0,
         cases = [(obj.name, lambda phi0, obj=obj, p=p: ReducedFunctional(p, phi0, obj))
                  for obj in objs]
         cases.append(("-P_t", lambda phi0, sc=sc: doc_functional(sc, phi0=phi0)))
+        paper = sc.replace(coverage_model="piece_sum")
+        cases.append(("-P_t (piece sum)", lambda phi0, sc=paper: doc_functional(sc, phi0=phi0)))
         for name, make in cases:
             ok, kinks = 0, 0
             for _ in range(points):

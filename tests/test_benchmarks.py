@@ -65,7 +65,7 @@ def test_floor_runs_the_transforms_of_the_sweep(monkeypatch):
 
     sc = Scenario.quick()
     model = TargetModel.from_scenario(sc)
-    K, W = model.n_intervals, model.n_windows
+    K = model.n_intervals
     phi = np.stack([sc.grid.uniform()] * (K + 1))
     vel = np.zeros((K, 2, *sc.grid.shape))
     counts = {}

@@ -234,6 +234,7 @@ def test_front_fields_count_gathered_sensors_as_at_rest(scheme):
     eps = 2.0
     kd.front_fields(phi, vel, scheme, codes.VANLEER, eps, out)
     # the face states are the cells' values (no slope survives the limiter at the peak)
-    expect = 0.5 * (naive.upwind_flux(0.01, 1.0, 6.0, eps) + naive.upwind_flux(1.0, 0.01, -4.0, eps))
+    expect = 0.5 * (naive.upwind_flux(0.01, 1.0, 6.0, eps)
+                    + naive.upwind_flux(1.0, 0.01, -4.0, eps))
     assert out[1, 0, 1, 2] == pytest.approx(expect, rel=1e-12)
     assert abs(out[1, 0, 1, 2]) < 0.05 * 1.0 * (6.0 - 4.0) / 2

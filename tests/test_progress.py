@@ -36,7 +36,6 @@ def test_plain_lines_show_the_exact_p_t_of_every_iterate(method):
     assert lines[0].startswith("set-up (detection kernels and spectra, first forward")
     shown = [float(m) for m in re.findall(r"P_t = ([0-9.]+)", out.getvalue())]
     assert len(shown) == len(iterates) == res.n_iter + 1
-    K = SC.n_intervals
     for p, u in zip(shown, iterates, strict=True):
         # an independent evaluation of the same iterate, to the 4 digits shown
         assert p == pytest.approx(probability(ref.state(u), ref.objective.terms[0][1].model,

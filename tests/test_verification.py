@@ -18,9 +18,10 @@ IDS = [f"{d.scheme}-{d.limiter}-{d.stepper}" for d in ALL_DISCRETIZATIONS]
 
 @pytest.mark.parametrize("disc", ALL_DISCRETIZATIONS, ids=IDS)
 def test_exact_derivatives_pass_at_twenty_generic_points(disc):
-    # every objective (four transport terms and -P_t) at 20 random smooth points each
+    # every objective (four transport terms, -P_t of the distinct-sensor coverage, which
+    # depends on u directly, and of the paper's piece sum) at 20 random smooth points each
     rows = generic_taylor_rows(points=20, seed=11, discretizations=(disc,))
-    assert len(rows) == 5
+    assert len(rows) == 6 and any(r["check"].startswith("taylor -P_t ") for r in rows)
     for row in rows:
         assert row["passed"], row
 

@@ -10,14 +10,18 @@ The detection region of the track is the stadium of half-width ``r`` around the
 segment ``x0 + [0, V tau] e_theta``. It is split by the lines perpendicular to
 the track at the interval boundaries into ``M`` pieces; piece ``m`` is what the
 sensors present during interval ``s + m`` can detect (piece 0 keeps the rear cap
-and piece ``M - 1`` the front cap). The coverage factor (28) is
+and piece ``M - 1`` the front cap). The paper's coverage factor (28) is
 
     c(s, x0, theta, V) = sum_m sum_x phi_{s+m}(x) K_{theta,V,m}(x - x0) dA,
 
-where ``K_{theta,V,m}`` is the fraction of each cell (sampled on a regular
-``S x S`` sub-grid) lying in piece ``m``. This is a sum of cross-correlations,
-evaluated with zero-padded real FFTs; the derivative is the transposed sum of
-convolutions with the same kernel spectra.
+where ``K_{theta,V,m}`` is the fraction of each cell (sampled on a jittered
+``S x S`` sub-grid) lying in piece ``m``. It counts a sensor that moves with a
+target once per piece; the default coverage (``coverage_model="distinct"``)
+counts each sensor once, from the density, the sensors' flux across the
+target's path and the two end caps (see :mod:`~adjointdoc.detection.sweep` and
+``docs/coverage.md``). Both are sums of cross-correlations, evaluated with
+zero-padded real FFTs; the derivative is the transposed sum of convolutions
+with the same kernel spectra.
 
 Public entry points: :class:`TargetModel`, :func:`coverage`,
 :func:`direct_coverage`, :func:`detection_function`, :func:`probability`,

@@ -42,8 +42,9 @@ class TrackDetectionObjective(Objective):
     Notes
     -----
     The distinct model scores the path with the sensors' velocity ``v = u + w``
-    (the problem's drift ``w``), so J depends on u directly as well as
-    through phi: ``dJ/du = -dP/dv``. The paper's piece sum takes the density of
+    (the problem's drift ``w``) and the flux that the problem's scheme carries,
+    so J depends on u directly as well as through phi: the term's ``dJ/du`` is
+    ``-dP/dv``. The paper's piece sum takes the density of
     interval k at its left endpoint ``phi[k]``, k < K, so there ``dJ/dphi[:K] =
     -dP/dphi_k``, ``dJ/dphi[K] = 0`` and the term does not depend on u.
     """
@@ -73,8 +74,11 @@ class TrackDetectionObjective(Objective):
         return problem.grid.check_field("phi", phi, lead=(K + 1,))
 
     def _motion(self, u, problem) -> dict:
-        """The sensors' velocity ``u + w`` and the scheme of the distinct model (none for the
-        piece sum): the keywords of :func:`probability`."""
+        """The keywords of :func:`probability` for this term's coverage model.
+
+        The distinct model takes the sensors' velocity ``u + w`` and the problem's
+        scheme (whose face states carry the flux); the piece sum takes neither.
+        """
         if self.coverage_model == "piece_sum":
             return {"coverage_model": "piece_sum"}
         w = problem.drift
