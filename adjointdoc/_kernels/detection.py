@@ -211,7 +211,7 @@ def convolve_parallel(G, kr, ki, starts, grad):
 # ------------------------------------------------ distinct-sensor coverage
 #: frequencies per cache block of the distinct model's loops: their window scratch (the
 #: along-track and quadratic rows of M levels) stays in a core's L2
-FRONT_BLOCK = 256
+FRONT_BLOCK = 128
 
 
 @njit(cache=True, inline="always")
@@ -273,7 +273,7 @@ def _front_work(ny, nx):
             np.ones(fx), np.ones(fy), -np.ones(fx), -np.ones(fy))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", parallel=True)
 def front_fields(phi, vel, scheme, limiter, eps, out):
     """The six fields of the distinct-sensor coverage, per interval.
 
@@ -296,12 +296,13 @@ def front_fields(phi, vel, scheme, limiter, eps, out):
     as the vehicles there are (a cell density times a cell velocity would count
     them as moving). ``A`` rounds the upwind switch over ``|a| < eps`` so that
     the objective has no kink where a face velocity changes sign, which would
-    make a quasi-Newton step overshoot at every such face.
+    make a quasi-Newton step overshoot at every such face. Threaded over the
+    intervals (as many threads as Numba runs).
     """
     K, _, ny, nx = vel.shape
-    pb = np.empty((ny, nx))
-    w = _front_work(ny, nx)
-    for k in range(K):
+    for k in prange(K):  # the intervals are independent
+        pb = np.empty((ny, nx))
+        w = _front_work(ny, nx)
         for j in range(ny):
             for i in range(nx):
                 pb[j, i] = 0.5 * (phi[k, j, i] + phi[k + 1, j, i])
@@ -360,7 +361,7 @@ def _front_interval_adjoint(pb, vel, g, scheme, limiter, eps, w, bl, br, cx, cy,
     faces_from_cells_adjoint(cx, cy, vbar, 0.5)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", parallel=True)
 def front_fields_adjoint(phi, vel, g, scheme, limiter, eps, dphi, dvel):
     """Transpose of the linearisation of :func:`front_fields`.
 
@@ -368,28 +369,29 @@ def front_fields_adjoint(phi, vel, g, scheme, limiter, eps, dphi, dvel):
     ``dphi`` (K + 1, ny, nx) and ``dvel`` (K, 2, ny, nx) are written with the
     derivatives with respect to the density and the velocity (each interval's
     mean density passes half of its derivative to either boundary level).
+    Threaded over the intervals.
     """
     K, _, ny, nx = vel.shape
-    pb = np.empty((ny, nx))
-    pbar = np.empty((ny, nx))
-    p2 = np.empty((ny, nx))
-    w = _front_work(ny, nx)
-    bl = (np.empty((ny, nx + 1)), np.empty((ny + 1, nx)))
-    br = (np.empty((ny, nx + 1)), np.empty((ny + 1, nx)))
-    cx = np.empty((ny, nx + 1))
-    cy = np.empty((ny + 1, nx))
-    dphi[0] = 0.0
-    for k in range(K):
+    pbars = np.empty((K, ny, nx))
+    for k in prange(K):
+        pb = np.empty((ny, nx))
+        p2 = np.empty((ny, nx))
+        w = _front_work(ny, nx)
+        bl = (np.empty((ny, nx + 1)), np.empty((ny + 1, nx)))
+        br = (np.empty((ny, nx + 1)), np.empty((ny + 1, nx)))
+        cx = np.empty((ny, nx + 1))
+        cy = np.empty((ny + 1, nx))
         for j in range(ny):
             for i in range(nx):
                 pb[j, i] = 0.5 * (phi[k, j, i] + phi[k + 1, j, i])
         _front_interval_adjoint(pb, vel[k], g[:, k], scheme, limiter, eps, w, bl, br, cx, cy,
-                                p2, pbar, dvel[k])
+                                p2, pbars[k], dvel[k])
+    for k in prange(K + 1):
         for j in range(ny):
             for i in range(nx):
-                h = 0.5 * pbar[j, i]
-                dphi[k, j, i] += h
-                dphi[k + 1, j, i] = h
+                left = pbars[k - 1, j, i] if k > 0 else 0.0
+                right = pbars[k, j, i] if k < K else 0.0
+                dphi[k, j, i] = 0.5 * (left + right)
 
 
 @njit(cache=True, fastmath=True, inline="always")
