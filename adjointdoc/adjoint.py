@@ -21,7 +21,7 @@ import sys
 
 import numpy as np
 
-from adjointdoc.errors import NumericalError, check_count
+from adjointdoc.errors import NumericalError, ShapeError, check_count
 from adjointdoc.objectives import Objective
 from adjointdoc.transport import TransportProblem
 
@@ -191,6 +191,27 @@ class ReducedFunctional:
     def shape(self) -> tuple[int, int, int, int]:
         return self.problem.control_shape
 
+    def check_control(self, u, name: str = "u") -> np.ndarray:
+        """``u`` as a float64 array of shape (K, 2, ny, nx), or :class:`ShapeError`.
+
+        A control of the right size and another shape (``(K, 2, nx, ny)``, or
+        flattened) is refused, not reshaped: reshaping would reinterpret its
+        values on other cells.
+        """
+        arr = np.asarray(u)
+        if arr.dtype.kind not in "fiu" or arr.dtype == bool:
+            raise ShapeError(
+                f"{name} has dtype {arr.dtype}; a control must be a real float array of shape "
+                f"(K, 2, ny, nx) = {self.shape} (convert with np.asarray({name}, dtype=float))"
+            )
+        if arr.shape != self.shape:
+            raise ShapeError(
+                f"{name} has shape {arr.shape}, expected (K, 2, ny, nx) = {self.shape}; a "
+                f"control of another shape is not reshaped (its values would land on other "
+                f"cells): build it as (K, 2, ny, nx), component 0 x, 1 y"
+            )
+        return np.asarray(arr, dtype=float)
+
     def _buffer(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
         """The work array ``name`` of the last call if nobody else holds it, else a new one.
 
@@ -232,7 +253,7 @@ class ReducedFunctional:
         (this costs a copy of ``u``; the optimisers' combined value-and-derivative
         calls skip it).
         """
-        u = np.asarray(u, dtype=float).reshape(self.shape)
+        u = self.check_control(u)
         if self._cache_u is not None and np.array_equal(u, self._cache_u):
             return self._cache_phi
         return self._forward(u, cache=cache)
@@ -267,7 +288,7 @@ class ReducedFunctional:
 
     def value(self, u: np.ndarray) -> float:
         """J(u)."""
-        u = np.asarray(u, dtype=float).reshape(self.shape)
+        u = self.check_control(u)
         return float(self.objective.value(self.state(u), u, self.problem))
 
     def value_and_derivative(self, u: np.ndarray, *,
@@ -278,7 +299,7 @@ class ReducedFunctional:
         that ``state(u)`` next costs no forward solve (at the price of a copy of
         ``u``): for a caller that needs the densities of the point it evaluated.
         """
-        u = np.asarray(u, dtype=float).reshape(self.shape)
+        u = self.check_control(u)
         p = self.problem
         m_sub, m_stage = self._store_plan()
         tail = (p.substeps,) + p.grid.shape
@@ -319,7 +340,7 @@ class ReducedFunctional:
         ``lam_k = dJ/dphi_k`` is per cell; dividing by the cell area gives the
         field that approximates the continuous costate ``lambda(x, t_k)``.
         """
-        u = np.asarray(u, dtype=float).reshape(self.shape)
+        u = self.check_control(u)
         phi = self.state(u)
         _, dphi, _ = self.objective.value_and_derivative(phi, u, self.problem)
         lam, _ = backward_sweep(self.problem, phi, u, dphi)

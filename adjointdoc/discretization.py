@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS, check_choice
 from adjointdoc.errors import ValidationError
 
-__all__ = ["Discretization", "POSITIVITY_LIMIT", "PARALLEL_MIN_CELLS"]
+__all__ = ["Discretization", "POSITIVITY_LIMIT", "PARALLEL_MIN_CELLS", "MAX_SUBSTEPS"]
 
 #: largest CFL number (outflow rate times dt) that keeps phi >= 0
 POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
@@ -22,6 +22,12 @@ POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
 #: 120 s on the shared machine, and with the other core busy threads lost at every
 #: size (1.1-1.6x at 128^2). Below 128^2 they lost on free cores too
 PARALLEL_MIN_CELLS = 200 * 200
+#: most CFL substeps per control interval a problem may need. The paper's scenario
+#: takes 8 and a 1024 x 1024 grid of it 64; a million means the fastest mass crosses
+#: about a million cells in one control interval, so the interval no longer resolves
+#: the motion on that grid, and one forward sweep loops a million times per interval
+#: (it would seem to hang). A speed in m/h or a drift in cm/s read as km/h gets here.
+MAX_SUBSTEPS = 10**6
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,16 @@ class Discretization:
     def limit(self) -> float:
         """Positivity limit of the CFL number for this scheme."""
         return POSITIVITY_LIMIT[self.scheme]
+
+    def substeps_needed(self, interval: float, speed: float, dx: float, dy: float) -> float:
+        """CFL substeps (as a float, before rounding up) that one interval needs.
+
+        ``interval * speed * (1/dx + 1/dy) / (cfl * limit)`` for an interval in
+        hours, a speed bound in km/h and cells of ``dx x dy`` km; ``inf`` when it
+        overflows a double.
+        """
+        c = interval * speed * (1.0 / dx + 1.0 / dy)
+        return c / (self.cfl * self.limit) * (1 - 1e-12)
 
     def codes(self) -> tuple[int, int, int]:
         """Integer codes ``(scheme, limiter, stepper)`` for the kernels."""

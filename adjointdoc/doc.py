@@ -88,12 +88,26 @@ def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
     return ReducedFunctional(problem, phi0, objective)
 
 
+def _times(n: int) -> str:
+    return "once" if n == 1 else f"{n} times"
+
+
 def continuation_grids(scenario: Scenario, levels: int | None = None,
                        min_cells: int = MIN_CELLS) -> list[tuple[int, int]]:
     """The (nx, ny) of the coarse-to-fine levels, coarsest first, ending at the scenario grid.
 
     Each level halves the next one's cells per side (rounding up). By default
-    the levels go down until the shorter side would fall below ``min_cells``.
+    the levels go down until the shorter side would fall below ``min_cells`` or
+    the coarser grid could not hold the scenario (more mixture components than
+    cells). An explicit ``levels`` must be reachable: every level at least 2
+    cells per side and a valid grid of the scenario.
+
+    Raises
+    ------
+    ValidationError
+        If ``levels`` is not an integer >= 1, or is more levels than the grid
+        can be halved into; the message names the coarsest grid, why it fails and
+        the largest ``levels`` that works.
     """
     if levels is not None and (isinstance(levels, bool) or not isinstance(levels, int)
                                or levels < 1):
@@ -102,8 +116,26 @@ def continuation_grids(scenario: Scenario, levels: int | None = None,
     while levels is None or len(grids) < levels:
         nx, ny = grids[0]
         cx, cy = -(-nx // 2), -(-ny // 2)
+        why = ""
         if min(cx, cy) < (min_cells if levels is None else 2):
+            why = "a grid needs at least 2 cells per side"
+        else:
+            try:
+                scenario.replace(nx=cx, ny=cy)
+            except ValidationError as e:
+                why = str(e)
+        if why and levels is None:
             break
+        if why:
+            coarsest = " x ".join(map(str, grids[0]))
+            raise ValidationError(
+                f"levels={levels} (--levels {levels}) halves the {scenario.nx} x {scenario.ny} "
+                f"grid {_times(levels - 1)}, "
+                + (f"to {cx} x {cy}" if len(grids) == levels - 1 else
+                   f"but halving it {_times(len(grids))} already gives {cx} x {cy}")
+                + f", which cannot hold this scenario ({why}); use levels <= {len(grids)} "
+                f"(coarsest {coarsest}), levels=1 for the scenario grid only, or a finer grid"
+            )
         grids.insert(0, (cx, cy))
     return grids
 
@@ -203,6 +235,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         first = match[0]
     records: list[LevelRecord] = []
     reference = None if ck is None else ck.state.get("reference")
+    if reference is not None and not reference > 0:
+        reference = None
     u, prev, res, J = u0, None, None, None
     for i, (nx, ny) in enumerate(grids):
         if i < first:
@@ -229,7 +263,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                        callback=callback,
                        checkpointing=replace(checkpointing, resume=ck if i == first else None,
                                              scenario=sc.to_dict()), **extra)
-        reference = res.reference_residual
+        # a coarse level whose start was stationary refers to a zero residual, which no
+        # finer level could meet relative to: each such level refers to its own start
+        reference = res.reference_residual if res.reference_residual > 0 else None
         records.append(LevelRecord(nx=nx, ny=ny, J=res.J, iterations=res.n_iter,
                                    status=res.status, message=res.message,
                                    seconds=time.perf_counter() - t, residual=res.residual))

@@ -112,27 +112,29 @@ class WeightedSum(Objective):
         return {"name": "sum", "terms": [{"weight": w, **t.describe()} for w, t in self.terms]}
 
 
-def _target(target, allowed: tuple[str, ...]) -> np.ndarray:
-    """A reference density as a finite float array of ``len(shape)`` in ``allowed`` dims."""
+def _target(target, allowed: tuple[str, ...], name: str = "target",
+            what: str = "a reference density") -> np.ndarray:
+    """A field (e.g. a reference density) as a finite float array with ``allowed`` dims."""
     arr = np.asarray(target)
     if arr.dtype.kind not in "fiu" or arr.dtype == bool:
         raise ShapeError(
-            f"target has dtype {arr.dtype}; it must be a real float array of shape "
-            f"{' or '.join(allowed)} (convert with np.asarray(target, dtype=float))"
+            f"{name} has dtype {arr.dtype}; it must be a real float array of shape "
+            f"{' or '.join(allowed)} (convert with np.asarray({name.split()[-1]}, dtype=float))"
         )
     if arr.ndim not in {a.count(",") + 1 for a in allowed}:
-        raise ShapeError(f"target has shape {arr.shape}; expected {' or '.join(allowed)}")
+        raise ShapeError(f"{name} has shape {arr.shape}; expected {' or '.join(allowed)}")
     arr = arr.astype(float)
     if not np.all(np.isfinite(arr)):
         bad = int(np.sum(~np.isfinite(arr)))
         raise ValidationError(
-            f"target has {bad} NaN or inf values; a reference density must be finite "
+            f"{name} has {bad} NaN or inf values; {what} must be finite "
             f"everywhere (J would be NaN)"
         )
     return arr
 
 
-def _target_on(target: np.ndarray, problem, per_interval: bool) -> np.ndarray:
+def _target_on(target: np.ndarray, problem, per_interval: bool,
+               name: str = "target") -> np.ndarray:
     """``target``, checked against the problem's grid (and K, if ``per_interval``)."""
     g = problem.grid
     ok = [g.shape] + ([(problem.n_intervals, *g.shape)] if per_interval else [])
@@ -140,7 +142,7 @@ def _target_on(target: np.ndarray, problem, per_interval: bool) -> np.ndarray:
         want = f"(ny, nx) = {g.shape}"
         if per_interval:
             want += f" or (K, ny, nx) = {(problem.n_intervals, *g.shape)}"
-        raise ShapeError(f"target has shape {target.shape}, expected {want}")
+        raise ShapeError(f"{name} has shape {target.shape}, expected {want}")
     return target
 
 
@@ -291,14 +293,16 @@ class TerminalPotential(Objective):
     name = "terminal_potential"
 
     def __init__(self, g: np.ndarray):
-        self.g = np.asarray(g, dtype=float)
+        self.g = _target(g, ("(ny, nx)",), "TerminalPotential g", "a potential")
 
     def value(self, phi, u, problem):
-        return problem.grid.cell_area * float(np.sum(phi[-1] * self.g))
+        g = _target_on(self.g, problem, False, "TerminalPotential g")
+        return problem.grid.cell_area * float(np.sum(phi[-1] * g))
 
     def derivative(self, phi, u, problem):
+        g = _target_on(self.g, problem, False, "TerminalPotential g")
         # np.zeros, not zeros_like: the untouched pages of a large calloc'd array cost
         # nothing to make (zeros_like writes all K + 1 levels: a third of a forward solve)
         gphi = np.zeros(phi.shape)
-        gphi[-1] = problem.grid.cell_area * self.g
+        gphi[-1] = problem.grid.cell_area * g
         return gphi, None

@@ -22,7 +22,12 @@ import numpy as np
 
 from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
 from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS
-from adjointdoc.discretization import PARALLEL_MIN_CELLS, POSITIVITY_LIMIT, Discretization
+from adjointdoc.discretization import (
+    MAX_SUBSTEPS,
+    PARALLEL_MIN_CELLS,
+    POSITIVITY_LIMIT,
+    Discretization,
+)
 from adjointdoc.errors import CFLError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.io import solution_dataset
@@ -35,6 +40,7 @@ __all__ = [
     "LIMITERS",
     "STEPPERS",
     "POSITIVITY_LIMIT",
+    "MAX_SUBSTEPS",
     "Discretization",
     "TransportProblem",
     "cell_to_face",
@@ -115,6 +121,35 @@ class TransportProblem:
             w = self.grid.check_drift(self.drift, self.n_intervals)
             object.__setattr__(self, "drift", w)
         object.__setattr__(self, "n_intervals", int(self.n_intervals))
+        self._check_substeps()
+
+    def _check_substeps(self) -> None:
+        """Refuse a speed bound or drift whose CFL substeps exceed :data:`MAX_SUBSTEPS`."""
+        g, disc = self.grid, self.discretization
+        S = self.speed_bound + self.drift_bound
+        need = disc.substeps_needed(self.interval, S, g.dx, g.dy)
+        if need <= MAX_SUBSTEPS:
+            return
+        # the fastest speed (bound plus drift) that stays within the limit
+        top = MAX_SUBSTEPS * disc.cfl * disc.limit / (self.interval * (1 / g.dx + 1 / g.dy))
+        if self.drift_bound > self.speed_bound:
+            what = (f"the drift (largest component {self.drift_bound:.4g} km/h) with the "
+                    f"speed bound u_max = {self.speed_bound:.4g} km/h")
+            fix = (f"a drift is in km/h (ocean currents reach a few km/h): check its unit; "
+                   f"this grid and interval allow max|w| + u_max <= {top:.3g} km/h")
+        else:
+            what = (f"the speed bound u_max = {self.speed_bound:.4g} km/h"
+                    + (f" plus the drift {self.drift_bound:.4g} km/h" if self.drift_bound
+                       else ""))
+            fix = (f"speeds are in km/h (an AUV moves at about 5.4-7.2 km/h): use "
+                   f"speed_bound <= {top:.3g} km/h")
+        raise CFLError(
+            f"{what} needs {need:.3g} CFL substeps per control interval (Dt = "
+            f"{self.interval:.4g} h on cells of {g.dx:.3g} x {g.dy:.3g} km), above the "
+            f"limit of {MAX_SUBSTEPS:.0e} (allowed: (u_max + max|w|) Dt (1/dx + 1/dy) <= "
+            f"{MAX_SUBSTEPS:.0e} x {disc.cfl * disc.limit:g}); {fix} (or coarser cells or "
+            f"shorter intervals)"
+        )
 
     # ------------------------------------------------------------- derived
     @property
@@ -140,9 +175,8 @@ class TransportProblem:
         """Fixed number of substeps per interval, from the speed bound."""
         g = self.grid
         S = self.speed_bound + self.drift_bound
-        c = self.interval * S * (1.0 / g.dx + 1.0 / g.dy)
-        target = self.discretization.cfl * self.discretization.limit
-        return max(1, math.ceil(c / target * (1 - 1e-12)))
+        return max(1, math.ceil(self.discretization.substeps_needed(self.interval, S, g.dx,
+                                                                    g.dy)))
 
     @property
     def l2_weight(self) -> float:

@@ -97,6 +97,39 @@ class VehicleParams:
         """
         return cls(**{"u_max_kmh": float(scenario.u_max_kmh), **overrides})
 
+    def check_speed(self, top_kmh: float, what: str = "the control") -> None:
+        """Refuse a commanded speed above this vehicle's top speed ``u_max_kmh``.
+
+        Parameters
+        ----------
+        top_kmh : float
+            The largest speed through the water asked for, km/h (e.g. ``max |u|``
+            of a control).
+        what : str
+            What asks for it, for the message.
+
+        Raises
+        ------
+        ValidationError
+            Naming the speed, the vehicle's top speed and where it came from: the
+            default vehicle is a REMUS-100 at its cruise speed (5.4 km/h), slower
+            than the scenario's speed bound (``Scenario.u_max_kmh``, 6.5 km/h by
+            default), so a control optimised for a scenario needs the vehicle of
+            that scenario, :meth:`for_scenario`.
+        """
+        if top_kmh <= self.u_max_kmh * (1 + 1e-9):
+            return
+        default = self.u_max_kmh == type(self).u_max_kmh
+        origin = (" (the default VehicleParams: a REMUS-100 at its 1.5 m/s cruise speed, not "
+                  "a scenario's speed bound)" if default else "")
+        raise ValidationError(
+            f"{what} asks for {top_kmh:.6g} km/h, above the vehicle's top speed "
+            f"{self.u_max_kmh:.6g} km/h{origin}; one vehicle has one speed: build the vehicle "
+            f"of the scenario the control was optimised for, VehicleParams.for_scenario("
+            f"scenario) (its u_max_kmh, 6.5 km/h in the paper's scenario), or "
+            f"VehicleParams(u_max_kmh={top_kmh:.6g}) or faster"
+        )
+
     @property
     def total_mass_kg(self) -> float:
         """Mass plus added mass, kg (the isotropic M of (23) in this reduction)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,8 +76,19 @@ class OptimizeResult:
 
     @property
     def relative_residual(self) -> float:
-        """Final projected residual over :attr:`reference_residual`."""
-        return self.residual / self.reference_residual
+        """Final projected residual over :attr:`reference_residual`.
+
+        A reference of zero is a start that was already stationary: the ratio is
+        then 0 if the final residual is zero too (the run stopped there), inf if
+        it is not (a reference of zero given by the caller), and NaN without a
+        reference.
+        """
+        r, ref = self.residual, self.reference_residual
+        if ref > 0:
+            return r / ref
+        if ref == 0:
+            return 0.0 if r == 0 else math.inf
+        return math.nan
 
     def to_dataset(self, functional: ReducedFunctional, **attrs):
         """Solution Dataset with density, costate, control and the history."""

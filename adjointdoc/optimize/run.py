@@ -81,29 +81,79 @@ class _Recorder:
         )
 
 
+#: a start is stationary in double precision when no admissible control changes J,
+#: to first order, by more than this many units in the last place of J: no step can
+#: then decrease J by an amount the arithmetic represents
+STATIONARY_ULPS = 4.0
+
+
+def _first_order_gap(d: np.ndarray, u: np.ndarray, u_max: float, kind: str) -> float:
+    """``max_v <dJ/du, u - v>`` over the admissible set: J's best first-order decrease.
+
+    Zero exactly at a first-order stationary point (the Frank-Wolfe gap). On the
+    disk the maximiser is ``v = -u_max d / |d|`` per cell, on the box
+    ``v = -u_max sign(d)``.
+    """
+    inner = float(np.dot(d.reshape(-1), u.reshape(-1)))
+    if kind == "box":
+        return u_max * float(np.sum(np.abs(d))) + inner
+    # one interval at a time: no control-sized temporary
+    return u_max * sum(float(np.sum(np.hypot(d[k, 0], d[k, 1]))) for k in range(d.shape[0])) \
+        + inner
+
+
+def _stationary_start(Jv: float, d: np.ndarray, u: np.ndarray, u_max: float,
+                      kind: str, r: float) -> str | None:
+    """Why the start is already stationary in double precision, or None."""
+    gap = _first_order_gap(d, u, u_max, kind)
+    ulp = float(np.spacing(abs(Jv)))
+    if r == 0 and gap <= 0:
+        return ("the start is already stationary: its projected gradient is zero (projected "
+                "residual 0), so no admissible step decreases J and the start is the optimum")
+    if not gap <= STATIONARY_ULPS * ulp:
+        return None
+    return (f"the start is already stationary: its projected gradient is zero in double "
+            f"precision (no admissible control changes J = {Jv:.10g} by more than {gap:.3g} "
+            f"to first order, within {STATIONARY_ULPS:g} units in the last place of J; "
+            f"projected residual {r:.3g}), so the start is the optimum")
+
+
 class _Stop:
     """The stopping tests shared by the optimisers.
 
     Converged when the projected residual is at most ``atol + rtol * r_ref``,
     or when the best J improved by at most ``ftol * |J|`` over the last
     ``window`` iterations. ``r_ref`` is the residual at the start unless
-    ``reference_residual`` is given.
+    ``reference_residual`` is given. A start that is already stationary (a
+    zero projected gradient, or one whose best admissible first-order change
+    of J is below J's round-off) converges at once with a message saying so.
     """
 
     def __init__(self, rec: _Recorder, rtol, atol, ftol, window, reference):
         _check_tolerances(rtol, atol, ftol, window)
-        self.rec, self.rtol, self.atol, self.ftol, self.window = rec, rtol, atol, ftol, window
+        self.rec = rec
+        self.rtol, self.atol, self.ftol, self.window = rtol, atol, ftol, window
         self.reference = reference
+        self.stationary: str | None = None
 
-    def start(self) -> None:
+    def start(self, stationary: str | None = None) -> None:
+        """Fix the tolerance; ``stationary`` says why the start is already optimal."""
         if self.reference is None:
             self.reference = self.rec.history["residual"][0]
         self.tol = self.atol + self.rtol * self.reference
+        self.stationary = stationary
 
     def reason(self) -> str | None:
         h = self.rec.history
         r = h["residual"][-1]
+        if self.stationary is not None and len(h["residual"]) == 1:
+            return self.stationary
         if r <= self.tol:
+            if r == 0:
+                where = ("the start is already" if len(h["residual"]) == 1
+                         else f"iteration {len(h['residual']) - 1} is")
+                return (f"{where} stationary: its projected gradient is zero (projected "
+                        f"residual 0), so no admissible step decreases J")
             return (f"projected residual {r:.3g} <= {self.tol:.3g} (rtol {self.rtol:g} of "
                     f"{self.reference:.3g})")
         J = h["objective"]
@@ -288,10 +338,12 @@ def _common(J, u_max, maxiter):
 
 
 def _start(J, u0, u_max, kind, rec, stop, keep_state=False):
-    u = project(np.asarray(u0, dtype=float).copy(), u_max, kind)
+    # refused, not reshaped: a start of the right size and another shape would put its
+    # values on other cells, and the result would come back in the problem's shape
+    u = project(J.check_control(u0, "u0").copy(), u_max, kind)
     Jv, d = _evaluate(J, u, keep_state=keep_state)
-    rec(u, Jv, d, 0.0)
-    stop.start()
+    r = rec(u, Jv, d, 0.0)
+    stop.start(_stationary_start(Jv, d, u, u_max, kind, r))
     return u, Jv, d
 
 
@@ -300,7 +352,10 @@ def _resumed(run, J, stop, keep_state=False):
     h = run.rec.history
     h.setdefault("seconds", [float("nan")] * len(h["objective"]))
     stop.reference = float(ck.state.get("reference", run.rec.history["residual"][0]))
-    stop.start()
+    # a checkpoint of the start is tested as the start was, so that the resumed run
+    # stops where the uninterrupted one did
+    stop.start(_stationary_start(Jv, d, u, run.rec.u_max, run.rec.kind, h["residual"][0])
+               if ck.iteration == 0 else None)
     run.rec.offset = float(run.rec.history["seconds"][-1]) if run.rec.history.get(
         "seconds") else 0.0
     return ck, u, Jv, d

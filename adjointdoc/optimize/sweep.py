@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
@@ -138,13 +140,20 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 dF = np.stack([b - a for a, b in zip(F, F[1:] + [f], strict=True)])
                 A = dF.reshape(len(dF), -1)
                 G = A @ A.T
-                G += 1e-10 * np.trace(G) * np.eye(len(G))
-                gam = np.linalg.solve(G, A @ f.ravel())
-                cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max)
-                # keep the densities: the next sweep's curvature eps phi needs them
-                Jn, dn = _evaluate(J, cand, keep_state=True)
-                if Jn <= Jv + ls.armijo * _dot(w, g, f):
-                    un, accepted = cand, True
+                trace = float(np.trace(G))
+                # residual differences whose squares vanish in double precision (a
+                # gradient near zero) give a zero Gram matrix: no extrapolation then
+                gam = None
+                if trace > 0 and np.isfinite(trace):
+                    G += 1e-10 * trace * np.eye(len(G))
+                    with contextlib.suppress(np.linalg.LinAlgError):
+                        gam = np.linalg.solve(G, A @ f.ravel())
+                if gam is not None and np.all(np.isfinite(gam)):
+                    cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max)
+                    # keep the densities: the next sweep's curvature eps phi needs them
+                    Jn, dn = _evaluate(J, cand, keep_state=True)
+                    if Jn <= Jv + ls.armijo * _dot(w, g, f):
+                        un, accepted = cand, True
             if not accepted:
                 U.clear()
                 F.clear()

@@ -26,9 +26,24 @@ def describe_seconds(s: float) -> str:
     return f"about {s:.2g} s"
 
 
+def _toward(key: str, value: Any, default: Any) -> str:
+    """What to do with ``key`` to bring the cost down: the way back to its default.
+
+    A key below its default that drives the cost (a small region: fine cells, many
+    substeps) must be raised, not lowered.
+    """
+    numeric = all(isinstance(x, int | float) and not isinstance(x, bool)
+                  for x in (value, default))
+    if numeric and value < default:
+        return f"raise {key} (toward {default!r})"
+    if numeric:
+        return f"lower {key}"
+    return f"set {key}={default!r}"
+
+
 def _driver(kind: str, scenario: dict[str, Any] | None, estimate_of, base: float,
-            options: dict[str, tuple[Any, Any]]) -> tuple[str, str]:
-    """The scenario key (or option) whose default removes the most cost, and its text."""
+            options: dict[str, tuple[Any, Any]]) -> tuple[str, str, str]:
+    """The scenario key (or option) whose default removes the most cost, its text and fix."""
 
     candidates: list[tuple[float, str, Any, Any, dict]] = []
     if scenario is not None:
@@ -46,10 +61,10 @@ def _driver(kind: str, scenario: dict[str, Any] | None, estimate_of, base: float
         if best is None or cost < best[0]:
             best = (cost, k, v, dv)
     if best is None or not best[0] < base:
-        return "", ""
+        return "", "", ""
     cost, k, v, dv = best
     amount = _gb(cost) if kind == "memory" else f"{cost:.2g} operations"
-    return k, f"{k}={v!r} drives it (at {dv!r} it would need {amount})"
+    return k, f"{k}={v!r} drives it (at {dv!r} it would need {amount})", _toward(k, v, dv)
 
 
 def check(estimate: Estimate, limits: Limits, *, scenario: Any = None,
@@ -86,13 +101,13 @@ def check(estimate: Estimate, limits: Limits, *, scenario: Any = None,
         if value <= limit:
             continue
         item = estimate.largest(kind)
-        key, drive = "", ""
+        key, drive, toward = "", "", ""
         if estimate_of is not None:
             def cost(d, opts, kind=kind):
                 e = estimate_of(d, opts)
                 return e.memory_bytes if kind == "memory" else e.operations
 
-            key, drive = _driver(kind, sc, cost, value, options or {})
+            key, drive, toward = _driver(kind, sc, cost, value, options or {})
         if kind == "memory":
             need = (f"{estimate.label} would need about {_gb(value)} of memory (largest item: "
                     f"{item.what}), above the limit of {_gb(limit)} ({limits.memory_source})")
@@ -104,7 +119,7 @@ def check(estimate: Estimate, limits: Limits, *, scenario: Any = None,
                     f"{item.what}), above the work limit of {limit:.3g} operations")
             raise_with = f"--max-work {value * 1.1:.2g}" if math.isfinite(value) \
                 else "--max-work"
-        lower = f"lower {key}" if key else f"reduce {', '.join(item.keys) or 'the sizes'}"
+        lower = toward if key else f"reduce {', '.join(item.keys) or 'the sizes'}"
         drive = f"; {drive}" if drive else ""
         raise ResourceError(
             f"{need}{drive}: {lower}{fix}, or raise the limit with {raise_with} if the "

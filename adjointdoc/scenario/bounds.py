@@ -10,12 +10,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from adjointdoc.discretization import MAX_SUBSTEPS
 from adjointdoc.errors import ValidationError
 
 if TYPE_CHECKING:  # annotations only: the model imports these checks
     from adjointdoc.scenario.model import Scenario
 
-__all__ = ["BOUNDS", "INT64_MAX"]
+__all__ = ["BOUNDS", "INT64_MAX", "PLAUSIBLE"]
 
 
 #: largest integer that NumPy's int64 and a NetCDF attribute hold
@@ -65,6 +66,33 @@ BOUNDS: dict[str, tuple[float, bool, float, str]] = {
     "control_effort": (0.0, True, LARGE, ""),
 }
 
+#: The plausible range of the keys with a unit, ``(low, high, unit, why low, why high)``:
+#: checked after :data:`BOUNDS` and the bounds that tie keys together, it catches a value
+#: typed in another unit (metres for km, m/h for km/h, hours for seconds), which the
+#: solver would otherwise take at its word. ``u_max_kmh`` is bounded by its transport
+#: substeps instead (see :data:`adjointdoc.discretization.MAX_SUBSTEPS`), the times by
+#: the horizon they must divide and by the resource guard.
+PLAUSIBLE: dict[str, tuple[float, float, str, str, str]] = {
+    "Lx": (0.01, 2e4, " km", "a region less than 10 m across",
+           "larger than half the Earth's circumference, more than a flat grid can hold"),
+    "Ly": (0.01, 2e4, " km", "a region less than 10 m across",
+           "larger than half the Earth's circumference, more than a flat grid can hold"),
+    "sensor_range_km": (1e-3, 1e3, " km", "a range below 1 m",
+                        "a range beyond 1000 km, which covers any region from anywhere"),
+    "speed_min_kmh": (0.0, 2e3, " km/h", "", "faster than any vessel or aircraft"),
+    "speed_max_kmh": (0.0, 2e3, " km/h", "", "faster than any vessel or aircraft"),
+    "sensor_step_seconds": (0.01, math.inf, " s", "an agent step below 10 ms", ""),
+}
+#: the unit a value outside :data:`PLAUSIBLE` was likely typed in: ``(unit, factor)``
+#: with ``value * factor`` the value in the key's unit
+_LIKELY_UNIT = {
+    "Lx": ("metres", 1e-3), "Ly": ("metres", 1e-3), "sensor_range_km": ("metres", 1e-3),
+    "speed_min_kmh": ("m/h", 1e-3),
+    "speed_max_kmh": ("m/h", 1e-3), "sensor_step_seconds": ("hours", 3600.0),
+}
+#: a mixture component wider than this many region sizes is flat on the region
+_SIGMA_REGIONS = 10.0
+
 _HINTS = {
     "heading_kappa": " (0 = uniform headings)",
     "seed": " (NumPy seeds are non-negative integers)",
@@ -72,13 +100,22 @@ _HINTS = {
 }
 
 
+#: longest text of a value or key a message repeats whole; a longer one is cut
+SHOW_CHARACTERS = 60
+
+
 def _show(v: Any) -> str:
-    """A value for a message; an integer of hundreds of digits is abbreviated."""
+    """A value (or key) for a message: its ``repr``, abbreviated beyond 60 characters.
+
+    An integer of hundreds of digits keeps its first digits and its length, any
+    other long text its first 40 characters and its length, so that a key or value
+    of a megabyte keeps the message one short line.
+    """
     if isinstance(v, int) and not isinstance(v, bool) and abs(v) >= 10**24:
         text = str(v)
         return f"{text[:8]}...({len(text.lstrip('-'))} digits)"
     text = repr(v)
-    return text if len(text) <= 60 else f"{text[:40]}...({len(text)} characters)"
+    return text if len(text) <= SHOW_CHARACTERS else f"{text[:40]}...({len(text)} characters)"
 
 
 def _range_text(name: str, lo: float, lo_in: bool, hi: float, unit: str) -> str:
@@ -169,16 +206,24 @@ def _check_combinations(sc: Scenario) -> None:
     K, M = sc.n_intervals, sc.window_intervals
     # with a stride past the last window start only the window at t = 0 is scored
     last = K - M if K > M else K
+    if K > M:
+        where = (f"beyond the last window start ({last} intervals = horizon_hours="
+                 f"{sc.horizon_hours} ({K} intervals) minus window_hours={sc.window_hours} "
+                 f"({M} intervals))")
+    else:  # one window fills the horizon: any stride up to K scores just it
+        where = (f"longer than the horizon ({K} intervals: horizon_hours={sc.horizon_hours}, "
+                 f"which one window of window_hours={sc.window_hours} fills)")
     need(
         sc.window_stride_intervals <= last,
-        f"window_stride_intervals={_show(sc.window_stride_intervals)} is beyond the last "
-        f"window start ({last} intervals: horizon_hours={sc.horizon_hours} less "
-        f"window_hours={sc.window_hours}), so only the window at t = 0 would be scored; use "
-        f"window_stride_intervals <= {last}, or 0 to tile the horizon with windows",
+        f"window_stride_intervals={_show(sc.window_stride_intervals)} is {where}, so only "
+        f"the window at t = 0 would be scored; use window_stride_intervals <= {last}, or 0 "
+        f"to tile the horizon with windows",
     )
     # the coverage factor c of a density that follows a target reaches the M intervals of
     # a window, so N c <= N M; (N c)^(gamma - 1) must stay a finite double
-    g_max = 1 + int(_POISSON_LOG_MAX / math.log(sc.n_agents * M))
+    # N M = 1 (one agent, windows of one interval): N c <= 1, no power overflows
+    log_nm = math.log(sc.n_agents * M)
+    g_max = GAMMA_MAX if log_nm <= 0 else 1 + int(_POISSON_LOG_MAX / log_nm)
     need(
         sc.gamma <= g_max,
         f"gamma={sc.gamma} with n_agents={sc.n_agents} and windows of {M} intervals is beyond "
@@ -239,3 +284,63 @@ def _coerce(name: str, v: Any, want: type, err: type[Exception]) -> Any:
             raise bad()
         return v
     return v
+
+
+def _unit_hint(name: str, v: float, lo: float, hi: float, unit: str) -> str:
+    """``"; did you give metres? ..."`` when ``v`` in a likely other unit is plausible."""
+    if name not in _LIKELY_UNIT:
+        return ""
+    other, factor = _LIKELY_UNIT[name]
+    w = v * factor
+    if not lo <= w <= hi:
+        return ""
+    return (f"; {name} is in{unit}: did you give {other}? {v:g} {other} is {w:g}{unit}, so "
+            f"use {name}={w:g}")
+
+
+def _check_plausible(sc: Scenario) -> None:
+    """Every key with a unit inside its plausible range (:data:`PLAUSIBLE`)."""
+    for name, (lo, hi, unit, why_lo, why_hi) in PLAUSIBLE.items():
+        v = getattr(sc, name)
+        if lo <= v <= hi:
+            continue
+        why = why_lo if v < lo else why_hi
+        top = "< inf" if math.isinf(hi) else f"<= {hi:g}{unit}"
+        raise ValidationError(
+            f"{name}={v:g}{unit} is {'below' if v < lo else 'above'} the plausible range "
+            f"(plausible: {lo:g} <= {name} {top}): {why}"
+            f"{_unit_hint(name, v, lo, hi, unit) or f'; check its unit ({unit.strip()})'}"
+        )
+    size = max(sc.Lx, sc.Ly)
+    if sc.component_sigma_km > _SIGMA_REGIONS * size:
+        hi = _SIGMA_REGIONS * size
+        raise ValidationError(
+            f"component_sigma_km={sc.component_sigma_km:g} km is more than {_SIGMA_REGIONS:g} "
+            f"times the region's size (Lx={sc.Lx:g}, Ly={sc.Ly:g} km), so every mixture "
+            f"component would be flat on it (plausible: component_sigma_km <= {hi:g} km); "
+            f"all three are in km: check their units (metres?), or use component_sigma_km "
+            f"<= {hi:g}"
+        )
+
+
+def _check_substeps(sc: Scenario) -> None:
+    """The transport's CFL substeps per interval within :data:`MAX_SUBSTEPS`.
+
+    The substeps grow with the speed bound and the interval and with the inverse cell
+    size, so the message names all of them; the most likely mistake is a speed bound in
+    another unit or a region in the wrong unit.
+    """
+    disc = sc.discretization
+    dx, dy = sc.Lx / sc.nx, sc.Ly / sc.ny
+    need = disc.substeps_needed(sc.interval_hours, sc.u_max_kmh, dx, dy)
+    if need <= MAX_SUBSTEPS:
+        return
+    top = MAX_SUBSTEPS * disc.cfl * disc.limit / (sc.interval_hours * (1 / dx + 1 / dy))
+    raise ValidationError(
+        f"u_max_kmh={sc.u_max_kmh:g} km/h on cells of {dx:.3g} x {dy:.3g} km (Lx={sc.Lx:g} / "
+        f"nx={sc.nx}, Ly={sc.Ly:g} / ny={sc.ny}) with interval_minutes={sc.interval_minutes:g} "
+        f"needs {need:.3g} transport substeps per control interval, above the limit of "
+        f"{MAX_SUBSTEPS:.0e} (the paper's scenario takes 8); u_max_kmh is in km/h (an AUV "
+        f"cruises at 5.4-7.2 km/h): use u_max_kmh <= {top:.3g}, or coarser cells or a "
+        f"shorter interval"
+    )

@@ -14,7 +14,14 @@ from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS, check_choice
 from adjointdoc.discretization import Discretization
 from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 from adjointdoc.grid import Grid
-from adjointdoc.scenario.bounds import _check_bounds, _check_combinations, _coerce
+from adjointdoc.scenario.bounds import (
+    _check_bounds,
+    _check_combinations,
+    _check_plausible,
+    _check_substeps,
+    _coerce,
+    _show,
+)
 from adjointdoc.scenario.files import read_toml
 
 __all__ = ["Scenario"]
@@ -144,6 +151,9 @@ class Scenario:
             raise ConfigError(str(e)) from None
         check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
         check_choice("coverage_model", self.coverage_model, COVERAGE_MODELS, ConfigError)
+        # after the hard ranges: a value that passed them may still be in another unit
+        _check_plausible(self)
+        _check_substeps(self)
 
     # ------------------------------------------------------------ properties
     @property
@@ -219,7 +229,7 @@ class Scenario:
         for item in items:
             if "=" not in item:
                 raise ConfigError(
-                    f"override {item!r} is not of the form key=value (e.g. 'n_agents=40')"
+                    f"override {_show(item)} is not of the form key=value (e.g. 'n_agents=40')"
                 )
             key, raw = (s.strip() for s in item.split("=", 1))
             _check_keys({key: None})
@@ -233,7 +243,7 @@ class Scenario:
                     val = raw.strip("'\"")
             except ValueError:
                 raise ConfigError(
-                    f"override {key}={raw!r} cannot be parsed as {want.__name__}"
+                    f"override {key}={_show(raw)} cannot be parsed as {want.__name__}"
                 ) from None
             out[key] = val
         return self.replace(**out)
@@ -282,7 +292,10 @@ def _check_keys(d: dict[str, Any]) -> None:
     allowed = [f.name for f in fields(Scenario)]
     for key in d:
         if key not in allowed:
-            extra = did_you_mean(key, allowed, sentence=True)
+            # a key far longer than any allowed one is no misspelling of one (and difflib
+            # would compare a megabyte of it with every key)
+            long = not isinstance(key, str) or len(key) > 2 * max(map(len, allowed))
+            extra = "" if long else did_you_mean(key, allowed, sentence=True)
             raise ConfigError(
-                f"unknown scenario key {key!r}.{extra} Allowed keys: {', '.join(allowed)}"
+                f"unknown scenario key {_show(key)}.{extra} Allowed keys: {', '.join(allowed)}"
             )
