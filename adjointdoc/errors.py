@@ -18,6 +18,7 @@ __all__ = [
     "ConfigError",
     "NumericalError",
     "OutputError",
+    "DiskFullError",
     "ResourceError",
     "did_you_mean",
     "check_count",
@@ -63,6 +64,29 @@ class NumericalError(AdjointdocError, FloatingPointError):
 
 class OutputError(AdjointdocError, OSError):
     """An output location cannot be written, or would be overwritten."""
+
+
+class DiskFullError(OutputError):
+    """The device (or the user's quota) had no room left for an output.
+
+    Attributes
+    ----------
+    path : str
+        The output that could not be written; the previous file there, if any, is kept.
+    reason : str
+        What the file system reported (``"No space left on device"``, ``"Disk quota
+        exceeded"``, or the library's error when the free space shows the device is full).
+    free : int or None
+        Bytes still free on the device after the failure (None if unknown).
+    """
+
+    def __init__(self, message: str, *, path: str = "", reason: str = "",
+                 free: int | None = None):
+        super().__init__(message)
+        self.path, self.reason, self.free = path, reason, free
+
+    def __str__(self) -> str:  # OSError's own __str__ would show the errno form
+        return self.args[0] if self.args else ""
 
 
 class ResourceError(ValidationError):

@@ -22,12 +22,15 @@ import errno
 import json
 import os
 import socket
+import stat
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 from adjointdoc.errors import OutputError
+from adjointdoc.paths import file_kind
 
 __all__ = ["LOCK_NAME", "OUTPUTS", "OutputLock", "StaleLockWarning", "prepare_folder",
            "check_owner"]
@@ -66,10 +69,11 @@ def prepare_folder(path: str | Path, option: str = "--out") -> Path:
             f"cannot create the output folder {str(path)!r}: {e.strerror}; choose another "
             f"{option}"
         ) from e
-    probe = out / f".adjointdoc-write-test-{os.getpid()}"
     try:
-        probe.write_text("")
-        probe.unlink()
+        # a fresh name (O_EXCL): a planted symbolic link cannot redirect the probe
+        fd, probe = tempfile.mkstemp(prefix=".adjointdoc-write-test-", dir=out)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as e:
         raise OutputError(
             f"the output folder {str(path)!r} is not writable ({e.strerror}); choose another "
@@ -195,6 +199,47 @@ class OutputLock:
                 f"incomplete"
             )
 
+    def _open(self) -> int:
+        """The lock file, opened without following a link and checked to be a regular file.
+
+        A symbolic link at the lock's path could point outside the folder, and the
+        lock record would overwrite its target; a FIFO or a device cannot hold a
+        record. Either is refused, naming the fix.
+        """
+        flags = (os.O_RDWR | os.O_CREAT | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0)
+                 | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0))
+        try:
+            fd = os.open(self.path, flags, 0o644)
+        except OSError as e:
+            if os.path.islink(self.path):
+                raise OutputError(
+                    f"the lock file {str(self.path)!r} is a symbolic link (to "
+                    f"{os.readlink(self.path)!r}); adjointdoc writes its lock only inside the "
+                    f"output folder, so remove the link"
+                ) from None
+            if os.path.isdir(self.path):
+                raise OutputError(
+                    f"the lock file {str(self.path)!r} is a folder; remove it (adjointdoc "
+                    f"creates the lock file itself)"
+                ) from None
+            raise OutputError(
+                f"cannot create the lock file {str(self.path)!r}: {e.strerror}; choose a "
+                f"writable --out"
+            ) from e
+        try:
+            mode = os.fstat(fd).st_mode
+        except OSError as e:
+            os.close(fd)
+            raise OutputError(f"cannot open the lock file {str(self.path)!r}: {e.strerror}") \
+                from e
+        if not stat.S_ISREG(mode):
+            os.close(fd)
+            raise OutputError(
+                f"the lock file {str(self.path)!r} is {file_kind(mode)}, not a regular file; "
+                f"remove it (adjointdoc creates the lock file itself)"
+            )
+        return fd
+
     # ----------------------------------------------------------------- acquire
     def acquire(self) -> OutputLock:
         """Take the lock (see the class Notes)."""
@@ -202,13 +247,7 @@ class OutputLock:
         import fcntl
 
         for _ in range(20):
-            try:
-                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            except OSError as e:
-                raise OutputError(
-                    f"cannot create the lock file {str(self.path)!r}: {e.strerror}; choose a "
-                    f"writable --out"
-                ) from e
+            fd = self._open()
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as e:
@@ -218,25 +257,21 @@ class OutputLock:
                     raise self._refuse(holder) from None
                 return self._acquire_by_pid()
             try:
-                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+                same = os.fstat(fd).st_ino == os.stat(self.path, follow_symlinks=False).st_ino
             except FileNotFoundError:
                 same = False
             if not same:  # the file was released and removed meanwhile: try again
                 os.close(fd)
                 continue
             self._take_over(self._read(fd))
-            self._record(fd)
+            self._record_or_refuse(fd)
             self._fd = fd
             return self
         raise OutputError(f"could not lock {str(self.path)!r}: it keeps being replaced")
 
     def _acquire_by_pid(self) -> OutputLock:
         # no flock on this file system: a live PID on this host holds the folder
-        try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as e:
-            raise OutputError(f"cannot create the lock file {str(self.path)!r}: "
-                              f"{e.strerror}") from e
+        fd = self._open()
         holder = self._read(fd)
         pid = holder.get("pid")
         if (isinstance(pid, int) and pid != os.getpid() and _alive(pid)
@@ -244,16 +279,34 @@ class OutputLock:
             os.close(fd)
             raise self._refuse(holder)
         self._take_over(holder)
-        self._record(fd)
+        self._record_or_refuse(fd)
         self._fd = fd
         return self
+
+    def _record_or_refuse(self, fd: int) -> None:
+        # lazy: the atomic writers' disk-full test, only on a failed write
+        from adjointdoc.atomic import disk_full
+
+        try:
+            self._record(fd)
+        except OSError as e:
+            os.close(fd)
+            with contextlib.suppress(OSError):
+                os.unlink(self.path)
+            full = disk_full(e, self.path)
+            if full is not None:
+                raise full from e
+            raise OutputError(f"cannot write the lock file {str(self.path)!r}: {e.strerror}; "
+                              f"choose a writable --out") from e
 
     def release(self) -> None:
         """Remove the lock file and drop the lock (idempotent)."""
         if self._fd is None:
             return
         with contextlib.suppress(OSError):
-            os.unlink(self.path)
+            # only the lock file this process holds, not one put at the path since
+            if os.stat(self.path, follow_symlinks=False).st_ino == os.fstat(self._fd).st_ino:
+                os.unlink(self.path)
         os.close(self._fd)
         self._fd = None
 

@@ -15,6 +15,8 @@ detection term remembers its value there.
 
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -23,7 +25,7 @@ import numpy as np
 
 from adjointdoc.objectives import Objective, WeightedSum
 
-__all__ = ["RunProgress", "probability_tracker", "format_seconds"]
+__all__ = ["RunProgress", "probability_tracker", "format_seconds", "terminal_width"]
 
 
 def format_seconds(s: float) -> str:
@@ -36,6 +38,36 @@ def format_seconds(s: float) -> str:
         return f"{m} min {sec:02d} s"
     h, m = divmod(m, 60)
     return f"{h} h {m:02d} min"
+
+
+#: the width of a progress bar on a terminal that reports none
+FALLBACK_COLUMNS = 80
+#: the height assumed with it (tqdm draws no bar below the last row)
+FALLBACK_ROWS = 24
+#: a narrower terminal than this cannot show a bar with its numbers
+MIN_COLUMNS = 20
+
+
+def terminal_width(stream=None) -> int | None:
+    """None if ``stream``'s terminal reports a usable width (the bar follows it), else a width.
+
+    A terminal that reports 0 columns or rows (a serial console, a pseudo-terminal
+    never sized) would get no bar, only blank lines: then ``COLUMNS`` or
+    the size :func:`shutil.get_terminal_size` finds is used if it is at least
+    :data:`MIN_COLUMNS`, and :data:`FALLBACK_COLUMNS` otherwise (``COLUMNS=0``
+    included).
+    """
+    try:
+        cols, rows = os.get_terminal_size(stream.fileno())
+    except (AttributeError, ValueError, OSError):  # not a terminal, or no descriptor
+        cols = rows = 0
+    if cols >= MIN_COLUMNS and rows >= 2:  # tqdm hides a bar below the screen's last row
+        return None
+    try:
+        size = shutil.get_terminal_size((0, 0)).columns
+    except (ValueError, OSError):
+        size = 0
+    return size if size >= MIN_COLUMNS else FALLBACK_COLUMNS
 
 
 class _Remember(Objective):
@@ -156,8 +188,13 @@ class RunProgress:
                 # lazy: tqdm loads only when a progress bar is shown
                 from tqdm.auto import tqdm
 
+                width = terminal_width(self.out or sys.stderr)
+                # a terminal that reports no width (COLUMNS=0, a serial console)
+                # would get a bar of zero columns, i.e. nothing: draw a fixed width
                 self.bar = tqdm(total=self.maxiter, initial=it, desc=self.label, unit="it",
-                                file=self.out or sys.stderr, dynamic_ncols=True)
+                                file=self.out or sys.stderr,
+                                **({"dynamic_ncols": True} if width is None
+                                   else {"ncols": width, "nrows": FALLBACK_ROWS}))
         value = (f"P_t = {self.probability(u):.4f}" if self.probability is not None
                  else f"J = {J:.6g}")
         if self.bar is not None:
