@@ -4,8 +4,12 @@
 available) or an MP4 (matplotlib's ffmpeg writer, only where an ``ffmpeg``
 executable is installed); :func:`write_still` writes one frame as a PNG. Both
 read stored datasets: a solution (``density`` on ``(time, y, x)``) and,
-optionally, an agents file (``x``, ``y`` on ``(time, agent)``), as written by
-``adjointdoc run``/``paper`` and :func:`adjointdoc.agents.simulate_agents`.
+optionally, an agents file (``agent_x``, ``agent_y`` on ``(agent_time, agent)``),
+as written by ``adjointdoc run``/``paper`` and
+:func:`adjointdoc.agents.simulate_agents`. Both are checked first: the density
+(:func:`adjointdoc.io.check_density_layout`), the tracks
+(:func:`adjointdoc.io.agent_tracks`) and that they belong together, on one
+region and one horizon (:func:`adjointdoc.io.check_agents_over`).
 
 The density keeps one colour scale over the whole animation (square root, up
 to the :data:`~adjointdoc.plotting.CLIP_PERCENTILE` of all frames, as in
@@ -33,25 +37,24 @@ TAIL_HOURS = 0.5
 FPS, MAX_FRAMES, MAX_AGENTS, DPI = 8, 40, 200, 72
 
 
-def _check_inputs(ds, agents) -> None:
+def _check_inputs(ds, agents, source: str = "the solution",
+                  agents_source: str = "the agents dataset"):
+    """The checked tracks of ``agents`` over the solution ``ds`` (None without agents)."""
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
+    from adjointdoc.solution_check import agent_tracks, check_agents_over, check_density_layout
+
     if "density" not in ds.variables or "time" not in ds.coords:
         raise ValidationError(
             f"the animation needs a solution dataset with 'density' on (time, y, x); got "
-            f"variables {sorted(ds.data_vars)}; give a solution file written by adjointdoc"
+            f"variables {sorted(map(str, ds.data_vars))}; give a solution file written by "
+            f"adjointdoc"
         )
-    if agents is not None:
-        missing = [v for v in ("x", "y") if v not in agents.data_vars]
-        if missing or "agent" not in agents.dims:
-            raise ValidationError(
-                f"the agents dataset lacks {missing or ['the agent dimension']}; give an "
-                f"agents file written by adjointdoc (variables x, y on (time, agent))"
-            )
-        t, ta = ds.time.values, agents.time.values
-        if ta[-1] < t[0] or ta[0] > t[-1]:
-            raise ValidationError(
-                f"the agents cover t = {ta[0]:.3g} to {ta[-1]:.3g} h but the density "
-                f"t = {t[0]:.3g} to {t[-1]:.3g} h; give the agents file of this solution"
-            )
+    check_density_layout(ds, source)
+    if agents is None:
+        return None
+    tracks = agent_tracks(agents, agents_source)
+    check_agents_over(tracks, ds, agents_source, source)
+    return tracks
 
 
 def _positive_int(name: str, value, low: int) -> int:
@@ -83,46 +86,48 @@ def animation_frames(n_times: int, max_frames: int):
 class _Scene:
     """One figure whose artists are updated to show time level ``k``."""
 
-    def __init__(self, ds, agents, *, max_agents: int, title: str | None, dpi: int):
+    def __init__(self, ds, tracks, *, max_agents: int, title: str | None, dpi: int):
         # lazy: Matplotlib loads only when a figure is drawn
         from matplotlib.collections import LineCollection
         from matplotlib.lines import Line2D
 
         # lazy: the command line imports this module for its choices; NumPy loads on first use
         from adjointdoc.plotting import (
-            DENSITY_LABEL,
             add_colorbar,
+            coordinate_units,
+            density_label,
             draw_region,
             pyplot,
             region_of,
             sqrt_norm,
             sqrt_ticks,
+            unit_text,
         )
 
-        self.ds, self.agents = ds, agents
+        self.ds = ds
         # a fixed layout, no layout engine: an engine would lay the figure out
         # again before every frame the writer grabs
         self.fig = pyplot().figure(figsize=(5.6, 5.0), dpi=dpi)
         self.ax = self.fig.add_axes((0.09, 0.17, 0.7, 0.71))
         cax = self.fig.add_axes((0.86, 0.22, 0.03, 0.58))
-        d = ds.density.values
+        d = self.density = ds.density.transpose("time", "y", "x").values
         self.norm = sqrt_norm(d)
         self.mesh = self.ax.pcolormesh(ds.x.values, ds.y.values, d[0], shading="auto",
                                        cmap="YlGn", norm=self.norm)
-        draw_region(self.ax, region_of(ds))
-        self.ax.set_ylabel("y (km)")
-        add_colorbar(self.fig, self.mesh, self.ax, f"{DENSITY_LABEL}, square-root scale",
+        draw_region(self.ax, region_of(ds), units=coordinate_units(ds))
+        self.ax.set_ylabel(f"y ({unit_text(coordinate_units(ds, 'y'))})")
+        add_colorbar(self.fig, self.mesh, self.ax, f"{density_label(ds)}, square-root scale",
                      extend="max", ticks=sqrt_ticks(self.norm.vmax), cax=cax)
 
         head = title or str(ds.attrs.get("title") or ds.attrs.get("method") or "")
         self.head = textwrap.fill(head, 60)  # the layout is fixed: wrap, do not clip
         self.label = self.ax.set_title("", fontsize=10)
         self.dots = self.tail = None
-        if agents is not None:
-            n = agents.sizes["agent"]
+        if tracks is not None:
+            n = tracks.n_agents
             keep = animation_frames(n, max_agents)  # evenly spread agent indices
-            self.xy = agents.x.values[:, keep], agents.y.values[:, keep]
-            self.ta = agents.time.values
+            self.xy = tracks.x[:, keep], tracks.y[:, keep]
+            self.ta = tracks.time
             self.tail = LineCollection([], colors="tab:blue", linewidths=1.2, alpha=0.6,
                                        zorder=5)
             self.ax.add_collection(self.tail)
@@ -140,7 +145,7 @@ class _Scene:
         import numpy as np
 
         t = float(self.ds.time.values[k])
-        self.mesh.set_array(self.ds.density.values[k].ravel())
+        self.mesh.set_array(self.density[k].ravel())
         self.label.set_text(f"{self.head}\nt = {t:.2f} h" if self.head else f"t = {t:.2f} h")
         if self.dots is not None:
             x, y = self.xy
@@ -187,7 +192,8 @@ def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = FPS,
     ds : xarray.Dataset
         A solution: ``density`` on ``(time, y, x)``.
     agents : xarray.Dataset, optional
-        Agents: ``x``, ``y`` on ``(time, agent)``; each frame shows them at the
+        Agents: ``agent_x``, ``agent_y`` on ``(agent_time, agent)``, simulated on
+        the solution's region over its horizon; each frame shows them at the
         recorded time nearest to the density's, with their last
         :data:`TAIL_HOURS` of track.
     path : path
@@ -224,9 +230,9 @@ def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = FPS,
     max_frames = _positive_int("max_frames", max_frames, 2)
     max_agents = _positive_int("max_agents", max_agents, 1)
     dpi = _positive_int("dpi", dpi, 20)
-    _check_inputs(ds, agents)
+    tracks = _check_inputs(ds, agents)
     writer = _writer(path, fps)
-    scene = _Scene(ds, agents, max_agents=max_agents, title=title, dpi=dpi)
+    scene = _Scene(ds, tracks, max_agents=max_agents, title=title, dpi=dpi)
     try:
         # the writer's own loop: FuncAnimation would draw every frame twice
         with atomic_output(path) as tmp, writer.saving(scene.fig, tmp, dpi):
@@ -251,10 +257,10 @@ def write_still(ds, agents=None, path="swarm.png", *, time: float | None = None,
     # lazy: the command line imports this module for its choices; NumPy loads on first use
     from adjointdoc.plotting import atomic_output
 
-    _check_inputs(ds, agents)
+    tracks = _check_inputs(ds, agents)
     t = ds.time.values
     k = len(t) // 2 if time is None else int(np.argmin(np.abs(t - time)))
-    scene = _Scene(ds, agents, max_agents=_positive_int("max_agents", max_agents, 1),
+    scene = _Scene(ds, tracks, max_agents=_positive_int("max_agents", max_agents, 1),
                    title=title, dpi=_positive_int("dpi", dpi, 20))
     try:
         scene.draw(k)

@@ -6,8 +6,11 @@ optimiser history. Every dimension has a coordinate, and every variable
 ``units`` and ``long_name``. Dict-valued metadata is stored as JSON strings,
 because netCDF rejects dict attributes.
 
-The atomic writers (:mod:`adjointdoc.atomic`) and the check of a loaded
-solution (:mod:`adjointdoc.solution_check`) are re-exported here.
+The atomic writers (:mod:`adjointdoc.atomic`) and the checks of a loaded
+solution or agents file (:mod:`adjointdoc.solution_check`) are re-exported here.
+An agents file holds ``agent_x``, ``agent_y``, ``agent_vx``, ``agent_vy`` on
+``(agent_time, agent)``, so that it merges with the solution it follows
+(``xr.merge([solution, agents])``).
 
 Every file :func:`write_netcdf` writes follows the CF conventions (CF-1.10):
 
@@ -35,7 +38,14 @@ import numpy as np
 from adjointdoc._version import __version__
 from adjointdoc.atomic import atomic_path, atomic_write_text, publish_mode
 from adjointdoc.errors import ValidationError
-from adjointdoc.solution_check import validate_solution
+from adjointdoc.solution_check import (
+    AgentTracks,
+    agent_tracks,
+    check_agents_over,
+    check_density_layout,
+    is_agents_dataset,
+    validate_solution,
+)
 
 __all__ = [
     "solution_dataset",
@@ -48,6 +58,11 @@ __all__ = [
     "jsonable",
     "publish_mode",
     "validate_solution",
+    "check_density_layout",
+    "AgentTracks",
+    "agent_tracks",
+    "check_agents_over",
+    "is_agents_dataset",
 ]
 
 ENGINE = "netcdf4"
@@ -113,6 +128,9 @@ HISTORY_ATTRS = {
         "units": "1", "long_name": "control change per optimiser iteration",
         "comment": "L2(A x [0, T]) norm of u_k - u_(k-1) in the solver's units (km, h), "
                    "dimension km2 h-1/2 as for residual; 0 at iteration 0",
+    },
+    "seconds": {
+        "units": "s", "long_name": "wall time from the start of the solve to this iteration",
     },
 }
 
@@ -208,7 +226,7 @@ def _command_line() -> str:
 
 
 def _default_title(ds, path: Path) -> str:
-    if {"x", "y"} <= set(ds.data_vars) and "agent" in ds.dims:
+    if is_agents_dataset(ds):
         return f"adjointdoc agent trajectories ({ds.sizes['agent']} agents)"
     return f"adjointdoc output {path.stem}"
 

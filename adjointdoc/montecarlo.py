@@ -34,6 +34,7 @@ import numpy as np
 
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.solution_check import agent_tracks
 
 __all__ = [
     "segment_segment_distance",
@@ -205,8 +206,11 @@ def monte_carlo_probability(
     Parameters
     ----------
     agents_ds : xarray.Dataset
-        Output of :func:`adjointdoc.agents.simulate_agents` (dims time, agent;
-        the ``grid`` attribute gives the region the targets start in).
+        Output of :func:`adjointdoc.agents.simulate_agents` (``agent_x``,
+        ``agent_y`` on (agent_time, agent), or ``x``, ``y`` on (time, agent);
+        the ``grid`` attribute gives the region the targets start in), read and
+        checked by :func:`adjointdoc.io.agent_tracks` (positions finite; they may
+        leave the region).
     model : adjointdoc.detection.TargetModel
         Target law, range, gamma and window; ``model.n_agents`` must equal the
         number of agents, so that the macroscopic P_t is comparable.
@@ -232,7 +236,8 @@ def monte_carlo_probability(
     dataset, the start of the density series the agents followed.
     """
 
-    n_agents = agents_ds.sizes["agent"]
+    tracks = agent_tracks(agents_ds, inside=False)
+    n_agents = tracks.n_agents
     if model.n_agents != n_agents:
         raise ValidationError(
             f"model.n_agents={model.n_agents} differs from the {n_agents} agents of the "
@@ -244,10 +249,10 @@ def monte_carlo_probability(
     grid = Grid(g["nx"], g["ny"], g["Lx"], g["Ly"])
     rng = np.random.default_rng(seed)
     targets = model.sample(int(n_targets), rng, region=grid)
-    t = agents_ds.time.values
+    t = tracks.time
     targets = {**targets, "t_start": targets["t_start"] + t[0]}
     p, se, counts = detect_tracks(
-        agents_ds.x.values, agents_ds.y.values, t, targets,
+        tracks.x, tracks.y, t, targets,
         model.window_hours, model.sensor_range_km, int(model.gamma),
     )  # fmt: skip
     out = {"p_hat": p, "stderr": se, "n_targets": int(n_targets), "counts": counts}

@@ -316,8 +316,9 @@ def _heading_map_stage(out: Path, budget: Budget, log) -> dict:
              "variants": {k: d["variants"][k] for k in hm.get("variants", d["variants"])},
              "scenario": {**d["scenario"], **hm.get("scenario", {})}}
     study = Study.from_dict(d, root=HEADING_MAP_STUDY.parent, default_name="heading_map")
+    # paper replaces its own outputs: a quick and a full run share the study's name
     ds = run_study(study, out=out / "heading_map", workers=2, progress=False,
-                   plan=lambda line: log(f"  {line}"))
+                   plan=lambda line: log(f"  {line}"), overwrite=True)
     plot_heading_map(ds, out / "heading_map.png")
     P = ds.P_t
     ratios = {}

@@ -3,15 +3,21 @@
 * :func:`plot_density_panels` — Fig. 1 style: density at chosen times.
 * :func:`plot_sensors_over_density` — Fig. 3 style: agent positions over the PDF.
 * :func:`plot_agent_tracks` — the tracks of an agents file.
+* :func:`plot_study` — P_t of a parameter study against its first swept key.
 * :func:`plot_dataset` — a quick look at any adjointdoc NetCDF file: the
-  density panels of a solution, or the tracks of an agents file.
+  density panels of a solution, the tracks of an agents file, or the lines of
+  a study.
 
 Each ``plot_*`` writes a PNG atomically; the ``*_figure`` function behind it
 returns the matplotlib figure instead.
 
-Every map draws the region's outline, labels its axes in km and has a colour
-bar with units. The animation of a solution with its agents is
-:mod:`adjointdoc.animation`.
+Every map draws the region's outline, labels its axes in the units of the
+file's coordinates (km for the files adjointdoc writes) and has a colour bar with
+the density's units. A density is checked first
+(:func:`adjointdoc.io.check_density_layout`), agent tracks too
+(:func:`adjointdoc.io.agent_tracks`), so a file the figure cannot show is an
+error naming the problem, not a broken or empty figure. The animation of a
+solution with its agents is :mod:`adjointdoc.animation`.
 """
 
 from __future__ import annotations
@@ -24,17 +30,47 @@ from pathlib import Path
 import numpy as np
 
 from adjointdoc.atomic import atomic_path
+from adjointdoc.errors import ValidationError
+from adjointdoc.solution_check import (
+    agent_tracks,
+    check_agents_over,
+    check_density_layout,
+    is_agents_dataset,
+)
 
 __all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_agent_tracks",
            "plot_dataset", "density_panels_figure", "sensors_over_density_figure",
            "agent_tracks_figure", "solution_title", "save_figure", "atomic_output",
-           "draw_region", "region_of", "plot_random_row", "plot_heading_map"]
+           "draw_region", "region_of", "plot_random_row", "plot_heading_map", "plot_study",
+           "study_figure", "is_study_dataset", "density_label", "coordinate_units",
+           "unit_text"]
 
 #: the colour scale of a density map ends at this percentile of the values shown:
 #: optimal densities concentrate into narrow ridges whose few peak cells would
 #: otherwise wash out the rest of the map (the colour bar marks the clipping)
 CLIP_PERCENTILE = 99.5
 DENSITY_LABEL = "density (km$^{-2}$)"
+#: a study figure shows at most this many panels (values of its second dimension)
+MAX_STUDY_PANELS = 6
+
+
+def unit_text(units: str) -> str:
+    """A UDUNITS spelling for a label: ``"km h-1"`` -> ``"km h$^{-1}$"``, ``"1"`` stays."""
+    # lazy: only labels need it
+    import re
+
+    return re.sub(r"([A-Za-z])(-?\d+)\b", r"\1$^{\2}$", str(units))
+
+
+def coordinate_units(ds, name: str = "x") -> str:
+    """The units of a map coordinate (``units`` attribute; km when the file names none)."""
+    return str(ds[name].attrs.get("units", "km")) if name in ds.variables else "km"
+
+
+def density_label(ds) -> str:
+    """``"density (<units>)"`` from the density's ``units`` attribute (km-2 by default)."""
+    units = ds["density"].attrs.get("units", "km-2") if "density" in ds.variables else "km-2"
+    return f"density ({unit_text(units)})"
 
 
 def pyplot():
@@ -99,15 +135,16 @@ def _edges(c: np.ndarray) -> tuple[float, float]:
 
 
 def region_of(ds) -> tuple[float, float, float, float]:
-    """``(x0, x1, y0, y1)`` in km: from a grid's cell centres, or an agents file's ``grid``."""
-    if "grid" in ds.attrs:
-        g = json.loads(ds.attrs["grid"])
-        return 0.0, float(g["Lx"]), 0.0, float(g["Ly"])
+    """``(x0, x1, y0, y1)``: from a grid's cell centres, or an agents file's ``grid`` (km)."""
+    if is_agents_dataset(ds) and "density" not in ds.variables:
+        t = agent_tracks(ds)
+        return 0.0, t.Lx, 0.0, t.Ly
     return (*_edges(ds.x.values), *_edges(ds.y.values))
 
 
-def draw_region(ax, region, *, margin: float = 0.02) -> None:
-    """The region's outline (the zero-flux walls), with a small margin around it."""
+def draw_region(ax, region, *, margin: float = 0.02, units: str = "km") -> None:
+    """The region's outline (the zero-flux walls), with a small margin around it; the
+    x axis labelled in ``units``."""
     # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.patches import Rectangle
 
@@ -118,7 +155,7 @@ def draw_region(ax, region, *, margin: float = 0.02) -> None:
     ax.set_xlim(x0 - mx, x1 + mx)
     ax.set_ylim(y0 - my, y1 + my)
     ax.set_aspect("equal")
-    ax.set_xlabel("x (km)")
+    ax.set_xlabel(f"x ({unit_text(units)})")
 
 
 def add_colorbar(fig, mappable, ax, label, extend="neither", ticks=None, cax=None):
@@ -198,24 +235,25 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
     matplotlib.figure.Figure
     """
     if scale not in ("shared", "per_panel"):
-        raise ValueError(f"scale={scale!r} must be 'shared' or 'per_panel'")
+        raise ValidationError(f"scale={scale!r} must be 'shared' or 'per_panel'")
+    dens = _density(ds)
     fig, axes = _panels(len(times), 3.9)
     x, y = ds.x.values, ds.y.values
-    region = region_of(ds)
+    region, units, label = region_of(ds), coordinate_units(ds), density_label(ds)
     ks = [_nearest(ds, t) for t in times]
-    vmax = float(max(ds.density.values[k].max() for k in ks))
+    vmax = float(max(dens[k].max() for k in ks))
     for ax, k, letter in zip(axes[0], ks, "abcdefgh", strict=False):
-        d = ds.density.values[k]
+        d = dens[k]
         top = vmax if scale == "shared" else _clip(d)
         im = ax.pcolormesh(x, y, d, shading="auto", cmap="viridis", vmin=0, vmax=top)
-        draw_region(ax, region)
-        ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} h")
+        draw_region(ax, region, units=units)
+        ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} {_time_units(ds)}")
         if scale == "per_panel":
-            add_colorbar(fig, im, ax, DENSITY_LABEL if ax is axes[0][-1] else None,
+            add_colorbar(fig, im, ax, label if ax is axes[0][-1] else None,
                       extend="max" if d.max() > top else "neither")
-    axes[0][0].set_ylabel("y (km)")
+    axes[0][0].set_ylabel(f"y ({unit_text(coordinate_units(ds, 'y'))})")
     if scale == "shared":
-        add_colorbar(fig, im, axes[0].tolist(), DENSITY_LABEL)
+        add_colorbar(fig, im, axes[0].tolist(), label)
     if title:
         fig.suptitle(title)
     return fig
@@ -229,6 +267,9 @@ def plot_sensors_over_density(ds, agents, times, path, title: str | None = None)
 def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     """Agent positions (diamonds) over the density at the given times (hours).
 
+    The agents must be on the solution's region and recorded at the times shown
+    (:func:`adjointdoc.io.check_agents_over`).
+
     One colour scale serves every panel, so that the panels compare directly:
     a square-root scale from 0 to the :data:`CLIP_PERCENTILE` of all the
     values shown. The square root keeps the smooth initial density visible next
@@ -237,21 +278,24 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.lines import Line2D
 
+    dens = _density(ds)
+    tracks = agent_tracks(agents)
+    ks = [_nearest(ds, t) for t in times]
+    check_agents_over(tracks, ds, times=ds.time.values[ks])
     fig, axes = _panels(len(times), 4.3)
     x, y = ds.x.values, ds.y.values
     region = region_of(ds)
-    ks = [_nearest(ds, t) for t in times]
-    norm = sqrt_norm(np.stack([ds.density.values[k] for k in ks]))
-    n = agents.sizes["agent"]
+    norm = sqrt_norm(np.stack([dens[k] for k in ks]))
+    n = tracks.n_agents
     for ax, k, letter in zip(axes[0], ks, "abcdefgh", strict=False):
-        im = ax.pcolormesh(x, y, ds.density.values[k], shading="auto", cmap="YlGn", norm=norm)
-        ka = int(np.argmin(np.abs(agents.time.values - ds.time.values[k])))
-        ax.plot(agents.x.values[ka], agents.y.values[ka], "D", ms=4, color="tab:blue",
+        im = ax.pcolormesh(x, y, dens[k], shading="auto", cmap="YlGn", norm=norm)
+        ka = int(np.argmin(np.abs(tracks.time - ds.time.values[k])))
+        ax.plot(tracks.x[ka], tracks.y[ka], "D", ms=4, color="tab:blue",
                 mec="navy", mew=0.5, zorder=6)
         draw_region(ax, region)
         ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} h")
     axes[0][0].set_ylabel("y (km)")
-    add_colorbar(fig, im, axes[0].tolist(), f"{DENSITY_LABEL}, square-root scale",
+    add_colorbar(fig, im, axes[0].tolist(), f"{density_label(ds)}, square-root scale",
               extend="max", ticks=sqrt_ticks(norm.vmax))
     handles = [Line2D([], [], ls="none", marker="D", ms=5, color="tab:blue", mec="navy",
                       mew=0.5, label=f"sensor (AUV) positions, N = {n}"),
@@ -272,10 +316,11 @@ def agent_tracks_figure(ds, title: str | None = None):
     # lazy: Matplotlib loads only when a figure is drawn
     from matplotlib.colors import Normalize
 
+    tracks = agent_tracks(ds)
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.2, 5.2), layout="compressed")
-    x, y = ds.x.values, ds.y.values  # (time, agent)
-    n = x.shape[1]
+    x, y = tracks.x, tracks.y  # (agent_time, agent)
+    n = tracks.n_agents
     # a continuous map: neighbouring indices get neighbouring colours, but no
     # colour repeats, as the 10 colours of the default cycle do beyond 10 agents
     cmap = plt.get_cmap("turbo")
@@ -285,25 +330,129 @@ def agent_tracks_figure(ds, title: str | None = None):
     ax.plot(x[0], y[0], "o", ms=4, mfc="white", mec="black", mew=0.8, ls="none",
             label="start", zorder=6)
     ax.plot(x[-1], y[-1], "X", ms=5, color="black", ls="none", label="end", zorder=6)
-    draw_region(ax, region_of(ds))
+    draw_region(ax, (0.0, tracks.Lx, 0.0, tracks.Ly))
     ax.set_ylabel("y (km)")
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, shrink=0.8, pad=0.02, label="agent index")
     fig.legend(loc="outside lower center", ncol=3, frameon=False)
-    t = ds.time.values
+    t = tracks.time
     case = ds.attrs.get("case")
     ax.set_title(title or f"Tracks of {n} agents, t = {t[0]:.3g} to {t[-1]:.3g} h"
                  + (f" ({case})" if case else ""))
     return fig
 
 
+def is_study_dataset(ds) -> bool:
+    """Whether ``ds`` is a study result (``P_t`` on the swept keys and ``case``)."""
+    return "P_t" in ds.data_vars and "case" in ds["P_t"].dims
+
+
+def plot_study(ds, path, title: str | None = None) -> Path:
+    """Write :func:`study_figure` to the PNG ``path``."""
+    return save_figure(study_figure(ds, title), path)
+
+
+def study_figure(ds, title: str | None = None):
+    """P_t of a study against its first swept key, one line per case (method).
+
+    With a second dimension (another swept key, or ``variant``), one panel per value
+    of it (at most :data:`MAX_STUDY_PANELS`); further dimensions are shown at their
+    first value, which the title names. Text coordinates (variants) are spread evenly
+    along the axis.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A study result (:func:`adjointdoc.studies.run_study`, or its NetCDF file).
+    title : str, optional
+        Default: the study's name.
+    """
+    if not is_study_dataset(ds):
+        raise ValidationError(f"a study figure needs P_t on (..., case); the dataset has "
+                              f"variables {sorted(map(str, ds.data_vars))}")
+    P = ds["P_t"]
+    dims = [d for d in P.dims if d != "case"]
+    cases = [str(c) for c in ds["case"].values]
+    plt = pyplot()
+    xdim = dims[0] if dims else None
+    rest = dims[1:]
+    panels = [{}] if not rest else [{rest[0]: v} for v in
+                                    ds[rest[0]].values[:MAX_STUDY_PANELS]]
+    fixed = {d: ds[d].values[0] for d in rest[1:]}
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.2 * len(panels), 4.0), squeeze=False,
+                             sharey=True, layout="constrained")
+    for ax, sel in zip(axes[0], panels, strict=True):
+        sub = P.sel({**sel, **fixed})
+        if xdim is None:
+            xs, ticks = np.arange(len(cases)), None
+        else:
+            xv = ds[xdim].values
+            numeric = xv.dtype.kind in "fiu"
+            xs = xv if numeric else np.arange(len(xv))
+            ticks = None if numeric else [str(v) for v in xv]
+        for m in cases:
+            line = sub.sel(case=m).values
+            if xdim is None:
+                ax.plot([cases.index(m)], [float(line)], "o", label=m)
+            else:
+                ax.plot(xs, line, "o-", label=m)
+        if ticks is not None:
+            ax.set_xticks(xs, ticks)
+        elif xdim is not None and xs.dtype.kind in "iu" and xs.size <= 12:
+            ax.set_xticks(xs, [str(v) for v in xs])  # counts: ticks at the swept values
+        if xdim is None:
+            ax.set_xticks(xs, cases)
+        units = ds[xdim].attrs.get("units") if xdim else None
+        ax.set_xlabel(f"{xdim} ({unit_text(units)})" if units else (xdim or "case"))
+        ax.set_title(", ".join(f"{k} = {v}" for k, v in sel.items()), fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("P$_t$ (1)")
+    axes[0][-1].legend(fontsize=8, title="case")
+    head = title or f"P$_t$ of study {ds.attrs.get('name', '')}".rstrip()
+    notes = []
+    if fixed:
+        notes.append(", ".join(f"{k} = {v}" for k, v in fixed.items()))
+    if rest and ds.sizes[rest[0]] > MAX_STUDY_PANELS:
+        notes.append(f"first {MAX_STUDY_PANELS} of {ds.sizes[rest[0]]} values of {rest[0]}")
+    fig.suptitle(head + (f" ({'; '.join(notes)})" if notes else ""))
+    return fig
+
+
 def plot_dataset(ds, path) -> Path:
-    """Quick look: density panels for a solution file, tracks for an agents file."""
+    """Quick look: density panels for a solution file, tracks for an agents file, the
+    lines of a study file.
+
+    Raises
+    ------
+    ValidationError
+        If ``ds`` is none of these, or holds a density or tracks the figure cannot
+        show (see :func:`adjointdoc.io.check_density_layout` and
+        :func:`adjointdoc.io.agent_tracks`).
+    """
     if "density" in ds.variables:
+        check_density_layout(ds)
         t = ds.time.values
         times = [t[0], t[len(t) // 2], t[-1]]
         return plot_density_panels(ds, times, path, title=solution_title(ds), scale="per_panel")
-    return plot_agent_tracks(ds, path)
+    if is_agents_dataset(ds):
+        return plot_agent_tracks(ds, path)
+    if is_study_dataset(ds):
+        return plot_study(ds, path)
+    raise ValidationError(
+        f"the dataset holds neither a density (solution file), agent tracks nor a study's "
+        f"P_t (variables found: {sorted(map(str, ds.data_vars))}); give a file written by "
+        f"adjointdoc"
+    )
+
+
+def _density(ds) -> np.ndarray:
+    """The checked density of ``ds`` as a (time, y, x) array."""
+    check_density_layout(ds)
+    return ds["density"].transpose("time", "y", "x").values
+
+
+def _time_units(ds) -> str:
+    return str(ds["time"].attrs.get("units", "h"))
 
 
 def plot_random_row(rows, path, *, seeded: float | None = None, uniform: float | None = None,

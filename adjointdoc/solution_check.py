@@ -1,20 +1,51 @@
-"""Checks of a loaded solution file before its density is evaluated.
+"""Checks of loaded files: solutions before their density is evaluated or drawn, and
+agents files before their tracks are drawn or scored.
 
 :func:`validate_solution` checks a stored solution as strictly as the API
-checks an initial density, and returns the sizes the resource estimate of
-``adjointdoc evaluate`` needs. :mod:`adjointdoc.io` re-exports it.
+checks an initial density, target model included, and returns the sizes the
+resource estimate of ``adjointdoc evaluate`` needs; :func:`check_density_layout`
+is the part every reader of a density needs (``plot``, ``animate``).
+:func:`agent_tracks` reads and checks the tracks of an agents file and
+:func:`check_agents_over` that they belong to the solution they are drawn over.
+:mod:`adjointdoc.io` re-exports them.
+
+An agents file (:func:`adjointdoc.agents.simulate_agents`) holds ``agent_x``,
+``agent_y`` (km) and ``agent_vx``, ``agent_vy`` (km h-1) on ``(agent_time,
+agent)``: names of their own, so that ``xr.merge([solution, agents])`` keeps the
+solution's ``x``, ``y`` and ``time`` apart from the agents'. Agents files with
+``x``, ``y`` on ``(time, agent)`` are read too.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 import numpy as np
 
-from adjointdoc.errors import AdjointdocError, ConfigError, ShapeError, ValidationError
+from adjointdoc.errors import (
+    AdjointdocError,
+    ConfigError,
+    ShapeError,
+    ValidationError,
+)
 from adjointdoc.scenario import Scenario
 
-__all__ = ["validate_solution"]
+__all__ = ["validate_solution", "check_density_layout", "AgentTracks", "agent_tracks",
+           "check_agents_over", "is_agents_dataset", "AGENT_X", "AGENT_Y", "AGENT_VX",
+           "AGENT_VY", "AGENT_TIME", "AGENT_DIM", "MODEL_RTOL", "MODEL_LAYOUT",
+           "stored_model"]
+
+#: the variables and dimensions of an agents file
+AGENT_X, AGENT_Y, AGENT_VX, AGENT_VY = "agent_x", "agent_y", "agent_vx", "agent_vy"
+AGENT_TIME, AGENT_DIM = "agent_time", "agent"
+#: the other layout an agents file may have: (x, y, time), read as well
+_LEGACY_AGENTS = ("x", "y", "time")
+
+#: a stored target model and the one its scenario gives are computed by the same code
+#: from the same seed, so they agree to round-off: beyond this relative difference
+#: (of the variable's largest value) the file was edited or mixed from two runs
+MODEL_RTOL = 1e-9
 
 
 #: attributes of a solution file and the type each must have
@@ -55,10 +86,12 @@ def _attr_types(attrs: dict, where: str) -> None:
                 f"{where}: attribute {name}={_plain(v)!r} has type {type(v).__name__}; expected "
                 f"a finite number (the file was not written by adjointdoc, or was edited)"
             )
-    form = attrs.get("detection_form")
-    if form is not None and not isinstance(form, str):
-        raise ConfigError(f"{where}: attribute detection_form={form!r} must be a string "
-                          f"('poisson' or 'binomial')")
+    for name, allowed in (("detection_form", "'poisson' or 'binomial'"),
+                          ("coverage_model", "'distinct' or 'piece_sum'")):
+        v = attrs.get(name)
+        if v is not None and not isinstance(v, str):
+            raise ConfigError(f"{where}: attribute {name}={_plain(v)!r} must be a string "
+                              f"({allowed})")
 
 
 def _json_attr(attrs: dict, name: str, where: str):
@@ -75,17 +108,11 @@ def _json_attr(attrs: dict, name: str, where: str):
     return value
 
 
-def _file_grid(ds, where: str) -> tuple[int, int, float, float]:
-    """(nx, ny, Lx, Ly) from the scenario, the problem or the coordinates, each checked."""
-    for name in ("x", "y"):
-        if name not in ds.coords or ds[name].ndim != 1 or ds[name].dtype.kind not in "fiu":
-            raise ShapeError(f"{where}: density needs a numeric 1-d coordinate {name!r} (cell "
-                             f"centres, km); give a file written by adjointdoc")
-        c = ds[name].values
-        if c.size < 2 or not np.all(np.isfinite(c)):
-            raise ShapeError(f"{where}: coordinate {name} must hold at least 2 finite cell "
-                             f"centres")
+def _file_grid(ds, where: str) -> tuple[tuple[int, int, float, float], Scenario | None]:
+    """((nx, ny, Lx, Ly), scenario) from the scenario, the problem or the coordinates,
+    each checked; the scenario is None when the file has none."""
     nx, ny = ds.sizes["x"], ds.sizes["y"]
+    sc = None
     scenario = _json_attr(ds.attrs, "scenario", where)
     problem = _json_attr(ds.attrs, "problem", where)
     if scenario is not None:
@@ -94,8 +121,8 @@ def _file_grid(ds, where: str) -> tuple[int, int, float, float]:
         except AdjointdocError as e:
             raise ConfigError(f"{where}: its scenario attribute is not valid: {e}") from None
         grid, origin = (sc.nx, sc.ny, sc.Lx, sc.Ly), "its scenario"
-        for name in _MODEL_ATTRS + ("kernel_supersample", "detection_form", "interval_hours",
-                                    "n_intervals"):
+        for name in _MODEL_ATTRS + ("kernel_supersample", "detection_form", "coverage_model",
+                                    "interval_hours", "n_intervals"):
             if name in ds.attrs and ds.attrs[name] != getattr(sc, name):
                 raise ConfigError(
                     f"{where}: attribute {name}={_plain(ds.attrs[name])!r} disagrees with its "
@@ -112,7 +139,8 @@ def _file_grid(ds, where: str) -> tuple[int, int, float, float]:
         Ly = float(ds.attrs.get("Ly", ny * dy))
         grid, origin = (nx, ny, Lx, Ly), "the cell-centred grid of its coordinates"
     gnx, gny, Lx, Ly = grid
-    if not all(isinstance(v, int | float) and np.isfinite(v) and v > 0 for v in grid):
+    if not all(isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+               and v > 0 for v in grid):
         raise ConfigError(f"{where}: the grid of {origin} is not valid: {grid}")
     for name, n, L in (("x", gnx, Lx), ("y", gny, Ly)):
         c = ds[name].values.astype(float)
@@ -124,7 +152,93 @@ def _file_grid(ds, where: str) -> tuple[int, int, float, float]:
                 f"{want[0]:.6g} .. {want[-1]:.6g} km); the file was edited or mixed from two "
                 f"runs"
             )
-    return int(gnx), int(gny), float(Lx), float(Ly)
+    return (int(gnx), int(gny), float(Lx), float(Ly)), sc
+
+
+def check_density_layout(ds, source: str = "the dataset") -> None:
+    """The density of a loaded file is one a reader can use: on (time, y, x), real and
+    finite, with increasing numeric coordinates.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+    source : str
+        The file name, for the messages.
+
+    Raises
+    ------
+    ShapeError
+        A missing density, other dimensions than (time, y, x), a dtype that is not
+        real, or coordinates ``x``, ``y``, ``time`` that are missing, not numeric
+        1-d, not finite or not increasing.
+    ValidationError
+        NaN or inf values in the density.
+    """
+    where = str(source)
+    if "density" not in ds.variables:
+        raise ShapeError(f"{where}: dataset has no 'density' variable on (time, y, x)")
+    dens = ds["density"]
+    if set(dens.dims) != {"time", "y", "x"} or dens.ndim != 3:
+        extra = [d for d in dens.dims if d not in ("time", "y", "x")]
+        hint = (f"select one value of {extra} first, e.g. ds.isel({extra[0]}=0)" if extra else
+                "a missing time dimension means this is not a solution file")
+        raise ShapeError(f"{where}: density has dimensions {tuple(dens.dims)}; a solution "
+                         f"density lies on (time, y, x) ({hint})")
+    if dens.dtype.kind not in "fiu":
+        raise ShapeError(f"{where}: density has dtype {dens.dtype}; expected real numbers")
+    for name, least, what in (("x", 2, "cell centres"), ("y", 2, "cell centres"),
+                              ("time", 1, "times")):
+        if name not in ds.coords or ds[name].ndim != 1 or ds[name].dtype.kind not in "fiu":
+            raise ShapeError(f"{where}: density needs a numeric 1-d coordinate {name!r} "
+                             f"({what}); give a file written by adjointdoc")
+        c = ds[name].values
+        if c.size < least or not np.all(np.isfinite(c)) or np.any(np.diff(c) <= 0):
+            raise ShapeError(f"{where}: coordinate {name} must hold at least {least} finite, "
+                             f"increasing {what} (found {c.size} values)")
+    phi = dens.transpose("time", "y", "x").values
+    bad = int(np.sum(~np.isfinite(phi)))
+    if bad:
+        k = int(np.argwhere(~np.isfinite(phi))[0][0])
+        raise ValidationError(f"{where}: density has {bad} NaN or inf values (first at time "
+                              f"level {k}); a density must be finite everywhere")
+
+
+def _stored(ds, name: str, dims: tuple[str, ...], where: str) -> np.ndarray:
+    var = ds[name]
+    if set(var.dims) != set(dims) or var.ndim != len(dims):
+        raise ShapeError(f"{where}: variable {name} has dimensions {tuple(var.dims)}; the "
+                         f"target model stores it on {dims}")
+    return var.transpose(*dims).values.astype(float)
+
+
+#: the target-model variables and their dimensions
+MODEL_LAYOUT = (("window_start", ("window_start",)), ("heading", ("heading",)),
+                ("heading_pdf", ("window_start", "heading")), ("speed", ("speed",)),
+                ("speed_weight", ("speed",)))
+
+
+def stored_model(ds, source: str = "the dataset") -> dict[str, np.ndarray]:
+    """The target-model variables of a solution, each on its dimensions (float arrays)."""
+    return {name: _stored(ds, name, dims, str(source)) for name, dims in MODEL_LAYOUT}
+
+
+def _check_own_model(ds, where: str) -> None:
+    """A stored model without a scenario: one its own attributes allow."""
+    stored = stored_model(ds, where)
+    a = ds.attrs
+    vmin, vmax = float(a["speed_min_kmh"]), float(a["speed_max_kmh"])
+    v = stored["speed"]
+    slack = MODEL_RTOL * max(abs(vmax), 1.0)
+    if v.size and (v.min() < vmin - slack or v.max() > vmax + slack):
+        raise ConfigError(
+            f"{where}: variable speed holds nodes {v.min():.6g} .. {v.max():.6g} km h-1 "
+            f"outside the speed range speed_min_kmh={vmin:g} .. speed_max_kmh={vmax:g} of "
+            f"its attributes; the nodes discretise that range, so the file was edited"
+        )
+    for name in ("heading_pdf", "speed_weight"):
+        if stored[name].size and stored[name].min() < 0:
+            raise ConfigError(f"{where}: variable {name} has negative values (min "
+                              f"{stored[name].min():.3g}); a law's weights are >= 0")
 
 
 def validate_solution(ds, source: str = "the dataset", *, rtol: float = 1e-8) -> dict:
@@ -163,14 +277,8 @@ def validate_solution(ds, source: str = "the dataset", *, rtol: float = 1e-8) ->
     where = str(source)
     if "density" not in ds.variables:
         raise ConfigError(f"{where}: dataset has no 'density' variable on (time, y, x)")
+    check_density_layout(ds, where)
     dens = ds["density"]
-    if set(dens.dims) != {"time", "y", "x"}:
-        raise ShapeError(
-            f"{where}: density has dimensions {tuple(dens.dims)}; a solution density lies on "
-            f"(time, y, x) (a missing time dimension means this is not a solution file)"
-        )
-    if dens.dtype.kind not in "fiu":
-        raise ShapeError(f"{where}: density has dtype {dens.dtype}; expected real numbers")
     missing = [v for v in _MODEL_VARS if v not in ds.variables]
     missing += [a for a in _MODEL_ATTRS if a not in ds.attrs]
     if missing:
@@ -183,13 +291,10 @@ def validate_solution(ds, source: str = "the dataset", *, rtol: float = 1e-8) ->
         a = ds[name].values
         if a.dtype.kind not in "fiu" or not np.all(np.isfinite(a)):
             raise ConfigError(f"{where}: variable {name} must hold finite numbers")
-    nx, ny, Lx, Ly = _file_grid(ds, where)
+    (nx, ny, Lx, Ly), sc = _file_grid(ds, where)
+    if sc is None:  # with a scenario: adjointdoc.detection.check_target_model
+        _check_own_model(ds, where)
     phi = dens.transpose("time", "y", "x").values
-    bad = int(np.sum(~np.isfinite(phi)))
-    if bad:
-        k = int(np.argwhere(~np.isfinite(phi))[0][0])
-        raise ValidationError(f"{where}: density has {bad} NaN or inf values (first at time "
-                              f"level {k}); a density must be finite everywhere")
     if phi.size and phi.min() < 0:
         k = int(np.argmin(phi.min(axis=(1, 2))))
         raise ValidationError(f"{where}: density has negative values (min {phi.min():.3g} at "
@@ -224,3 +329,191 @@ def validate_solution(ds, source: str = "the dataset", *, rtol: float = 1e-8) ->
             "kernel_supersample": int(a.get("kernel_supersample", 6)), "gamma": int(a["gamma"]),
             "sensor_range_km": float(a["sensor_range_km"]),
             "speed_max_kmh": float(a["speed_max_kmh"])}
+
+
+# ----------------------------------------------------------------- agents files
+@dataclass(frozen=True, eq=False)
+class AgentTracks:
+    """The checked tracks of an agents file.
+
+    Attributes
+    ----------
+    time : ndarray, shape (n_records,)
+        Recording times, h, increasing.
+    x, y : ndarray, shape (n_records, n_agents)
+        Positions, km, finite and inside the region.
+    Lx, Ly : float
+        The region ``[0, Lx] x [0, Ly]`` km of the file's ``grid`` attribute.
+    """
+
+    time: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    Lx: float
+    Ly: float
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.x.shape[1])
+
+
+def _agent_names(ds) -> tuple[str, str, str] | None:
+    """The (x, y, time) names of an agents dataset, in either layout; None if it is none."""
+    for names in ((AGENT_X, AGENT_Y, AGENT_TIME), _LEGACY_AGENTS):
+        x, y, t = names
+        if x in ds.data_vars and y in ds.data_vars and AGENT_DIM in ds[x].dims:
+            return names
+    return None
+
+
+def is_agents_dataset(ds) -> bool:
+    """Whether ``ds`` holds agent tracks (``agent_x``, ``agent_y`` on ``(agent_time,
+    agent)``, or ``x``, ``y`` on ``(time, agent)``)."""
+    return _agent_names(ds) is not None
+
+
+def agent_tracks(ds, source: str = "the agents dataset", *, inside: bool = True,
+                 tolerance: float = 1e-6) -> AgentTracks:
+    """Read the tracks of an agents dataset and check them.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Written by :func:`adjointdoc.agents.simulate_agents` (either layout).
+    source : str
+        The file name, for the messages.
+    inside : bool
+        Check that every position lies in the region (a map of them would show
+        nothing otherwise); the Monte Carlo counts detections wherever the tracks go.
+    tolerance : float
+        How far outside the region a position may lie, as a fraction of the region's
+        larger side (the simulation clamps positions to the walls exactly).
+
+    Returns
+    -------
+    AgentTracks
+
+    Raises
+    ------
+    ShapeError
+        No agent tracks, tracks on other dimensions, no agent or no recorded time,
+        or a time axis that is not finite and increasing.
+    ConfigError
+        A missing or unreadable ``grid`` attribute (the region).
+    ValidationError
+        NaN or inf positions, or (``inside``) positions outside the region.
+    """
+    where = str(source)
+    names = _agent_names(ds)
+    if names is None:
+        raise ShapeError(
+            f"{where}: holds no agent tracks ({AGENT_X}, {AGENT_Y} on ({AGENT_TIME}, "
+            f"{AGENT_DIM})); variables found: {sorted(map(str, ds.data_vars))}; give an "
+            f"agents file written by adjointdoc (simulate_agents)"
+        )
+    xn, yn, tn = names
+    for name in (xn, yn):
+        if ds[name].dims != (tn, AGENT_DIM) or ds[name].dtype.kind not in "fiu":
+            raise ShapeError(f"{where}: {name} has dimensions {tuple(ds[name].dims)} and dtype "
+                             f"{ds[name].dtype}; agent positions are real numbers on ({tn}, "
+                             f"{AGENT_DIM})")
+    n_rec, n = ds.sizes[tn], ds.sizes[AGENT_DIM]
+    if n == 0 or n_rec == 0:
+        raise ShapeError(
+            f"{where}: holds {n} agents and {n_rec} recorded times; an agents file needs at "
+            f"least one agent at one time (simulate_agents(..., n_agents >= 1))"
+        )
+    t = ds[tn].values if tn in ds.coords else None
+    if t is None or t.ndim != 1 or t.dtype.kind not in "fiu" or not np.all(np.isfinite(t)) \
+            or np.any(np.diff(t) <= 0):
+        raise ShapeError(f"{where}: the coordinate {tn} must hold increasing finite hours")
+    try:
+        grid = json.loads(ds.attrs["grid"])
+        Lx, Ly = float(grid["Lx"]), float(grid["Ly"])
+    except (KeyError, TypeError, ValueError):
+        raise ConfigError(
+            f"{where}: the attribute grid (a JSON object with the region's Lx and Ly, km) is "
+            f"missing or unreadable; give an agents file written by adjointdoc"
+        ) from None
+    if not (np.isfinite(Lx) and np.isfinite(Ly) and Lx > 0 and Ly > 0):
+        raise ConfigError(f"{where}: the attribute grid has the region {Lx!r} x {Ly!r} km; "
+                          f"its sides must be positive and finite")
+    x = ds[xn].values.astype(float)
+    y = ds[yn].values.astype(float)
+    bad = ~(np.isfinite(x) & np.isfinite(y))
+    if bad.any():
+        k, i = (int(v) for v in np.argwhere(bad)[0])
+        n_bad = int(bad.sum())
+        raise ValidationError(
+            f"{where}: {n_bad} agent position{'s are' if n_bad > 1 else ' is'} NaN or inf "
+            f"(first: agent {i} at t = {t[k]:.4g} h); positions must be finite km"
+        )
+    slack = tolerance * max(Lx, Ly)
+    out = (x < -slack) | (x > Lx + slack) | (y < -slack) | (y > Ly + slack)
+    if inside and out.any():
+        k, i = (int(v) for v in np.argwhere(out)[0])
+        n_out = int(out.any(axis=0).sum())
+        raise ValidationError(
+            f"{where}: {n_out} of {n} agents leave the region [0, {Lx:g}] x [0, {Ly:g}] km of "
+            f"its grid attribute (agent {i} at t = {t[k]:.4g} h is at ({x[k, i]:.4g}, "
+            f"{y[k, i]:.4g}) km; allowed: {slack:.2g} km outside); the positions belong to "
+            f"another region or are not in km: give the agents file of this region"
+        )
+    return AgentTracks(time=t.astype(float), x=x, y=y, Lx=Lx, Ly=Ly)
+
+
+def check_agents_over(tracks: AgentTracks, ds, source: str = "the agents dataset",
+                      solution: str = "the solution", *, times=None, rtol: float = 1e-6
+                      ) -> None:
+    """The agents of ``tracks`` belong to the solution ``ds`` they are drawn over.
+
+    Parameters
+    ----------
+    tracks : AgentTracks
+        From :func:`agent_tracks`.
+    ds : xarray.Dataset
+        A solution whose density passed :func:`check_density_layout`.
+    source, solution : str
+        The two file names, for the messages.
+    times : sequence of float, optional
+        The times (h) at which the agents are shown; default the whole horizon of
+        ``ds``, from its first time to its last.
+    rtol : float
+        Allowed difference of the region's sides, relative to the larger side.
+
+    Raises
+    ------
+    ValidationError
+        If the agents' region is not the solution's, or their recording times do
+        not cover the times shown: the whole horizon (its first time, and its last
+        up to one recording interval), or each of ``times`` up to one recording
+        interval.
+    """
+    x, y, t = ds["x"].values, ds["y"].values, ds["time"].values
+    hx, hy = float(x[1] - x[0]), float(y[1] - y[0])
+    x0, x1, y0, y1 = x[0] - hx / 2, x[-1] + hx / 2, y[0] - hy / 2, y[-1] + hy / 2
+    tol = rtol * max(tracks.Lx, tracks.Ly, x1 - x0, y1 - y0)
+    if max(abs(x0), abs(y0), abs(x1 - tracks.Lx), abs(y1 - tracks.Ly)) > tol:
+        # the cell edges carry round-off: show them to the tolerance
+        x0, x1, y0, y1 = (round(v / tol) * tol + 0.0 for v in (x0, x1, y0, y1))
+        raise ValidationError(
+            f"{source}: the agents were simulated on the region [0, {tracks.Lx:g}] x "
+            f"[0, {tracks.Ly:g}] km, but {solution} covers [{x0:g}, {x1:g}] x [{y0:g}, "
+            f"{y1:g}] km; give the agents file of this solution"
+        )
+    ta = tracks.time
+    step = float(np.max(np.diff(ta))) if ta.size > 1 else 0.0
+    eps = rtol * max(1.0, float(t[-1] - t[0]))
+    if times is None:
+        ok = abs(ta[0] - t[0]) <= eps and t[-1] - step - eps <= ta[-1] <= t[-1] + eps
+        shown = f"t = {t[0]:.4g} to {t[-1]:.4g} h"
+    else:
+        shown = np.asarray(times, dtype=float)
+        ok = bool(np.all((shown >= ta[0] - step - eps) & (shown <= ta[-1] + step + eps)))
+        shown = f"t = {', '.join(f'{v:.4g}' for v in shown)} h"
+    if not ok:
+        raise ValidationError(
+            f"{source}: the agents cover t = {ta[0]:.4g} to {ta[-1]:.4g} h but the density of "
+            f"{solution} is shown at {shown}; give the agents file of this solution "
+            f"(simulated over its horizon)"
+        )

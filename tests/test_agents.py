@@ -118,8 +118,8 @@ def test_agents_never_enter_obstacles():
         PHI, np.array([0.0, 3.0]), GRID, 150, CTRL, initial="random", seed=4,
         obstacles=obstacles,
     )  # fmt: skip
-    x = ds.x.values.ravel()
-    y = ds.y.values.ravel()
+    x = ds.agent_x.values.ravel()
+    y = ds.agent_y.values.ravel()
     dist = obstacle_distance(x, y, obstacles)
     assert dist.min() > 0.0
     # the pull towards the disc is real: agents crowd its rim
@@ -139,7 +139,7 @@ def test_obstacle_known_from_gates_the_repulsion():
         ds = simulate_agents(
             phi, t, g, 20, CTRL, initial="random", seed=1, obstacles=[disc], record_every=10
         )
-        d = obstacle_distance(ds.x.values[-1], ds.y.values[-1], [disc])[0]
+        d = obstacle_distance(ds.agent_x.values[-1], ds.agent_y.values[-1], [disc])[0]
         dist[label] = (d, ds.attrs["guard_projections"])
     assert dist["known"][1] == 0 and dist["known"][0].min() > 0.3
     assert dist["unknown"][1] > 0
@@ -161,7 +161,7 @@ def test_crowded_minimum_distance_and_speed_bound():
     ds = simulate_agents(
         phi, np.array([0.0, 2.0]), g, 196, ctrl, vp, initial=pos, record_every=1
     )
-    x, y = ds.x.values, ds.y.values
+    x, y = ds.agent_x.values, ds.agent_y.values
     dmin = np.inf
     for k in range(x.shape[0]):
         d = np.hypot(x[k][:, None] - x[k][None, :], y[k][:, None] - y[k][None, :])
@@ -171,7 +171,7 @@ def test_crowded_minimum_distance_and_speed_bound():
     assert ds.attrs["min_neighbour_distance_km"] > ctrl.repulsion_length_km
     # the crowd was compressed: the agents are closer than their starting lattice
     assert dmin < 0.6
-    speed = np.hypot(ds.vx.values, ds.vy.values)
+    speed = np.hypot(ds.agent_vx.values, ds.agent_vy.values)
     assert speed.max() <= vp.u_max_kmh
     assert ds.attrs["max_water_speed_kmh"] <= vp.u_max_kmh
     # agents did reach full speed, so the bound was exercised
@@ -187,9 +187,10 @@ def test_time_varying_drift_with_static_target():
         PHI, np.array([0.0, 1.0, 2.0]), GRID, 30, CTRL, initial="sample", seed=5, drift=w,
         record_every=1,
     )  # fmt: skip
-    ux = (np.diff(ds.x.values, axis=0) / ds.attrs["sensor_step_hours"] - ds.vx.values[1:])
+    ux = (np.diff(ds.agent_x.values, axis=0) / ds.attrs["sensor_step_hours"]
+          - ds.agent_vx.values[1:])
     # ground minus water velocity is the drift, where no wall clamps the step
-    inside = (ds.x.values[1:] > 0.5) & (ds.x.values[1:] < GRID.Lx - 0.5)
+    inside = (ds.agent_x.values[1:] > 0.5) & (ds.agent_x.values[1:] < GRID.Lx - 0.5)
     first = np.arange(ux.shape[0]) < 360
     np.testing.assert_allclose(ux[first[:, None] & inside], 2.0, atol=1e-9)
     np.testing.assert_allclose(ux[~first[:, None] & inside], -2.0, atol=1e-9)
@@ -203,9 +204,9 @@ def test_speed_bound_with_drift():
         PHI, np.array([0.0, 2.0]), GRID, 100, CTRL, vp, initial="random", seed=2, drift=w,
         record_every=1,
     )  # fmt: skip
-    assert np.hypot(ds.vx, ds.vy).max() <= vp.u_max_kmh
+    assert np.hypot(ds.agent_vx, ds.agent_vy).max() <= vp.u_max_kmh
     # ground speed exceeds the water speed bound somewhere: the drift is felt
-    gx = np.diff(ds.x.values, axis=0) / ds.attrs["sensor_step_hours"]
+    gx = np.diff(ds.agent_x.values, axis=0) / ds.attrs["sensor_step_hours"]
     assert np.max(gx) > vp.u_max_kmh
 
 
@@ -215,9 +216,10 @@ def _final_error(n, seed, hours=6.0):
         PHI, np.array([0.0, hours]), GRID, n, CTRL, initial="random", seed=seed,
         record_every=180,
     )  # fmt: skip
-    frames = range(ds.sizes["time"])
+    frames = range(ds.sizes["agent_time"])
     return np.array(
-        [l1_tracking_error(ds.x[k].values, ds.y[k].values, PHI, GRID, 5) for k in frames]
+        [l1_tracking_error(ds.agent_x[k].values, ds.agent_y[k].values, PHI, GRID, 5)
+         for k in frames]
     )
 
 
@@ -241,9 +243,9 @@ def test_sample_initialisation_starts_close():
     ds = simulate_agents(
         PHI, np.array([0.0, 0.5]), GRID, 800, CTRL, initial="sample", seed=0, record_every=90
     )
-    e0 = l1_tracking_error(ds.x[0].values, ds.y[0].values, PHI, GRID, 5)
+    e0 = l1_tracking_error(ds.agent_x[0].values, ds.agent_y[0].values, PHI, GRID, 5)
     assert e0 < 0.25  # iid from phi: ~0.17 expected
-    assert l1_tracking_error(ds.x[-1].values, ds.y[-1].values, PHI, GRID, 5) < e0 + 0.05
+    assert l1_tracking_error(ds.agent_x[-1].values, ds.agent_y[-1].values, PHI, GRID, 5) < e0 + 0.05
 
 
 def test_time_varying_target_is_followed():
@@ -254,8 +256,8 @@ def test_time_varying_target_is_followed():
         series, np.array([0.0, 3.0, 8.0]), GRID, 200, CTRL, initial="sample", seed=1,
         record_every=180,
     )  # fmt: skip
-    e = l1_tracking_error(ds.x[-1].values, ds.y[-1].values, phi1, GRID, 5)
-    e_old = l1_tracking_error(ds.x[-1].values, ds.y[-1].values, PHI, GRID, 5)
+    e = l1_tracking_error(ds.agent_x[-1].values, ds.agent_y[-1].values, phi1, GRID, 5)
+    e_old = l1_tracking_error(ds.agent_x[-1].values, ds.agent_y[-1].values, PHI, GRID, 5)
     assert e < 0.3 < e_old
 
 
@@ -272,9 +274,9 @@ def test_agent_kde_mass_and_centre():
 # ------------------------------------------------------------------ dataset
 def test_dataset_round_trip(tmp_path):
     ds = simulate_agents(PHI, np.array([0.0, 0.25]), GRID, 20, CTRL, seed=0, record_every=9)
-    assert ds.x.dims == ("time", "agent")
-    assert ds.sizes["time"] == 11
-    assert ds.time.attrs["units"] == "h"
+    assert ds.agent_x.dims == ("agent_time", "agent")
+    assert ds.sizes["agent_time"] == 11
+    assert ds.agent_time.attrs["units"] == "h"
     assert json.loads(ds.attrs["controller"])["kde_bandwidth_km"] == 2.0
     assert json.loads(ds.attrs["vehicle"])["u_max_kmh"] == 5.4
     path = tmp_path / "agents.nc"
@@ -336,12 +338,12 @@ def test_feedforward_agents_fly_the_flow_of_the_density():
     assert ff.attrs["controller_mode"] == "feedforward"
     # the swarm's mean angle about the centre advances at the rotation rate omega
     cx, cy = GRID.centre
-    ang = np.unwrap(np.arctan2(ff.y.mean("agent") - cy, ff.x.mean("agent") - cx))
-    rate = np.polyfit(ff.time.values, ang, 1)[0]
+    ang = np.unwrap(np.arctan2(ff.agent_y.mean("agent") - cy, ff.agent_x.mean("agent") - cx))
+    rate = np.polyfit(ff.agent_time.values, ang, 1)[0]
     assert rate == pytest.approx(omega, rel=0.05)
     # and the agents stay distributed as the transported density at every hour
-    errs = {m: [l1_tracking_error(r.x.sel(time=t, method="nearest").values,
-                                  r.y.sel(time=t, method="nearest").values,
+    errs = {m: [l1_tracking_error(r.agent_x.sel(agent_time=t, method="nearest").values,
+                                  r.agent_y.sel(agent_time=t, method="nearest").values,
                                   phi[int(round(t * 6))], GRID, 5) for t in (1.0, 2.0, 3.0, 4.0)]
             for m, r in runs.items()}
     # 400 iid samples from the blob give ~0.25 here
@@ -364,7 +366,7 @@ def test_feedforward_respects_obstacles_and_the_vehicle_speed():
             ds = simulate_agents(phi, p.times, GRID, 200, ctrl,
                                  VehicleParams(u_max_kmh=p.speed_bound), seed=1,
                                  record_every=1, control=u, obstacles=[rock])
-        d = obstacle_distance(ds.x.values.ravel(), ds.y.values.ravel(), [rock])
+        d = obstacle_distance(ds.agent_x.values.ravel(), ds.agent_y.values.ravel(), [rock])
         assert d.min() >= 0.0  # the hard guard, whatever the controller does
         guards[rule] = ds.attrs["guard_projections"]
     # the rule steers the agents around the rock: the guard never has to act, while
@@ -427,7 +429,7 @@ def test_stratified_sample_puts_n_mass_agents_on_every_stretch_of_the_curve():
     def iid(seed):
         ds = simulate_agents(PHI, np.array([0.0, 1 / 360]), GRID, n, seed=seed,
                              initial="sample")
-        return np.stack([ds.x.values[0], ds.y.values[0]], axis=1)
+        return np.stack([ds.agent_x.values[0], ds.agent_y.values[0]], axis=1)
 
     e_strat = np.mean([error(stratified_sample(PHI, n, GRID, np.random.default_rng(s)))
                        for s in range(10)])

@@ -109,7 +109,7 @@ def test_bad_arguments(case, tmp_path, kwargs, err, match):
 
 def test_agents_of_another_horizon(case, tmp_path):
     ds, agents = case
-    late = agents.assign_coords(time=agents.time + 10.0)
+    late = agents.assign_coords(agent_time=agents.agent_time + 10.0)
     with pytest.raises(ValidationError, match=r"agents cover t = 10 to 13 h but the density"):
         write_animation(ds, late, tmp_path / "s.gif")
     with pytest.raises(ValidationError, match=r"needs a solution dataset with 'density'"):
@@ -128,4 +128,4 @@ def test_cli_animate(case, tmp_path):
     res = cli("animate", tmp_path / "sol.nc", "-o", tmp_path / "x.avi")
     assert_clean_error(res, "animate", "has the suffix '.avi'")
     res = cli("animate", tmp_path / "sol.nc", "--agents", tmp_path / "sol.nc")
-    assert_clean_error(res, "animate", "the agents dataset lacks ['x', 'y']")
+    assert_clean_error(res, "animate", "sol.nc: holds no agent tracks (agent_x, agent_y")

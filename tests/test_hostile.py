@@ -1,4 +1,4 @@
-"""Hostile input, round two: resource guards, values that used to crash later, loaded
+"""Hostile input: resource guards, values that used to crash later, loaded
 solutions, output paths and arguments, colliding runs, file modes and API corners.
 
 The rows here are rows of the bad-input table in ``docs/robustness.md`` too
@@ -176,7 +176,7 @@ def _terminal_target(target):
 
 
 @pytest.mark.parametrize(("make", "exc", "match"), [pytest.param(*r[1:], id=r[0]) for r in ROWS])
-def test_bad_input_round_two(tmp_path, make, exc, match):
+def test_bad_input_hostile(tmp_path, make, exc, match):
     from adjointdoc.errors import AdjointdocError
 
     with pytest.raises(exc, match=match) as info:

@@ -102,4 +102,4 @@ def test_agents_file_is_cf(solution, tmp_path):
     glob = assert_cf_file(write_netcdf(ag, tmp_path / "agents.nc"))
     assert glob["title"] == "adjointdoc agent trajectories (5 agents)"
     ds = read_netcdf(tmp_path / "agents.nc")
-    assert (ds.vx.units, ds.time.units) == ("km h-1", "h")
+    assert (ds.agent_vx.units, ds.agent_time.units) == ("km h-1", "h")

@@ -34,8 +34,9 @@ def test_quick_run_writes_every_output(quick_run):
         assert ds.density.dims == ("time", "y", "x")
         assert abs(float(ds.attrs["mass_error"])) < 1e-12
         assert {"adjointdoc_version", "scenario", "seed"} <= set(ds.attrs)
-        ag = read_netcdf(out / f"agents_{case}.nc", require=("x", "y", "vx", "vy"))
-        assert ag.x.dims == ("time", "agent") and ag.sizes["agent"] == 50
+        ag = read_netcdf(out / f"agents_{case}.nc",
+                         require=("agent_x", "agent_y", "agent_vx", "agent_vy"))
+        assert ag.agent_x.dims == ("agent_time", "agent") and ag.sizes["agent"] == 50
     s = json.loads((out / "summary.json").read_text())
     assert set(s["rows"]) == set(CASES)
     # the summary records the budget the run had

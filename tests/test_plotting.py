@@ -105,9 +105,9 @@ def test_fig3_one_colour_scale_colour_bar_legend_and_outline(solution, agents):
     ax = fig.axes[1]
     assert outline(ax) == pytest.approx((0, 90.0, 0, 82.51), abs=1e-9)
     # the diamonds of panel (b) are the agents at t = 1 h
-    ka = int(np.argmin(np.abs(agents.time.values - 1.0)))
+    ka = int(np.argmin(np.abs(agents.agent_time.values - 1.0)))
     (dots,) = [ln for ln in ax.get_lines() if ln.get_marker() == "D"]
-    np.testing.assert_array_equal(dots.get_xdata(), agents.x.values[ka])
+    np.testing.assert_array_equal(dots.get_xdata(), agents.agent_x.values[ka])
 
 
 def test_agent_plot_colours_markers_title(agents):
@@ -119,8 +119,8 @@ def test_agent_plot_colours_markers_title(agents):
     assert len(colours) == 50  # no colour repeats, unlike the 10-colour cycle
     (start,) = [ln for ln in ax.get_lines() if ln.get_label() == "start"]
     (end,) = [ln for ln in ax.get_lines() if ln.get_label() == "end"]
-    np.testing.assert_array_equal(start.get_xdata(), agents.x.values[0])
-    np.testing.assert_array_equal(end.get_ydata(), agents.y.values[-1])
+    np.testing.assert_array_equal(start.get_xdata(), agents.agent_x.values[0])
+    np.testing.assert_array_equal(end.get_ydata(), agents.agent_y.values[-1])
     assert outline(ax) == pytest.approx((0, 90.0, 0, 82.51))
     assert ax.get_title() == "Tracks of 50 agents, t = 0 to 1 h"
 

@@ -261,7 +261,7 @@ def test_sampled_agents_inside_obstacle_are_redrawn_with_a_warning(tmp_path):
     obstacles = [Disc((5.0, 5.0), 3.0)]
     with pytest.warns(UserWarning, match=r"fell inside an obstacle and were redrawn"):
         ds = _agents(tmp_path, obstacles=obstacles, n=40)
-    d = np.hypot(ds.x.values[0] - 5.0, ds.y.values[0] - 5.0)
+    d = np.hypot(ds.agent_x.values[0] - 5.0, ds.agent_y.values[0] - 5.0)
     assert np.all(d > 3.0)
 
 
@@ -309,11 +309,16 @@ def test_bad_input_cli(tmp_path, command, case, match):
 def test_table_matches_docs():
     """Every test row is a row of the docs tables, and the other way round."""
     import test_hostile
+    import test_hostile_contents
+    import test_hostile_files
+    import test_hostile_numerics
 
     text = DOC.read_text()
     documented = set(re.findall(r"^\| `([a-z][A-Za-z0-9_.-]*)` \|", text, flags=re.M))
     tested = {r[0] for r in ROWS} | {r[0] for r in CLI_ROWS} | {"agents-sampled-in-obstacle"}
     tested |= {r[0] for r in test_hostile.ROWS} | {r[0] for r in test_hostile.MAIN_ROWS}
+    for module in (test_hostile_numerics, test_hostile_files, test_hostile_contents):
+        tested |= set(module.DOC_IDS)
     assert documented == tested, (documented ^ tested)
     assert len(tested) >= 25
 
@@ -699,7 +704,7 @@ def test_agents_are_bitwise_reproducible():
     b = simulate_agents(G.uniform(), times, G, 12, seed=5)
     assert a.identical(b)
     c = simulate_agents(G.uniform(), times, G, 12, seed=6)
-    assert not np.array_equal(a.x.values, c.x.values)
+    assert not np.array_equal(a.agent_x.values, c.agent_x.values)
 
 
 def test_paper_series_dataset_carries_version_scenario_seed():

@@ -100,6 +100,9 @@ class ControllerParams:
                 f"ControllerParams mode={self.mode!r} is not a controller; allowed: "
                 f"{list(MODES)} or None (feed-forward when a control is given)"
             )
+        if not isinstance(self.parallel, bool | np.bool_):
+            raise ValidationError(f"ControllerParams parallel={self.parallel!r} must be True or "
+                                  f"False")
         c = self.correction_fraction
         if isinstance(c, bool) or not isinstance(c, int | float) or not (np.isfinite(c)
                                                                          and 0 <= c <= 1):

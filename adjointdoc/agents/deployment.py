@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 
+from adjointdoc.agents.checks import float_array
 from adjointdoc.agents.obstacles import _inside_any
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
@@ -109,7 +110,8 @@ def initial_positions(initial, n, phi0, grid: Grid, rng, obstacles) -> np.ndarra
             "could not place agents outside the obstacles after 1000 rejection rounds; "
             "the obstacles cover (almost) all of the initial density"
         )
-    pos = np.array(initial, dtype=float)
+    pos = np.array(float_array("initial", initial, f"a deployment mode or a ({n}, 2) "
+                                                   f"array of km"))
     if pos.shape != (n, 2) or not np.all(np.isfinite(pos)):
         raise ShapeError(f"initial positions have shape {pos.shape}, expected ({n}, 2) finite km")
     if np.any((pos[:, 0] < 0) | (pos[:, 0] > grid.Lx) | (pos[:, 1] < 0) | (pos[:, 1] > grid.Ly)):

@@ -7,22 +7,24 @@ by the controller from its ``known_from`` time on.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import numbers
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from adjointdoc._kernels import agents as kern
-from adjointdoc.agents.checks import check_positive
+from adjointdoc.agents.checks import check_positive, float_array
 from adjointdoc.errors import ValidationError
 
-__all__ = ["Disc", "ConvexPolygon", "Obstacle", "obstacle_distance"]
+__all__ = ["Disc", "ConvexPolygon", "Obstacle", "obstacle_distance", "check_obstacles"]
 
 
 def _known_from(val: float | None) -> float:
     if val is None:
         return -math.inf
-    if not np.isfinite(val):
+    if isinstance(val, bool | np.bool_) or not isinstance(val, numbers.Real) \
+            or not np.isfinite(val):
         raise ValidationError(
             f"obstacle known_from={val!r} must be a finite time in hours, or None for "
             "'known from the start'"
@@ -49,7 +51,7 @@ class Disc:
     known_from: float | None = None
 
     def __post_init__(self) -> None:
-        c = np.asarray(self.centre, dtype=float)
+        c = float_array("Disc centre", self.centre, "two numbers (km)")
         if c.shape != (2,) or not np.all(np.isfinite(c)):
             raise ValidationError(f"Disc centre={self.centre!r} must be two finite numbers (km)")
         check_positive("Disc", "radius", self.radius, 2.0)
@@ -77,7 +79,7 @@ class ConvexPolygon:
     _v: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        v = np.asarray(self.vertices, dtype=float)
+        v = float_array("ConvexPolygon vertices", self.vertices, "an (m, 2) array of km")
         if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
             raise ValidationError(
                 f"ConvexPolygon vertices has shape {v.shape}; it must be (m, 2) with m >= 3 "
@@ -107,8 +109,39 @@ class ConvexPolygon:
 Obstacle = Disc | ConvexPolygon
 
 
+def check_obstacles(obstacles) -> tuple[Obstacle, ...]:
+    """``obstacles`` as a tuple of :class:`Disc` and :class:`ConvexPolygon`, or a clear error.
+
+    ``None`` means no obstacle. A single obstacle, a string or anything else that is
+    not a sequence of obstacles is refused, naming the entry and the fix.
+    """
+    if obstacles is None:
+        return ()
+    if isinstance(obstacles, Disc | ConvexPolygon):
+        raise ValidationError(
+            f"obstacles={obstacles!r} is one obstacle; pass a sequence of them, e.g. "
+            f"obstacles=[{type(obstacles).__name__}(...)]"
+        )
+    if isinstance(obstacles, str | bytes | dict) or not isinstance(obstacles, Iterable):
+        raise ValidationError(
+            f"obstacles must be a sequence of Disc or ConvexPolygon, not "
+            f"{type(obstacles).__name__}; e.g. obstacles=[Disc((5.0, 5.0), 2.0)]"
+        )
+    obstacles = tuple(obstacles)
+    for o, ob in enumerate(obstacles):
+        if not isinstance(ob, Disc | ConvexPolygon):
+            shown = repr(ob) if len(repr(ob)) <= 40 else f"{repr(ob)[:30]}..."
+            raise ValidationError(
+                f"obstacles[{o}] = {shown} ({type(ob).__name__}) is not an obstacle; allowed: "
+                f"Disc(centre, radius) or ConvexPolygon(vertices), e.g. Disc((5.0, 5.0), 2.0) "
+                f"for a disc of radius 2 km at (5, 5) km"
+            )
+    return obstacles
+
+
 def _pack_obstacles(obstacles: Sequence[Obstacle]):
     """Flatten obstacles into the table ``obs`` (n, 8) and vertex arrays of the kernels."""
+    obstacles = check_obstacles(obstacles)
     m = len(obstacles)
     obs = np.zeros((m, 8))
     vstart = np.zeros(m + 1, np.int64)

@@ -17,12 +17,20 @@ import xarray as xr
 
 from adjointdoc._kernels import agents as kern
 from adjointdoc._version import __version__
-from adjointdoc.agents.checks import check_positive
+from adjointdoc.agents.checks import check_positive, check_seed, float_array
 from adjointdoc.agents.controller import ControllerParams, _gauss_taps
 from adjointdoc.agents.deployment import initial_positions
-from adjointdoc.agents.obstacles import Obstacle, _pack_obstacles
+from adjointdoc.agents.obstacles import Obstacle, _pack_obstacles, check_obstacles
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.solution_check import (
+    AGENT_DIM,
+    AGENT_TIME,
+    AGENT_VX,
+    AGENT_VY,
+    AGENT_X,
+    AGENT_Y,
+)
 from adjointdoc.vehicle import VehicleParams
 
 __all__ = ["SENSOR_STEP_HOURS", "simulate_agents"]
@@ -34,7 +42,7 @@ SENSOR_STEP_HOURS = 10.0 / 3600.0
 
 # ----------------------------------------------------------------- simulation
 def _density_frames(density_series, times, grid: Grid) -> tuple[np.ndarray, np.ndarray]:
-    times = np.asarray(times, dtype=float)
+    times = float_array("times", times, "a 1-D array of control times in hours")
     if times.ndim != 1 or times.size < 2 or not np.all(np.isfinite(times)):
         raise ShapeError(
             f"times has shape {times.shape}; it must be a finite 1-D array of at least 2 "
@@ -90,7 +98,7 @@ def _control_frames(control, times: np.ndarray, grid: Grid, vehicle: VehiclePara
     """Validate the feed-forward law: (K, 2, ny, nx), finite, within the top speed."""
     if control is None:
         return None
-    u = np.asarray(control, dtype=float)
+    u = float_array("control", control, "a (K, 2, ny, nx) array of km/h")
     K = times.size - 1
     if u.shape != (K, 2) + grid.shape:
         raise ShapeError(
@@ -166,11 +174,14 @@ def simulate_agents(
     Returns
     -------
     xarray.Dataset
-        dims (time, agent); ``x``, ``y`` (km) and ``vx``, ``vy`` (velocity
-        through water, km/h; ground velocity is ``v + w``). Attributes hold the
+        dims (agent_time, agent); ``agent_x``, ``agent_y`` (km) and ``agent_vx``,
+        ``agent_vy`` (velocity through water, km/h; ground velocity is ``v + w``),
+        named apart from a solution's ``x``, ``y`` and ``time`` so that
+        ``xr.merge([solution, agents])`` holds both. Attributes hold the
         controller, vehicle, grid and obstacles as JSON strings plus the run's
         diagnostics ``max_water_speed_kmh``, ``min_neighbour_distance_km`` and
-        ``guard_projections``.
+        ``guard_projections``. :func:`adjointdoc.io.agent_tracks` reads the
+        positions back, checked.
 
     Notes
     -----
@@ -202,6 +213,10 @@ def simulate_agents(
         )
     if not isinstance(vehicle, VehicleParams):
         raise ValidationError(f"vehicle must be a VehicleParams, got {type(vehicle).__name__}")
+    if not isinstance(grid, Grid):
+        raise ValidationError(f"grid must be a Grid, got {type(grid).__name__}; e.g. "
+                              f"Grid(nx=64, ny=64, Lx=90.0, Ly=82.51)")
+    seed = check_seed(seed)
     if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 1:
         raise ValidationError(f"n_agents={n_agents!r} must be an integer >= 1, e.g. n_agents=50")
     if isinstance(record_every, bool) or not isinstance(record_every, int | np.integer) or (
@@ -223,7 +238,7 @@ def simulate_agents(
         raise ValidationError(
             f"record_every={record_every} exceeds the {n_steps} steps of the run"
         )
-    obstacles = tuple(obstacles)
+    obstacles = check_obstacles(obstacles)
     obs, vstart, pvx, pvy = _pack_obstacles(obstacles)
     for o in range(len(obstacles)):
         # an obstacle with no part in the region is almost surely a unit or sign slip
@@ -316,17 +331,20 @@ def simulate_agents(
         numba.set_num_threads(threads)
 
     t_rec = t0 + np.arange(n_rec) * record_every * dt
-    dims = ("time", "agent")
+    dims = (AGENT_TIME, AGENT_DIM)
     ds = xr.Dataset(
         {
-            "x": (dims, rec[:, 0], {"units": "km", "long_name": "easting"}),
-            "y": (dims, rec[:, 1], {"units": "km", "long_name": "northing"}),
-            "vx": (dims, rec[:, 2], {"units": "km h-1", "long_name": "x velocity through water"}),
-            "vy": (dims, rec[:, 3], {"units": "km h-1", "long_name": "y velocity through water"}),
+            AGENT_X: (dims, rec[:, 0], {"units": "km", "long_name": "agent easting"}),
+            AGENT_Y: (dims, rec[:, 1], {"units": "km", "long_name": "agent northing"}),
+            AGENT_VX: (dims, rec[:, 2], {"units": "km h-1",
+                                         "long_name": "agent x velocity through water"}),
+            AGENT_VY: (dims, rec[:, 3], {"units": "km h-1",
+                                         "long_name": "agent y velocity through water"}),
         },
         coords={
-            "time": ("time", t_rec, {"units": "h", "long_name": "time", "standard_name": "time"}),
-            "agent": ("agent", np.arange(n), {"units": "1", "long_name": "agent index"}),
+            AGENT_TIME: (AGENT_TIME, t_rec, {"units": "h", "long_name": "agent recording time",
+                                             "standard_name": "time"}),
+            AGENT_DIM: (AGENT_DIM, np.arange(n), {"units": "1", "long_name": "agent index"}),
         },
         attrs={
             "adjointdoc_version": __version__,

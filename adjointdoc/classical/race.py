@@ -208,8 +208,8 @@ def race(
                                  record_every=agent_record_every,
                                  vehicle=VehicleParams.for_scenario(sc), control=u)
             ta = time.perf_counter() - ta
-            p, se, _ = detect_tracks(ag.x.values, ag.y.values, ag.time.values, tracks, tau, r,
-                                     gamma)
+            p, se, _ = detect_tracks(ag.agent_x.values, ag.agent_y.values,
+                                     ag.agent_time.values, tracks, tau, r, gamma)
             rows.append((it, t, c, p, se, obj, probability(phi, model, grid, velocity=u)))
         agent_seconds.append(ta)
         runs[n, "doc"] = {"rows": rows, "status": str(res.status)}

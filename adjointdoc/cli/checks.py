@@ -52,13 +52,63 @@ def _checked_path(option: str, path: str | Path) -> str:
     return str(path)
 
 
+#: the path arguments of the commands: (option as the messages name it, attribute, what
+#: to give instead of an empty one)
+PATH_ARGUMENTS = (
+    ("--out", "out", "give a folder (use '.' for the working directory)"),
+    ("-o", "output", "give a file name, or leave -o out for the default"),
+    ("FILE", "file", "give the path of a file"),
+    ("STUDY", "study", "give the path of a study TOML file"),
+    ("--agents", "agents", "give the path of an agents file, or leave --agents out"),
+)
+
+
 def _check_paths(args) -> None:
-    """Every path argument of the command can be looked up (before any work)."""
-    for option, attr in (("--out", "out"), ("-o", "output"), ("FILE", "file"),
-                         ("STUDY", "study")):
+    """Every path argument of the command names something and can be looked up (before
+    any work)."""
+    for option, attr, instead in PATH_ARGUMENTS:
         value = getattr(args, attr, None)
-        if value:
-            _checked_path(option, value)
+        if value is None:
+            continue
+        if not str(value).strip():
+            # an empty name would silently mean the working directory (Path('') is '.')
+            raise ValidationError(f"{option} {str(value)!r} is empty; {instead}")
+        _checked_path(option, value)
+    if getattr(args, "command", None) == "plot":
+        # the figure's path first: a bad -o fails before the input file is looked at
+        plot_target(args.output, args.file)
+
+
+def plot_target(output: str | None, source: str) -> Path:
+    """The figure path: a known image extension, in a folder that can be written."""
+    # lazy: Matplotlib loads only when a figure is drawn
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    option = "-o" if output else "the default output (FILE with .png)"
+    out = Path(output) if output else Path(source).with_suffix(".png")
+    formats = sorted(FigureCanvasBase.get_supported_filetypes())
+    if out.is_dir():
+        raise OutputError(f"{option} {str(out)!r} is a folder; give a file name such as "
+                          f"{str(out / 'figure.png')!r}")
+    ext = out.suffix.lower().lstrip(".")
+    if not ext:
+        raise ValidationError(f"{option} {str(out)!r} has no file extension, which picks the "
+                              f"image format; add one of {formats} (e.g. "
+                              f"{str(out.with_suffix('.png'))!r})")
+    if ext not in formats:
+        raise ValidationError(f"{option} {str(out)!r}: '.{ext}' is not an image format "
+                              f"matplotlib writes; use one of {formats}")
+    parent = out.parent
+    while not parent.exists():  # save_figure creates the missing folders
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"cannot create the folder of {option} {str(out)!r}: "
+                          f"{str(parent)!r} is a file")
+
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write {option} {str(out)!r}: the folder {str(parent)!r} is "
+                          f"not writable; choose another path")
+    return out
 
 
 def _limits(args):

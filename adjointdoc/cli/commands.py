@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from adjointdoc.animation import animation_frames, write_animation
@@ -17,6 +16,7 @@ from adjointdoc.cli.checks import (
     _limits,
     _lock,
     _refuse_existing,
+    plot_target,
 )
 from adjointdoc.cli.codes import EXIT_FAIL, EXIT_OK
 from adjointdoc.errors import ConfigError, OutputError, ValidationError
@@ -55,6 +55,56 @@ def cmd_verify(args) -> int:
                   f"{'yes' if r['passed'] else 'NO'}")
         print(f"{sum(r['passed'] for r in rows)}/{len(rows)} checks passed")
     return EXIT_OK if all(r["passed"] for r in rows) else EXIT_FAIL
+
+
+#: the named choices of the scenario's text keys (their one definition is adjointdoc.choices)
+_CHOICE_KEYS = {"scheme": "SCHEMES", "limiter": "LIMITERS", "stepper": "STEPPERS",
+                "detection_form": "DETECTION_FORMS", "coverage_model": "COVERAGE_MODELS"}
+
+
+def scenario_keys() -> list[dict]:
+    """Every scenario key: ``key``, ``type``, ``default``, ``quick`` and ``allowed``.
+
+    ``quick`` is the value of :meth:`Scenario.quick` (the reduced resolution a study
+    with ``quick = true`` starts from); ``allowed`` is the key's own range or its
+    choices. Bounds that tie keys together (``gamma <= n_agents``, ...) are checked
+    when a scenario is built.
+    """
+    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
+    from adjointdoc import choices
+    from adjointdoc.scenario import BOUNDS, INT64_MAX, Scenario
+
+    rows = []
+    quick = Scenario.quick().to_dict()
+    for key, default in Scenario().to_dict().items():
+        if key in BOUNDS:
+            lo, lo_in, hi, unit = BOUNDS[key]
+            top = ("< inf" if hi == float("inf") else
+                   "<= 2**63 - 1" if hi == INT64_MAX else f"<= {hi:g}{unit}")
+            allowed = f"{lo:g} {'<=' if lo_in else '<'} {key} {top}"
+        elif key in _CHOICE_KEYS:
+            allowed = "one of " + ", ".join(getattr(choices, _CHOICE_KEYS[key]))
+        else:
+            allowed = "text"
+        rows.append({"key": key, "type": type(default).__name__, "default": default,
+                     "quick": quick[key], "allowed": allowed})
+    return rows
+
+
+def cmd_list_keys() -> int:
+    """Print :func:`scenario_keys` as a table (``adjointdoc run --list-keys``)."""
+    rows = scenario_keys()
+    head = {"key": "key", "type": "type", "default": "default", "quick": "quick",
+            "allowed": "allowed range"}
+    text = [{k: (v if k in ("key", "type", "allowed") else repr(v)) for k, v in r.items()}
+            for r in rows]
+    width = {k: max(len(str(r[k])) for r in [head, *text]) for k in head}
+    for r in [head, *text]:
+        print("  ".join(str(r[k]).ljust(width[k]) for k in head).rstrip())
+    print("Set a key with key=value (run, study) or in a scenario TOML file; keys are also "
+          "bounded together (e.g. gamma <= n_agents, window_hours <= horizon_hours, "
+          "n_headings even).")
+    return EXIT_OK
 
 
 def _load_scenario(path: str, overrides: list[str]):
@@ -185,7 +235,8 @@ def cmd_evaluate(args) -> int:
     ds = read_netcdf(args.file, require=("density", "heading_pdf"))
     sizes = validate_solution(ds, args.file)
     resources.check(resources.estimate_evaluation(sizes), _limits(args))
-    result = evaluate_dataset(ds, form=args.form, sizes=sizes, coverage_model=args.coverage)
+    result = evaluate_dataset(ds, form=args.form, sizes=sizes, coverage_model=args.coverage,
+                              source=args.file)
     if args.json:
         print(json.dumps(result, indent=1, default=float))
     else:
@@ -194,51 +245,25 @@ def cmd_evaluate(args) -> int:
     return EXIT_OK
 
 
-def _plot_target(output: str | None, source: str) -> Path:
-    """The figure path: a known image extension, in a folder that can be written."""
-    # lazy: Matplotlib loads only when a figure is drawn
-    from matplotlib.backend_bases import FigureCanvasBase
-
-    option = "-o" if output else "the default output (FILE with .png)"
-    out = Path(output) if output else Path(source).with_suffix(".png")
-    formats = sorted(FigureCanvasBase.get_supported_filetypes())
-    if out.is_dir():
-        raise OutputError(f"{option} {str(out)!r} is a folder; give a file name such as "
-                          f"{str(out / 'figure.png')!r}")
-    ext = out.suffix.lower().lstrip(".")
-    if not ext:
-        raise ValidationError(f"{option} {str(out)!r} has no file extension, which picks the "
-                              f"image format; add one of {formats} (e.g. "
-                              f"{str(out.with_suffix('.png'))!r})")
-    if ext not in formats:
-        raise ValidationError(f"{option} {str(out)!r}: '.{ext}' is not an image format "
-                              f"matplotlib writes; use one of {formats}")
-    parent = out.parent
-    while not parent.exists():  # save_figure creates the missing folders
-        parent = parent.parent
-    if not parent.is_dir():
-        raise OutputError(f"cannot create the folder of {option} {str(out)!r}: "
-                          f"{str(parent)!r} is a file")
-
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"cannot write {option} {str(out)!r}: the folder {str(parent)!r} is "
-                          f"not writable; choose another path")
-    return out
-
-
 def cmd_plot(args) -> int:
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
-    from adjointdoc.io import read_netcdf
-    from adjointdoc.plotting import plot_dataset
+    from adjointdoc.io import agent_tracks, check_density_layout, is_agents_dataset, read_netcdf
+    from adjointdoc.plotting import is_study_dataset, plot_dataset
 
-    _plot_target(args.output, args.file)  # before reading: a bad path fails at once
+    plot_target(args.output, args.file)  # before reading: a bad path fails at once
     ds = read_netcdf(args.file)
-    if "density" not in ds.variables and "x" not in ds.data_vars:
+    # the checks with the file's name; plot_dataset repeats them without it
+    if "density" in ds.variables:
+        check_density_layout(ds, args.file)
+    elif is_agents_dataset(ds):
+        agent_tracks(ds, args.file)
+    elif not is_study_dataset(ds):
         raise ValidationError(
-            f"{args.file!r} holds neither a density (solution file) nor agent tracks; "
-            f"give a file written by adjointdoc"
+            f"{args.file!r} holds neither a density (solution file), agent tracks nor a "
+            f"study's P_t (variables found: {sorted(map(str, ds.data_vars))}); give a file "
+            f"written by adjointdoc"
         )
-    out = _plot_target(args.output, args.file)
+    out = plot_target(args.output, args.file)
     plot_dataset(ds, out)
     print(f"wrote {out}")
     return EXIT_OK
@@ -246,10 +271,13 @@ def cmd_plot(args) -> int:
 
 def cmd_animate(args) -> int:
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
-    from adjointdoc.io import read_netcdf
+    from adjointdoc.io import agent_tracks, check_agents_over, check_density_layout, read_netcdf
 
     ds = read_netcdf(args.file, require=("density",))
-    agents = read_netcdf(args.agents, require=("x", "y")) if args.agents else None
+    check_density_layout(ds, args.file)
+    agents = read_netcdf(args.agents) if args.agents else None
+    if agents is not None:
+        check_agents_over(agent_tracks(agents, args.agents), ds, args.agents, args.file)
     out = Path(args.output) if args.output else Path(args.file).with_suffix(".gif")
     write_animation(ds, agents, out, fps=args.fps, max_frames=args.max_frames)
     n = len(animation_frames(ds.sizes["time"], args.max_frames))
@@ -264,7 +292,7 @@ def cmd_study(args) -> int:
 
     out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
                          out=args.out, overrides=args.overrides, limits=_limits(args),
-                         plan=lambda line: print(line, flush=True))
+                         plan=lambda line: print(line, flush=True), overwrite=args.overwrite)
     print(summary_table(read_netcdf(out)))
     print(f"wrote {out}")
     return EXIT_OK

@@ -6,12 +6,14 @@ from __future__ import annotations
 import argparse
 
 from adjointdoc import animation
+from adjointdoc._version import __version__
 from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS
 from adjointdoc.cli.codes import EXIT_INPUT
 from adjointdoc.cli.commands import (
     CHECKPOINT,
     cmd_animate,
     cmd_evaluate,
+    cmd_list_keys,
     cmd_paper,
     cmd_plot,
     cmd_run,
@@ -27,6 +29,37 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
+class _Subcommand(_Parser):
+    """A subcommand whose positionals (``key=value`` overrides) may stand among its options.
+
+    ``run nx=24 --levels 1 ny=24`` gives the overrides ``nx=24 ny=24``: the options
+    are parsed first, then the words left over as the positionals.
+    """
+
+    _intermixing = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        # parse_known_intermixed_args parses in two passes, each through this method
+        if self._intermixing:
+            return super().parse_known_args(args, namespace)
+        self._intermixing = True
+        try:
+            return self.parse_known_intermixed_args(args, namespace)
+        finally:
+            self._intermixing = False
+
+
+class _ListKeys(argparse.Action):
+    """``--list-keys``: print the scenario keys and exit, like ``--help``."""
+
+    def __init__(self, option_strings, dest, help=None):
+        super().__init__(option_strings, dest, nargs=0, default=None, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        cmd_list_keys()
+        parser.exit(0)
+
+
 # -------------------------------------------------------------------- parser
 
 
@@ -39,7 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="adjointdoc",
         description="Distributed optimal control of agent densities by the adjoint method.",
     )
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p.add_argument("--version", action="version", version=f"adjointdoc {__version__}",
+                   help="print the version and exit")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                           parser_class=_Subcommand)
 
     s = sub.add_parser("paper", help="regenerate Fig. 1, Fig. 3 and Table I")
     s.add_argument("--out", default="paper_output", help="output folder (default paper_output)")
@@ -62,7 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scenario", nargs="?", default="",
                    help="scenario TOML file (default: the paper's Section VI)")
     s.add_argument("overrides", nargs="*", metavar="key=value",
-                   help="scenario overrides (default: none)")
+                   help="scenario overrides, anywhere among the options (default: none; "
+                        "--list-keys shows the keys)")
+    s.add_argument("--list-keys", action=_ListKeys,
+                   help="print every scenario key with its type, default and allowed range, "
+                        "and exit (default: off)")
     s.add_argument("--out", required=True,
                    help="output folder for solution.nc and summary.json (required, no default)")
     s.add_argument("--method", default="projected_lbfgs",
@@ -88,7 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("study", help="run a parameter study (on Dask)")
     s.add_argument("study", help="study TOML file")
     s.add_argument("overrides", nargs="*", metavar="key=value",
-                   help="base scenario overrides (default: none)")
+                   help="base scenario overrides, anywhere among the options; a key the sweep, "
+                        "a variant or the calibration sets is refused (default: none; "
+                        "'adjointdoc run --list-keys' shows the keys)")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of an existing Dask scheduler, e.g. tcp://host:8786 "
@@ -97,11 +139,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="worker processes of the embedded LocalCluster (default: the cores "
                         "available, at most one per case to run)")
     s.add_argument("--out", help="output folder (default: from the study file)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace OUT/NAME.nc when it holds the result of another study of the "
+                        "same name (default: off, refuse)")
     _limit_options(s)
     s.set_defaults(func=cmd_study)
 
-    s = sub.add_parser("plot", help="plot a solution or agents NetCDF file")
-    s.add_argument("file", help="solution or agents NetCDF file")
+    s = sub.add_parser("plot", help="plot a solution, agents or study NetCDF file")
+    s.add_argument("file", help="solution, agents or study NetCDF file")
     s.add_argument("-o", "--output", help="PNG path (default: FILE with .png)")
     s.set_defaults(func=cmd_plot)
 

@@ -36,7 +36,7 @@ its derivative), :mod:`~adjointdoc.detection.objective` (``-P_t`` for the
 adjoint solvers) and :mod:`~adjointdoc.detection.dataset` (stored solutions).
 """
 
-from adjointdoc.detection.dataset import evaluate_dataset
+from adjointdoc.detection.dataset import check_target_model, evaluate_dataset
 from adjointdoc.detection.function import detection_function
 from adjointdoc.detection.kernels import subcell_points
 from adjointdoc.detection.model import TargetModel
@@ -58,4 +58,5 @@ __all__ = [
     "probability_and_derivative",
     "TrackDetectionObjective",
     "evaluate_dataset",
+    "check_target_model",
 ]

@@ -11,14 +11,96 @@ from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.sweep import check_coverage_model, probability
 from adjointdoc.discretization import Discretization
-from adjointdoc.errors import ShapeError, ValidationError
+from adjointdoc.errors import ConfigError, ResourceError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
-from adjointdoc.solution_check import validate_solution
+from adjointdoc.scenario import Scenario
+from adjointdoc.solution_check import MODEL_LAYOUT, MODEL_RTOL, stored_model, validate_solution
 
 if TYPE_CHECKING:  # pragma: no cover
     import xarray as xr
 
-__all__ = ["evaluate_dataset"]
+__all__ = ["evaluate_dataset", "check_target_model", "MODEL_RECOMPUTE_MAX_VALUES"]
+
+#: the recomputed target model tabulates n_windows x heading_modes x n_headings values;
+#: beyond this many the check refuses rather than allocate them
+MODEL_RECOMPUTE_MAX_VALUES = 10**8
+#: the units of the target-model variables, for the messages
+_UNITS = {"window_start": "h", "heading": "rad", "heading_pdf": "rad-1", "speed": "km h-1",
+          "speed_weight": ""}
+
+
+def _windows_of(sc: Scenario) -> int:
+    """Window starts of the scenario's target model (as TargetModel.from_scenario makes them)."""
+    return len(range(0, sc.n_intervals - sc.window_intervals + 1, sc.window_stride))
+
+
+def check_target_model(ds: xr.Dataset, source: str = "the dataset") -> None:
+    """Check that a solution's stored target law is the one its scenario gives.
+
+    The model is recomputed from the file's ``scenario`` attribute by the code and
+    seed that wrote it, so every variable (``window_start``, ``heading``,
+    ``heading_pdf``, ``speed``, ``speed_weight``) must agree to round-off,
+    :data:`~adjointdoc.solution_check.MODEL_RTOL` of its largest value. A file
+    without a scenario attribute is left to
+    :func:`~adjointdoc.solution_check.validate_solution`.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A solution that :func:`~adjointdoc.solution_check.validate_solution` accepted.
+    source : str
+        The file name, for the messages.
+
+    Raises
+    ------
+    ConfigError
+        A variable of another size or value than the scenario's model: the file was
+        edited or mixed from two runs.
+    ResourceError
+        If recomputing the model would tabulate more than
+        :data:`MODEL_RECOMPUTE_MAX_VALUES` values.
+    """
+    where = str(source)
+    if "scenario" not in ds.attrs:
+        return
+    sc = Scenario.from_dict(json.loads(ds.attrs["scenario"]))
+    stored = stored_model(ds, where)
+    sizes = {"heading": ("n_headings", sc.n_headings), "speed": ("n_speeds", sc.n_speeds),
+             "window_start": ("window starts", _windows_of(sc))}
+    for name, (what, want) in sizes.items():
+        if stored[name].size != want:
+            raise ConfigError(
+                f"{where}: variable {name} has {stored[name].size} values but its "
+                f"scenario gives {what}={want}; the file was edited or mixed from two runs"
+            )
+    values = _windows_of(sc) * sc.heading_modes * sc.n_headings
+    if values > MODEL_RECOMPUTE_MAX_VALUES:
+        raise ResourceError(
+            f"{where}: checking the target model recomputes it from its scenario, "
+            f"{values:.3g} values (windows x heading_modes={sc.heading_modes} x "
+            f"n_headings), more than the {MODEL_RECOMPUTE_MAX_VALUES:.0e} this check "
+            f"allocates; heading_modes drives it"
+        )
+    ref = TargetModel.from_scenario(sc)
+    dims_of = dict(MODEL_LAYOUT)
+    for name, units in _UNITS.items():
+        want = np.asarray(getattr(ref, name), dtype=float)
+        diff = np.abs(stored[name] - want)
+        scale = float(np.max(np.abs(want))) if want.size else 0.0
+        worst = float(diff.max()) if diff.size else 0.0
+        if worst > MODEL_RTOL * scale:
+            at = np.unravel_index(int(np.argmax(diff)), diff.shape)
+            index = ", ".join(f"{d} {i}" for d, i in zip(dims_of[name], at, strict=True))
+            rel = f", {worst / scale:.2g} times its largest value" if scale else ""
+            raise ConfigError(
+                f"{where}: variable {name} differs from the target model of its scenario "
+                f"by up to {worst:.3g}{' ' + units if units else ''} at {index} (stored "
+                f"{stored[name][at]:.6g}, the scenario gives {want[at]:.6g}){rel}, where "
+                f"round-off allows {MODEL_RTOL:g} of it; the file was edited or mixed "
+                f"from two runs, so P_t would score another target law than its "
+                f"scenario's: restore the variable, or solve the scenario again with "
+                f"adjointdoc run"
+            )
 
 
 def _stored_motion(ds: xr.Dataset, K: int) -> tuple[np.ndarray | None, Discretization | None]:
@@ -39,8 +121,8 @@ def _stored_motion(ds: xr.Dataset, K: int) -> tuple[np.ndarray | None, Discretiz
 
 
 def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int | None = None, *,
-                     sizes: dict | None = None, coverage_model: str | None = None
-                     ) -> dict[str, Any]:
+                     sizes: dict | None = None, coverage_model: str | None = None,
+                     source: str = "the dataset") -> dict[str, Any]:
     """P_t of the ``density`` series stored in a solution Dataset.
 
     Parameters
@@ -62,6 +144,8 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int | Non
         twice); by default it is checked here.
     coverage_model : {"distinct", "piece_sum"}, optional
         The model of ``P_t``; defaults to the stored ``coverage_model``.
+    source : str
+        The file name, for the messages.
 
     Returns
     -------
@@ -70,7 +154,8 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int | Non
         coverage model the file can be scored under and both forms, and the
         sizes used.
     """
-    sizes = validate_solution(ds) if sizes is None else sizes
+    sizes = validate_solution(ds, source) if sizes is None else sizes
+    check_target_model(ds, source)
     model = TargetModel.from_dataset(ds)
     grid = Grid(sizes["nx"], sizes["ny"], sizes["Lx"], sizes["Ly"])
     dens = ds["density"].transpose("time", "y", "x").values

@@ -4,6 +4,7 @@ files of a resumable run and the merged outputs.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import logging
@@ -19,8 +20,8 @@ from typing import Any
 from adjointdoc import resources
 from adjointdoc._version import __version__
 from adjointdoc.atomic import atomic_write_text
-from adjointdoc.errors import AdjointdocError, ConfigError, ResourceError
-from adjointdoc.io import write_netcdf
+from adjointdoc.errors import AdjointdocError, ConfigError, OutputError, ResourceError
+from adjointdoc.io import json_attr, read_netcdf, write_netcdf
 from adjointdoc.locking import check_owner, prepare_folder
 from adjointdoc.resources import COST_KEYS
 from adjointdoc.studies.cases import run_case
@@ -67,7 +68,8 @@ def _load_case(path: Path) -> dict[str, Any] | None:
 
 def run_study(study: Study, scheduler: str | None = None, workers: int | None = None,
               out: str | Path | None = None, *, progress: bool = True,
-              client: Any = None, limits: Any = None, plan: Any = None) -> Any:
+              client: Any = None, limits: Any = None, plan: Any = None,
+              overwrite: bool = False) -> Any:
     """Run every case of a study on Dask and merge the results.
 
     Parameters
@@ -90,6 +92,10 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     plan : callable, optional
         ``plan(line)`` receives the plan (cases, estimated time and memory) before
         any case starts; the command line prints it.
+    overwrite : bool
+        Replace ``OUT/<name>.nc`` even when it holds the result of another study of
+        the same name (by default that is refused before any case runs; the result
+        of this same study is always replaced, e.g. when a rerun resumes it).
 
     Returns
     -------
@@ -105,6 +111,9 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     ResourceError
         Before anything runs, if the study needs more memory or work than
         ``limits`` (see :func:`check_study`).
+    OutputError
+        Before anything runs, if ``OUT/<name>.nc`` holds another study's result
+        and ``overwrite`` is off.
     StudyError
         After writing the Dataset (failed cases as NaN), if some case failed on
         every retry; rerunning retries those cases only.
@@ -126,6 +135,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     out = prepare_folder(study.output if out is None else out,
                          "--out" if out is not None else "study key output")
     check_owner(out, "study", overwrite=False)
+    _check_merged(out / f"{study.name}.nc", study, overwrite)
     cdir = _case_dir(out)
     cases = study.cases()
     results: dict[str, dict[str, Any]] = {}
@@ -163,6 +173,35 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
             f"({lines}); the others are saved in {cdir}, rerun the study to retry the failed ones"
         )
     return ds
+
+
+def _comparable(study_dict: dict) -> dict:
+    """A study's plain data as its file attribute holds it, without the output folder."""
+    return {k: v for k, v in json.loads(json_attr(study_dict)).items() if k != "output"}
+
+
+def _check_merged(path: Path, study: Study, overwrite: bool) -> None:
+    """``path`` (``OUT/<name>.nc``) is free, holds this study's result, or may be replaced."""
+    if overwrite or not path.exists():
+        return
+    mine = _comparable(study.to_dict())
+    try:
+        theirs = json.loads(read_netcdf(path).attrs["study"])
+    except (AdjointdocError, KeyError, TypeError, ValueError):
+        theirs = None
+    if isinstance(theirs, dict):
+        theirs = _comparable(theirs)
+        if theirs == mine:
+            return
+        differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        what = f"the result of another study named {study.name!r} (it differs in " \
+               f"{', '.join(differ)})"
+    else:
+        what = "a file that is not a study result"
+    raise OutputError(
+        f"{str(path)!r} holds {what}; this study would replace it: give the study another "
+        f"name (study key name) or another --out, or pass --overwrite to replace it"
+    )
 
 
 def check_scheduler_address(address: Any) -> str:
@@ -298,79 +337,112 @@ def _write_zarr(ds, path: Path) -> Path | None:
     return path
 
 
+@contextlib.contextmanager
+def local_client(workers: int):
+    """A ``distributed.Client`` on an embedded ``LocalCluster`` of ``workers`` processes.
+
+    One thread per worker process, and single-threaded kernels inside it
+    (``NUMBA_NUM_THREADS=1`` in the workers' environment): the cases are the
+    parallelism, and processes sidestep the GIL. The cluster's log is silenced below
+    CRITICAL, in this process (scheduler, nannies, the client's comms) and in the
+    workers (:class:`~adjointdoc.studies.quiet.QuietWorkerLogs`), so that no
+    traceback of its shutdown reaches the terminal; the client is closed before the
+    cluster, and both on any exit.
+    """
+    # lazy: Dask loads only when a study computes
+    from distributed import Client, LocalCluster
+
+    from adjointdoc.studies.quiet import QuietWorkerLogs
+
+    quiet = ("tornado.application", "distributed")
+    levels = {name: logging.getLogger(name).level for name in quiet}
+    for name in quiet:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    try:
+        with contextlib.ExitStack() as stack:
+            cluster = stack.enter_context(LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=None, silence_logs=logging.CRITICAL,
+                env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}))
+            client = stack.enter_context(Client(cluster))
+            client.register_plugin(QuietWorkerLogs(), name=QuietWorkerLogs.name)
+            yield client
+    finally:
+        for name, level in levels.items():
+            logging.getLogger(name).setLevel(level)
+
+
 def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n_total,
              write_text) -> dict[str, str]:
     """Submit the missing cases, write each case file as it finishes."""
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            if scheduler is not None:
+                # lazy: Dask loads only when a study computes
+                from distributed import Client
+
+                try:
+                    client = Client(scheduler, timeout="20s")
+                except (OSError, TimeoutError) as e:
+                    raise ConfigError(
+                        f"cannot connect to the Dask scheduler {scheduler!r} ({e}); start one "
+                        f"with 'dask scheduler' and 'dask worker ADDRESS', or drop --scheduler "
+                        f"to run on this machine"
+                    ) from None
+                stack.callback(client.close)
+            else:
+                n = min(workers or _machine_workers(), len(todo))
+                client = stack.enter_context(local_client(n))
+        return _submit(todo, results, cdir, study, client, progress, n_total, write_text)
+
+
+def _submit(todo, results, cdir, study, client, progress, n_total, write_text
+            ) -> dict[str, str]:
+    """One task per case on ``client``; each result written to its case file as it comes."""
     # lazy: Dask loads only when a study computes
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import as_completed
     from tqdm.auto import tqdm
 
-    cluster = None
-    own_client = client is None
-    if client is None:
-        if scheduler is not None:
-            try:
-                client = Client(scheduler, timeout="20s")
-            except (OSError, TimeoutError) as e:
-                raise ConfigError(
-                    f"cannot connect to the Dask scheduler {scheduler!r} ({e}); start one with "
-                    f"'dask scheduler' and 'dask worker ADDRESS', or drop --scheduler to run "
-                    f"on this machine"
-                ) from None
-        else:
-            n = min(workers or _machine_workers(), len(todo))
-            # One thread per worker process, and single-threaded kernels inside it
-            # (NUMBA_NUM_THREADS=1 in the workers' environment): the cases are the
-            # parallelism, and processes sidestep the GIL.
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR,
-                                   env={"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
-            client = Client(cluster)
     failures: dict[str, str] = {}
+    futures = {}
+    for c in todo:
+        f = client.submit(run_case, c["scenario"], c["method"], study.maxiter,
+                          key=f"adjointdoc-case-{c['key']}", retries=_RETRIES, pure=False)
+        futures[f] = c
+    bar = tqdm(total=n_total, initial=n_total - len(todo), desc=study.name, unit="case",
+               disable=not progress)
     try:
-        futures = {}
-        for c in todo:
-            f = client.submit(run_case, c["scenario"], c["method"], study.maxiter,
-                              key=f"adjointdoc-case-{c['key']}", retries=_RETRIES, pure=False)
-            futures[f] = c
-        bar = tqdm(total=n_total, initial=n_total - len(todo), desc=study.name, unit="case",
-                   disable=not progress)
-        try:
-            for fut in as_completed(futures):
-                c = futures[fut]
-                try:
-                    rec = fut.result()
-                except Exception as e:  # the task's own error, after the retries
-                    failures[c["key"]] = f"{c['method']} at {c['point']}: {type(e).__name__}: {e}"
-                    bar.update(1)
-                    continue
-                rec = {**rec, "method": c["method"], "point": c["point"],
-                       "scenario": c["scenario"], "maxiter": study.maxiter,
-                       "quick": study.quick, "adjointdoc_version": __version__}
-                write_text(cdir / f"{c['key']}.json", json.dumps(rec, indent=1))
-                results[c["key"]] = rec
+        for fut in as_completed(futures):
+            c = futures[fut]
+            try:
+                rec = fut.result()
+            except Exception as e:  # the task's own error, after the retries
+                failures[c["key"]] = f"{c['method']} at {c['point']}: {type(e).__name__}: {e}"
                 bar.update(1)
-        finally:
-            bar.close()
+                continue
+            rec = {**rec, "method": c["method"], "point": c["point"],
+                   "scenario": c["scenario"], "maxiter": study.maxiter,
+                   "quick": study.quick, "adjointdoc_version": __version__}
+            write_text(cdir / f"{c['key']}.json", json.dumps(rec, indent=1))
+            results[c["key"]] = rec
+            bar.update(1)
     finally:
-        if own_client:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+        bar.close()
     return failures
 
 
 def run_study_file(path: str | Path, scheduler: str | None = None, workers: int | None = None,
                    out: str | Path | None = None,
                    overrides: list[str] | tuple[str, ...] = (), *, limits: Any = None,
-                   plan: Any = None) -> Path:
+                   plan: Any = None, overwrite: bool = False) -> Path:
     """Load a study file, run it (:func:`run_study`) and return the NetCDF path.
 
     ``overrides`` are ``key=value`` strings applied to the base scenario, as on
-    the command line (``adjointdoc study FILE n_agents=100``); ``limits`` and
-    ``plan`` are passed to :func:`run_study`.
+    the command line (``adjointdoc study FILE n_agents=100``); a key the sweep, a
+    variant or the calibration sets is refused. ``limits``, ``plan`` and
+    ``overwrite`` are passed to :func:`run_study`.
     """
     study = load_study(path, overrides or (), limits=limits)
     ds = run_study(study, scheduler=scheduler, workers=workers, out=out, limits=limits,
-                   plan=plan)
+                   plan=plan, overwrite=overwrite)
     return Path(ds.attrs["path"])

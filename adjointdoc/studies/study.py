@@ -120,6 +120,7 @@ class Study:
         object.__setattr__(self, "sweep", sweep)
         object.__setattr__(self, "variants", _check_variants(self.variants, self.base))
         object.__setattr__(self, "calibrate", _check_calibrate(self.calibrate, self.base))
+        _check_setters(sweep, self.variants, self.calibrate)
         _check_size(self)
         checked = math.prod(len(v) for v in sweep.values()) <= VALIDATE_AT_LOAD
         if checked:
@@ -265,6 +266,7 @@ class Study:
                 f"study key sweep={sweep!r} must be a table ([sweep] mapping scenario keys to "
                 f"lists of values)"
             )
+        _check_overrides(overrides, sweep, d.get("variants", {}), d.get("calibrate"))
         return cls(name=d.get("name", default_name), base=base, sweep=sweep,
                    variants=d.get("variants", {}), calibrate=d.get("calibrate"),
                    methods=d.get("methods", cls.methods), maxiter=d.get("maxiter", cls.maxiter),
@@ -297,6 +299,60 @@ def load_study(path: str | Path, overrides: list[str] | tuple[str, ...] = (),
     d = read_toml(p, "study file")
     return Study.from_dict(d, root=p.parent, default_name=p.stem, overrides=overrides,
                            limits=limits)
+
+
+def _setters(sweep: dict, variants: Any, calibrate: Any) -> dict[str, str]:
+    """The scenario keys the study itself sets: key -> what sets it, in which cases."""
+    out: dict[str, str] = {}
+    for key in sweep:
+        values = sweep[key] if isinstance(sweep[key], list | tuple) else [sweep[key]]
+        out.setdefault(str(key), f"the sweep ({key} = {list(values)!r}) sets it in every case")
+    for name, over in (variants.items() if isinstance(variants, dict) else ()):
+        for key in (over if isinstance(over, dict) else ()):
+            out.setdefault(str(key), f"variant {name!r} ([variants.{name}]) sets it in every "
+                                     f"case of that variant")
+    if isinstance(calibrate, dict) and isinstance(calibrate.get("key"), str):
+        out.setdefault(calibrate["key"], "the calibration ([calibrate] key) sets it in every "
+                                         "case")
+    return out
+
+
+def _check_setters(sweep: dict, variants: dict, calibrate: dict | None) -> None:
+    """No scenario key is set by two of the sweep, a variant and the calibration.
+
+    Each sets its keys in every case it applies to, so a key set twice would get one
+    of two values silently (or, sweep and variant, a case with two values of it).
+    """
+    for name, over in variants.items():
+        for key in over:
+            if key in sweep:
+                raise ConfigError(
+                    f"variant {name!r} sets {key}, which the sweep also sets ({key} = "
+                    f"{list(sweep[key])!r}); a case would get two values of it: drop {key} "
+                    f"from [variants.{name}] or from [sweep]"
+                )
+    if calibrate:
+        key = calibrate["key"]
+        by = [f"the sweep ({key} = {list(sweep[key])!r})"] if key in sweep else []
+        by += [f"variant {n!r}" for n, over in variants.items() if key in over]
+        if by:
+            raise ConfigError(
+                f"calibrate key {key!r} is also set by {', '.join(by)}; the calibration "
+                f"replaces {key} in every case, so those values would be ignored: drop it "
+                f"there or calibrate another key"
+            )
+
+
+def _check_overrides(overrides, sweep: Any, variants: Any, calibrate: Any) -> None:
+    """A command-line override must not set a key the study sets in every case."""
+    setters = _setters(sweep if isinstance(sweep, dict) else {}, variants, calibrate)
+    for item in overrides or ():
+        key = str(item).split("=", 1)[0].strip()
+        if key in setters:
+            raise ConfigError(
+                f"override {item!r} sets {key}, but {setters[key]}, so the override would be "
+                f"ignored: drop it, or change {key} in the study file"
+            )
 
 
 def _base_scenario(table: dict[str, Any], quick: bool) -> Scenario:
