@@ -31,7 +31,8 @@ __all__ = ["backward_sweep", "ReducedFunctional"]
 def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
                    dJ_dphi: np.ndarray, *, frozen: bool | None = None,
                    keep_costate: bool = True, substeps: np.ndarray | None = None,
-                   stages: np.ndarray | None = None, out: np.ndarray | None = None):
+                   stages: np.ndarray | None = None, out: np.ndarray | None = None,
+                   initial: np.ndarray | None = None):
     """Discrete costate and the transport part of dJ/du.
 
     Parameters
@@ -53,6 +54,9 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         intervals are recomputed from ``phi``.
     out : ndarray, shape (K, 2, ny, nx), optional
         Written with ``du`` instead of a new array.
+    initial : ndarray, shape (ny, nx), optional
+        Written with ``lam_0 = dJ/dphi_0``, the derivative in the initial density
+        (also without ``keep_costate``).
 
     Returns
     -------
@@ -136,6 +140,8 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     if not np.isfinite(lam[0].sum()):  # lam_0 reaches no u_bar: check it on its own
         raise NumericalError("the backward sweep produced NaN or inf in the costate at t = 0; "
                              "the objective's derivative in phi_0 is not finite")
+    if initial is not None:
+        initial[...] = lam[0]
     return (lam if keep_costate else None), u_bar
 
 
@@ -299,6 +305,10 @@ class ReducedFunctional:
         that ``state(u)`` next costs no forward solve (at the price of a copy of
         ``u``): for a caller that needs the densities of the point it evaluated.
         """
+        return self._value_and_derivative(u, keep_state=keep_state)
+
+    def _value_and_derivative(self, u: np.ndarray, *, keep_state: bool,
+                              initial: np.ndarray | None = None) -> tuple[float, np.ndarray]:
         u = self.check_control(u)
         p = self.problem
         m_sub, m_stage = self._store_plan()
@@ -314,7 +324,8 @@ class ReducedFunctional:
         if dphi is None:
             dphi = np.zeros(phi.shape)  # calloc: untouched pages are free
         du = self._buffer("du", self.shape)
-        backward_sweep(p, phi, u, dphi, keep_costate=False, substeps=sub, stages=stg, out=du)
+        backward_sweep(p, phi, u, dphi, keep_costate=False, substeps=sub, stages=stg, out=du,
+                       initial=initial)
         self.n_backward += 1
         if du_direct is not None:
             du += du_direct
@@ -323,6 +334,34 @@ class ReducedFunctional:
         if not np.isfinite(J):
             raise NumericalError(f"the objective value is {J} at this control")
         return float(J), du
+
+    def set_initial(self, phi0: np.ndarray) -> None:
+        """Replace the initial density (checked as in the constructor); the cache is cleared."""
+        self.phi0 = self.problem.check_density(phi0)
+        self._cache_u = self._cache_phi = None
+
+    def value_and_derivatives(self, u: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(J, dJ/du, dJ/dphi0)`` at ``u`` and the functional's initial density.
+
+        Returns
+        -------
+        J : float
+        du : ndarray, shape (K, 2, ny, nx)
+            As :meth:`value_and_derivative` returns it (reused by the next call).
+        dphi0 : ndarray, shape (ny, nx)
+            The Euclidean derivative in the initial density: the discrete costate
+            ``lam_0``, from the same backward sweep.
+
+        Notes
+        -----
+        ``J`` depends on ``phi_0`` only through the transport, which is linear in
+        it, so ``dJ/dphi_0 = E_0^T lam_1 + dJ/dphi_0|_explicit = lam_0``. The
+        derivative is per cell (Euclidean); divide by ``grid.cell_area`` for the
+        L2 gradient.
+        """
+        dphi0 = np.empty(self.problem.grid.shape)
+        J, du = self._value_and_derivative(u, keep_state=False, initial=dphi0)
+        return J, du, dphi0
 
     def derivative(self, u: np.ndarray) -> np.ndarray:
         """Euclidean derivative dJ/du, shape (K, 2, ny, nx)."""

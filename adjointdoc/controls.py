@@ -165,20 +165,42 @@ def prolong(field: np.ndarray, coarse: Grid, fine: Grid) -> np.ndarray:
     return out
 
 
+def _overlaps(n_from: int, n_to: int) -> np.ndarray:
+    """(n_to, n_from) fractions of each target cell that each source cell covers (rows sum to 1)."""
+    edges_from = np.linspace(0.0, 1.0, n_from + 1)
+    edges_to = np.linspace(0.0, 1.0, n_to + 1)
+    lo = np.maximum(edges_to[:-1, None], edges_from[None, :-1])
+    hi = np.minimum(edges_to[1:, None], edges_from[None, 1:])
+    return np.maximum(hi - lo, 0.0) * n_to
+
+
 def restrict(field: np.ndarray, fine: Grid, coarse: Grid) -> np.ndarray:
-    """Cell averages of a fine cell-centred field on a coarse grid (integer ratios only).
+    """Cell averages of a fine cell-centred field on a coarse grid of the same region.
+
+    Parameters
+    ----------
+    field : ndarray, shape (..., fine.ny, fine.nx)
+    fine, coarse : Grid
+        Grids of the same region; any cell counts.
 
     Returns
     -------
     ndarray, shape (..., coarse.ny, coarse.nx)
-        The mean over each block of ``(fine.ny / coarse.ny) x (fine.nx / coarse.nx)``
-        cells: mass-conserving for densities.
+        The area-weighted mean of the fine cells over each coarse cell: for an
+        integer ratio the mean of each block of cells. It conserves mass
+        (``coarse.integrate`` of the result equals ``fine.integrate`` of the
+        field) and keeps a density non-negative.
     """
-    ry, rx = fine.ny // coarse.ny, fine.nx // coarse.nx
-    if ry * coarse.ny != fine.ny or rx * coarse.nx != fine.nx:
+    if abs(coarse.Lx - fine.Lx) > 1e-9 * fine.Lx or abs(coarse.Ly - fine.Ly) > 1e-9 * fine.Ly:
         raise ValidationError(
-            f"restrict needs integer ratios: {fine.shape} is not a multiple of {coarse.shape}"
+            f"restrict: the grids cover different regions ({fine.Lx} x {fine.Ly} km and "
+            f"{coarse.Lx} x {coarse.Ly} km); both must cover the same region"
         )
     f = np.asarray(field, dtype=float)
-    lead = f.shape[:-2]
-    return f.reshape(lead + (coarse.ny, ry, coarse.nx, rx)).mean(axis=(-3, -1))
+    if f.shape[-2:] != fine.shape:
+        raise ValidationError(f"restrict: field has shape {f.shape}; its last two axes must be "
+                              f"the fine grid's (ny, nx) = {fine.shape}")
+    if f.shape[-2:] == coarse.shape:  # the same grid: exactly the field
+        return f.copy()
+    wy, wx = _overlaps(fine.ny, coarse.ny), _overlaps(fine.nx, coarse.nx)
+    return np.einsum("ji,...ik,lk->...jl", wy, f, wx)

@@ -22,7 +22,7 @@ from scipy.optimize import minimize as sp_minimize
 
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.checkpoint import Checkpoint, load_checkpoint
-from adjointdoc.controls import project, prolong
+from adjointdoc.controls import project, prolong, restrict
 from adjointdoc.detection import TargetModel, TrackDetectionObjective, probability_and_derivative
 from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
@@ -159,6 +159,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       rtol: float | None = None, ftol: float | None = None,
                       window: int | None = None, eps: float | None = None,
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
+                      phi0: np.ndarray | None = None,
                       workers: int | None = None, callback=None, on_level=None,
                       checkpointing: Checkpointing | None = None, carry_pairs: bool = True,
                       precision: str = "double",
@@ -186,6 +187,11 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         Effort weight; default ``scenario.control_effort``.
     u0 : ndarray, optional
         Start on the *coarsest* grid (default zero).
+    phi0 : ndarray, shape (ny, nx), optional
+        Initial density on the scenario grid (unit mass, >= 0); default the
+        scenario's random mixture. A coarser level starts from its cell averages
+        (:func:`adjointdoc.controls.restrict`, which conserves mass), so every level
+        solves for the same deployment.
     callback : callable, optional
         ``callback(iteration, u, J, residual)``; ``u.shape`` tells the level.
     on_level : callable, optional
@@ -219,6 +225,8 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
             tol[k] = v
     model = TargetModel.from_scenario(scenario) if model is None else model
     grids = continuation_grids(scenario, levels)
+    if phi0 is not None:
+        phi0 = transport_problem(scenario).check_density(phi0, "phi0")
     first = 0
     ck = None
     checkpointing = Checkpointing() if checkpointing is None else checkpointing
@@ -242,7 +250,9 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         if i < first:
             continue
         sc = scenario.replace(nx=nx, ny=ny)
-        J = doc_functional(sc, model=model, eps=eps, workers=workers, precision=precision)
+        start_density = None if phi0 is None else restrict(phi0, scenario.grid, sc.grid)
+        J = doc_functional(sc, model=model, phi0=start_density, eps=eps, workers=workers,
+                           precision=precision)
         g = J.problem.grid
         extra = dict(options)
         if i == first:

@@ -66,5 +66,21 @@ def test_transfer_errors():
         prolong(np.zeros((3, 4)), coarse, Grid(8, 6, 9.0, 6.0))
     with pytest.raises(ValidationError, match="last two axes"):
         prolong(np.zeros((4, 3)), coarse, fine)
-    with pytest.raises(ValidationError, match="integer ratios"):
-        restrict(np.zeros((6, 8)), fine, Grid(3, 3, 8.0, 6.0))
+    with pytest.raises(ValidationError, match="different regions"):
+        restrict(np.zeros((6, 8)), fine, Grid(3, 3, 9.0, 6.0))
+    with pytest.raises(ValidationError, match="last two axes"):
+        restrict(np.zeros((8, 6)), fine, coarse)
+
+
+def test_restrict_of_any_ratio_is_the_exact_cell_average():
+    # 7 x 5 cells to 3 x 2 (the continuation's odd grids): each coarse cell's mean is
+    # the integral over it of the piecewise-constant fine field, computed here on a
+    # common refinement (lcm cells) that both grids' edges fall on
+    fine, coarse = Grid(7, 5, 7.0, 5.0), Grid(3, 2, 7.0, 5.0)
+    f = np.random.default_rng(3).random((5, 7))
+    common = np.repeat(np.repeat(f, 2, axis=0), 3, axis=1)  # 10 x 21 sub-cells
+    want = common.reshape(2, 5, 3, 7).mean(axis=(1, 3))
+    r = restrict(f, fine, coarse)
+    np.testing.assert_allclose(r, want, rtol=1e-14)
+    assert abs(coarse.integrate(r) - fine.integrate(f)) <= 1e-14 * fine.integrate(f)
+    assert r.min() >= 0
