@@ -340,8 +340,11 @@ class ReducedFunctional:
         self.phi0 = self.problem.check_density(phi0)
         self._cache_u = self._cache_phi = None
 
-    def value_and_derivatives(self, u: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    def value_and_derivatives(self, u: np.ndarray, *, keep_state: bool = False
+                              ) -> tuple[float, np.ndarray, np.ndarray]:
         """``(J, dJ/du, dJ/dphi0)`` at ``u`` and the functional's initial density.
+
+        ``keep_state`` keeps the density path, as :meth:`value_and_derivative` does.
 
         Returns
         -------
@@ -360,7 +363,7 @@ class ReducedFunctional:
         L2 gradient.
         """
         dphi0 = np.empty(self.problem.grid.shape)
-        J, du = self._value_and_derivative(u, keep_state=False, initial=dphi0)
+        J, du = self._value_and_derivative(u, keep_state=keep_state, initial=dphi0)
         return J, du, dphi0
 
     def derivative(self, u: np.ndarray) -> np.ndarray:
