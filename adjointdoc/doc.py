@@ -14,6 +14,7 @@ time-varying control adds.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field, replace
 
@@ -24,7 +25,7 @@ from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.checkpoint import Checkpoint, load_checkpoint
 from adjointdoc.controls import project, prolong, restrict
 from adjointdoc.detection import TargetModel, TrackDetectionObjective, probability_and_derivative
-from adjointdoc.errors import ValidationError
+from adjointdoc.errors import AdjointdocError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort
 from adjointdoc.optimize import Checkpointing, OptimizeResult, method_name, minimize
@@ -233,6 +234,10 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     resume = checkpointing.resume
     if resume is not None:
         ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
+        if isinstance(ck.scenario, dict):
+            # a scenario key added after the checkpoint was written has its default there
+            with contextlib.suppress(AdjointdocError):
+                ck = replace(ck, scenario=Scenario.from_dict(ck.scenario).to_dict())
         shape = tuple(ck.control.shape[-2:])
         match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
         if not match:

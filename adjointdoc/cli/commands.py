@@ -72,7 +72,7 @@ def scenario_keys() -> list[dict]:
     """
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc import choices
-    from adjointdoc.scenario import BOUNDS, INT64_MAX, Scenario
+    from adjointdoc.scenario import BOUNDS, INT64_MAX, Scenario, initial_allowed
 
     rows = []
     quick = Scenario.quick().to_dict()
@@ -84,6 +84,8 @@ def scenario_keys() -> list[dict]:
             allowed = f"{lo:g} {'<=' if lo_in else '<'} {key} {top}"
         elif key in _CHOICE_KEYS:
             allowed = "one of " + ", ".join(getattr(choices, _CHOICE_KEYS[key]))
+        elif key == "initial":
+            allowed = initial_allowed()
         else:
             allowed = "text"
         rows.append({"key": key, "type": type(default).__name__, "default": default,
@@ -129,9 +131,17 @@ def _check_run(args, sc) -> None:
     """Every argument of ``run``, and the run's memory and work, before anything is written."""
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc import resources
+    from adjointdoc.initial import check_initial
 
     _at_least("--maxiter", args.maxiter, 1, "optimiser iterations")
     _at_least("--checkpoint-every", args.checkpoint_every, 1, "iterations between checkpoints")
+    if sc.initial == "joint" and args.method != JOINT_OPTIMISER:
+        raise ValidationError(
+            f"--method {args.method} does not apply to initial=joint, which optimises the "
+            f"deployment and the control together by a solve of its own; drop "
+            f"--method (or give --method {JOINT_OPTIMISER}), or choose another initial "
+            f"(e.g. initial=static_optimum)"
+        )
     if args.method == "fbsm" and sc.control_effort == 0:
         raise ValidationError(
             "--method fbsm needs a positive effort weight, but the scenario has "
@@ -145,12 +155,51 @@ def _check_run(args, sc) -> None:
 
     resources.check(est, _limits(args), scenario=sc, estimate_of=again,
                     options={"maxiter": (args.maxiter, 200)})
+    # after the resource check: a file on the scenario grid is as large as the grid
+    check_initial(sc)
+
+
+#: the --method a run of initial=joint accepts: the default, which it does not use
+JOINT_OPTIMISER = "projected_lbfgs"
+#: the method name in the checkpoint of a run of initial=joint (``adjointdoc.joint``'s, which
+#: is not imported here: it loads Numba)
+JOINT_METHOD = "joint"
+
+
+def resume_method(args, checkpoint_method: str) -> str:
+    """The method a checkpoint of ``run --resume`` must have been written by.
+
+    ``"joint"`` when the scenario's initial is ``"joint"``, else ``--method``. A
+    checkpoint of the other kind of solve is refused here, with the fix.
+
+    Raises
+    ------
+    ConfigError
+        If the scenario cannot be loaded.
+    ValidationError
+        If the checkpoint is of a joint solve and the scenario's initial is not
+        ``"joint"``, or the other way round.
+    """
+    sc = _load_scenario(args.scenario, args.overrides)
+    joint = sc.initial == "joint"
+    if (checkpoint_method == JOINT_METHOD) != joint:
+        what = ("a joint solve of deployment and control (initial=joint)"
+                if checkpoint_method == JOINT_METHOD else
+                f"a DOC solve by {checkpoint_method!r}")
+        fix = ("resume with initial=joint" if checkpoint_method == JOINT_METHOD else
+               f"resume with the scenario's initial of that run (not joint) and --method "
+               f"{checkpoint_method}")
+        raise ValidationError(
+            f"checkpoint {str(Path(args.out) / CHECKPOINT)!r} was written by {what}, but the "
+            f"scenario has initial={sc.initial!r}; {fix}, or start again with --overwrite"
+        )
+    return JOINT_METHOD if joint else args.method
 
 
 CHECKPOINT = "checkpoint.npz"
 
 
-def _run_title(args) -> str:
+def _run_title(args, sc) -> str:
     """What ``run`` solved, for the CF title of solution.nc (and the plot made from it)."""
     given = [args.scenario, *args.overrides] if args.scenario else list(args.overrides)
     files = [a for a in given if Path(a).is_file()]
@@ -158,6 +207,8 @@ def _run_title(args) -> str:
     what = f"scenario {Path(files[0]).name}" if files else "the Section VI scenario"
     if overrides:
         what += f" ({', '.join(overrides)})"
+    if sc.initial == "joint":
+        return f"Joint optimum of deployment and control of {what}: maximise P_t over both"
     return f"Adjoint DOC of {what}: maximise P_t by {args.method}"
 
 
@@ -186,13 +237,14 @@ def cmd_run(args) -> int:
 def _solve(args, sc, out: Path, ckpt: Path) -> int:
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel
-    from adjointdoc.io import write_netcdf
+    from adjointdoc.io import jsonable, solution_dataset, write_netcdf
     from adjointdoc.methods import Budget, Case, get_method
     from adjointdoc.optimize import Checkpointing
     from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
 
     model = TargetModel.from_scenario(sc)
-    progress = RunProgress(args.maxiter, label=args.method)
+    joint = sc.initial == "joint"
+    progress = RunProgress(args.maxiter, label=JOINT_METHOD if joint else args.method)
 
     def level(i, n, J):
         # each grid of the continuation gets its own set-up line, counter and P_t
@@ -201,23 +253,39 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
 
     checkpointing = Checkpointing(ckpt, every=args.checkpoint_every,
                                   resume=ckpt if args.resume else None)
+    options = {"levels": args.levels, "callback": progress, "on_level": level,
+               "checkpointing": checkpointing}
+    if not joint:
+        options["method"] = args.method
     try:
+        # --maxiter bounds every solve of the run: the DOC's and an initial static optimum's
         found = get_method("doc_adjoint")(Case(
-            sc, model, Budget(iterations=args.maxiter),
-            options={"method": args.method, "levels": args.levels, "callback": progress,
-                     "on_level": level, "checkpointing": checkpointing}))
+            sc, model, Budget(iterations=args.maxiter, static_iterations=args.maxiter),
+            options=options))
     finally:
         progress.close()
     res, J, P = found.solution, found.functional, found.P_t
-    ds = res.to_dataset(J, scenario=sc.to_dict(), seed=sc.seed, P_t=P, title=_run_title(args))
+    # a run from the random mixture writes the files it always wrote
+    initial = None if sc.initial == "random" else found.extras.get("initial")
+    attrs = {"scenario": sc.to_dict(), "seed": sc.seed, "P_t": P,
+             "title": _run_title(args, sc), "initial_density": initial}
+    if joint:
+        ds = solution_dataset(
+            J.problem, found.density, res.u, costate=J.costate(res.u), history=res.history,
+            method=JOINT_METHOD, status=res.status, objective_value=res.J,
+            optimality_residual=res.residual, objective=J.objective.describe(), **attrs)
+    else:
+        ds = res.to_dataset(J, **attrs)
     ds = ds.assign(model.to_dataset_vars())
     ds.attrs.update(model.to_attrs())
     write_netcdf(ds, out / "solution.nc")
     summary = {"P_t": P, "J": res.J, "status": res.status, "message": res.message,
                "iterations": res.n_iter, "projected_residual": res.residual,
                "relative_residual": res.relative_residual, "seconds": res.seconds,
-               "levels": [vars(lv) for lv in res.levels], "scenario": sc.to_dict()}
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+               "levels": [lv if isinstance(lv, dict) else vars(lv) for lv in res.levels],
+               **({} if initial is None else {"initial_density": initial}),
+               "scenario": sc.to_dict()}
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=jsonable))
     # solution.nc now holds everything the checkpoint did
     ckpt.unlink(missing_ok=True)
     print(f"P_t = {P:.4f} ({res.status} after {res.n_iter} iterations, "

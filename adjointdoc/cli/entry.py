@@ -22,7 +22,7 @@ from pathlib import Path
 from adjointdoc._version import __version__
 from adjointdoc.cli.checks import _check_paths
 from adjointdoc.cli.codes import EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_NUMERIC
-from adjointdoc.cli.commands import CHECKPOINT
+from adjointdoc.cli.commands import CHECKPOINT, resume_method
 from adjointdoc.cli.environment import (
     check_drawing_environment,
     check_environment,
@@ -226,7 +226,9 @@ def _check_inputs(args) -> None:
             # lazy: NumPy loads only to read a checkpoint
             from adjointdoc.checkpoint import check_resumable, load_checkpoint
 
-            check_resumable(load_checkpoint(ckpt), maxiter=args.maxiter, method=args.method,
+            ck = load_checkpoint(ckpt)
+            # a run of initial=joint writes its checkpoints as method "joint"
+            check_resumable(ck, maxiter=args.maxiter, method=resume_method(args, ck.method),
                             path=ckpt)
 
 

@@ -94,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the slower checks (default: off, run them all)")
     s.set_defaults(func=cmd_verify)
 
-    s = sub.add_parser("run", help="solve a scenario by the adjoint method")
+    s = sub.add_parser("run", help="solve a scenario by the adjoint method (from the "
+                                   "initial density its key initial names)")
     s.add_argument("scenario", nargs="?", default="",
                    help="scenario TOML file (default: the paper's Section VI)")
     s.add_argument("overrides", nargs="*", metavar="key=value",
@@ -109,9 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
                    choices=list(OPTIMISERS),
                    help="optimiser: projected_lbfgs on the speed disk, fbsm (needs "
                         "control_effort > 0), projected_gradient, or lbfgsb on the "
-                        "non-admissible box (default projected_lbfgs)")
+                        "non-admissible box; initial=joint takes its own solve and only the "
+                        "default (default projected_lbfgs)")
     s.add_argument("--maxiter", type=int, default=200, metavar="N",
-                   help="at most N iterations per grid level; the solve stops on its "
+                   help="at most N iterations per grid level of each solve (the DOC, and "
+                        "the static optimum of initial=static_optimum); a solve stops on its "
                         "tolerance first (default 200)")
     s.add_argument("--levels", type=int, default=None, metavar="L",
                    help="coarse-to-fine grid levels, 1 for the scenario grid only "

@@ -14,11 +14,12 @@ from __future__ import annotations
 import numpy as np
 
 from adjointdoc.controls import admissibility
+from adjointdoc.errors import ConfigError
 from adjointdoc.methods.registry import METHODS, Case, MethodResult, register
-from adjointdoc.scenario import random_mixture_density, uniform_mixture_density
+from adjointdoc.scenario import initial_allowed, random_mixture_density, uniform_mixture_density
 
 __all__ = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
-           "static_optimum", "constant_series"]
+           "static_optimum", "constant_series", "JOINT_OPTIONS"]
 
 
 #: scipy.optimize SLSQP's exit mode for "Iteration limit reached"
@@ -121,13 +122,30 @@ def doc_mixture_flyable(case: Case) -> MethodResult:
                         extras=extras)
 
 
+#: the options of :func:`adjointdoc.joint.solve_joint_optimum` a caller may pass through
+#: ``case.options`` when the scenario's initial is "joint" (the others are the DOC's)
+JOINT_OPTIONS = ("phi0", "u0", "mask", "levels", "ftol", "window", "rtol", "workers",
+                 "callback", "on_level", "checkpointing", "line_search")
+
+
 def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
-    """DOC by the adjoint method with ``optimiser``, coarse to fine on the speed disk."""
+    """DOC by the adjoint method with ``optimiser``, coarse to fine on the speed disk.
+
+    The density starts from the scenario's ``initial``: for ``"random"`` the solve's
+    own default (``phi0=None``), for a named density or a file that density
+    (:func:`adjointdoc.initial.resolve_initial`), unless ``case.options`` gives
+    ``phi0``; for ``"joint"`` the deployment is optimised with the control
+    (:func:`_joint`).
+    """
     # lazy: the solvers load Numba (see the module docstring)
     from adjointdoc.detection import probability
     from adjointdoc.doc import solve_adjoint_doc
+    from adjointdoc.initial import resolve_initial
 
     sc, log, model = case.scenario, case.log, case.model
+    if sc.initial == "joint":
+        # the joint solve's own iteration limit: that of doc_adjoint, whichever row asks
+        return _joint(case, case.budget.iterations)
 
     def cb(it, u, J, r):
         if it % 10 == 0:
@@ -135,6 +153,14 @@ def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
                 f"projected residual {r:.3g}")
 
     options = {"callback": cb, "maxiter": maxiter, **case.options}
+    # a solve from the random mixture reports what it always reported
+    initial = {}
+    if sc.initial != "random" and "phi0" not in options:
+        start = resolve_initial(sc, model=model, maxiter=case.budget.static_iterations,
+                                levels=options.get("levels"), workers=options.get("workers"))
+        log(f"  initial density: {start.source}")
+        options["phi0"] = start.density
+        initial = {"initial": start.summary()}
     res, J = solve_adjoint_doc(sc, method=optimiser, model=model, **options)
     phi = J.state(res.u)
     for lv in res.levels:
@@ -147,6 +173,58 @@ def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
         "objective_history": res.history["objective"],
         "control_effort_weight": sc.control_effort,
         "levels": [vars(lv) for lv in res.levels],
+        **initial,
+        **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
+    }
+    return MethodResult(density=phi, control=res.u,
+                        P_t=float(probability(phi, model, sc.grid, velocity=res.u)),
+                        iterations=res.n_iter, status=res.status, message=res.message,
+                        speed_bound=f"|u| <= {sc.u_max_kmh:g} km/h (disk)", extras=extras,
+                        solution=res, functional=J)
+
+
+def _joint(case: Case, maxiter: int) -> MethodResult:
+    """The joint optimum of the deployment and the control (the scenario's initial "joint").
+
+    ``case.options`` may set those of :data:`JOINT_OPTIONS`; the result's density is
+    the path from the optimised deployment, its ``solution`` the
+    :class:`~adjointdoc.joint.JointResult`.
+    """
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.detection import probability
+    from adjointdoc.initial import joint_details
+    from adjointdoc.joint import solve_joint_optimum
+
+    sc, log, model = case.scenario, case.log, case.model
+    other = sorted(k for k in case.options if k not in JOINT_OPTIONS)
+    if other:
+        raise ConfigError(
+            f"initial='joint' optimises the deployment with the control in its own solve, "
+            f"which takes none of the options {other} (allowed: {list(JOINT_OPTIONS)}); drop "
+            f"them, or choose another initial ({initial_allowed()})"
+        )
+
+    def cb(it, u, J, r):
+        if it % 10 == 0:
+            log(f"  {u.shape[-1]} x {u.shape[-2]}, iteration {it}: J = {J:.5f}, "
+                f"Frank-Wolfe gap {r:.3g}")
+
+    options = {"callback": cb, "maxiter": maxiter, **case.options}
+    res, J = solve_joint_optimum(sc, model=model, **options)
+    phi = J.state(res.u)
+    for lv in res.levels:
+        log(f"  level {lv['nx']} x {lv['ny']}: J = {lv['J']:.5f} after {lv['iterations']} "
+            f"iterations, {lv['status']} ({lv['seconds']:.1f} s)")
+    log(f"  final: {res.status}, {res.message}")
+    details = joint_details(res)
+    extras = {
+        "status": res.status, "message": res.message, "iterations": res.n_iter,
+        "projected_residual": res.residual, "relative_residual": res.relative_residual,
+        "objective_history": res.history["objective"],
+        "control_effort_weight": sc.control_effort,
+        "levels": details["levels"],
+        "initial": {"kind": "joint", "source": "the deployment of the joint optimum",
+                    **details},
         **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
     }
     return MethodResult(density=phi, control=res.u,
@@ -163,7 +241,10 @@ def doc_adjoint(case: Case) -> MethodResult:
 
     ``case.options`` may set the optimiser (``method``), ``levels``,
     ``callback``, ``on_level`` and ``checkpointing`` of
-    :func:`adjointdoc.doc.solve_adjoint_doc`.
+    :func:`adjointdoc.doc.solve_adjoint_doc`. The density starts from the
+    scenario's ``initial``; for ``"joint"`` the deployment is optimised with the
+    control (:func:`adjointdoc.joint.solve_joint_optimum`, whose own optimiser
+    replaces ``method``).
     """
     options = dict(case.options)
     optimiser = options.pop("method", "projected_lbfgs")
@@ -177,7 +258,9 @@ def doc_adjoint(case: Case) -> MethodResult:
 def doc_fbsm(case: Case) -> MethodResult:
     """DOC by the forward-backward sweep of the control condition (17).
 
-    It gets :attr:`Budget.sweep_iterations` per level (a first-order method).
+    It gets :attr:`Budget.sweep_iterations` per level (a first-order method). The
+    density starts from the scenario's ``initial``; for ``"joint"`` the joint solve
+    replaces the sweep, as for :func:`doc_adjoint`.
     """
     return _adjoint(case, "fbsm", METHODS["doc_fbsm"].iterations(case.budget))
 

@@ -14,6 +14,7 @@ from adjointdoc.resources.model import (
     WORKER_BYTES,
     _cost_items,
     _detection_items,
+    _initial_items,
     _mixture_items,
     _model_items,
     _Sizes,
@@ -43,6 +44,8 @@ def estimate_run(scenario: Any, method: str = "projected_lbfgs", maxiter: int = 
     Returns
     -------
     Estimate
+        With the extra work of the scenario's ``initial``: a static solve for
+        ``"static_optimum"``, the joint solve in place of the DOC for ``"joint"``.
     """
     return estimate_case(scenario, "doc_adjoint", maxiter, optimiser=method)
 
@@ -58,13 +61,27 @@ def estimate_case(scenario: Any, method: str, maxiter: int = 30, *,
     :meth:`Budget.for_study`), e.g. five times as many for the sweep.
     """
     m = get_method(method)
-    z = _Sizes(_as_dict(scenario))
+    d = _as_dict(scenario)
+    z = _Sizes(d)
     mem, work = _model_items(z)
     m2, w2 = _mixture_items(z)
     mem, work = mem + m2, work + w2
-    iterations = m.iterations(Budget.for_study(maxiter))
-    m2, w2 = _cost_items(z, m.cost, float(iterations), optimiser or m.optimiser)
-    return Estimate(tuple(mem + m2), tuple(work + w2),
+    budget = Budget.for_study(maxiter)
+    iterations = m.iterations(budget)
+    optimiser = optimiser or m.optimiser
+    initial = d.get("initial", "random")
+    if m.cost == "adjoint" and initial == "joint":
+        # the joint solve replaces the DOC's optimiser, at doc_adjoint's iteration limit
+        optimiser, iterations = "joint", budget.iterations
+    m2, w2 = _cost_items(z, m.cost, float(iterations), optimiser)
+    mem, work = mem + m2, work + w2
+    if m.cost == "adjoint":  # the methods that start from the scenario's initial density
+        # the joint solve starts from a static optimum at that solve's own default limit,
+        # the default budget's
+        m2, w2 = _initial_items(z, initial, float(iterations), float(budget.static_iterations),
+                                float(Budget().static_iterations))
+        mem, work = mem + m2, work + w2
+    return Estimate(tuple(mem), tuple(work),
                     "the run" if method == "doc_adjoint" else f"the {method} case")
 
 
@@ -86,7 +103,7 @@ def estimate_evaluation(sizes: dict[str, Any]) -> Estimate:
 COST_KEYS = ("nx", "ny", "Lx", "Ly", "interval_minutes", "horizon_hours", "u_max_kmh",
              "scheme", "stepper", "window_hours", "window_stride_intervals", "n_headings",
              "n_speeds", "kernel_supersample", "heading_modes", "n_components", "gamma",
-             "sensor_range_km", "speed_max_kmh", "control_effort")
+             "sensor_range_km", "speed_max_kmh", "control_effort", "initial")
 #: client and scheduler time per Dask task, ns (the scheduler's per-task overhead)
 NS_TASK = 1.0e6
 

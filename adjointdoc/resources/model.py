@@ -16,7 +16,7 @@ from adjointdoc.errors import ValidationError
 from adjointdoc.methods import COSTS
 from adjointdoc.resources.limits import GB, Item
 
-__all__ = ["OPTIMISER_CONTROL_VECTORS"]
+__all__ = ["OPTIMISER_CONTROL_VECTORS", "DEPLOYMENT_VECTORS"]
 
 
 #: L-BFGS curvature pairs kept by the default optimiser
@@ -34,16 +34,27 @@ ANDERSON_MEMORY = 5
 #: * ``lbfgsb`` (scipy): its work array (2 m + 5 vectors), its copies of the bounds
 #:   (which scipy keeps in several forms: 16 vectors' worth) and about 6 copies of the
 #:   iterate and the derivative (measured with tracemalloc).
+#: * ``joint`` (the joint solve of deployment and control): iterate, trial, derivatives,
+#:   scaled gradient, step and gradient change for each of the two iterates, and the
+#:   projection's work vectors (12).
 OPTIMISER_CONTROL_VECTORS = {
     "projected_lbfgs": 2 * LBFGS_MEMORY + 12,
+    "joint": 12,
     "fbsm": 4 * ANDERSON_MEMORY + 12,
     "projected_gradient": 10,
     "lbfgsb": 2 * LBFGS_MEMORY + 5 + 16 + 6,
 }
 #: Evaluations of J and dJ/du per optimiser iteration (line searches included); the
 #: sweep adds a forward solve for the effort curvature and rejected extrapolations.
+#: The joint solve evaluates J at each trial of its backtracking and then J with both
+#: derivatives at the accepted point: counted as two full evaluations and a tenth more
+#: for the halvings (an upper estimate, a trial needs no backward sweep).
 EVALUATIONS_PER_ITERATION = {"projected_lbfgs": 1.1, "lbfgsb": 1.5,
-                             "projected_gradient": 1.5, "fbsm": 1.6}
+                             "projected_gradient": 1.5, "fbsm": 1.6, "joint": 2.2}
+#: density-sized float64 vectors of the joint solve's deployment: its logits, density,
+#: trial, derivatives, scaled gradient, step and gradient change, and the softmax's
+#: temporaries
+DEPLOYMENT_VECTORS = 12
 #: Coarse-to-fine continuation: each level has a quarter of the next one's cells, so
 #: the levels together cost at most 4/3 of the finest at the same iteration limit.
 CONTINUATION_WORK = 4.0 / 3.0
@@ -293,3 +304,40 @@ def _cost_items(z: _Sizes, cost: str, it: float, optimiser: str
         m2, w2 = _optimisation_items(z, "projected_lbfgs", it)
         return m1 + m2, w1 + w2
     raise ValidationError(f"no cost model {cost!r}; allowed: {list(COSTS)}")
+
+
+def _initial_items(z: _Sizes, initial: str, iterations: float, static_iterations: float,
+                   joint_static_iterations: float) -> tuple[list[Item], list[Item]]:
+    """The extra cost of a DOC solve's initial density (the scenario key ``initial``).
+
+    ``"random"`` and ``"uniform"`` are mixtures (counted by :func:`_mixture_items`);
+    ``"static_optimum"`` adds one static solve of ``static_iterations`` per level;
+    ``"joint"`` the static solve its joint solve starts from (of
+    ``joint_static_iterations`` per level) and the deployment's vectors and updates
+    (its transport, adjoint and detection are the ``"joint"`` optimiser's of
+    :func:`_optimisation_items`); a file its read and checks.
+    """
+    keys = ("initial", "nx", "ny")
+    if initial in ("random", "uniform"):
+        return [], []
+    if initial in ("static_optimum", "joint"):
+        # the static solve runs before the DOC and frees its fields; its detection
+        # memory is at most the DOC's (counted there), its work comes on top
+        it = static_iterations if initial == "static_optimum" else joint_static_iterations
+        _, work = _detection_items(z, CONTINUATION_WORK * (1 + 1.5 * it), True,
+                                   ("initial", "maxiter"))
+        work = [Item(f"initial static optimum: {w.what}", w.amount, w.keys, w.ns)
+                for w in work]
+        if initial == "static_optimum":
+            return [], work
+        ev = CONTINUATION_WORK * (1 + iterations * EVALUATIONS_PER_ITERATION["joint"])
+        mem = [Item(f"joint deployment ({DEPLOYMENT_VECTORS} density vectors of {z.ny:.4g} x "
+                    f"{z.nx:.4g})", DEPLOYMENT_VECTORS * _F8 * z.C, keys)]
+        work.append(Item(f"joint deployment updates ({ev:.4g} evaluations x "
+                         f"{DEPLOYMENT_VECTORS} vectors of {z.C:.4g} cells)",
+                         ev * DEPLOYMENT_VECTORS * z.C, (*keys, "maxiter"), NS_SIMPLE))
+        return mem, work
+    # a file: the density at its first time level, read and checked
+    return ([Item(f"initial density file ({z.ny:.4g} x {z.nx:.4g} cells)", 3 * _F8 * z.C,
+                  keys)],
+            [Item(f"initial density file ({z.C:.4g} cells)", 4 * z.C, keys, NS_SIMPLE)])

@@ -9,20 +9,29 @@ open value and the reason for it is documented in ``docs/scenario.md``.
 The baselines of Table I are built here as well: :func:`random_mixture_density`
 (constant mixture with seeded random means and weights, also the DOC starting
 point) and :func:`uniform_mixture_density` (20 equal components on a 5 x 4 grid).
+The key ``initial`` chooses the density the DOC methods start from instead
+(:data:`INITIAL_DENSITIES`, or a NetCDF file; see :mod:`adjointdoc.initial`).
 
 Modules: :mod:`~adjointdoc.scenario.model` (the Scenario),
 :mod:`~adjointdoc.scenario.bounds` (the admissible values),
 :mod:`~adjointdoc.scenario.files` (TOML) and :mod:`~adjointdoc.scenario.mixtures`.
 """
 
-from adjointdoc.scenario.bounds import BOUNDS, INT64_MAX
+from adjointdoc.scenario.bounds import (
+    BOUNDS,
+    INITIAL_DENSITIES,
+    INITIAL_FILE_SUFFIX,
+    INT64_MAX,
+    initial_allowed,
+    initial_is_file,
+)
 from adjointdoc.scenario.files import read_toml
 from adjointdoc.scenario.mixtures import (
     gaussian_mixture,
     random_mixture_density,
     uniform_mixture_density,
 )
-from adjointdoc.scenario.model import QUICK_RESOLUTION, Scenario
+from adjointdoc.scenario.model import FILE_KEYS, QUICK_RESOLUTION, Scenario, resolve_file_keys
 
 __all__ = [
     "Scenario",
@@ -33,4 +42,10 @@ __all__ = [
     "random_mixture_density",
     "uniform_mixture_density",
     "QUICK_RESOLUTION",
+    "INITIAL_DENSITIES",
+    "INITIAL_FILE_SUFFIX",
+    "initial_allowed",
+    "initial_is_file",
+    "FILE_KEYS",
+    "resolve_file_keys",
 ]

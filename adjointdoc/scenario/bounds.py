@@ -11,12 +11,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from adjointdoc.discretization import MAX_SUBSTEPS
-from adjointdoc.errors import ValidationError
+from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 
 if TYPE_CHECKING:  # annotations only: the model imports these checks
     from adjointdoc.scenario.model import Scenario
 
-__all__ = ["BOUNDS", "INT64_MAX", "PLAUSIBLE"]
+__all__ = ["BOUNDS", "INT64_MAX", "PLAUSIBLE", "INITIAL_DENSITIES", "INITIAL_FILE_SUFFIX",
+           "initial_is_file", "initial_allowed"]
 
 
 #: largest integer that NumPy's int64 and a NetCDF attribute hold
@@ -92,6 +93,12 @@ _LIKELY_UNIT = {
 }
 #: a mixture component wider than this many region sizes is flat on the region
 _SIGMA_REGIONS = 10.0
+
+#: the named values of the key ``initial``, the density every DOC solve starts from; any
+#: other value is the path of a NetCDF file (:data:`INITIAL_FILE_SUFFIX`)
+INITIAL_DENSITIES = ("random", "uniform", "static_optimum", "joint")
+#: the suffix that makes a value of ``initial`` the path of a NetCDF file (any case)
+INITIAL_FILE_SUFFIX = ".nc"
 
 _HINTS = {
     "heading_kappa": " (0 = uniform headings)",
@@ -344,3 +351,42 @@ def _check_substeps(sc: Scenario) -> None:
         f"cruises at 5.4-7.2 km/h): use u_max_kmh <= {top:.3g}, or coarser cells or a "
         f"shorter interval"
     )
+
+
+def initial_is_file(value: str) -> bool:
+    """Whether a value of ``initial`` names a NetCDF file (it ends in ``.nc``, any case)."""
+    return isinstance(value, str) and value.lower().endswith(INITIAL_FILE_SUFFIX)
+
+
+def initial_allowed() -> str:
+    """The allowed values of ``initial``, for messages and ``--list-keys``."""
+    return (f"one of {', '.join(INITIAL_DENSITIES)}, or the path of a NetCDF file "
+            f"(*{INITIAL_FILE_SUFFIX}) with a density on the scenario grid")
+
+
+def _check_initial(sc: Scenario) -> None:
+    """``initial`` is a named density or names a NetCDF file (its contents are read later).
+
+    Only the form of the value is checked here: the scenario is rebuilt on every
+    continuation grid, and a file holds its density on the scenario grid alone, so
+    :func:`adjointdoc.initial.check_initial` reads the file, before any work starts.
+    """
+    v = sc.initial
+    if v in INITIAL_DENSITIES:
+        return
+    allowed = f"allowed: {initial_allowed()}"
+    if "\x00" in v:
+        raise ConfigError(f"initial={_show(v)} contains a NUL byte, which no file path can "
+                          f"hold ({allowed}); give the path of the file without it")
+    if initial_is_file(v):
+        if len(v) > len(INITIAL_FILE_SUFFIX) and not v.endswith(("/", "\\")):
+            return
+        raise ConfigError(f"initial={_show(v)} has no file name before {INITIAL_FILE_SUFFIX} "
+                          f"({allowed}); give the path of the file, e.g. "
+                          f"initial=deployment.nc")
+    what = "is empty" if not v.strip() else "is neither a named initial density nor the " \
+                                             "path of a NetCDF file"
+    long = len(v) > 2 * max(map(len, INITIAL_DENSITIES))
+    hint = "" if long else did_you_mean(v, INITIAL_DENSITIES)
+    raise ConfigError(f"initial={_show(v)} {what}{hint} ({allowed}); use e.g. "
+                      f"initial=static_optimum, or initial=deployment.nc for a file")

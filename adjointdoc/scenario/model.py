@@ -5,6 +5,7 @@ the paper leaves open, validated on construction.
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -17,14 +18,19 @@ from adjointdoc.grid import Grid
 from adjointdoc.scenario.bounds import (
     _check_bounds,
     _check_combinations,
+    _check_initial,
     _check_plausible,
     _check_substeps,
     _coerce,
     _show,
+    initial_is_file,
 )
 from adjointdoc.scenario.files import read_toml
 
-__all__ = ["Scenario"]
+__all__ = ["Scenario", "FILE_KEYS", "resolve_file_keys"]
+
+#: the scenario keys whose value may be the path of a file (``initial``: a NetCDF file)
+FILE_KEYS = ("initial",)
 
 
 #: the reduced grid and quadrature of :meth:`Scenario.quick` (and of ``Budget.quick()``)
@@ -94,6 +100,13 @@ class Scenario:
         eq. 28, which counts a moving sensor once per piece of the track).
     control_effort : float
         Weight eps of the control-effort regulariser, >= 0.
+    initial : str
+        The density phi0 the DOC methods start from: ``"random"`` (the random
+        mixture, :func:`~adjointdoc.scenario.random_mixture_density`), ``"uniform"``
+        (the uniform mixture), ``"static_optimum"`` (the best stationary density),
+        ``"joint"`` (optimised together with the control) or the path of a NetCDF
+        file (``*.nc``) with a density on the scenario grid; see
+        :func:`adjointdoc.initial.resolve_initial`.
 
     Raises
     ------
@@ -134,6 +147,7 @@ class Scenario:
     detection_form: str = "poisson"
     coverage_model: str = "distinct"
     control_effort: float = 1e-5
+    initial: str = "random"
 
     # ---------------------------------------------------------------- checks
     def __post_init__(self) -> None:
@@ -151,6 +165,7 @@ class Scenario:
             raise ConfigError(str(e)) from None
         check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
         check_choice("coverage_model", self.coverage_model, COVERAGE_MODELS, ConfigError)
+        _check_initial(self)
         # after the hard ranges: a value that passed them may still be in another unit
         _check_plausible(self)
         _check_substeps(self)
@@ -219,6 +234,9 @@ class Scenario:
     def with_overrides(self, items: list[str] | tuple[str, ...]) -> Scenario:
         """Copy with ``"key=value"`` strings applied, values parsed to the field type.
 
+        A relative file path (``initial=deployment.nc``) is taken relative to the
+        working directory, and stored as an absolute path.
+
         Examples
         --------
         >>> Scenario().with_overrides(["gamma=2", "detection_form=binomial"]).gamma
@@ -246,7 +264,7 @@ class Scenario:
                     f"override {key}={_show(raw)} cannot be parsed as {want.__name__}"
                 ) from None
             out[key] = val
-        return self.replace(**out)
+        return self.replace(**resolve_file_keys(out, os.getcwd()))
 
     # ------------------------------------------------------------ conversion
     def to_dict(self) -> dict[str, Any]:
@@ -279,8 +297,13 @@ class Scenario:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
-        """Read a TOML file written by :meth:`to_toml` (or a hand-written subset)."""
-        return cls.from_dict(read_toml(path, "scenario file"))
+        """Read a TOML file written by :meth:`to_toml` (or a hand-written subset).
+
+        A relative file path in it (``initial = "deployment.nc"``) is taken
+        relative to the file's folder (see :func:`resolve_file_keys`).
+        """
+        return cls.from_dict(resolve_file_keys(read_toml(path, "scenario file"),
+                                               Path(path).parent))
 
 
 def _field_types() -> dict[str, type]:
@@ -299,3 +322,34 @@ def _check_keys(d: dict[str, Any]) -> None:
             raise ConfigError(
                 f"unknown scenario key {_show(key)}.{extra} Allowed keys: {', '.join(allowed)}"
             )
+
+
+def resolve_file_keys(table: dict[str, Any], folder: str | Path) -> dict[str, Any]:
+    """A copy of a scenario table with the relative file paths of :data:`FILE_KEYS` made
+    absolute against ``folder``.
+
+    Parameters
+    ----------
+    table : dict
+        Scenario keys and values, as read from a file or the command line.
+    folder : path
+        The folder the paths are relative to: a scenario file's own folder, the
+        working directory for the command line.
+
+    Returns
+    -------
+    dict
+        ``table`` with each such value replaced by ``folder / value`` (absolute,
+        so that a study's workers, started elsewhere, find the same file); a named
+        value (``initial = "uniform"``), an absolute path or a value that is no
+        string is left as it is, for the scenario's own checks.
+    """
+    if not isinstance(table, dict):
+        return table
+    out = dict(table)
+    for key in FILE_KEYS:
+        v = out.get(key)
+        if isinstance(v, str) and initial_is_file(v) and "\x00" not in v \
+                and not os.path.isabs(v):
+            out[key] = os.path.abspath(os.path.join(folder, v))
+    return out

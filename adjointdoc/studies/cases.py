@@ -24,6 +24,9 @@ def case_key(scenario: dict[str, Any], method: str, maxiter: int) -> str:
     changed scenario never matches. ``version`` changes when the results of a
     case change meaning (version 2: the shared status words of every method).
     """
+    # the default initial density is left out: a case from the random mixture keeps the
+    # key (and the stored result) it had before the scenario had the key initial
+    scenario = {k: v for k, v in scenario.items() if (k, v) != ("initial", "random")}
     blob = json.dumps({"scenario": scenario, "method": method, "maxiter": int(maxiter),
                        "version": 2}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]

@@ -13,7 +13,7 @@ from typing import Any
 
 from adjointdoc import resources
 from adjointdoc.errors import ConfigError, ResourceError, did_you_mean
-from adjointdoc.scenario import Scenario, read_toml
+from adjointdoc.scenario import Scenario, read_toml, resolve_file_keys
 from adjointdoc.studies.cases import case_key
 from adjointdoc.studies.checks import (
     _check_calibrate,
@@ -250,13 +250,14 @@ class Study:
                     f"study key scenario_file={sfile!r}: {str(p)!r} does not exist; give a "
                     f"path relative to the study file"
                 )
-            table.update(read_toml(p, "scenario file"))
+            # a file path in it is relative to the scenario file's folder
+            table.update(resolve_file_keys(read_toml(p, "scenario file"), p.parent))
         inline = d.get("scenario", {})
         if not isinstance(inline, dict):
             raise ConfigError(
                 f"study key scenario={inline!r} must be a table ([scenario] with scenario keys)"
             )
-        table.update(inline)
+        table.update(resolve_file_keys(inline, root))
         base = _base_scenario(table, quick)
         if overrides:
             base = base.with_overrides(list(overrides))
