@@ -279,15 +279,11 @@ def test_resume_of_a_joint_run_takes_the_iterates_of_an_uninterrupted_one(
     assert not (out / "checkpoint.npz").exists()
 
 
-def test_resume_of_a_run_from_the_static_optimum(tmp_path, capsys, monkeypatch):
-    """The resumed run solves the same static optimum again and continues the DOC."""
+def _run_stopped_at_three(capsys, monkeypatch, args, out) -> None:
+    """``run ARGS --out OUT``, interrupted (exit 130) after its iteration 3."""
     from adjointdoc.interrupts import request_stop
     from adjointdoc.progress import RunProgress
 
-    args = [*TINY, "initial=static_optimum", "--levels", "1", "--maxiter", "6",
-            "--checkpoint-every", "2"]
-    code, err = _main(capsys, ["run", *args, "--out", tmp_path / "whole"])
-    assert code == 0, err
     step = RunProgress.__call__
 
     def stop_at_three(self, it, u, J, r):
@@ -295,11 +291,21 @@ def test_resume_of_a_run_from_the_static_optimum(tmp_path, capsys, monkeypatch):
         if it == 3:
             request_stop()
 
-    out = tmp_path / "out"
     monkeypatch.setattr(RunProgress, "__call__", stop_at_three)
     code, err = _main(capsys, ["run", *args, "--out", out])
     monkeypatch.undo()
     assert code == 130, err
+
+
+def test_resume_of_a_run_from_the_static_optimum(tmp_path, capsys, monkeypatch):
+    """The resumed run solves the same static optimum again and continues the DOC."""
+
+    args = [*TINY, "initial=static_optimum", "--levels", "1", "--maxiter", "6",
+            "--checkpoint-every", "2"]
+    code, err = _main(capsys, ["run", *args, "--out", tmp_path / "whole"])
+    assert code == 0, err
+    out = tmp_path / "out"
+    _run_stopped_at_three(capsys, monkeypatch, args, out)
     code, err = _main(capsys, ["run", *args, "--resume", "--out", out])
     assert code == 0, err
     whole, resumed = (read_netcdf(p / "solution.nc") for p in (tmp_path / "whole", out))
@@ -570,22 +576,10 @@ def test_a_huge_grid_is_refused_before_the_initial_solve(tmp_path, capsys, initi
 def test_a_checkpoint_without_the_initial_key_resumes_as_random(tmp_path, capsys, monkeypatch):
     """A checkpoint whose stored scenario predates a key reads the key's default."""
     from adjointdoc.checkpoint import load_checkpoint, save_checkpoint
-    from adjointdoc.interrupts import request_stop
-    from adjointdoc.progress import RunProgress
 
     args = [*TINY, "--levels", "1", "--maxiter", "6", "--checkpoint-every", "2"]
-    step = RunProgress.__call__
-
-    def stop_at_three(self, it, u, J, r):
-        step(self, it, u, J, r)
-        if it == 3:
-            request_stop()
-
     out = tmp_path / "out"
-    monkeypatch.setattr(RunProgress, "__call__", stop_at_three)
-    code, err = _main(capsys, ["run", *args, "--out", out])
-    monkeypatch.undo()
-    assert code == 130, err
+    _run_stopped_at_three(capsys, monkeypatch, args, out)
     path = out / "checkpoint.npz"
     ck = load_checkpoint(path)
     assert ck.scenario.pop("initial") == "random"
