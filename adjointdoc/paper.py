@@ -182,12 +182,13 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     found: dict[str, MethodResult] = {}
     seconds: dict[str, float] = {}
     methods = table_methods()
-    # consecutive methods of one stage (the two baselines) are timed together
+    # consecutive methods of one stage are timed together
     for stage, group in itertools.groupby(methods, key=lambda m: m.stage):
         with log.stage(stage):
             for method in group:
                 t = time.perf_counter()
-                found[method.name] = method(Case(scenario, model, budget, log))
+                options = _start_options(method.name, found)
+                found[method.name] = method(Case(scenario, model, budget, log, options))
                 seconds[method.name] = time.perf_counter() - t
 
     with log.stage("random row over seeds and readings"):
@@ -211,17 +212,24 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             t = time.perf_counter()
             P = res.P_t  # every method's P_t is that of its density path
             # every row flies its control as feed-forward, except a method whose velocity
-            # is not flyable (the mixture NLP's): its agents use the paper's potential field
-            agents = simulate_agents(
-                res.density, times, grid, scenario.n_agents, vehicle=vehicle,
-                controller=ControllerParams(
-                    mode="feedforward" if method.flyable else "potential"),
-                control=res.control if method.flyable else None, initial="stratified",
-                seed=scenario.seed + i, sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
-                record_every=6)
+            # is not flyable (the mixture NLP's): its agents use the paper's potential field.
+            # The sensors are deployed as the paper deploys them, iid from the row's initial
+            # density; a stratified deployment of the same density is the second column
+            mode = "feedforward" if method.flyable else "potential"
+            fly = {
+                deploy: simulate_agents(
+                    res.density, times, grid, scenario.n_agents, vehicle=vehicle,
+                    controller=ControllerParams(mode=mode),
+                    control=res.control if method.flyable else None, initial=deploy,
+                    seed=scenario.seed + i,
+                    sensor_step_hours=scenario.sensor_step_seconds / 3600.0, record_every=6)
+                for deploy in ("sample", "stratified")}
+            agents = fly["sample"]
             agents_all[case] = agents
             mc = monte_carlo_probability(agents, model, budget.mc_targets,
                                          seed=scenario.seed + 100 + i)
+            mc_strat = monte_carlo_probability(fly["stratified"], model, budget.mc_targets,
+                                               seed=scenario.seed + 100 + i)
             flow = flow_path_probability(res.density[0], problem.velocity(res.control), model,
                                          grid, n_agents=budget.flow_path_agents,
                                          n_targets=budget.flow_path_targets,
@@ -229,13 +237,15 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             pieces = probability(res.density, model, grid, coverage_model="piece_sum")
             seconds[case] += time.perf_counter() - t
             rows.append({
-                "case": case, "label": method.label, "P_t": P,
+                "case": case, "label": method.label, "start": method.start, "P_t": P,
                 "P_t_piece_sum": float(pieces),
                 "P_t_flow_path": flow["P_t"], "P_t_flow_path_stderr": flow["stderr"],
                 "flow_path_over_density": flow["P_t"] / P,
                 "P_t_monte_carlo": float(mc["p_hat"]),
                 "P_t_monte_carlo_stderr": float(mc["stderr"]),
                 "agents_over_density": float(mc["p_hat"]) / P,
+                "P_t_monte_carlo_stratified": float(mc_strat["p_hat"]),
+                "P_t_monte_carlo_stratified_stderr": float(mc_strat["stderr"]),
                 "agents_controller": agents.attrs["controller_mode"],
                 "speed_bound": res.speed_bound,
                 "status": res.table_status,
@@ -244,7 +254,8 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
             })
             log(f"  {case}: P_t = {P:.4f} (piece sum {pieces:.4f}), flow paths "
                 f"{flow['P_t']:.4f} +- {flow['stderr']:.4f}, agents' Monte Carlo "
-                f"{mc['p_hat']:.4f} +- {mc['stderr']:.4f} ({agents.attrs['controller_mode']})")
+                f"{mc['p_hat']:.4f} +- {mc['stderr']:.4f} iid, {mc_strat['p_hat']:.4f} +- "
+                f"{mc_strat['stderr']:.4f} stratified ({agents.attrs['controller_mode']})")
 
     with log.stage("outputs"):
         by_case = {r["case"]: r for r in rows}
@@ -275,6 +286,17 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
     log(f"wrote {out}/table1.csv, table1.md, fig1.png, fig3.png, summary.json and NetCDF files")
     return summary
+
+
+def _start_options(name: str, found: dict) -> dict:
+    """The start a row takes from the rows before it: DOC from the static optimum's
+    density, and the joint optimum from DOC's optimum from it (on the scenario grid)."""
+    if name == "doc_from_static":
+        return {"phi0": found["static_optimum"].density[0]}
+    if name == "joint_optimum":
+        start = found["doc_from_static"]
+        return {"phi0": start.density[0], "u0": start.control, "levels": 1}
+    return {}
 
 
 def _random_row_stage(out: Path, scenario, model, random_phi, uniform_phi, budget: Budget,
@@ -326,11 +348,11 @@ def _heading_map_stage(out: Path, budget: Budget, log) -> dict:
         for k in ds.heading_kappa.values:
             pt = P.sel(variant=v, heading_kappa=k)
             ratios[f"{v}, kappa {k:g}"] = {
-                "doc/uniform": float(pt.sel(case="doc_adjoint") / pt.sel(case="uniform")),
-                "static/uniform": float(pt.sel(case="static_optimum") / pt.sel(case="uniform"))}
-            log(f"  {v}, kappa {k:g}: DOC/uniform "
-                f"{ratios[f'{v}, kappa {k:g}']['doc/uniform']:.3f}, static/uniform "
-                f"{ratios[f'{v}, kappa {k:g}']['static/uniform']:.3f}")
+                f"{c}/uniform": float(pt.sel(case=c) / pt.sel(case="uniform"))
+                for c in ("doc_adjoint", "doc_from_static", "static_optimum")
+                if c in ds.case.values}
+            log(f"  {v}, kappa {k:g}: " + ", ".join(
+                f"{c} {r:.3f}" for c, r in ratios[f"{v}, kappa {k:g}"].items()))
     return {"ratios": ratios, "file": str(out / "heading_map" / "heading_map.nc")}
 
 
@@ -361,16 +383,23 @@ def _ratios(rows) -> dict:
                                                      "doc_mixture_flyable", "static_optimum")
            for base in ("uniform", "random")}
     out["doc_fbsm/doc_adjoint"] = p["doc_fbsm"] / p["doc_adjoint"]
+    out["doc_from_static/static_optimum"] = p["doc_from_static"] / p["static_optimum"]
+    out["joint_optimum/doc_from_static"] = p["joint_optimum"] / p["doc_from_static"]
+    out["joint_optimum/uniform"] = p["joint_optimum"] / p["uniform"]
+    out["doc_time_averaged/doc_adjoint"] = p["doc_time_averaged"] / p["doc_adjoint"]
     out["paper doc/uniform"] = PAPER_TABLE["doc_mixture"] / PAPER_TABLE["uniform"]
     out["paper doc/random"] = PAPER_TABLE["doc_mixture"] / PAPER_TABLE["random"]
     return out
 
 
 #: the columns of table1.csv
-TABLE_COLUMNS = ["case", "P_t", "P_t_piece_sum", "P_t_flow_path", "P_t_flow_path_stderr",
-                 "flow_path_over_density", "P_t_monte_carlo", "P_t_monte_carlo_stderr",
-                 "agents_over_density", "agents_controller", "speed_bound", "status",
-                 "paper_P_t", "seconds"]
+TABLE_COLUMNS = ["case", "start", "P_t", "P_t_piece_sum", "P_t_flow_path",
+                 "P_t_flow_path_stderr", "flow_path_over_density", "P_t_monte_carlo",
+                 "P_t_monte_carlo_stderr", "agents_over_density",
+                 "P_t_monte_carlo_stratified", "P_t_monte_carlo_stratified_stderr",
+                 "agents_controller", "speed_bound", "status", "paper_P_t", "seconds"]
+#: the Start column of table1.md
+START_LABELS = {"random": "the paper's random deployment", "free": "a free deployment"}
 
 
 def _write_table(out: Path, rows) -> None:
@@ -382,14 +411,18 @@ def _write_table(out: Path, rows) -> None:
         w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k])
                     for k in TABLE_COLUMNS})
     atomic_write_text(out / "table1.csv", buf.getvalue())
-    lines = ["| Case | P_t (density, distinct) | P_t (density, piece sum) | P_t (flow paths) | "
-             "P_t (agents, Monte Carlo) | Speed bound | Status | Paper | Time (s) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| Start | Case | P_t (density, distinct) | P_t (density, piece sum) | "
+             "P_t (flow paths) | P_t (agents, iid) | P_t (agents, stratified) | Speed bound | "
+             "Status | Paper | Time (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         paper = "" if np.isnan(r["paper_P_t"]) else f"{r['paper_P_t']:.4f}"
-        lines.append(f"| {r['label']} | {r['P_t']:.4f} | {r['P_t_piece_sum']:.4f} | "
+        lines.append(f"| {START_LABELS[r['start']]} | {r['label']} | {r['P_t']:.4f} | "
+                     f"{r['P_t_piece_sum']:.4f} | "
                      f"{r['P_t_flow_path']:.4f} ± {r['P_t_flow_path_stderr']:.4f} | "
                      f"{r['P_t_monte_carlo']:.4f} ± "
                      f"{r['P_t_monte_carlo_stderr']:.4f} ({r['agents_controller']}) | "
+                     f"{r['P_t_monte_carlo_stratified']:.4f} ± "
+                     f"{r['P_t_monte_carlo_stratified_stderr']:.4f} | "
                      f"{r['speed_bound']} | {r['status']} | {paper} | {r['seconds']:.1f} |")
     atomic_write_text(out / "table1.md", "\n".join(lines) + "\n")

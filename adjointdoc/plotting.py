@@ -494,21 +494,29 @@ def plot_random_row(rows, path, *, seeded: float | None = None, uniform: float |
 
 
 def plot_heading_map(ds, path) -> Path:
-    """DOC / uniform and static optimum / uniform against the heading concentration.
+    """DOC from each start and the static optimum, over uniform, against the heading
+    concentration.
 
     Parameters
     ----------
     ds : xarray.Dataset
-        A study Dataset with dims (heading_kappa, variant, case) and the cases
-        ``uniform``, ``static_optimum`` and ``doc_adjoint``.
+        A study Dataset with dims (heading_kappa, variant, case), the case
+        ``uniform`` and any of ``doc_adjoint`` (DOC from the random deployment),
+        ``doc_from_static`` (DOC from the static optimum) and ``static_optimum``,
+        one panel each.
     """
     plt = pyplot()
     P = ds.P_t
     uni = P.sel(case="uniform")
     kappa = ds.heading_kappa.values
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), sharey=True, layout="constrained")
-    for ax, case, title in ((axes[0], "doc_adjoint", "DOC (adjoint) / uniform"),
-                            (axes[1], "static_optimum", "static optimum / uniform")):
+    titles = {"doc_adjoint": "DOC from the random deployment / uniform",
+              "doc_from_static": "DOC from the static optimum / uniform",
+              "static_optimum": "static optimum / uniform"}
+    panels = [(c, t) for c, t in titles.items() if c in ds.case.values]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4.2), sharey=True,
+                             layout="constrained", squeeze=False)
+    axes = axes[0]
+    for ax, (case, title) in zip(axes, panels, strict=True):
         for v in ds.variant.values:
             ax.plot(kappa, (P.sel(case=case, variant=v) / uni.sel(variant=v)).values,
                     marker="o", label=str(v).replace("_", " "))
@@ -521,7 +529,7 @@ def plot_heading_map(ds, path) -> Path:
         ax.set_title(title)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("P$_t$ ratio to the uniform baseline (1)")
-    axes[1].legend(fontsize=8, title="heading law over the 12 h")
+    axes[-1].legend(fontsize=8, title="heading law over the 12 h")
     g = json.loads(ds.attrs["scenario"])
     fig.suptitle(f"When does dynamic DOC pay? (one heading mode, uniform baseline calibrated to "
                  f"0.2978; {g['nx']} x {g['ny']} grid)")

@@ -14,7 +14,7 @@ from adjointdoc.plotting import plot_sensors_over_density
 out = Path(sys.argv[1] if len(sys.argv) > 1 else "paper_output")
 case = sys.argv[2] if len(sys.argv) > 2 else "doc_adjoint"
 ds = read_netcdf(out / f"solution_{case}.nc", require=("density",))
-agents = read_netcdf(out / f"agents_{case}.nc", require=("x", "y"))
+agents = read_netcdf(out / f"agents_{case}.nc", require=("agent_x", "agent_y"))
 
 # %% plot
 png = plot_sensors_over_density(ds, agents, [0, 6, 12], out / f"fig3_{case}.png",

@@ -41,8 +41,25 @@ def test_quick_run_writes_every_output(quick_run):
     assert set(s["rows"]) == set(CASES)
     # the summary records the budget the run had
     assert s["quick"] and s["budget"]["mc_targets"] == Budget.quick().mc_targets
-    assert set(s["stage_seconds"]) >= {"baselines", "DOC, adjoint method (projected_lbfgs)",
-                                       "DOC, adjoint method (fbsm)", "static optimum"}
+    assert set(s["stage_seconds"]) >= {"random baseline", "uniform baseline",
+                                       "DOC, adjoint method (projected_lbfgs)",
+                                       "DOC, adjoint method (fbsm)", "static optimum",
+                                       "DOC from the static optimum", "joint optimum"}
+
+
+@pytest.mark.parametrize("script", ["fig1.py", "fig3.py", "table1.py"])
+def test_paper_figure_scripts_redraw_from_the_outputs(quick_run, script):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out, _ = quick_run
+    path = Path(__file__).resolve().parents[1] / "paper_figures" / script
+    res = subprocess.run([sys.executable, str(path), str(out)], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr
+    if script == "table1.py":
+        assert len(res.stdout.strip().splitlines()) == len(CASES) + 1
 
 
 def test_table1_columns_and_order(quick_run):
@@ -51,8 +68,11 @@ def test_table1_columns_and_order(quick_run):
         rows = {r["case"]: r for r in csv.DictReader(f)}
     assert list(next(iter(rows.values()))) == TABLE_COLUMNS
     assert set(rows) == set(CASES)
+    # grouped by start: the paper's random deployment, then a free one
+    assert [r["start"] for r in rows.values()] == ["random"] * 6 + ["free"] * 4
     # every adjoint row is a converged solve on the speed disk
-    for case in ("doc_adjoint", "doc_fbsm"):
+    for case in ("doc_adjoint", "doc_fbsm", "doc_time_averaged", "doc_from_static",
+                 "joint_optimum"):
         assert rows[case]["status"] == "converged", rows[case]
         assert rows[case]["speed_bound"].endswith("(disk)")
     # the paper's SLSQP row speaks the same status words: the iteration limit is
@@ -66,6 +86,21 @@ def test_table1_columns_and_order(quick_run):
     assert p["doc_adjoint"] > p["uniform"] > p["random"]
     assert p["doc_mixture"] > p["uniform"]
     assert float(rows["uniform"]["paper_P_t"]) == 0.2978
+
+
+def test_each_free_deployment_row_is_at_least_the_one_it_starts_from(quick_run):
+    """Zero control keeps the static optimum still, and DOC's optimum from it is a
+    feasible point of the joint problem: converged descents from them do not lose."""
+    _, summary = quick_run
+    p = {c: r["P_t"] for c, r in summary["rows"].items()}
+    d = summary["details"]
+    # -J = P_t - effort of each descent; P_t itself is at least that
+    assert p["doc_from_static"] >= p["static_optimum"], p
+    assert -d["joint_optimum"]["objective_history"][-1] >= \
+        -d["doc_from_static"]["objective_history"][-1] - 1e-12, d["joint_optimum"]["message"]
+    assert d["joint_optimum"]["initial"]["kind"] == "joint"
+    # the time-averaged plan is scored on the true law and promised something else
+    assert d["doc_time_averaged"]["P_t_planned"] != p["doc_time_averaged"]
 
 
 def test_agents_achieve_what_the_density_promised(quick_run):

@@ -11,6 +11,8 @@ starts (``adjointdoc.resources`` promises microseconds and no numerics).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from adjointdoc.controls import admissibility
@@ -19,7 +21,8 @@ from adjointdoc.methods.registry import METHODS, Case, MethodResult, register
 from adjointdoc.scenario import initial_allowed, random_mixture_density, uniform_mixture_density
 
 __all__ = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
-           "static_optimum", "constant_series", "JOINT_OPTIONS"]
+           "static_optimum", "doc_time_averaged", "doc_from_static", "joint_optimum",
+           "time_averaged_model", "constant_series", "JOINT_OPTIONS"]
 
 
 #: scipy.optimize SLSQP's exit mode for "Iteration limit reached"
@@ -51,13 +54,13 @@ def _baseline(case: Case, phi: np.ndarray, name: str) -> MethodResult:
                    message="a constant density, evaluated")
 
 
-@register("random", label="Random distribution", stage="baselines")
+@register("random", label="Random distribution", stage="random baseline")
 def random(case: Case) -> MethodResult:
     """The random constant mixture of Section VI (seeded means and weights)."""
     return _baseline(case, random_mixture_density(case.scenario, case.scenario.grid), "random")
 
 
-@register("uniform", label="Uniform distribution", stage="baselines")
+@register("uniform", label="Uniform distribution", stage="uniform baseline", start="free")
 def uniform(case: Case) -> MethodResult:
     """Equal mixture components on a 5 x 4 grid of the region."""
     return _baseline(case, uniform_mixture_density(case.scenario, case.scenario.grid),
@@ -266,7 +269,7 @@ def doc_fbsm(case: Case) -> MethodResult:
 
 
 @register("static_optimum", label="Static optimum (beyond the paper)", cost="static",
-          stage="static optimum")
+          stage="static optimum", start="free")
 def static_optimum(case: Case) -> MethodResult:
     """The best stationary density, placed at t = 0 (no dynamics)."""
     # lazy: the solvers load Numba (see the module docstring)
@@ -282,3 +285,72 @@ def static_optimum(case: Case) -> MethodResult:
                    extras={"status": st.status, "message": st.message,
                            "iterations": len(st.history), "levels": st.levels,
                            "evaluations": st.evaluations})
+
+
+def time_averaged_model(model):
+    """The target model whose heading law is its time average, in every window.
+
+    A plan on it ignores how the heading law changes over the horizon; scored on
+    the true model, it shows what knowing the change is worth.
+    """
+    mean = np.broadcast_to(model.heading_pdf.mean(axis=0), model.heading_pdf.shape)
+    return dataclasses.replace(model, heading_pdf=np.ascontiguousarray(mean))
+
+
+@register("doc_time_averaged", label="DOC planned on the time-averaged heading law",
+          cost="adjoint", stage="DOC, time-averaged heading law")
+def doc_time_averaged(case: Case) -> MethodResult:
+    """Adjoint DOC from the same start as ``doc_adjoint``, planned on the time-averaged law.
+
+    The plan is optimised for :func:`time_averaged_model` and scored on the true
+    target model; ``extras["P_t_planned"]`` is what it promised on the averaged law.
+    """
+    # lazy: the solvers load Numba (see the module docstring)
+    from adjointdoc.detection import probability
+
+    options = dict(case.options)
+    optimiser = options.pop("method", "projected_lbfgs")
+    planned = _adjoint(Case(case.scenario, time_averaged_model(case.model), case.budget,
+                            case.log, options), optimiser, case.budget.iterations)
+    P = float(probability(planned.density, case.model, case.scenario.grid,
+                          velocity=planned.control))
+    case.log(f"  scored on the true heading law: P_t = {P:.4f} (planned on the average: "
+             f"{planned.P_t:.4f})")
+    planned.extras["P_t_planned"] = planned.P_t
+    planned.P_t = P
+    return planned
+
+
+@register("doc_from_static", label="DOC from the static optimum (adjoint, projected L-BFGS)",
+          cost="adjoint", stage="DOC from the static optimum", start="free")
+def doc_from_static(case: Case) -> MethodResult:
+    """Adjoint DOC whose sensors are deployed from the static optimum.
+
+    ``case.options`` may give ``phi0`` (the static optimum, when the caller has it);
+    otherwise it is solved first (the scenario's ``initial = "static_optimum"``).
+    """
+    options = dict(case.options)
+    optimiser = options.pop("method", "projected_lbfgs")
+    sc = case.scenario.replace(initial="static_optimum")
+    return _adjoint(Case(sc, case.model, case.budget, case.log, options), optimiser,
+                    case.budget.iterations)
+
+
+@register("joint_optimum", label="Joint optimum of deployment and control", cost="adjoint",
+          stage="joint optimum", start="free", optimiser="joint")
+def joint_optimum(case: Case) -> MethodResult:
+    """The joint optimum of the deployment and the control, started from DOC's optimum
+    from the static optimum, on the scenario grid.
+
+    That start is a feasible point, so the joint optimum scores at least as well as
+    DOC from the static optimum, which scores at least the static optimum.
+    ``case.options`` may give the start (``phi0``, ``u0``, and ``levels``, 1 for
+    that start); otherwise it is solved first (:func:`doc_from_static`).
+    """
+    options = dict(case.options)
+    if "phi0" not in options:
+        keep = {k: v for k, v in options.items() if k in ("workers",)}
+        start = doc_from_static(Case(case.scenario, case.model, case.budget, case.log, keep))
+        options.update(phi0=start.density[0], u0=start.control, levels=1)
+    sc = case.scenario.replace(initial="joint")
+    return _joint(Case(sc, case.model, case.budget, case.log, options), case.budget.iterations)

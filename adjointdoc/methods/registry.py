@@ -20,11 +20,14 @@ import numpy as np
 from adjointdoc.errors import ConfigError, did_you_mean
 from adjointdoc.methods.budget import Budget
 
-__all__ = ["Case", "MethodResult", "Method", "METHODS", "COSTS", "register", "get_method",
-           "table_methods"]
+__all__ = ["Case", "MethodResult", "Method", "METHODS", "COSTS", "STARTS", "register",
+           "get_method", "table_methods"]
 
 #: the cost models of :mod:`adjointdoc.resources` a method can declare
 COSTS = ("evaluation", "adjoint", "static", "mixture", "flyable")
+#: where a Table I row's sensors start, in the order of the table's groups:
+#: ``"random"`` the paper's random deployment, ``"free"`` a deployment the method chooses
+STARTS = ("random", "free")
 
 
 def _quiet(message: str) -> None:
@@ -116,6 +119,7 @@ class Method:
     table: bool
     optimiser: str
     budget_field: str = "iterations"
+    start: str = "random"
 
     def __call__(self, case: Case) -> MethodResult:
         return self.solve(case)
@@ -131,7 +135,8 @@ METHODS: dict[str, Method] = {}
 
 def register(name: str, *, label: str, cost: str = "evaluation", stage: str | None = None,
              flyable: bool = True, table: bool = True,
-             optimiser: str = "projected_lbfgs", budget_field: str = "iterations") -> Callable:
+             optimiser: str = "projected_lbfgs", budget_field: str = "iterations",
+             start: str = "random") -> Callable:
     """Decorator: register ``fn(case) -> MethodResult`` as the method ``name``.
 
     Parameters
@@ -156,14 +161,18 @@ def register(name: str, *, label: str, cost: str = "evaluation", stage: str | No
         The :class:`~adjointdoc.methods.budget.Budget` attribute that is its
         iteration limit per level (:meth:`Method.iterations`), read by the method
         and by its cost model alike.
+    start : str
+        Where its sensors start (one of :data:`STARTS`): the group of its Table I row.
     """
     if cost not in COSTS:
         raise ConfigError(f"method {name!r}: cost={cost!r} is not one of {list(COSTS)}")
+    if start not in STARTS:
+        raise ConfigError(f"method {name!r}: start={start!r} is not one of {list(STARTS)}")
 
     def wrap(fn: Callable[[Case], MethodResult]) -> Callable[[Case], MethodResult]:
         METHODS[name] = Method(name=name, solve=fn, label=label, cost=cost,
                                stage=stage or label, flyable=flyable, table=table,
-                               optimiser=optimiser, budget_field=budget_field)
+                               optimiser=optimiser, budget_field=budget_field, start=start)
         return fn
 
     return wrap
@@ -178,5 +187,7 @@ def get_method(name: str, what: str = "method") -> Method:
 
 
 def table_methods() -> list[Method]:
-    """The methods of Table I, in row order."""
-    return [m for m in METHODS.values() if m.table]
+    """The methods of Table I, in row order: grouped by start (:data:`STARTS`), then in
+    the order of registration."""
+    rows = [m for m in METHODS.values() if m.table]
+    return sorted(rows, key=lambda m: STARTS.index(m.start))
