@@ -433,6 +433,10 @@ def test_run_with_stdout_on_a_full_device_finishes(tmp_path):
     assert (out / "solution.nc").is_file() and (out / "summary.json").is_file()
 
 
+def _default_sighup() -> None:
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 def test_sighup_ends_a_run_like_sigterm(tmp_path):
     """Exit 130, the message naming SIGHUP and --resume, a checkpoint, no lock left."""
     out = tmp_path / "out"
@@ -440,7 +444,10 @@ def test_sighup_ends_a_run_like_sigterm(tmp_path):
                           *TINY[2:], "--levels", "1", "--maxiter", "200",
                           "--checkpoint-every", "1", "--out", str(out)],
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, env=_env())
+                         stderr=subprocess.PIPE, text=True, env=_env(),
+                         # under nohup the test inherits SIGHUP ignored, which the command
+                         # keeps on purpose: the child starts with the default disposition
+                         preexec_fn=_default_sighup)
     try:
         for line in p.stdout:  # progress lines; signal once the loop is under way
             if line.startswith("iteration 3/"):
