@@ -33,8 +33,8 @@ from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixtur
 from adjointdoc.transport import TransportProblem
 
 __all__ = ["DOC_TOLERANCE", "SWEEP_WINDOW", "COARSE_FTOL_FACTOR", "transport_problem",
-           "doc_functional",
-           "continuation_grids", "solve_adjoint_doc", "StaticResult", "solve_static_optimum"]
+           "doc_functional", "continuation_grids", "resumed_level", "solve_adjoint_doc",
+           "StaticResult", "solve_static_optimum"]
 
 #: The documented tolerance of a converged DOC solve (see ``docs/optimisation.md``):
 #: the best J improved by at most ``ftol`` (relative) over the last ``window``
@@ -141,6 +141,42 @@ def continuation_grids(scenario: Scenario, levels: int | None = None,
     return grids
 
 
+def resumed_level(resume, grids: list[tuple[int, int]]) -> tuple[Checkpoint, int]:
+    """The checkpoint to resume a coarse-to-fine solve from, and the index of its level.
+
+    Parameters
+    ----------
+    resume : path or Checkpoint
+    grids : list of (nx, ny)
+        The solve's levels (:func:`continuation_grids`).
+
+    Returns
+    -------
+    checkpoint : Checkpoint
+        With its stored scenario completed by the defaults of keys added since it
+        was written, so that it compares equal to the scenario it was written for.
+    level : int
+        The index in ``grids`` of the checkpoint's grid.
+
+    Raises
+    ------
+    ValidationError
+        If the checkpoint's grid is none of ``grids``.
+    """
+    ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
+    if isinstance(ck.scenario, dict):
+        with contextlib.suppress(AdjointdocError):
+            ck = replace(ck, scenario=Scenario.from_dict(ck.scenario).to_dict())
+    shape = tuple(ck.control.shape[-2:])
+    match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
+    if not match:
+        raise ValidationError(
+            f"the checkpoint's control is on a {shape[1]} x {shape[0]} grid, which is none "
+            f"of this solve's levels {grids}; resume with the scenario it was written for"
+        )
+    return ck, match[0]
+
+
 @dataclass
 class LevelRecord:
     """One level of a coarse-to-fine solve."""
@@ -233,19 +269,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     checkpointing = Checkpointing() if checkpointing is None else checkpointing
     resume = checkpointing.resume
     if resume is not None:
-        ck = resume if isinstance(resume, Checkpoint) else load_checkpoint(resume)
-        if isinstance(ck.scenario, dict):
-            # a scenario key added after the checkpoint was written has its default there
-            with contextlib.suppress(AdjointdocError):
-                ck = replace(ck, scenario=Scenario.from_dict(ck.scenario).to_dict())
-        shape = tuple(ck.control.shape[-2:])
-        match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
-        if not match:
-            raise ValidationError(
-                f"the checkpoint's control is on a {shape[1]} x {shape[0]} grid, which is none "
-                f"of this solve's levels {grids}; resume with the scenario it was written for"
-            )
-        first = match[0]
+        ck, first = resumed_level(resume, grids)
     records: list[LevelRecord] = []
     reference = None if ck is None else ck.state.get("reference")
     if reference is not None and not reference > 0:

@@ -15,23 +15,24 @@ backward sweep as the derivative in ``u``
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from adjointdoc.checkpoint import Checkpoint, load_checkpoint, rng_state, save_checkpoint
+from adjointdoc.checkpoint import Checkpoint, rng_state, save_checkpoint
 from adjointdoc.controls import project, prolong, restrict
 from adjointdoc.detection import TargetModel
 from adjointdoc.doc import (
     DOC_TOLERANCE,
     continuation_grids,
     doc_functional,
+    resumed_level,
     solve_static_optimum,
 )
 from adjointdoc.errors import NumericalError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.interrupts import clear_stop, stop_requested
-from adjointdoc.optimize import Checkpointing, LineSearch
+from adjointdoc.optimize import Checkpointing, LineSearch, OptimizeResult
 from adjointdoc.optimize.lbfgs import DENSITY_SHIFT
 from adjointdoc.scenario import Scenario
 
@@ -45,45 +46,26 @@ STATIONARY_ULPS = 4.0
 
 
 @dataclass
-class JointResult:
-    """The joint optimum of a deployment and a control.
+class JointResult(OptimizeResult):
+    """The joint optimum of a deployment and a control: an
+    :class:`~adjointdoc.optimize.OptimizeResult` (method ``"joint"``) and the deployment.
 
     Attributes
     ----------
     phi0 : ndarray, shape (ny, nx)
         The optimised initial density (unit mass, >= 0, zero off the mask).
-    u : ndarray, shape (K, 2, ny, nx)
-        The optimised control, in the speed disk.
-    J : float
-        ``-P_t + effort`` at ``(phi0, u)``.
-    status, message : str
-        ``"converged"`` only when a stopping test passed.
-    n_iter : int
-        Iterations of the finest level.
-    residual : float
-        The Frank-Wolfe gap at the end (see :func:`frank_wolfe_gap`).
-    relative_residual : float
-        ``residual`` over the gap at the start of the coarsest level.
-    history : dict of lists
-        ``objective``, ``residual`` (the gap) and ``step`` per iteration of the
-        finest level.
-    levels : list of dict
-        ``nx``, ``ny``, ``J``, ``iterations``, ``status``, ``seconds``,
-        ``residual`` per level.
-    seconds : float
+
+    Notes
+    -----
+    ``u`` is the optimised control, in the speed disk, and ``J`` is ``-P_t +
+    effort`` at ``(phi0, u)``. The history's ``residual`` (so :attr:`residual`)
+    is the Frank-Wolfe gap (:func:`frank_wolfe_gap`), and
+    :attr:`reference_residual` the gap at the start of the coarsest level. The
+    history holds the finest level's iterations; ``levels`` has ``nx``, ``ny``,
+    ``J``, ``iterations``, ``status``, ``seconds`` and ``residual`` per level.
     """
 
-    phi0: np.ndarray
-    u: np.ndarray
-    J: float
-    status: str
-    message: str
-    n_iter: int
-    residual: float
-    relative_residual: float
-    history: dict
-    levels: list = field(default_factory=list)
-    seconds: float = 0.0
+    phi0: np.ndarray | None = None
 
 
 def frank_wolfe_gap(dphi0: np.ndarray, phi0: np.ndarray, du: np.ndarray, u: np.ndarray,
@@ -187,10 +169,6 @@ class _Level:
         self.scale = (scale / scale.mean())[:, None]
         return Jv, du.copy(), dphi, dtheta, phi
 
-    def value(self, theta, u) -> float:
-        self.J.set_initial(self.density(theta))
-        return self.J.value(u)
-
     def save(self, reason, it, theta, u, Jv, alphas):
         if self.path is None:
             return
@@ -244,11 +222,13 @@ class _Level:
                 why = self.why_stop(gap)
                 if why:
                     return theta, u, Jv, gap, it - 1, "converged", why, (a_th, a_u)
-                t = 1.0
+                # each trial is evaluated with its derivatives: most first trials are
+                # accepted, and the accepted one needs them
+                t, scale = 1.0, self.scale
                 for _ in range(self.ls.max_halvings):
                     th_n = theta - t * a_th * dth
-                    u_n = project(u - t * a_u * self.scale * g_u, self.u_max)
-                    Jn = self.value(th_n, u_n)
+                    u_n = project(u - t * a_u * scale * g_u, self.u_max)
+                    Jn, du_n, dphi_n, dth_n, phi_n = self.evaluate(th_n, u_n)
                     decrease = float(np.sum(dth * (th_n - theta)) + np.sum(du * (u_n - u)))
                     if Jn <= Jv + self.ls.armijo * decrease:
                         break
@@ -257,7 +237,6 @@ class _Level:
                     return (theta, u, Jv, gap, it - 1, "line_search_failed",
                             f"iteration {it}: the line search could not decrease J in "
                             f"{self.ls.max_halvings} halvings of the step", (a_th, a_u))
-                Jn, du_n, dphi_n, dth_n, phi_n = self.evaluate(th_n, u_n)
                 s_th, s_u = th_n - theta, u_n - u
                 y_th, y_u = dth_n - dth, du_n / self.w_u - g_u
                 ss, sy = float(np.sum(s_th * s_th)), float(np.sum(s_th * y_th))
@@ -375,20 +354,12 @@ def solve_joint_optimum(scenario: Scenario, *, model: TargetModel | None = None,
     grids = continuation_grids(scenario, levels)
     first, resume = 0, None
     if ck.resume is not None:
-        resume = ck.resume if isinstance(ck.resume, Checkpoint) else load_checkpoint(ck.resume)
+        resume, first = resumed_level(ck.resume, grids)
         if resume.method != JOINT_METHOD or "theta" not in resume.arrays:
             raise ValidationError(
                 f"the checkpoint was written by {resume.method!r}, not by a joint solve; "
                 f"resume it with its own method, or start again"
             )
-        shape = tuple(resume.control.shape[-2:])
-        match = [i for i, (nx, ny) in enumerate(grids) if (ny, nx) == shape]
-        if not match:
-            raise ValidationError(
-                f"the checkpoint's control is on a {shape[1]} x {shape[0]} grid, which is none "
-                f"of this solve's levels {grids}; resume with the scenario it was written for"
-            )
-        first = match[0]
     t0 = time.perf_counter()
     if phi0 is None and resume is None:
         # the static optimum (zero control keeps it still): a feasible start, so the
@@ -437,10 +408,9 @@ def solve_joint_optimum(scenario: Scenario, *, model: TargetModel | None = None,
                         "seconds": time.perf_counter() - t, "residual": gap})
         prev = g
     J.set_initial(phi)
-    ref = reference if reference else 0.0
-    result = JointResult(phi0=phi, u=u, J=float(Jv), status=status, message=message, n_iter=n,
-                         residual=gap, relative_residual=gap / ref if ref > 0 else 0.0,
-                         history=level.history, levels=records,
-                         seconds=time.perf_counter() - t0)
+    result = JointResult(u=u, J=float(Jv), status=status, message=message,
+                         method=JOINT_METHOD, history=level.history,
+                         reference_residual=float(reference), levels=records,
+                         seconds=time.perf_counter() - t0, phi0=phi)
     return result, J
 

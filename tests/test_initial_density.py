@@ -126,3 +126,22 @@ def test_doc_from_the_static_optimum_is_at_least_the_static_optimum():
     assert res.status == "converged", res.message
     # -J = P_t - effort <= P_t: P_t itself gains at least this much
     assert -res.J >= static.P_t, (-res.J, static.P_t)
+
+
+def test_time_averaged_plan_is_planned_on_the_average_and_scored_on_the_true_law():
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.methods import Budget, Case
+    from adjointdoc.methods.builtin import doc_time_averaged, time_averaged_model
+
+    sc = small_scenario(heading_turn_deg_per_hour=60.0)  # a heading law that turns
+    model = TargetModel.from_scenario(sc)
+    avg = time_averaged_model(model)
+    assert np.ptp(model.heading_pdf, axis=0).max() > 0.1 * model.heading_pdf.max()
+    np.testing.assert_allclose(avg.heading_pdf, np.broadcast_to(
+        model.heading_pdf.mean(axis=0), model.heading_pdf.shape), rtol=1e-15)
+    res = doc_time_averaged(Case(sc, model, Budget.quick(), options={"levels": 1}))
+    assert res.status == "converged", res.message
+    true = probability(res.density, model, sc.grid, velocity=res.control)
+    planned = probability(res.density, avg, sc.grid, velocity=res.control)
+    assert (res.P_t, res.extras["P_t_planned"]) == (true, planned)
+    assert abs(true - planned) > 1e-5  # the two laws score the plan differently (round-off: 1e-16)

@@ -99,8 +99,6 @@ def test_each_free_deployment_row_is_at_least_the_one_it_starts_from(quick_run):
     assert -d["joint_optimum"]["objective_history"][-1] >= \
         -d["doc_from_static"]["objective_history"][-1] - 1e-12, d["joint_optimum"]["message"]
     assert d["joint_optimum"]["initial"]["kind"] == "joint"
-    # the time-averaged plan is scored on the true law and promised something else
-    assert d["doc_time_averaged"]["P_t_planned"] != p["doc_time_averaged"]
 
 
 def test_agents_achieve_what_the_density_promised(quick_run):

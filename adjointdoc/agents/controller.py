@@ -19,7 +19,7 @@ from adjointdoc.agents.checks import check_positive
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 
-__all__ = ["MODES", "ControllerParams", "agent_kde", "l1_tracking_error"]
+__all__ = ["MODES", "ControllerParams", "agent_kde", "l1_tracking_error", "gauss_taps"]
 
 
 #: the controllers: fly the optimal feedback law (+ correction), or the potential field alone
@@ -140,7 +140,8 @@ class ControllerParams:
         return json.dumps(self.to_dict(), sort_keys=True)
 
 
-def _gauss_taps(h: float, d: float, truncate: float) -> np.ndarray:
+def gauss_taps(h: float, d: float, truncate: float) -> np.ndarray:
+    """Normalised Gaussian taps of bandwidth ``h`` on spacing ``d``, cut at ``truncate h``."""
     m = max(1, int(math.ceil(truncate * h / d)))
     q = np.arange(-m, m + 1) * d
     t = np.exp(-0.5 * (q / h) ** 2)
@@ -180,8 +181,8 @@ def agent_kde(
     out = np.empty(grid.shape)
     blur(
         rho,
-        _gauss_taps(bandwidth_km, grid.dx, truncate),
-        _gauss_taps(bandwidth_km, grid.dy, truncate),
+        gauss_taps(bandwidth_km, grid.dx, truncate),
+        gauss_taps(bandwidth_km, grid.dy, truncate),
         np.empty(grid.shape),
         out,
     )

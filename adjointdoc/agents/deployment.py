@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 
 from adjointdoc.agents.checks import float_array
-from adjointdoc.agents.obstacles import _inside_any
+from adjointdoc.agents.obstacles import inside_any
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 
@@ -96,7 +96,7 @@ def initial_positions(initial, n, phi0, grid: Grid, rng, obstacles) -> np.ndarra
                 py = rng.random(m) * grid.Ly
             pos[todo, 0] = px
             pos[todo, 1] = py
-            todo = todo[_inside_any(px, py, obstacles)]
+            todo = todo[inside_any(px, py, obstacles)]
             if _attempt == 0 and todo.size:
                 warnings.warn(
                     f"{todo.size} of {n} initial agent positions drawn ({initial!r}) fell "
@@ -118,6 +118,6 @@ def initial_positions(initial, n, phi0, grid: Grid, rng, obstacles) -> np.ndarra
         raise ValidationError(
             f"initial positions must lie in [0, {grid.Lx}] x [0, {grid.Ly}] km"
         )
-    if np.any(_inside_any(pos[:, 0], pos[:, 1], obstacles)):
+    if np.any(inside_any(pos[:, 0], pos[:, 1], obstacles)):
         raise ValidationError("an initial position lies inside an obstacle; move it outside")
     return pos

@@ -17,7 +17,8 @@ from adjointdoc._kernels import agents as kern
 from adjointdoc.agents.checks import check_positive, float_array
 from adjointdoc.errors import ValidationError
 
-__all__ = ["Disc", "ConvexPolygon", "Obstacle", "obstacle_distance", "check_obstacles"]
+__all__ = ["Disc", "ConvexPolygon", "Obstacle", "obstacle_distance", "check_obstacles",
+           "pack_obstacles", "inside_any"]
 
 
 def _known_from(val: float | None) -> float:
@@ -139,7 +140,7 @@ def check_obstacles(obstacles) -> tuple[Obstacle, ...]:
     return obstacles
 
 
-def _pack_obstacles(obstacles: Sequence[Obstacle]):
+def pack_obstacles(obstacles: Sequence[Obstacle]):
     """Flatten obstacles into the table ``obs`` (n, 8) and vertex arrays of the kernels."""
     obstacles = check_obstacles(obstacles)
     m = len(obstacles)
@@ -189,13 +190,14 @@ def obstacle_distance(
     """
     x = np.ascontiguousarray(x, dtype=float).ravel()
     y = np.ascontiguousarray(y, dtype=float).ravel()
-    obs, vstart, pvx, pvy = _pack_obstacles(obstacles)
+    obs, vstart, pvx, pvy = pack_obstacles(obstacles)
     out = np.empty((len(obstacles), x.size))
     kern.obstacle_distances(x, y, obs, vstart, pvx, pvy, out)
     return out
 
 
-def _inside_any(x, y, obstacles) -> np.ndarray:
+def inside_any(x, y, obstacles) -> np.ndarray:
+    """Whether each point (x, y) lies in (or on) any of the obstacles; same shape as x."""
     if not obstacles:
         return np.zeros(np.shape(x), bool)
     return np.any(obstacle_distance(x, y, obstacles) <= 0.0, axis=0)

@@ -18,9 +18,9 @@ import xarray as xr
 from adjointdoc._kernels import agents as kern
 from adjointdoc._version import __version__
 from adjointdoc.agents.checks import check_positive, check_seed, float_array
-from adjointdoc.agents.controller import ControllerParams, _gauss_taps
+from adjointdoc.agents.controller import ControllerParams, gauss_taps
 from adjointdoc.agents.deployment import initial_positions
-from adjointdoc.agents.obstacles import Obstacle, _pack_obstacles, check_obstacles
+from adjointdoc.agents.obstacles import Obstacle, check_obstacles, pack_obstacles
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.solution_check import (
@@ -239,7 +239,7 @@ def simulate_agents(
             f"record_every={record_every} exceeds the {n_steps} steps of the run"
         )
     obstacles = check_obstacles(obstacles)
-    obs, vstart, pvx, pvy = _pack_obstacles(obstacles)
+    obs, vstart, pvx, pvy = pack_obstacles(obstacles)
     for o in range(len(obstacles)):
         # an obstacle with no part in the region is almost surely a unit or sign slip
         cx, cy, rad = obs[o, kern.O_BCX], obs[o, kern.O_BCY], obs[o, kern.O_BRAD]
@@ -281,8 +281,8 @@ def simulate_agents(
 
     c = controller
     h = c.kde_bandwidth_km
-    taps_x = _gauss_taps(h, grid.dx, c.kde_truncate)
-    taps_y = _gauss_taps(h, grid.dy, c.kde_truncate)
+    taps_x = gauss_taps(h, grid.dx, c.kde_truncate)
+    taps_y = gauss_taps(h, grid.dy, c.kde_truncate)
     phihat = np.empty_like(phi)
     kern.blur_stack(phi, taps_x, taps_y, phihat)
     kde_every = max(1, int(round(c.kde_update_hours / dt)))

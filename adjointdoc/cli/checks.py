@@ -63,7 +63,7 @@ PATH_ARGUMENTS = (
 )
 
 
-def _check_paths(args) -> None:
+def check_paths(args) -> None:
     """Every path argument of the command names something and can be looked up (before
     any work)."""
     for option, attr, instead in PATH_ARGUMENTS:

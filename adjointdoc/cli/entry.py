@@ -20,7 +20,7 @@ import traceback
 from pathlib import Path
 
 from adjointdoc._version import __version__
-from adjointdoc.cli.checks import _check_paths
+from adjointdoc.cli.checks import check_paths
 from adjointdoc.cli.codes import EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_NUMERIC
 from adjointdoc.cli.commands import CHECKPOINT, resume_method
 from adjointdoc.cli.environment import (
@@ -270,7 +270,7 @@ def _main(argv: list[str] | None) -> int:
     try:
         if args.command in DRAWING:  # first: the check of a figure's --out loads Matplotlib
             check_drawing_environment(warn)
-        _check_paths(args)
+        check_paths(args)
         _check_inputs(args)
         if args.command in COMPUTING:
             check_threading_layer()

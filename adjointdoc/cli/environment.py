@@ -55,7 +55,7 @@ MIN_THREAD_LIMIT = 256
 
 
 def max_threads() -> int:
-    """The largest thread count accepted: 8 per core of this machine, at least 256."""
+    """The largest thread count accepted: 8 per core ``os.cpu_count()`` reports, at least 256."""
     return max(MIN_THREAD_LIMIT, THREADS_PER_CORE * (os.cpu_count() or 1))
 
 
@@ -65,7 +65,7 @@ def _thread_count(name: str, value: str) -> None:
     if not text.isdigit() or not 1 <= int(text) <= top:
         raise ValidationError(
             f"environment variable {name}={value!r} must be a whole number of threads from 1 "
-            f"to {top} (this machine has {os.cpu_count() or 1} cores); set e.g. {name}=1, or "
+            f"to {top} ({os.cpu_count() or 1} cores here); set e.g. {name}=1, or "
             f"unset it"
         )
 

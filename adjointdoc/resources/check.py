@@ -8,7 +8,7 @@ import math
 from typing import Any
 
 from adjointdoc.errors import ResourceError
-from adjointdoc.resources.estimate import _as_dict
+from adjointdoc.resources.estimate import scenario_dict
 from adjointdoc.resources.limits import GB, Estimate, Limits, _gb
 from adjointdoc.scenario import Scenario
 
@@ -92,7 +92,7 @@ def check(estimate: Estimate, limits: Limits, *, scenario: Any = None,
         Naming the estimate, the largest item, the limit, the key that drives the
         cost and the option that raises the limit.
     """
-    sc = None if scenario is None else _as_dict(scenario)
+    sc = None if scenario is None else scenario_dict(scenario)
     for kind in ("memory", "work"):
         if kind == "memory":
             value, limit = estimate.memory_bytes, limits.memory_bytes

@@ -21,11 +21,12 @@ from adjointdoc.resources.model import (
 )
 
 __all__ = ["estimate_run", "estimate_case", "estimate_evaluation", "estimate_study",
-           "StudyEstimate", "COST_KEYS"]
+           "StudyEstimate", "COST_KEYS", "scenario_dict"]
 
 
 # ============================================================== estimators
-def _as_dict(scenario: Any) -> dict[str, Any]:
+def scenario_dict(scenario: Any) -> dict[str, Any]:
+    """A Scenario or a mapping of scenario keys, as a dict."""
     return scenario.to_dict() if hasattr(scenario, "to_dict") else dict(scenario)
 
 
@@ -61,7 +62,7 @@ def estimate_case(scenario: Any, method: str, maxiter: int = 30, *,
     :meth:`Budget.for_study`), e.g. five times as many for the sweep.
     """
     m = get_method(method)
-    d = _as_dict(scenario)
+    d = scenario_dict(scenario)
     z = _Sizes(d)
     mem, work = _model_items(z)
     m2, w2 = _mixture_items(z)
