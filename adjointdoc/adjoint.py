@@ -71,6 +71,11 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     ``E_k`` is the Jacobian of the s substeps of interval k. The face-velocity
     cotangents accumulate over the substeps and map back to the cells with the
     transpose of the cell-to-face average (``faces_from_cells_adjoint``).
+
+    With land the face velocities are ``o * A(u_k + w)`` (``o`` the 0/1 factors
+    of ``problem.face_factors``), so the face cotangents are multiplied by ``o``
+    before the transpose of the average: ``u_bar_k = A^T (o * a_bar_k)``. Every
+    face of a land cell is closed, so ``du`` is exactly zero on land.
     """
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels import transport as kt
@@ -102,8 +107,11 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     ax, ay = np.empty((g.ny, g.nx + 1)), np.empty((g.ny + 1, g.nx))
     ax_bar, ay_bar = np.zeros_like(ax), np.zeros_like(ay)
     # one donor Euler substep per interval, no drift: the faces, the pull-back and
-    # the faces' transpose run as one fused pass (half the memory traffic)
-    fused = s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
+    # the faces' transpose run as one fused pass (half the memory traffic); the fused
+    # kernel knows no closed faces, so a land mask takes the face-by-face pass
+    factors = problem.face_factors
+    fused = (s == 1 and sch == kt.DONOR and stp == kt.EULER and problem.drift is None
+             and factors is None)
     step_cells = (kt.donor_step_adjoint_cells_parallel if problem.parallel
                   else kt.donor_step_adjoint_cells)
     weight = 0.25 if rk2 else 0.5
@@ -133,6 +141,10 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
         # transpose takes the 1/2 with its own: two passes fewer, the same numbers
         bwd(sub, ax, ay, lam[(k + 1) % depth], cx, cy, sch, lim, stp, bool(frozen),
             lam[k % depth], ax_bar, ay_bar, stg, dJ_dphi[k], True, not rk2)
+        if factors is not None:
+            # the chain rule through a = o * A(u + w): a closed face passes nothing back
+            ax_bar *= factors[0]
+            ay_bar *= factors[1]
         # a NaN or inf in lam_{k+1} reaches every face cotangent it touches and so
         # u_bar[k]: the checksum of the face transpose catches both, at no extra pass
         if not np.isfinite(kt.faces_from_cells_adjoint(ax_bar, ay_bar, u_bar[k], weight)):
@@ -178,6 +190,10 @@ class ReducedFunctional:
     The arrays of one call (the density path, the derivative, the kept
     substeps) are reused by the next call unless the caller still holds a
     reference to them, so a caller that keeps a returned array keeps its values.
+
+    With a land mask on the problem the controls of land cells are not
+    variables (they are fixed at zero and reach no open face): the derivative is
+    zero on land, also where an objective's own ``dJ/du`` is not.
     """
 
     def __init__(self, problem: TransportProblem, phi0: np.ndarray, objective: Objective, *,
@@ -331,6 +347,10 @@ class ReducedFunctional:
             du += du_direct
             if not np.isfinite(du.sum()):
                 raise NumericalError("the objective's derivative in u is not finite")
+            if p.land is not None:
+                # land controls are not variables: the transport part is zero there by
+                # construction, and an objective's direct part is dropped
+                du[:, :, p.land] = 0.0
         if not np.isfinite(J):
             raise NumericalError(f"the objective value is {J} at this control")
         return float(J), du

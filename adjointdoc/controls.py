@@ -8,6 +8,11 @@ lets mass move at ``sqrt(2) u_max``; it is kept only as an explicit opt-in.
 
 Conventions: a control has shape (K, 2, ny, nx), component 0 is x, 1 is y, km/h,
 cell-centred and constant on each control interval.
+
+Land: the controls of land cells (a mask True on land, as
+``TransportProblem.land``) are not variables; they are fixed at zero.
+:func:`zero_on_land` sets them so, and :func:`project`, :func:`prolong` and
+:func:`restrict` do it when given the mask of the grid they return on.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 
 __all__ = ["KINDS", "speed", "project", "check_kind", "admissibility", "costate_gradient",
-           "prolong", "restrict"]
+           "prolong", "restrict", "zero_on_land"]
 
 #: admissible sets: the speed disk (physical) and the component box (opt-in)
 KINDS = ("disk", "box")
@@ -39,26 +44,73 @@ def speed(u: np.ndarray) -> np.ndarray:
     return np.sqrt(u[:, 0] ** 2 + u[:, 1] ** 2)
 
 
-def project(u: np.ndarray, u_max: float, kind: str = "disk") -> np.ndarray:
+def zero_on_land(u: np.ndarray, land: np.ndarray | None, *, copy: bool = True) -> np.ndarray:
+    """A control (or any (..., ny, nx) field) with the values of land cells set to zero.
+
+    Parameters
+    ----------
+    u : ndarray, shape (..., ny, nx)
+        A control (K, 2, ny, nx), a curvature pair, a gradient.
+    land : ndarray of bool, shape (ny, nx), or None
+        True on land; None returns ``u`` unchanged (not copied).
+    copy : bool
+        If true (default) a copy is returned (of the same float dtype, float64 for
+        other dtypes); if false, ``u`` (a writeable float array) is zeroed in place
+        and returned.
+
+    Returns
+    -------
+    ndarray, shape of ``u``
+    """
+    if land is None:
+        return u
+    land = np.asarray(land, dtype=bool)
+    u = np.asarray(u)
+    if land.shape != u.shape[-2:]:
+        raise ValidationError(
+            f"zero_on_land: the land mask has shape {land.shape}, but the field's last two "
+            f"axes are {u.shape[-2:]}; pass the mask of the grid the field lives on"
+        )
+    out = np.array(u, dtype=u.dtype if u.dtype.kind == "f" else np.float64) if copy else u
+    out[..., land] = 0.0
+    return out
+
+
+def project(u: np.ndarray, u_max: float, kind: str = "disk",
+            land: np.ndarray | None = None) -> np.ndarray:
     """Euclidean projection of a control (K, 2, ny, nx) onto the disk (or the box).
+
+    Parameters
+    ----------
+    u : ndarray, shape (K, 2, ny, nx)
+    u_max : float
+    kind : {"disk", "box"}
+    land : ndarray of bool, shape (ny, nx), optional
+        True on land: the admissible set is then ``{0}`` in the land cells, and
+        their controls come out zero.
 
     Notes
     -----
     The disk projection scales each cell's vector by ``min(1, u_max / |u|)``;
     it is exact, separable per cell and commutes with any positive scalar
     weighting of the cells, so ``u = P(u - a g)`` for one ``a > 0`` per cell is
-    the first-order optimality condition whatever the ``a``.
+    the first-order optimality condition whatever the ``a``. With land the set
+    is still a product of convex sets per cell (the disk on water, the origin on
+    land), so the same holds.
     """
     if kind == "box":
-        return np.clip(u, -u_max, u_max)
-    check_kind(kind)
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels.linalg import project_disk
+        out = np.clip(u, -u_max, u_max)
+    else:
+        check_kind(kind)
+        # lazy: Numba loads on first use, not when this module is imported
+        from adjointdoc._kernels.linalg import project_disk
 
-    u = np.ascontiguousarray(u, dtype=np.float64)
-    out = np.empty_like(u)
-    cells = (u.shape[0], 2, -1)
-    project_disk(u.reshape(cells), float(u_max), out.reshape(cells))
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        out = np.empty_like(u)
+        cells = (u.shape[0], 2, -1)
+        project_disk(u.reshape(cells), float(u_max), out.reshape(cells))
+    if land is not None:
+        zero_on_land(out, land, copy=False)
     return out
 
 
@@ -96,13 +148,35 @@ def admissibility(u: np.ndarray, u_max: float, density: np.ndarray | None = None
     return out
 
 
-def costate_gradient(lam: np.ndarray, grid: Grid) -> np.ndarray:
+def costate_gradient(lam: np.ndarray, grid: Grid,
+                     land: np.ndarray | None = None) -> np.ndarray:
     """Central-difference gradient of a costate field, (..., ny, nx) -> (..., 2, ny, nx).
 
     One-sided at the walls. This is the ``grad(lambda)`` of the continuous
     control condition ``dH/du = dL/du + phi grad(lambda)``.
+
+    With ``land`` (True on land) a face touching land counts as a wall: a water
+    cell uses the differences across its open faces only (their mean where both
+    sides are open, the one-sided difference at the coast), and the gradient is
+    zero on land and in a water cell closed on both sides.
     """
-    gy, gx = np.gradient(lam, grid.dy, grid.dx, axis=(-2, -1))
+    if land is None:
+        gy, gx = np.gradient(lam, grid.dy, grid.dx, axis=(-2, -1))
+        return np.stack([gx, gy], axis=-3)
+    # lazy: only the land branch needs the face factors
+    from adjointdoc._kernels.faces import open_faces
+
+    ox, oy = open_faces(land)
+    dx = np.diff(lam, axis=-1) / grid.dx * ox[:, 1:-1]  # interior x faces
+    dy = np.diff(lam, axis=-2) / grid.dy * oy[1:-1, :]
+    fx = np.zeros(lam.shape[:-1] + (lam.shape[-1] + 1,))
+    fy = np.zeros(lam.shape[:-2] + (lam.shape[-2] + 1, lam.shape[-1]))
+    fx[..., 1:-1] = dx
+    fy[..., 1:-1, :] = dy
+    nx_open = ox[:, :-1] + ox[:, 1:]  # open x faces of each cell: 0, 1 or 2
+    ny_open = oy[:-1, :] + oy[1:, :]
+    gx = (fx[..., :-1] + fx[..., 1:]) / np.maximum(nx_open, 1.0)
+    gy = (fy[..., :-1, :] + fy[..., 1:, :]) / np.maximum(ny_open, 1.0)
     return np.stack([gx, gy], axis=-3)
 
 
@@ -120,7 +194,8 @@ def _axis_weights(n_from: int, n_to: int) -> tuple[np.ndarray, np.ndarray, np.nd
     return i0, i1, t
 
 
-def prolong(field: np.ndarray, coarse: Grid, fine: Grid) -> np.ndarray:
+def prolong(field: np.ndarray, coarse: Grid, fine: Grid,
+            land: np.ndarray | None = None) -> np.ndarray:
     """Bilinear interpolation of a cell-centred field (..., ny_c, nx_c) to ``fine``.
 
     Parameters
@@ -128,6 +203,9 @@ def prolong(field: np.ndarray, coarse: Grid, fine: Grid) -> np.ndarray:
     field : ndarray, shape (..., coarse.ny, coarse.nx)
     coarse, fine : Grid
         Grids of the same region.
+    land : ndarray of bool, shape (fine.ny, fine.nx), optional
+        The fine grid's land mask: the result is zero on its land cells (a
+        control's land cells are not variables).
 
     Returns
     -------
@@ -162,6 +240,8 @@ def prolong(field: np.ndarray, coarse: Grid, fine: Grid) -> np.ndarray:
     out = np.empty((*lead, *fine.shape))
     prolong_bilinear(np.ascontiguousarray(field).reshape(-1, *coarse.shape), jy0, jy1, ty,
                      ix0, ix1, tx, out.reshape(-1, *fine.shape))
+    if land is not None:
+        zero_on_land(out, land, copy=False)
     return out
 
 
@@ -174,7 +254,8 @@ def _overlaps(n_from: int, n_to: int) -> np.ndarray:
     return np.maximum(hi - lo, 0.0) * n_to
 
 
-def restrict(field: np.ndarray, fine: Grid, coarse: Grid) -> np.ndarray:
+def restrict(field: np.ndarray, fine: Grid, coarse: Grid,
+             land: np.ndarray | None = None) -> np.ndarray:
     """Cell averages of a fine cell-centred field on a coarse grid of the same region.
 
     Parameters
@@ -182,6 +263,10 @@ def restrict(field: np.ndarray, fine: Grid, coarse: Grid) -> np.ndarray:
     field : ndarray, shape (..., fine.ny, fine.nx)
     fine, coarse : Grid
         Grids of the same region; any cell counts.
+    land : ndarray of bool, shape (coarse.ny, coarse.nx), optional
+        The coarse grid's land mask: the result is zero on its land cells (for a
+        control; a density restricted so loses the mass of those cells, and is
+        to be renormalised).
 
     Returns
     -------
@@ -201,6 +286,10 @@ def restrict(field: np.ndarray, fine: Grid, coarse: Grid) -> np.ndarray:
         raise ValidationError(f"restrict: field has shape {f.shape}; its last two axes must be "
                               f"the fine grid's (ny, nx) = {fine.shape}")
     if f.shape[-2:] == coarse.shape:  # the same grid: exactly the field
-        return f.copy()
-    wy, wx = _overlaps(fine.ny, coarse.ny), _overlaps(fine.nx, coarse.nx)
-    return np.einsum("ji,...ik,lk->...jl", wy, f, wx)
+        out = f.copy()
+    else:
+        wy, wx = _overlaps(fine.ny, coarse.ny), _overlaps(fine.nx, coarse.nx)
+        out = np.einsum("ji,...ik,lk->...jl", wy, f, wx)
+    if land is not None:
+        zero_on_land(out, land, copy=False)
+    return out

@@ -12,6 +12,11 @@ form (16), which drops the advective term and keeps ``lam div v``:
 
 With the costate, the continuous reduced gradient is
 ``dJ/du = dL/du + phi grad(lam)`` (G = I for f = u + w).
+
+With a land mask on the problem the coast is a wall: the upwind differences
+and the costate gradient do not reach across a face touching land, the seed
+form's divergence is that of the face velocities with the closed faces zero,
+and the gradient is zero on land (the controls there are not variables).
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ __all__ = ["FORMS", "continuous_costate", "continuous_gradient"]
 FORMS = ("corrected", "seed")
 
 
-def _grad_upwind(lam, vx, vy, dx, dy):
+def _grad_upwind(lam, vx, vy, dx, dy, factors=None):
     """``v . grad(lam)`` upwinded for the backward-in-time advection.
 
     Notes
@@ -35,7 +40,8 @@ def _grad_upwind(lam, vx, vy, dx, dy):
     In reversed time the costate is carried by ``-v``: where ``v_x > 0`` the
     information comes from the right, so the forward difference is used, and
     vice versa. At a wall the missing neighbour is replaced by the cell itself
-    (zero normal gradient), consistent with zero normal velocity there.
+    (zero normal gradient), consistent with zero normal velocity there. With
+    ``factors`` (the open-face factors of a land mask) a closed face is a wall.
     """
     fwd_x = np.zeros_like(lam)
     bwd_x = np.zeros_like(lam)
@@ -45,6 +51,12 @@ def _grad_upwind(lam, vx, vy, dx, dy):
     bwd_y = np.zeros_like(lam)
     fwd_y[:-1] = (lam[1:] - lam[:-1]) / dy
     bwd_y[1:] = (lam[1:] - lam[:-1]) / dy
+    if factors is not None:
+        ox, oy = factors
+        fwd_x[:, :-1] *= ox[:, 1:-1]
+        bwd_x[:, 1:] *= ox[:, 1:-1]
+        fwd_y[:-1] *= oy[1:-1]
+        bwd_y[1:] *= oy[1:-1]
     gx = np.where(vx > 0, fwd_x, bwd_x)
     gy = np.where(vy > 0, fwd_y, bwd_y)
     return vx * gx + vy * gy
@@ -52,6 +64,11 @@ def _grad_upwind(lam, vx, vy, dx, dy):
 
 def _divergence(vx, vy, dx, dy):
     return np.gradient(vx, dx, axis=1) + np.gradient(vy, dy, axis=0)
+
+
+def _face_divergence(ax, ay, dx, dy):
+    """Divergence of face velocities (ny, nx+1) and (ny+1, nx) per cell."""
+    return np.diff(ax, axis=1) / dx + np.diff(ay, axis=0) / dy
 
 
 def continuous_costate(problem: TransportProblem, u: np.ndarray, dJ_dphi: np.ndarray, *,
@@ -83,16 +100,23 @@ def continuous_costate(problem: TransportProblem, u: np.ndarray, dJ_dphi: np.nda
     s = problem.substeps if substeps is None else int(substeps)
     dt = problem.interval / s
     v = problem.velocity(u)
+    factors = problem.face_factors
+    faces = problem.faces(u) if (factors is not None and form == "seed") else None
     lam = np.empty((K + 1,) + g.shape)
     lam[K] = dJ_dphi[K] / g.cell_area
     cur = lam[K].copy()
     for k in range(K - 1, -1, -1):
         vx, vy = v[k, 0], v[k, 1]
         src = dJ_dphi[k] / problem.l2_weight
-        div = _divergence(vx, vy, g.dx, g.dy) if form == "seed" else None
+        if form != "seed":
+            div = None
+        elif faces is None:
+            div = _divergence(vx, vy, g.dx, g.dy)
+        else:
+            div = _face_divergence(faces[0][k], faces[1][k], g.dx, g.dy)
         for _ in range(s):
             if form == "corrected":
-                cur = cur + dt * (_grad_upwind(cur, vx, vy, g.dx, g.dy) + src)
+                cur = cur + dt * (_grad_upwind(cur, vx, vy, g.dx, g.dy, factors) + src)
             else:
                 cur = cur + dt * (cur * div + src)
         lam[k] = cur
@@ -112,7 +136,9 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
     -----
     On interval k the product ``phi grad(lam)`` is averaged over the substeps,
     with the forward substep densities (recomputed) and the costate
-    interpolated linearly in time between ``lam_k`` and ``lam_{k+1}``.
+    interpolated linearly in time between ``lam_k`` and ``lam_{k+1}``. With land
+    the gradient of the costate stops at the coast (``costate_gradient(...,
+    land)``) and the result is zero on land.
     """
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels import transport as kt
@@ -134,7 +160,9 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
         for m in range(s):
             w = (m + 0.5) / s
             lam_t = (1 - w) * lam[k] + w * lam[k + 1]
-            grad[k] += store[m][None] * costate_gradient(lam_t, g) / s
+            grad[k] += store[m][None] * costate_gradient(lam_t, g, problem.land) / s
     if du is not None:
         grad += du / problem.l2_weight
+    if problem.land is not None:
+        grad[:, :, problem.land] = 0.0
     return grad

@@ -213,6 +213,34 @@ class Grid:
             )
         return np.ascontiguousarray(arr, dtype=np.float64)
 
+    def check_land(self, land, name: str = "land") -> np.ndarray:
+        """Return a land mask as a C-contiguous bool array of shape (ny, nx) or raise.
+
+        Parameters
+        ----------
+        land : array_like of bool, shape (ny, nx)
+            True on land cells. Numbers 0 and 1 are accepted.
+
+        Raises
+        ------
+        ShapeError
+            On another shape or a non-boolean dtype.
+        ValidationError
+            If every cell is land (there is no water for sensors or targets).
+        """
+        arr = np.asarray(land)
+        if arr.shape != self.shape:
+            raise ShapeError(f"{name} has shape {arr.shape}, expected (ny, nx) = {self.shape}")
+        if arr.dtype != bool:
+            if arr.dtype.kind not in "iuf" or not np.all((arr == 0) | (arr == 1)):
+                raise ShapeError(f"{name} must be a boolean mask (True on land) or 0/1 "
+                                 f"numbers; got dtype {arr.dtype}")
+            arr = arr != 0
+        if arr.all():
+            raise ValidationError(f"{name} covers every cell of the grid: at least one cell "
+                                  "must be water; check the region or the mask file")
+        return np.ascontiguousarray(arr)
+
     def check_drift(self, w, n_intervals: int, *, control_times: bool = False) -> np.ndarray:
         """Return a known drift (an ocean current, km/h) as float64 or raise.
 

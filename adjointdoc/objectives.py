@@ -243,6 +243,12 @@ class ControlEffort(Objective):
     :mod:`adjointdoc._kernels.effort`, one interval at a time (threaded over the
     intervals when ``problem.parallel``); their NumPy twin is
     ``adjointdoc._kernels.reference.control_effort``.
+
+    With land (``problem.face_factors``), the face velocities of the control and
+    of the transport are those the transport sees, ``o a`` with ``o = 0`` on every
+    face touching land: a closed face carries no mass and is not charged, and
+    the derivative in the control of a land cell is zero. Without a land cell
+    every factor of an interior face is 1 and the kernels above are used.
     """
 
     name = "control_effort"
@@ -267,6 +273,9 @@ class ControlEffort(Objective):
         K = problem.n_intervals
         u = np.ascontiguousarray(u, dtype=np.float64)
         phi = np.ascontiguousarray(phi, dtype=np.float64)
+        factors = getattr(problem, "face_factors", None)
+        if factors is not None and problem.n_land > 0:
+            return self._on_open_faces(phi, u, problem, c, factors)
         w = problem.drift
         w = np.empty((0,) + u.shape[1:]) if w is None else (w[None] if w.ndim == 3 else w)
         gphi = np.empty_like(phi)
@@ -276,6 +285,41 @@ class ControlEffort(Objective):
         run = ke.effort_path_parallel if problem.parallel else ke.effort_path
         run(phi, u, w, sch, lim, problem.discretization.frozen_limiter, c, gphi, du, energy)
         return float(energy.sum()), gphi, du
+
+    @staticmethod
+    def _on_open_faces(phi, u, problem, c, factors):
+        """The effort charged on the open faces only: ``(J, dJ/dphi, dJ/du)``.
+
+        ``J = c sum_k sum_faces S_k (o a_k)^2`` with ``a_k = A(u_k)``, the face
+        states ``S_k`` upwind of the transport's face velocities ``o A(u_k + w)``;
+        ``dJ/du_k = A^T (o 2 c S_k o a_k)`` and ``dJ/dphi_k = S_k'^T (c (o a_k)^2)``.
+        """
+        # lazy: Numba loads on first use, not when this module is imported
+        from adjointdoc._kernels import effort as ke
+        from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
+
+        ox, oy = factors
+        sch, lim, _ = problem.discretization.codes()
+        frozen = problem.discretization.frozen_limiter
+        K = problem.n_intervals
+        ux, uy = cell_to_face(u)
+        ux *= ox
+        uy *= oy
+        vx, vy = problem.faces(u)  # the transport's (closed faces zero), for the upwind side
+        gphi = np.empty_like(phi)
+        gphi[K:] = 0.0  # the density at the end of the horizon is not charged
+        sx, sy = np.empty(ox.shape), np.empty(oy.shape)
+        gx, gy = np.empty(ux.shape), np.empty(uy.shape)
+        energy = np.empty(K)
+        for k in range(K):
+            ke.face_states(phi[k], vx[k], vy[k], sch, lim, sx, sy)
+            ax2, ay2 = ux[k] * ux[k], uy[k] * uy[k]
+            energy[k] = float(np.sum(sx * ax2) + np.sum(sy * ay2))
+            ke.face_states_adjoint(phi[k], vx[k], vy[k], c * ax2, c * ay2, sch, lim, frozen,
+                                   gphi[k])
+            gx[k] = (2.0 * c) * sx * ux[k] * ox
+            gy[k] = (2.0 * c) * sy * uy[k] * oy
+        return c * float(energy.sum()), gphi, cell_to_face_adjoint(gx, gy)
 
     def describe(self):
         return {"name": self.name, "eps": self.eps}

@@ -7,9 +7,14 @@ substeps is taken, computed from the admissible speed bound ``u_max + max|w|``
 and never from the current control, so the discrete problem is the same for
 every optimiser iterate.
 
+Land: an optional mask of land cells closes every face between water and land
+(and between two land cells), so no flux crosses the coast and the density on
+water keeps its mass; the face velocities of ``u + w`` are multiplied by the
+0/1 factors of :func:`adjointdoc._kernels.faces.open_faces`.
+
 Public pieces: :class:`Discretization` (scheme, limiter, stepper, CFL; from
 :mod:`adjointdoc.discretization`),
-:class:`TransportProblem` (grid, horizon, speed bound, drift) with
+:class:`TransportProblem` (grid, horizon, speed bound, drift, land) with
 :meth:`TransportProblem.forward` and :meth:`TransportProblem.solve`.
 """
 
@@ -20,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
+from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint, open_faces
 from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS
 from adjointdoc.discretization import (
     MAX_SUBSTEPS,
@@ -83,6 +88,10 @@ class TransportProblem:
     drift : ndarray, shape (2, ny, nx) or (K, 2, ny, nx), optional
         Known drift ``w`` (an ocean current), km/h.
     discretization : Discretization
+    land : ndarray of bool, shape (ny, nx), optional
+        True on land cells (validated by :meth:`Grid.check_land`; stored as a
+        read-only copy, None without land). Every face that touches land is
+        closed: its velocity, control and drift alike, is multiplied by 0.
 
     Notes
     -----
@@ -91,6 +100,13 @@ class TransportProblem:
     ``S = u_max + max|w|``; a face velocity is an average of two cell values, so
     each component is bounded by S and the outflow CFL number by
     ``(Dt/s) S (1/dx + 1/dy) <= cfl * limit``.
+
+    With ``land`` the face velocities are ``o_f a_f`` with ``o_f = 1`` on faces
+    between two water cells and 0 elsewhere (:attr:`face_factors`). A land cell
+    then exchanges no flux with any neighbour, so a density that is zero on land
+    stays zero there and its mass on water is conserved; the controls of land
+    cells reach no open face and have no effect. The closed faces only lower the
+    outflow rates, so the substep count and the CFL bound keep their form.
     """
 
     grid: Grid
@@ -99,6 +115,7 @@ class TransportProblem:
     speed_bound: float
     drift: np.ndarray | None = None
     discretization: Discretization = field(default_factory=Discretization)
+    land: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.interval) and self.interval > 0):
@@ -121,6 +138,17 @@ class TransportProblem:
             w = self.grid.check_drift(self.drift, self.n_intervals)
             object.__setattr__(self, "drift", w)
         object.__setattr__(self, "n_intervals", int(self.n_intervals))
+        factors = None
+        if self.land is not None:
+            # a copy: a caller's later change of its array must not desynchronise the
+            # mask from the face factors derived from it here
+            land = np.array(self.grid.check_land(self.land), dtype=bool, order="C")
+            land.flags.writeable = False
+            object.__setattr__(self, "land", land)
+            factors = open_faces(land)
+            for f in factors:
+                f.flags.writeable = False
+        object.__setattr__(self, "_factors", factors)
         self._check_substeps()
 
     def _check_substeps(self) -> None:
@@ -206,6 +234,20 @@ class TransportProblem:
     def control_shape(self) -> tuple[int, int, int, int]:
         return (self.n_intervals, 2) + self.grid.shape
 
+    @property
+    def face_factors(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The 0/1 factors ``(ox (ny, nx+1), oy (ny+1, nx))`` of the open faces, or None.
+
+        None without a land mask. Read-only arrays; 1 on a face between two
+        water cells, 0 on a face touching land and on the walls.
+        """
+        return self._factors
+
+    @property
+    def n_land(self) -> int:
+        """Number of land cells (0 without a mask)."""
+        return 0 if self.land is None else int(np.count_nonzero(self.land))
+
     def drift_at(self, k: int) -> np.ndarray | None:
         if self.drift is None:
             return None
@@ -218,8 +260,14 @@ class TransportProblem:
         return u + (self.drift[None] if self.drift.ndim == 3 else self.drift)
 
     def faces(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Face velocities of ``u + w`` per interval, (K, ny, nx+1) and (K, ny+1, nx)."""
+        """Face velocities of ``u + w`` per interval, (K, ny, nx+1) and (K, ny+1, nx).
+
+        With land, multiplied by :attr:`face_factors` (zero on every closed face).
+        """
         ax, ay = cell_to_face(self.velocity(u))
+        if self._factors is not None:
+            ax *= self._factors[0]
+            ay *= self._factors[1]
         return np.ascontiguousarray(ax), np.ascontiguousarray(ay)
 
     def faces_at(self, u: np.ndarray, k: int, ax: np.ndarray | None = None,
@@ -227,6 +275,7 @@ class TransportProblem:
         """Face velocities of ``u_k + w`` for interval k, (ny, nx+1) and (ny+1, nx).
 
         ``ax``/``ay`` may be given to be overwritten (reused across intervals).
+        With land, multiplied by :attr:`face_factors` (zero on every closed face).
         """
         # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc._kernels.transport import faces_from_cells
@@ -236,6 +285,9 @@ class TransportProblem:
         ay = np.empty((ny + 1, nx)) if ay is None else ay
         w = self.drift_at(k)
         faces_from_cells(np.ascontiguousarray(u[k]), _NO_DRIFT if w is None else w, ax, ay)
+        if self._factors is not None:
+            ax *= self._factors[0]
+            ay *= self._factors[1]
         return ax, ay
 
     def zero_control(self) -> np.ndarray:
@@ -243,7 +295,7 @@ class TransportProblem:
 
     # ---------------------------------------------------------- validation
     def check_density(self, phi0: np.ndarray, name: str = "phi0", rtol: float = 1e-8) -> np.ndarray:
-        """Validate an initial density: shape, finiteness, sign, unit mass."""
+        """Validate an initial density: shape, finiteness, sign, unit mass, none on land."""
         phi0 = self.grid.check_field(name, phi0)
         if not np.all(np.isfinite(phi0)):
             bad = int(np.sum(~np.isfinite(phi0)))
@@ -254,6 +306,17 @@ class TransportProblem:
             raise ValidationError(
                 f"{name} has negative values (min {phi0.min():.3g}); a density must be >= 0 "
                 f"(clip with np.clip({name}, 0, None) and renormalise with grid.normalize)"
+            )
+        if self.land is not None and np.any(phi0[self.land] > 0):
+            on_land = phi0[self.land]
+            cells = int(np.count_nonzero(on_land))
+            land_mass = float(np.sum(on_land)) * self.grid.cell_area
+            total = float(self.grid.integrate(phi0))
+            raise ValidationError(
+                f"{name} has mass {land_mass:.6g} (of {total:.6g} in all) on {cells} of the "
+                f"{self.n_land} land cells; sensors cannot start on land, and nothing moves "
+                f"off it: zero it on land and renormalise ({name}[land] = 0, then "
+                f"grid.normalize({name}))"
             )
         mass = float(self.grid.integrate(phi0))
         if abs(mass - 1.0) > rtol:
@@ -395,8 +458,11 @@ class TransportProblem:
         return solution_dataset(self, phi, u, **attrs)
 
     def describe(self) -> dict:
-        """Plain-data description for dataset attributes."""
-        return {
+        """Plain-data description for dataset attributes.
+
+        With a land mask it also holds ``land_cells``, the number of land cells.
+        """
+        out = {
             "grid": self.grid.to_dict(),
             "interval_hours": self.interval,
             "n_intervals": self.n_intervals,
@@ -405,3 +471,6 @@ class TransportProblem:
             "substeps": self.substeps,
             **self.discretization.to_dict(),
         }
+        if self.land is not None:
+            out["land_cells"] = self.n_land
+        return out

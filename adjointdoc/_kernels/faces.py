@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cell_to_face", "cell_to_face_adjoint"]
+__all__ = ["cell_to_face", "cell_to_face_adjoint", "open_faces"]
 
 
 def cell_to_face(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -60,3 +60,32 @@ def cell_to_face_adjoint(ax_bar: np.ndarray, ay_bar: np.ndarray) -> np.ndarray:
     u_bar[..., 1, :-1, :] += 0.5 * gy
     u_bar[..., 1, 1:, :] += 0.5 * gy
     return u_bar
+
+
+def open_faces(land: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which faces sensors may cross: 1 between two water cells, 0 elsewhere.
+
+    Parameters
+    ----------
+    land : ndarray of bool, shape (ny, nx)
+        True on land cells.
+
+    Returns
+    -------
+    ox : ndarray, shape (ny, nx + 1)
+    oy : ndarray, shape (ny + 1, nx)
+        Float 0/1 factors of the face velocities; the walls are closed.
+
+    Notes
+    -----
+    A face velocity multiplied by its factor carries no flux between water and
+    land, so a density that is zero on land stays zero there and the mass on
+    water is conserved.
+    """
+    water = ~np.asarray(land, dtype=bool)
+    ny, nx = water.shape
+    ox = np.zeros((ny, nx + 1))
+    oy = np.zeros((ny + 1, nx))
+    ox[:, 1:-1] = water[:, :-1] & water[:, 1:]
+    oy[1:-1, :] = water[:-1, :] & water[1:, :]
+    return ox, oy

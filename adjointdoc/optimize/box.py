@@ -11,6 +11,7 @@ from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, MAXITER, Optimize
 from adjointdoc.optimize.run import (
     _common,
     _evaluate,
+    _land,
     _Recorder,
     _resumed,
     _Run,
@@ -46,7 +47,8 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
     The bounds are passed to scipy as arrays (``scipy.optimize.Bounds``).
     Resuming restarts L-BFGS-B from the checkpoint's control with an empty
     curvature memory, so the resumed iterates differ from an uninterrupted run;
-    both reach the same optimum within the stopping tolerance. If scipy stops
+    both reach the same optimum within the stopping tolerance. With a land mask
+    on the problem the bounds of land controls are ``[0, 0]``. If scipy stops
     before ``maxiter`` without a stopping test passing (its line search
     failed), the status is ``"line_search_failed"``, never ``"converged"``.
     """
@@ -109,7 +111,12 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
             return run.finish(rec.result(u0, J0, MAXITER, f"stopped after {maxiter} iterations",
                                          method, stop.reference))
         n = int(np.prod(shape))
-        bounds = Bounds(np.full(n, -u_max), np.full(n, u_max))
+        lower, upper = np.full(shape, -u_max), np.full(shape, u_max)
+        land = _land(J)
+        if land is not None:  # land controls are fixed at zero
+            lower[:, :, land] = 0.0
+            upper[:, :, land] = 0.0
+        bounds = Bounds(lower.reshape(n), upper.reshape(n))
         status, message = MAXITER, ""
         try:
             res = sp_minimize(fun, u0.ravel(), jac=True, method="L-BFGS-B", bounds=bounds,

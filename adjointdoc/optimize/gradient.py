@@ -11,6 +11,7 @@ from adjointdoc.optimize.run import (
     _common,
     _evaluate,
     _finish,
+    _land,
     _Recorder,
     _resumed,
     _Run,
@@ -63,6 +64,9 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     ``J(u+) <= J(u) + c <dJ, u+ - u>`` holds (``c = line_search.armijo``).
     After ``line_search.max_halvings`` halvings the run
     stops with status ``"line_search_failed"``.
+
+    With a land mask on the problem the controls of land cells stay zero (the
+    projection is onto ``{0}`` there).
     """
     method = "projected_gradient"
     u_max, maxiter = _common(J, u_max, maxiter)
@@ -72,6 +76,7 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
     run = _Run(method, rec, checkpointing)
     ls = LineSearch(max_halvings=40) if line_search is None else line_search
+    land = _land(J)
     start = 1
     with run.guard():
         if run.resume_from is not None:
@@ -88,7 +93,7 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
             if why:
                 return run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
             for _ in range(ls.max_halvings):
-                un = project(u - alpha * g, u_max, kind)
+                un = project(u - alpha * g, u_max, kind, land=land)
                 Jn, _d = _evaluate(J, un, derivative=False)
                 if Jn <= Jv + ls.armijo * float(np.sum(d * (un - u))):
                     break

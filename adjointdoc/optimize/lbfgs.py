@@ -9,6 +9,7 @@ import numpy as np
 
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.choices import check_choice
+from adjointdoc.controls import zero_on_land
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
 from adjointdoc.optimize.run import (
@@ -16,6 +17,7 @@ from adjointdoc.optimize.run import (
     _dot,
     _evaluate,
     _finish,
+    _land,
     _Recorder,
     _resumed,
     _Run,
@@ -179,6 +181,10 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     memory is dropped and d = -D g (scaled so
     that the largest change is 0.1 u_max).
 
+    With a land mask on the problem the controls of land cells stay zero: the
+    start is projected with them zeroed, g and every pair are zero there (given
+    pairs are zeroed on land), and so is the direction.
+
     Why the density scaling: the control acts through the flux ``phi u``, so
     the derivative in a cell scales with its density (the effort's Hessian is
     exactly ``eps phi``), and over a density that spans orders of magnitude the
@@ -203,6 +209,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
     run = _Run(method, rec, checkpointing)
     ls = LineSearch() if line_search is None else line_search
+    land = _land(J)
     S: list[np.ndarray] = []
     Y: list[np.ndarray] = []
     rho: list[float] = []  # 1 / <s, y> of each pair
@@ -273,6 +280,9 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 if s_.shape != J.shape or y_.shape != J.shape:
                     raise ShapeError(f"pairs hold arrays of shape {s_.shape}, {y_.shape}; "
                                      f"they must be controls of this problem, {J.shape}")
+                # pairs from elsewhere (a coarser grid) may move land controls: they act
+                # on the water controls only (copies: the caller's arrays are left alone)
+                s_, y_ = zero_on_land(s_, land), zero_on_land(y_, land)
                 sy = _dot(w, s_, y_)
                 if sy > 0:
                     S.append(s_)
@@ -312,6 +322,10 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             # the active cells' radial part: the scaled gradient step, out to the rim
             push_active_radial(dirn.reshape(cells), u.reshape(cells), g.reshape(cells), u_max,
                                band, gamma, ones if D is None else D)
+            if land is not None:
+                # zero there already, as g and every pair are; zeroed so that the
+                # iterates' land controls stay zero by construction, not by arithmetic
+                zero_on_land(dirn, land, copy=False)
             t = 1.0
             for _ in range(ls.max_halvings):
                 un = np.empty(u.shape)

@@ -24,7 +24,7 @@ from adjointdoc.checkpoint import (
     rng_state,
     save_checkpoint,
 )
-from adjointdoc.controls import project
+from adjointdoc.controls import project, zero_on_land
 from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError, check_count
 from adjointdoc.interrupts import clear_stop, stop_requested
 from adjointdoc.optimize.result import CONVERGED, MAXITER, OptimizeResult
@@ -34,6 +34,16 @@ from adjointdoc.verification import optimality_residual
 
 def _weight(J: ReducedFunctional) -> float:
     return J.problem.l2_weight
+
+
+def _land(J: ReducedFunctional) -> np.ndarray | None:
+    """The problem's land mask (True on land) or None: the cells whose controls are fixed at 0.
+
+    Every optimiser starts with them zero and keeps them zero (the projection
+    sets them, and the derivative of a :class:`ReducedFunctional` is zero there),
+    so they add exactly nothing to the projected residual and the first-order gap.
+    """
+    return getattr(J.problem, "land", None)
 
 
 def _residual(J, u, d, u_max, kind, gradient=None):
@@ -92,7 +102,8 @@ def _first_order_gap(d: np.ndarray, u: np.ndarray, u_max: float, kind: str) -> f
 
     Zero exactly at a first-order stationary point (the Frank-Wolfe gap). On the
     disk the maximiser is ``v = -u_max d / |d|`` per cell, on the box
-    ``v = -u_max sign(d)``.
+    ``v = -u_max sign(d)``. Land cells, where the admissible set is ``{0}``, add
+    nothing: both ``u`` and ``d`` are zero there.
     """
     inner = float(np.dot(d.reshape(-1), u.reshape(-1)))
     if kind == "box":
@@ -288,7 +299,7 @@ class _Run:
 def _restart(run: _Run, J: ReducedFunctional, keep_state: bool = False):
     """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
     ck = run.resume(run.resume_from, J)
-    u = np.array(ck.control, dtype=float)
+    u = zero_on_land(np.array(ck.control, dtype=float), _land(J), copy=False)
     Jv, d = _evaluate(J, u, keep_state=keep_state)
     _check_resumed(ck, Jv)
     return ck, u, Jv, d
@@ -340,7 +351,7 @@ def _common(J, u_max, maxiter):
 def _start(J, u0, u_max, kind, rec, stop, keep_state=False):
     # refused, not reshaped: a start of the right size and another shape would put its
     # values on other cells, and the result would come back in the problem's shape
-    u = project(J.check_control(u0, "u0").copy(), u_max, kind)
+    u = project(J.check_control(u0, "u0").copy(), u_max, kind, land=_land(J))
     Jv, d = _evaluate(J, u, keep_state=keep_state)
     r = rec(u, Jv, d, 0.0)
     stop.start(_stationary_start(Jv, d, u, u_max, kind, r))

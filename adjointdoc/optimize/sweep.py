@@ -16,6 +16,7 @@ from adjointdoc.optimize.run import (
     _dot,
     _evaluate,
     _finish,
+    _land,
     _Recorder,
     _resumed,
     _Run,
@@ -86,6 +87,9 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     update ``u + omega (v - u)`` is taken, omega halved from 1 until the
     Armijo test on J passes, and the Anderson memory is cleared. The memory is
     also cleared when alpha changes by more than a factor 2 (the map changed).
+
+    With a land mask on the problem the controls of land cells stay zero: the
+    update's projection is onto ``{0}`` there, and so is its residual ``f``.
     """
     method = "fbsm"
     eps = _effort_weight(J.objective) if eps is None else float(eps)
@@ -102,6 +106,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
     run = _Run(method, rec, checkpointing)
     ls = LineSearch() if line_search is None else line_search
+    land = _land(J)
     U: list[np.ndarray] = []  # past controls and their sweep residuals
     F: list[np.ndarray] = []
 
@@ -109,7 +114,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
         return eps * J.state(u)[:-1, None]
 
     def sweep(u, g, alpha):
-        return project(u - g / (1.0 / alpha + curvature(u)), u_max) - u
+        return project(u - g / (1.0 / alpha + curvature(u)), u_max, land=land) - u
 
     def keep(it, u, Jv, alpha):
         arrays = {f"u{i}": a for i, a in enumerate(U)} | {f"f{i}": a for i, a in enumerate(F)}
@@ -149,7 +154,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                     with contextlib.suppress(np.linalg.LinAlgError):
                         gam = np.linalg.solve(G, A @ f.ravel())
                 if gam is not None and np.all(np.isfinite(gam)):
-                    cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max)
+                    cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max,
+                                   land=land)
                     # keep the densities: the next sweep's curvature eps phi needs them
                     Jn, dn = _evaluate(J, cand, keep_state=True)
                     if Jn <= Jv + ls.armijo * _dot(w, g, f):
