@@ -199,7 +199,7 @@ def detect_tracks(
 
 def monte_carlo_probability(
     agents_ds, model, n_targets: int, seed: int | None = 0, density: np.ndarray | None = None,
-    velocity: np.ndarray | None = None,
+    velocity: np.ndarray | None = None, land: np.ndarray | None = None,
 ) -> dict:
     """Empirical P_t of recorded agents, for targets drawn from ``model``.
 
@@ -223,6 +223,11 @@ def monte_carlo_probability(
     velocity : ndarray, shape (K, 2, ny, nx), optional
         The velocity of that density (needed for a moving density under the
         distinct-sensor coverage).
+    land : ndarray of bool, shape (ny, nx), optional
+        True on land cells of the dataset's grid. The targets are drawn from the
+        law conditioned on tracks that stay at sea
+        (:meth:`~adjointdoc.detection.TargetModel.sample` with ``land``), and
+        ``p_analytic`` is the density's P_t with the same land.
 
     Returns
     -------
@@ -247,8 +252,9 @@ def monte_carlo_probability(
         raise ValidationError(f"n_targets={n_targets!r} must be an integer >= 1")
     g = json.loads(agents_ds.attrs["grid"])
     grid = Grid(g["nx"], g["ny"], g["Lx"], g["Ly"])
+    land = None if land is None else grid.check_land(land)
     rng = np.random.default_rng(seed)
-    targets = model.sample(int(n_targets), rng, region=grid)
+    targets = model.sample(int(n_targets), rng, region=grid, land=land)
     t = tracks.time
     targets = {**targets, "t_start": targets["t_start"] + t[0]}
     p, se, counts = detect_tracks(
@@ -260,8 +266,9 @@ def monte_carlo_probability(
         # lazy: Numba loads on first use, not when this module is imported
         from adjointdoc.detection import probability
 
+        sea = {} if land is None else {"land": land}
         out["p_analytic"] = float(probability(np.asarray(density, dtype=float), model, grid,
-                                              velocity=velocity))
+                                              velocity=velocity, **sea))
     return out
 
 
@@ -309,6 +316,7 @@ def flow_path_probability(
     seed: int | None = 0,
     form: str | None = None,
     substeps: int = 10,
+    land: np.ndarray | None = None,
 ) -> dict:
     """P_t that independent agents flying a plan's velocity field really deliver.
 
@@ -336,6 +344,12 @@ def flow_path_probability(
         Defaults to ``model.detection_form``.
     substeps : int
         RK4 steps per control interval; the positions are recorded at each.
+    land : ndarray of bool, shape (ny, nx), optional
+        True on land cells. phi0 must be zero there; the agents fly the face
+        velocities times the open-face factors of the coast
+        (:func:`adjointdoc._kernels.faces.open_faces`), the transport's field on
+        that map, and the targets are drawn from the law conditioned on tracks
+        that stay at sea (:meth:`~adjointdoc.detection.TargetModel.sample`).
 
     Returns
     -------
@@ -350,9 +364,14 @@ def flow_path_probability(
     Each detection is the closest approach of the simultaneous motions within a
     step (:func:`closest_approach`), so a sensor counts once per target however
     often it comes within range: the distinct-sensor count of (29).
+
+    With land the normal velocity on a coast face is zero at the face's centre;
+    the bilinear field between face centres need not vanish along the whole
+    face, so an agent can clip the corner of a land cell.
     """
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc._kernels import montecarlo as km
+    from adjointdoc._kernels.faces import open_faces
     from adjointdoc.detection.function import check_form
     from adjointdoc.errors import check_count
     from adjointdoc.transport import cell_to_face
@@ -378,6 +397,14 @@ def flow_path_probability(
     if vel.shape != (K, 2, *grid.shape) or not np.all(np.isfinite(vel)):
         raise ShapeError(f"velocity must be a finite array of shape (K, 2, ny, nx) = "
                          f"{(K, 2, *grid.shape)} km/h; got shape {vel.shape}")
+    if land is not None:
+        land = grid.check_land(land)
+        ashore = float(np.maximum(phi0, 0.0)[land].sum() * grid.cell_area)
+        if ashore > 0:
+            raise ValidationError(
+                f"phi0 has mass {ashore:.3g} on land cells; the agents start at sea: set phi0 "
+                f"to zero where land is True (and renormalise), or pass the mask the "
+                f"density was made with")
     p = np.maximum(phi0, 0.0).ravel()
     if not p.sum() > 0:
         raise ValidationError("phi0 has no mass to draw agents from")
@@ -387,12 +414,15 @@ def flow_path_probability(
     x = (i + rng.random(cell.size)) * grid.dx
     y = (j + rng.random(cell.size)) * grid.dy
     ax, ay = cell_to_face(vel)
+    if land is not None:  # no sensor crosses the coast: the transport's closed faces
+        ox, oy = open_faces(land)
+        ax, ay = ax * ox, ay * oy
     h = model.interval_hours / substeps
     X = np.empty((K * substeps + 1, x.size))
     Y = np.empty_like(X)
     km.fly_flow(x, y, np.ascontiguousarray(ax), np.ascontiguousarray(ay),
                 model.interval_hours, substeps, grid.dx, grid.dy, grid.Lx, grid.Ly, X, Y)
-    targets = model.sample(n_targets, rng, region=grid)
+    targets = model.sample(n_targets, rng, region=grid, land=land)
     first = np.round(targets["t_start"] / h).astype(np.int64)
     V = targets["speed"]
     top = float(np.sqrt((vel**2).sum(axis=1)).max()) if vel.size else 0.0

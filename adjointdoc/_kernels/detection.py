@@ -235,12 +235,28 @@ def _front_states(pb, scheme, limiter, lx, ly, rx, ry, up_x, up_y, dn_x, dn_y):
     face_states(pb, dn_x, dn_y, scheme, limiter, rx, ry)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _close_faces(ax, ay, ox, oy):
+    """Multiply the face velocities by the open-face factors: no sensor crosses a coast."""
+    for j in range(ax.shape[0]):
+        for i in range(ax.shape[1]):
+            ax[j, i] *= ox[j, i]
+    for j in range(ay.shape[0]):
+        for i in range(ay.shape[1]):
+            ay[j, i] *= oy[j, i]
+
+
 @njit(cache=True, error_model="numpy")
-def _front_interval(pb, vel, scheme, limiter, eps, w, out):
-    """The six fields of one interval from its mean density ``pb`` and velocity ``vel``."""
+def _front_interval(pb, vel, ox, oy, scheme, limiter, eps, w, out):
+    """The six fields of one interval from its mean density ``pb`` and velocity ``vel``.
+
+    ``ox, oy`` are the open-face factors of a land mask, or (0, 0) arrays for none.
+    """
     ny, nx = pb.shape
     ax, ay, lx, ly, rx, ry, up_x, up_y, dn_x, dn_y = w
     faces_from_cells(vel, np.empty((0, 0, 0)), ax, ay)
+    if ox.shape[0] > 0:
+        _close_faces(ax, ay, ox, oy)
     _front_states(pb, scheme, limiter, lx, ly, rx, ry, up_x, up_y, dn_x, dn_y)
     for j in range(ny):
         for i in range(nx):
@@ -300,24 +316,46 @@ def front_fields(phi, vel, scheme, limiter, eps, out):
     intervals (as many threads as Numba runs).
     """
     K, _, ny, nx = vel.shape
+    none = np.empty((0, 0))
     for k in prange(K):  # the intervals are independent
         pb = np.empty((ny, nx))
         w = _front_work(ny, nx)
         for j in range(ny):
             for i in range(nx):
                 pb[j, i] = 0.5 * (phi[k, j, i] + phi[k + 1, j, i])
-        _front_interval(pb, vel[k], scheme, limiter, eps, w, out[:, k])
+        _front_interval(pb, vel[k], none, none, scheme, limiter, eps, w, out[:, k])
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def front_fields_open(phi, vel, ox, oy, scheme, limiter, eps, out):
+    """:func:`front_fields` with the face velocities multiplied by open-face factors.
+
+    ``ox`` (ny, nx + 1) and ``oy`` (ny + 1, nx) are the 0/1 factors of a land mask
+    (:func:`adjointdoc._kernels.faces.open_faces`): the faces that touch land
+    carry no flux, and the cell velocities ``c`` of the quadratic fields are the
+    means of the closed faces too.
+    """
+    K, _, ny, nx = vel.shape
+    for k in prange(K):  # the intervals are independent
+        pb = np.empty((ny, nx))
+        w = _front_work(ny, nx)
+        for j in range(ny):
+            for i in range(nx):
+                pb[j, i] = 0.5 * (phi[k, j, i] + phi[k + 1, j, i])
+        _front_interval(pb, vel[k], ox, oy, scheme, limiter, eps, w, out[:, k])
 
 
 @njit(cache=True, error_model="numpy")
-def _front_interval_adjoint(pb, vel, g, scheme, limiter, eps, w, bl, br, cx, cy, p2, pbar,
-                            vbar):
+def _front_interval_adjoint(pb, vel, ox, oy, g, scheme, limiter, eps, w, bl, br, cx, cy, p2,
+                            pbar, vbar):
     """Transpose of the linearised :func:`_front_interval`: ``pbar`` and ``vbar`` written."""
     ny, nx = pb.shape
     ax, ay, lx, ly, rx, ry, up_x, up_y, dn_x, dn_y = w
     blx, bly = bl
     brx, bry = br
     faces_from_cells(vel, np.empty((0, 0, 0)), ax, ay)
+    if ox.shape[0] > 0:
+        _close_faces(ax, ay, ox, oy)
     _front_states(pb, scheme, limiter, lx, ly, rx, ry, up_x, up_y, dn_x, dn_y)
     for a in (blx, bly, brx, bry, cx, cy):
         a[:] = 0.0
@@ -358,6 +396,8 @@ def _front_interval_adjoint(pb, vel, g, scheme, limiter, eps, w, bl, br, cx, cy,
     for j in range(ny):
         for i in range(nx):
             pbar[j, i] += p2[j, i] + g[0, j, i]
+    if ox.shape[0] > 0:  # the transpose of the closed faces' factors
+        _close_faces(cx, cy, ox, oy)
     faces_from_cells_adjoint(cx, cy, vbar, 0.5)
 
 
@@ -373,6 +413,7 @@ def front_fields_adjoint(phi, vel, g, scheme, limiter, eps, dphi, dvel):
     """
     K, _, ny, nx = vel.shape
     pbars = np.empty((K, ny, nx))
+    none = np.empty((0, 0))
     for k in prange(K):
         pb = np.empty((ny, nx))
         p2 = np.empty((ny, nx))
@@ -384,8 +425,39 @@ def front_fields_adjoint(phi, vel, g, scheme, limiter, eps, dphi, dvel):
         for j in range(ny):
             for i in range(nx):
                 pb[j, i] = 0.5 * (phi[k, j, i] + phi[k + 1, j, i])
-        _front_interval_adjoint(pb, vel[k], g[:, k], scheme, limiter, eps, w, bl, br, cx, cy,
-                                p2, pbars[k], dvel[k])
+        _front_interval_adjoint(pb, vel[k], none, none, g[:, k], scheme, limiter, eps, w, bl,
+                                br, cx, cy, p2, pbars[k], dvel[k])
+    for k in prange(K + 1):
+        for j in range(ny):
+            for i in range(nx):
+                left = pbars[k - 1, j, i] if k > 0 else 0.0
+                right = pbars[k, j, i] if k < K else 0.0
+                dphi[k, j, i] = 0.5 * (left + right)
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def front_fields_open_adjoint(phi, vel, ox, oy, g, scheme, limiter, eps, dphi, dvel):
+    """Transpose of the linearisation of :func:`front_fields_open`.
+
+    As :func:`front_fields_adjoint`; the derivatives in the face velocities are
+    multiplied by the same open-face factors before they reach the cells, so a
+    closed face passes nothing to the velocity.
+    """
+    K, _, ny, nx = vel.shape
+    pbars = np.empty((K, ny, nx))
+    for k in prange(K):
+        pb = np.empty((ny, nx))
+        p2 = np.empty((ny, nx))
+        w = _front_work(ny, nx)
+        bl = (np.empty((ny, nx + 1)), np.empty((ny + 1, nx)))
+        br = (np.empty((ny, nx + 1)), np.empty((ny + 1, nx)))
+        cx = np.empty((ny, nx + 1))
+        cy = np.empty((ny + 1, nx))
+        for j in range(ny):
+            for i in range(nx):
+                pb[j, i] = 0.5 * (phi[k, j, i] + phi[k + 1, j, i])
+        _front_interval_adjoint(pb, vel[k], ox, oy, g[:, k], scheme, limiter, eps, w, bl, br,
+                                cx, cy, p2, pbars[k], dvel[k])
     for k in prange(K + 1):
         for j in range(ny):
             for i in range(nx):
@@ -794,3 +866,132 @@ def poisson_terms(corr, nx, coef, gamma, weight):
                 c[x] = 0.0
         total += weight[r] * sub
     return total
+
+
+@njit(cache=True, fastmath=True)
+def poisson_terms_cells(corr, nx, coef, gamma, weight):
+    """:func:`poisson_terms` with a weight per cell: ``sum_r sum_x weight[r, x] F(lambda[r, x])``.
+
+    Parameters
+    ----------
+    corr : (R, ny, P) correlation sums, as in :func:`poisson_terms`; on return
+        ``corr[r, :, :nx] = weight[r] coef dF/dlambda`` and the other columns zero.
+    nx : int, the live columns (the grid's), nx <= P
+    coef : float, ``N dA``
+    gamma : int
+    weight : (R, ny, nx) quadrature weights of each row's start cells (zero on the
+        starts a land mask excludes)
+
+    Notes
+    -----
+    The same arithmetic as :func:`poisson_terms` cell by cell; only the weight
+    moves inside the sum over the cells.
+    """
+    R, ny, P = corr.shape
+    lam = np.empty(nx)
+    er = np.empty(nx)
+    t = np.empty(nx)
+    s = np.empty(nx)
+    q = 1.0 / (gamma + np.arange(1.0, TAIL_TERMS + 1.0))
+    inv_g = 1.0 / gamma
+    total = 0.0
+    for r in range(R):
+        for y in range(ny):
+            c = corr[r, y]
+            wy = weight[r, y]
+            small = False
+            for x in range(nx):
+                lam[x] = max(coef * c[x], 0.0)
+                er[x] = exp_neg(lam[x])
+                t[x] = 1.0
+                s[x] = 1.0
+                small |= lam[x] < TAIL_BELOW
+            for z in range(1, gamma):
+                inv = 1.0 / z
+                for x in range(nx):
+                    t[x] *= lam[x] * inv
+                    s[x] += t[x]
+            if small:
+                for x in range(nx):
+                    a = lam[x]
+                    h = 1.0
+                    for k in range(TAIL_TERMS - 1, -1, -1):
+                        h = 1.0 + a * q[k] * h
+                    tail = t[x] * a * inv_g * h
+                    total += wy[x] * (er[x] * tail if a < TAIL_BELOW else 1.0 - er[x] * s[x])
+            else:
+                for x in range(nx):
+                    total += wy[x] * (1.0 - er[x] * s[x])
+            for x in range(nx):
+                c[x] = wy[x] * coef * er[x] * t[x]
+            for x in range(nx, P):
+                c[x] = 0.0
+    return total
+
+
+# ------------------------------------------------------------- tracks at sea
+#: two crossings of grid lines closer than this fraction of a track count as one
+#: crossing through a cell corner: a track through a vertex enters neither of the
+#: two cells that only touch it there, whatever the round-off of cos and sin
+CORNER_TIE = 1e-10
+
+
+@njit(cache=True)
+def _segment_at_sea(px, py, qx, qy, land):
+    """Whether the segment from p to q (in cell units) enters no land cell.
+
+    Walks the cells the segment passes through, in order (Amanatides and Woo);
+    cells outside the grid are sea. A segment through a cell corner enters
+    neither of the cells that only touch it there; a point on a grid line
+    belongs to the cell above or to the right of it.
+    """
+    ny, nx = land.shape
+    ix = int(np.floor(px))
+    iy = int(np.floor(py))
+    ddx = qx - px
+    ddy = qy - py
+    sx = 1 if ddx > 0.0 else -1
+    sy = 1 if ddy > 0.0 else -1
+    if ddx != 0.0:
+        tx = ((ix + 1.0 if ddx > 0.0 else float(ix)) - px) / ddx
+        dtx = 1.0 / abs(ddx)
+    else:
+        tx = np.inf
+        dtx = np.inf
+    if ddy != 0.0:
+        ty = ((iy + 1.0 if ddy > 0.0 else float(iy)) - py) / ddy
+        dty = 1.0 / abs(ddy)
+    else:
+        ty = np.inf
+        dty = np.inf
+    while True:
+        if 0 <= ix < nx and 0 <= iy < ny and land[iy, ix]:
+            return False
+        t = min(tx, ty)
+        if not t < 1.0:  # the end is in this cell (a NaN ends the walk too)
+            return True
+        if abs(tx - ty) <= CORNER_TIE:
+            ix += sx
+            iy += sy
+            tx += dtx
+            ty += dty
+        elif tx < ty:
+            ix += sx
+            tx += dtx
+        else:
+            iy += sy
+            ty += dty
+
+
+@njit(cache=True, parallel=True)
+def tracks_at_sea(x0, y0, ex, ey, land, dx, dy, out):
+    """``out[k]``: whether the track from ``(x0, y0)[k]`` to ``+ (ex, ey)[k]`` stays at sea.
+
+    Positions and displacements in km; ``land`` (ny, nx) bool on cells of
+    ``dx`` x ``dy`` km. A track is at sea when every cell it passes through,
+    its start cell included, is water or outside the grid.
+    """
+    for k in prange(x0.shape[0]):
+        px = x0[k] / dx
+        py = y0[k] / dy
+        out[k] = _segment_at_sea(px, py, px + ex[k] / dx, py + ey[k] / dy, land)

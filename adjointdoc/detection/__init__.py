@@ -25,20 +25,25 @@ with the same kernel spectra.
 
 Public entry points: :class:`TargetModel`, :func:`coverage`,
 :func:`direct_coverage`, :func:`detection_function`, :func:`probability`,
-:func:`probability_and_derivative`, :class:`TrackDetectionObjective` and
-:func:`evaluate_dataset` (the command line's ``adjointdoc evaluate FILE.nc``).
+:func:`probability_and_derivative`, :class:`TrackDetectionObjective`,
+:func:`evaluate_dataset` (the command line's ``adjointdoc evaluate FILE.nc``) and,
+for a map with land (``land=``, True on land), :class:`SeaStarts`,
+:func:`start_weights` and :func:`tracks_at_sea`: targets start on water and
+their tracks stay at sea.
 
 Modules: :mod:`~adjointdoc.detection.model` (the target law as data),
 :mod:`~adjointdoc.detection.kernels` (piece kernels and their spectra, cached
 per model and grid), :mod:`~adjointdoc.detection.function` (F),
 :mod:`~adjointdoc.detection.sweep` (the one FFT sweep of the coverage, P_t and
-its derivative), :mod:`~adjointdoc.detection.objective` (``-P_t`` for the
+its derivative), :mod:`~adjointdoc.detection.land` (the starts whose tracks stay
+at sea), :mod:`~adjointdoc.detection.objective` (``-P_t`` for the
 adjoint solvers) and :mod:`~adjointdoc.detection.dataset` (stored solutions).
 """
 
 from adjointdoc.detection.dataset import check_target_model, evaluate_dataset
 from adjointdoc.detection.function import detection_function
 from adjointdoc.detection.kernels import subcell_points
+from adjointdoc.detection.land import SeaStarts, start_weights, tracks_at_sea
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.objective import TrackDetectionObjective
 from adjointdoc.detection.sweep import (
@@ -59,4 +64,7 @@ __all__ = [
     "TrackDetectionObjective",
     "evaluate_dataset",
     "check_target_model",
+    "SeaStarts",
+    "start_weights",
+    "tracks_at_sea",
 ]

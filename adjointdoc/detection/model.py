@@ -18,6 +18,7 @@ from scipy import special
 
 from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS, check_choice
 from adjointdoc.detection.kernels import piece_kernels
+from adjointdoc.detection.land import draw_starts_at_sea
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 
@@ -77,6 +78,8 @@ class TargetModel:
 
     with ``w_s = 1 / n_windows`` (t_s uniform on the window starts),
     ``w_sj = heading_pdf[s, j] dtheta`` and x0 on the cell centres (uniform in A).
+    On a map with land the mean over the cells becomes the mean over the starts
+    whose track stays at sea (:class:`~adjointdoc.detection.land.SeaStarts`).
     """
 
     n_agents: int
@@ -355,7 +358,8 @@ class TargetModel:
 
     # ------------------------------------------------------------ sample
     def sample(
-        self, n: int, rng: np.random.Generator, region: tuple[float, float] | Grid | None = None
+        self, n: int, rng: np.random.Generator, region: tuple[float, float] | Grid | None = None,
+        land: np.ndarray | None = None,
     ) -> dict[str, np.ndarray]:
         """Draw ``n`` target tracks from the continuous law the quadrature discretises.
 
@@ -365,6 +369,13 @@ class TargetModel:
         rng : numpy.random.Generator
         region : Grid or (Lx, Ly)
             The region A; x0 is uniform on it.
+        land : ndarray of bool, shape (ny, nx), optional
+            True on land cells of ``region`` (then a Grid). The targets are drawn
+            from the law conditioned on tracks that stay at sea over the window:
+            t_s, theta and V as without land, then x0 uniform on A and redrawn
+            until the track enters no land cell
+            (:func:`adjointdoc.detection.land.draw_starts_at_sea`, which refuses
+            an acceptance below 1e-3).
 
         Returns
         -------
@@ -380,16 +391,26 @@ class TargetModel:
         ``pdf dtheta``, then a uniform jitter), which is the law whose midpoint
         quadrature the model uses; V is uniform on [Vmin, Vmax] and x0 is
         uniform on A. The quadrature (cell-centre x0, Gauss-Legendre V, node
-        theta) converges to expectations under this law.
+        theta) converges to expectations under this law. With land, x0 is
+        uniform on the starts whose track stays at sea given t_s, theta and V,
+        the law whose quadrature :class:`~adjointdoc.detection.land.SeaStarts`
+        weights.
         """
         if region is None:
             raise ValidationError("sample needs region=(Lx, Ly) or a Grid to draw x0 uniformly")
+        if land is not None and not isinstance(region, Grid):
+            raise ValidationError("sample with land needs region=Grid: the grid whose cells "
+                                  "the land mask marks")
         Lx, Ly = (region.Lx, region.Ly) if isinstance(region, Grid) else region
         s = rng.integers(0, self.n_windows, size=n)
         cdf = np.cumsum(self.heading_weights, axis=1)
         j = np.minimum((cdf[s] < rng.random(n)[:, None]).sum(axis=1), self.heading.size - 1)
         dth = 2 * np.pi / self.heading.size
         theta = np.mod(self.heading[j] + (rng.random(n) - 0.5) * dth, 2 * np.pi)
+        if land is not None:
+            speed = rng.uniform(self.speed_min_kmh, self.speed_max_kmh, n)
+            x0 = draw_starts_at_sea(theta, speed, self.window_hours, rng, region, land)
+            return {"t_start": self.window_start[s], "x0": x0, "theta": theta, "speed": speed}
         return {
             "t_start": self.window_start[s],
             "x0": np.stack([rng.uniform(0, Lx, n), rng.uniform(0, Ly, n)], axis=1),

@@ -6,6 +6,7 @@ import numpy as np
 
 from adjointdoc.detection.function import check_form
 from adjointdoc.detection.kernels import check_spectra_bytes
+from adjointdoc.detection.land import SeaStarts
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.sweep import (
     check_coverage_model,
@@ -38,6 +39,12 @@ class TrackDetectionObjective(Objective):
         :func:`probability` (the numbers do not depend on it).
     coverage_model : {"distinct", "piece_sum"}, optional
         Defaults to ``model.coverage_model``.
+    land : ndarray of bool, shape (ny, nx), optional
+        True on land cells of the problem's grid (checked by
+        :meth:`~adjointdoc.grid.Grid.check_land` at the first evaluation). The
+        targets start on water and their tracks stay at sea; the start weights
+        (:class:`~adjointdoc.detection.land.SeaStarts`) are built once per grid,
+        not per evaluation. See :func:`~adjointdoc.detection.probability`.
 
     Notes
     -----
@@ -53,7 +60,7 @@ class TrackDetectionObjective(Objective):
 
     def __init__(self, model: TargetModel, form: str | None = None, workers: int | None = None,
                  precision: str = "double", spectra_bytes: int | None = None,
-                 coverage_model: str | None = None):
+                 coverage_model: str | None = None, land: np.ndarray | None = None):
         form = form or model.detection_form
         check_form(form)
         check_precision(precision)
@@ -62,6 +69,17 @@ class TrackDetectionObjective(Objective):
         self.workers = None if workers is None else check_workers(workers)
         self.precision = precision
         self.spectra_bytes = check_spectra_bytes(spectra_bytes)
+        self.land = None if land is None else np.array(land)
+        self._sea: dict[tuple, SeaStarts] = {}  # the start weights per grid
+
+    def _starts(self, grid) -> SeaStarts | None:
+        """The start weights of this term's land on ``grid`` (None without land), built once."""
+        if self.land is None:
+            return None
+        key = (grid.nx, grid.ny, grid.Lx, grid.Ly)
+        if key not in self._sea:
+            self._sea[key] = SeaStarts(self.model, grid, self.land)
+        return self._sea[key]
 
     def _check(self, phi, problem):
         K = self.model.n_intervals
@@ -79,11 +97,12 @@ class TrackDetectionObjective(Objective):
         The distinct model takes the sensors' velocity ``u + w`` and the problem's
         scheme (whose face states carry the flux); the piece sum takes neither.
         """
+        sea = {} if self.land is None else {"land": self._starts(problem.grid)}
         if self.coverage_model == "piece_sum":
-            return {"coverage_model": "piece_sum"}
+            return {"coverage_model": "piece_sum", **sea}
         w = problem.drift
         return {"velocity": u if w is None else u + (w if w.ndim == 4 else w[None]),
-                "coverage_model": "distinct", "discretization": problem.discretization}
+                "coverage_model": "distinct", "discretization": problem.discretization, **sea}
 
     def value(self, phi, u, problem):
         phi = self._check(phi, problem)
@@ -104,5 +123,8 @@ class TrackDetectionObjective(Objective):
         return -P, dphi, dv
 
     def describe(self):
-        return {"name": self.name, "form": self.form, "precision": self.precision,
-                **self.model.to_attrs(), "coverage_model": self.coverage_model}
+        out = {"name": self.name, "form": self.form, "precision": self.precision,
+               **self.model.to_attrs(), "coverage_model": self.coverage_model}
+        if self.land is not None:
+            out["land_cells"] = int(np.count_nonzero(self.land))
+        return out

@@ -23,6 +23,12 @@ Two coverage models run on it (``coverage_model``):
     lies in, so a sensor that moves with a target is counted several times.
 
 For a density at rest the two are the same number (to round-off).
+
+A land mask (``land``, bool (ny, nx), True on land) conditions the target law
+on tracks that stay at sea: each heading and speed node averages F over its
+admissible start cells only (:class:`~adjointdoc.detection.land.SeaStarts`), and
+the distinct model's sensor flux crosses no coast. Without one, every number is
+the same as before, bit for bit.
 """
 
 from __future__ import annotations
@@ -33,9 +39,11 @@ import numba
 import numpy as np
 
 from adjointdoc._kernels import detection as kd
+from adjointdoc._kernels.faces import open_faces
 from adjointdoc.choices import COVERAGE_MODELS, PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
 from adjointdoc.detection.kernels import SweepPlanes, check_spectra_bytes, spectra
+from adjointdoc.detection.land import SeaStarts
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.transforms import batch_rows, irfft_rows, rfft_rows_into
 from adjointdoc.discretization import Discretization
@@ -256,8 +264,10 @@ class _FrontSweep:
     """
 
     def __init__(self, phi, vel, model, grid, precision, spectra_bytes, workers, want_grad,
-                 discretization):
+                 discretization, land=None):
         check_precision(precision)
+        # the open-face factors of the coast, or None: without land the plain kernels run
+        self.faces = None if land is None else open_faces(land)
         ks = spectra(model, grid)
         self.codes = (discretization or FLUX_DISCRETIZATION).codes()[:2]
         self.kernels = SweepPlanes(ks, False, precision, check_spectra_bytes(spectra_bytes),
@@ -270,7 +280,10 @@ class _FrontSweep:
         real = self.kernels.dtype
         K, W = vel.shape[0], self.starts.size
         fields = np.empty((6, K, *grid.shape))
-        kd.front_fields(phi, vel, *self.codes, UPWIND_WIDTH, fields)
+        if self.faces is None:
+            kd.front_fields(phi, vel, *self.codes, UPWIND_WIDTH, fields)
+        else:
+            kd.front_fields_open(phi, vel, *self.faces, *self.codes, UPWIND_WIDTH, fields)
         pr, pi = _spectra_planes(fields[:3].reshape(3 * K, *grid.shape), ks.shape, real,
                                  workers)
         F = pr.shape[1]
@@ -337,7 +350,11 @@ class _FrontSweep:
             g[3:, s0:s0 + self.M] += gq[:, w, None]
         dphi = np.empty((K + 1, ny, nx))
         dvel = np.empty((K, 2, ny, nx))
-        kd.front_fields_adjoint(self.phi, self.vel, g, *self.codes, UPWIND_WIDTH, dphi, dvel)
+        if self.faces is None:
+            kd.front_fields_adjoint(self.phi, self.vel, g, *self.codes, UPWIND_WIDTH, dphi, dvel)
+        else:
+            kd.front_fields_open_adjoint(self.phi, self.vel, *self.faces, g, *self.codes,
+                                         UPWIND_WIDTH, dphi, dvel)
         levels = np.concatenate([self.starts, self.ends])
         for r, gl in enumerate(self._real(self.gc, 2 * W)):
             dphi[levels[r]] += gl
@@ -382,6 +399,7 @@ def coverage(
     velocity: np.ndarray | None = None,
     coverage_model: str | None = None,
     discretization: Discretization | None = None,
+    land: np.ndarray | SeaStarts | None = None,
 ) -> np.ndarray:
     """Coverage factors by FFT for every window, heading, speed and start cell.
 
@@ -404,6 +422,10 @@ def coverage(
         Defaults to ``model.coverage_model``.
     discretization : Discretization, optional
         See :func:`probability`.
+    land : ndarray of bool, shape (ny, nx), or SeaStarts, optional
+        True on land. The distinct model's flux then crosses no coast; the piece
+        sum does not depend on it. The coverage is given for every start cell:
+        the land's start weights enter P_t only (see :func:`probability`).
 
     Returns
     -------
@@ -420,11 +442,12 @@ def coverage(
     """
     workers = _sweep_workers(workers)
     nh2 = model.heading.size // 2
+    mask = _land_mask(land, grid)
     out = np.empty((model.n_windows, 2 * nh2, model.speed.size, *grid.shape))
     if _resolve(phi_k, velocity, model, coverage_model) == "front":
         phi, vel = _front_inputs(phi_k, velocity, model, grid)
         sweep = _FrontSweep(phi, vel, model, grid, precision, spectra_bytes, workers, False,
-                            discretization)
+                            discretization, mask)
         shape, static, W = sweep.shape, False, sweep.starts.size
         with _threads(workers, front=True) as (correlate, _):
             for j0, j1, C, _ in sweep.chunks(correlate):
@@ -500,6 +523,34 @@ def _quadrature_weights(model: TargetModel, grid: Grid) -> np.ndarray:
     )
 
 
+def _law_weights(model: TargetModel, static: bool) -> np.ndarray:
+    """The law's weights w_s w_sj w_v, shape (n_windows, n_headings, n_speeds), or (1, ...).
+
+    The weights of the land sweep: there the cells enter through the start law of
+    each node (:attr:`SeaStarts.cells`) instead of ``1 / n_cells``. The static
+    path folds the windows into one, as :func:`_static_weights` does.
+    """
+    w = (model.window_weights[:, None, None] * model.heading_weights[:, :, None]
+         * model.speed_weight[None, None, :])
+    return w.sum(axis=0, keepdims=True) if static else w
+
+
+def _land_mask(land, grid: Grid) -> np.ndarray | None:
+    """The checked mask of ``land`` (a mask or :class:`SeaStarts`), or None."""
+    if land is None:
+        return None
+    return land.land if isinstance(land, SeaStarts) else grid.check_land(land)
+
+
+def _sea_starts(land, model: TargetModel, grid: Grid) -> SeaStarts | None:
+    """The start weights of ``land`` for ``model`` on ``grid`` (built from a mask), or None."""
+    if land is None:
+        return None
+    if isinstance(land, SeaStarts):
+        return land.check(model, grid)
+    return SeaStarts(model, grid, land)
+
+
 def _static_weights(model: TargetModel, grid: Grid) -> np.ndarray:
     """Weights of the static path, shape (1, n_headings, n_speeds).
 
@@ -522,6 +573,7 @@ def probability(
     velocity: np.ndarray | None = None,
     coverage_model: str | None = None,
     discretization: Discretization | None = None,
+    land: np.ndarray | SeaStarts | None = None,
 ) -> float:
     """Track-detection probability P_t of a density series.
 
@@ -560,6 +612,13 @@ def probability(
         The transport scheme whose upwind face states carry the distinct model's
         flux: that of the solve that made the path (default
         :data:`FLUX_DISCRETIZATION`, the scenario's default MUSCL).
+    land : ndarray of bool, shape (ny, nx), or SeaStarts, optional
+        True on land cells (checked by :meth:`Grid.check_land`). Targets start
+        on water, and those whose straight track over the window would enter a
+        land cell are not in the population: each heading and speed node averages
+        F over its admissible start cells (:class:`SeaStarts`, which a caller
+        evaluating many paths builds once and passes instead of the mask). The
+        distinct model's flux crosses no coast.
 
     Returns
     -------
@@ -571,10 +630,18 @@ def probability(
     :class:`TargetModel` and :func:`detection_function`. A 2-D (static) density
     has the same coverage in every window, so it is evaluated on one window with
     the whole-stadium kernels and the heading weights summed over the windows.
+
+    With land the mean over the cells becomes the mean over the admissible starts,
+
+        P_t = sum_{s,j,v} w_s w_sj w_v sum_{x0} m_{j,v}(x0) F(c) / sum_{x0} m_{j,v}(x0),
+
+    with ``m_{j,v}(x0) = 1`` when the track of node (j, v) from the cell centre x0
+    stays at sea (:func:`adjointdoc.detection.land.start_weights`), so the law of
+    the heading and speed keeps its weights.
     """
     form = form or model.detection_form
     return _evaluate(phi_k, model, grid, form, workers, False, precision, spectra_bytes,
-                     velocity, coverage_model, discretization)[0]
+                     velocity, coverage_model, discretization, land)[0]
 
 
 def probability_and_derivative(
@@ -589,6 +656,7 @@ def probability_and_derivative(
     velocity: np.ndarray | None = None,
     coverage_model: str | None = None,
     discretization: Discretization | None = None,
+    land: np.ndarray | SeaStarts | None = None,
 ) -> tuple[float, np.ndarray, np.ndarray | None]:
     """P_t and its exact derivatives with respect to every density and velocity entry.
 
@@ -604,6 +672,7 @@ def probability_and_derivative(
     velocity : ndarray, shape (K, 2, ny, nx), optional
     coverage_model : {"distinct", "piece_sum"}, optional
     discretization : Discretization, optional
+    land : ndarray of bool, shape (ny, nx), or SeaStarts, optional
         See :func:`probability`.
 
     Returns
@@ -628,15 +697,26 @@ def probability_and_derivative(
     over k directly. The distinct model transposes its correlations in the
     same way, into the derivatives of its six fields, and maps those back to
     the density and velocity pointwise
-    (:func:`adjointdoc._kernels.detection.front_fields_adjoint`).
+    (:func:`adjointdoc._kernels.detection.front_fields_adjoint`). With land,
+    ``g`` takes the start weights ``w_sjv m_{j,v}(x0) / sum m_{j,v}`` instead
+    of ``w_sjv / n_cells``; the transposed correlation is the same.
     """
     form = form or model.detection_form
     return _evaluate(phi_k, model, grid, form, workers, True, precision, spectra_bytes,
-                     velocity, coverage_model, discretization)
+                     velocity, coverage_model, discretization, land)
 
 
-def _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad) -> float:
-    """P of one chunk's coverage spectra; with ``want_grad`` C then holds the weights' spectra."""
+def _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad,
+                 cells=None) -> float:
+    """P of one chunk's coverage spectra; with ``want_grad`` C then holds the weights' spectra.
+
+    ``cells`` (n_headings, n_speeds, ny, nx), the start law of each node on a map
+    with land, makes each row's weight a map: ``w`` then holds the law's weights
+    (:func:`_law_weights`).
+    """
+    if cells is not None:
+        return _score_chunk_cells(C, j0, j1, w, shape, model, grid, form, workers, want_grad,
+                                  cells)
     Px = shape[1]
     ny, nx = grid.shape
     nh2 = model.heading.size // 2
@@ -662,17 +742,51 @@ def _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad) -> 
     return P
 
 
+def _score_chunk_cells(C, j0, j1, w, shape, model, grid, form, workers, want_grad,
+                       cells) -> float:
+    """:func:`_score_chunk` with a weight map per row: ``w[s, j, v] cells[j, v]``."""
+    Px = shape[1]
+    ny, nx = grid.shape
+    nh2 = model.heading.size // 2
+    coef, dA = model.n_agents * grid.cell_area, grid.cell_area
+    W, _, V = w.shape
+    # row r of the chunk is (j, h, v, s) in C order, heading j0 + j + h n/2
+    jj, h, v, s = np.unravel_index(np.arange((j1 - j0) * 2 * V * W), (j1 - j0, 2, V, W))
+    jh = j0 + jj + h * nh2
+    scale = w[s, jh, v]
+    P = 0.0
+    for r0, r1, rows, Cb in _row_batches(C, shape, ny, workers):
+        wr = scale[r0:r1, None, None] * cells[jh[r0:r1], v[r0:r1]]
+        if form == "poisson":
+            P += kd.poisson_terms_cells(rows, nx, coef, model.gamma, wr)
+        else:
+            F_, dFc = detection_function(rows[..., :nx] * dA, model.n_agents,
+                                         model.gamma, form)
+            P += float(np.einsum("ryx,ryx->", wr, F_))
+            rows[..., :nx] = (wr * dA) * dFc
+            rows[..., nx:] = 0.0
+        if want_grad:
+            rfft_rows_into(rows, Cb, Px, workers)
+    return P
+
+
 def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
-              spectra_bytes=None, velocity=None, coverage_model=None, discretization=None):
+              spectra_bytes=None, velocity=None, coverage_model=None, discretization=None,
+              land=None):
     """Forward sweep over chunks of heading pairs and, if ``want_grad``, the transposed sweep."""
     check_form(form)
     workers = _sweep_workers(workers)
+    sea = _sea_starts(land, model, grid)
     if _resolve(phi_k, velocity, model, coverage_model) == "front":
         return _evaluate_front(phi_k, velocity, model, grid, form, workers, want_grad,
-                               precision, spectra_bytes, discretization)
+                               precision, spectra_bytes, discretization, sea)
     series, kernels, starts, shape, static = _series(phi_k, model, grid, precision,
                                                      spectra_bytes)
-    w = _static_weights(model, grid) if static else _quadrature_weights(model, grid)
+    if sea is None:
+        w = _static_weights(model, grid) if static else _quadrature_weights(model, grid)
+        cells = None
+    else:
+        w, cells = _law_weights(model, static), sea.cells
     Kt, F = series.shape[0], kernels.shape[-1]
     ny, nx = grid.shape
     if want_grad:
@@ -681,7 +795,8 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
     with _threads(workers) as (correlate, convolve):
         for j0, j1, C, kr, ki in _coverage_chunks(series, kernels, starts, shape, workers,
                                                   correlate):
-            P += _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad)
+            P += _score_chunk(C, j0, j1, w, shape, model, grid, form, workers, want_grad,
+                              cells)
             if want_grad:
                 convolve(C, kr, ki, starts, grad_hat)
     if not want_grad:
@@ -697,17 +812,20 @@ def _evaluate(phi_k, model, grid, form, workers, want_grad, precision="double",
 
 
 def _evaluate_front(phi_k, velocity, model, grid, form, workers, want_grad, precision,
-                    spectra_bytes, discretization):
-    """The distinct-model sweep (see :class:`_FrontSweep`)."""
+                    spectra_bytes, discretization, sea=None):
+    """The distinct-model sweep (see :class:`_FrontSweep`); ``sea`` the land's start weights."""
     phi, vel = _front_inputs(phi_k, velocity, model, grid)
     sweep = _FrontSweep(phi, vel, model, grid, precision, spectra_bytes, workers, want_grad,
-                        discretization)
-    w = _quadrature_weights(model, grid)
+                        discretization, None if sea is None else sea.land)
+    if sea is None:
+        w, cells = _quadrature_weights(model, grid), None
+    else:
+        w, cells = _law_weights(model, False), sea.cells
     P = 0.0
     with _threads(workers, front=True) as (correlate, convolve):
         for j0, j1, C, planes in sweep.chunks(correlate):
             P += _score_chunk(C, j0, j1, w, sweep.shape, model, grid, form, workers,
-                              want_grad)
+                              want_grad, cells)
             if want_grad:
                 sweep.pullback(convolve, C, planes, j0, j1)
     if not want_grad:
