@@ -12,7 +12,7 @@ $(PY):
 # Re-install only when pyproject.toml changes.
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[test,fast]"
+	$(PY) -m pip install --quiet -e ".[test,fast,coast]"
 	touch $(STAMP)
 
 test: $(STAMP)
