@@ -19,7 +19,7 @@ from scipy.special import erf
 
 from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
-from adjointdoc.scenario import Scenario, uniform_mixture_density
+from adjointdoc.scenario import Scenario, on_water, uniform_mixture_density
 
 __all__ = ["PAPER_RANDOM", "PAPER_UNIFORM", "READINGS", "random_mixture", "RandomRow",
            "random_row", "calibrate"]
@@ -69,7 +69,7 @@ def random_mixture(scenario: Scenario, grid: Grid | None = None, seed: int | Non
     Returns
     -------
     ndarray, shape (ny, nx)
-        Unit mass on the grid. ``means="region", weights="uniform",
+        Unit mass on the grid, zero on the scenario's land. ``means="region", weights="uniform",
         truncation="renormalised"`` draws exactly
         :func:`adjointdoc.scenario.random_mixture_density`.
     """
@@ -98,7 +98,7 @@ def random_mixture(scenario: Scenario, grid: Grid | None = None, seed: int | Non
             continue  # a mean far outside the region leaves nothing inside it
         comp = grid.gaussian((mx, my), sigma**2)
         phi += wj * (inside * comp if truncation == "lost" else comp)
-    return grid.normalize(phi)
+    return on_water(grid.normalize(phi), grid, scenario.land_mask(grid))
 
 
 @dataclass

@@ -23,13 +23,18 @@ from scipy.optimize import minimize as sp_minimize
 
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.checkpoint import Checkpoint, load_checkpoint
-from adjointdoc.controls import project, prolong, restrict
+from adjointdoc.controls import project, prolong, restrict, zero_on_land
 from adjointdoc.detection import TargetModel, TrackDetectionObjective, probability_and_derivative
 from adjointdoc.errors import AdjointdocError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort
 from adjointdoc.optimize import Checkpointing, OptimizeResult, method_name, minimize
-from adjointdoc.scenario import Scenario, random_mixture_density, uniform_mixture_density
+from adjointdoc.scenario import (
+    Scenario,
+    on_water,
+    random_mixture_density,
+    uniform_mixture_density,
+)
 from adjointdoc.transport import TransportProblem
 
 __all__ = ["DOC_TOLERANCE", "SWEEP_WINDOW", "COARSE_FTOL_FACTOR", "transport_problem",
@@ -52,10 +57,16 @@ MIN_CELLS = 10
 
 
 def transport_problem(scenario: Scenario, grid: Grid | None = None) -> TransportProblem:
-    """The continuity-equation problem of a scenario (grid, Dt, K, u_max, scheme)."""
+    """The continuity-equation problem of a scenario (grid, Dt, K, u_max, scheme).
+
+    With the scenario's land mask and current on ``grid`` (none unless the scenario
+    names them).
+    """
     grid = scenario.grid if grid is None else grid
     return TransportProblem(grid, scenario.interval_hours, scenario.n_intervals,
-                            scenario.u_max_kmh, discretization=scenario.discretization)
+                            scenario.u_max_kmh, drift=scenario.currents_field(grid),
+                            discretization=scenario.discretization,
+                            land=scenario.land_mask(grid))
 
 
 def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
@@ -83,7 +94,7 @@ def doc_functional(scenario: Scenario, *, model: TargetModel | None = None,
     phi0 = random_mixture_density(scenario, problem.grid) if phi0 is None else phi0
     eps = scenario.control_effort if eps is None else eps
     objective = TrackDetectionObjective(model, workers=workers, precision=precision,
-                                        spectra_bytes=spectra_bytes)
+                                        spectra_bytes=spectra_bytes, land=problem.land)
     if eps > 0:
         objective = objective + ControlEffort(eps)
     return ReducedFunctional(problem, phi0, objective)
@@ -279,15 +290,18 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         if i < first:
             continue
         sc = scenario.replace(nx=nx, ny=ny)
-        start_density = None if phi0 is None else restrict(phi0, scenario.grid, sc.grid)
+        start_density = None if phi0 is None else on_water(
+            restrict(phi0, scenario.grid, sc.grid), sc.grid, sc.land_mask())
         J = doc_functional(sc, model=model, phi0=start_density, eps=eps, workers=workers,
                            precision=precision)
         g = J.problem.grid
         extra = dict(options)
         if i == first:
-            start = J.problem.zero_control() if u is None else np.asarray(u, dtype=float)
+            start = J.problem.zero_control() if u is None else zero_on_land(
+                np.asarray(u, dtype=float), J.problem.land)
         else:
-            start = project(prolong(res.u, prev, g), sc.u_max_kmh)
+            land = J.problem.land
+            start = project(prolong(res.u, prev, g, land=land), sc.u_max_kmh, land=land)
             if method == "projected_lbfgs" and carry_pairs and res.pairs:
                 # the coarse grid's curvature, interpolated: the L2 metric is
                 # mesh-independent, so (P s, P y) is a pair of the fine problem to first order
@@ -343,22 +357,30 @@ class StaticResult:
 
 
 def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: int, ftol: float,
-                  window: int, workers: int | None
+                  window: int, workers: int | None, land: np.ndarray | None = None
                   ) -> tuple[np.ndarray, float, list, str, str, int]:
-    """Maximise P_t over softmax densities on one grid (see :func:`solve_static_optimum`)."""
+    """Maximise P_t over softmax densities on one grid (see :func:`solve_static_optimum`).
+
+    With ``land`` the softmax runs over the water cells only: the density is zero on
+    land, and so is its derivative in the land logits.
+    """
 
     theta0 = np.log(np.maximum(start, 1e-300 + 1e-12 * start.max())).ravel()
     dA = grid.cell_area
     hist: list[float] = []
     last: dict = {}
+    water = None if land is None else ~land.ravel()
 
     def phi_of(theta):
-        e = np.exp(theta - theta.max())
+        if water is None:
+            e = np.exp(theta - theta.max())
+        else:
+            e = np.where(water, np.exp(theta - theta[water].max()), 0.0)
         return (e / (e.sum() * dA)).reshape(grid.shape)
 
     def fun(theta):
         phi = phi_of(theta)
-        P, g, _ = probability_and_derivative(phi, model, grid, workers=workers)
+        P, g, _ = probability_and_derivative(phi, model, grid, workers=workers, land=land)
         gt = phi * (g - np.sum(g * phi) * dA)
         last["theta"], last["P"] = theta.copy(), P
         last["n"] = last.get("n", 0) + 1
@@ -386,7 +408,7 @@ def _static_level(grid: Grid, model: TargetModel, start: np.ndarray, maxiter: in
                f"iterations")
         status = "converged"
     phi = phi_of(theta)
-    P = probability_and_derivative(phi, model, grid, workers=workers)[0]
+    P = probability_and_derivative(phi, model, grid, workers=workers, land=land)[0]
     return phi, P, hist, status, msg, last.get("n", 0)
 
 
@@ -421,7 +443,8 @@ def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None
     t0 = time.perf_counter()
     phi, prev, records, evals = None, None, [], 0
     for i, (nx, ny) in enumerate(grids):
-        grid = scenario.replace(nx=nx, ny=ny).grid
+        level = scenario.replace(nx=nx, ny=ny)
+        grid, land = level.grid, level.land_mask()
         if i == 0:
             s = uniform_mixture_density(scenario, grid) if start is None else start
             if start is not None and start.shape != grid.shape:
@@ -430,11 +453,12 @@ def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None
                     f"(ny, nx) = {grid.shape} (or pass levels=1)"
                 )
         else:
-            s = grid.normalize(np.maximum(prolong(phi, prev, grid), 0.0))
+            s = on_water(grid.normalize(np.maximum(prolong(phi, prev, grid), 0.0)), grid,
+                         land)
         t = time.perf_counter()
         f = ftol * (1.0 if i == len(grids) - 1 else COARSE_FTOL_FACTOR)
         phi, P, hist, status, msg, n = _static_level(grid, model, s, maxiter, f, window,
-                                                     workers)
+                                                     workers, land)
         evals += n
         records.append({"nx": nx, "ny": ny, "P_t": P, "iterations": len(hist),
                         "status": status, "seconds": time.perf_counter() - t})

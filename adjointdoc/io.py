@@ -135,6 +135,11 @@ HISTORY_ATTRS = {
 }
 
 
+#: attributes of the ``land`` variable (CF ``land_binary_mask``: 1 land, 0 sea)
+LAND_ATTRS = {"standard_name": "land_binary_mask", "long_name": "land cells", "units": "1",
+              "flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "water land"}
+
+
 def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.ndarray | None = None,
                      history: dict | None = None, title: str | None = None, **attrs):
     """Wrap a macroscopic solution as an xarray Dataset.
@@ -160,7 +165,8 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
     xarray.Dataset
         Dims ``time`` (K + 1), ``interval`` (K), ``y``, ``x`` and, with a
         history, ``iteration``; each has a coordinate (``interval`` and
-        ``iteration`` are 0-based indices).
+        ``iteration`` are 0-based indices). A problem with land adds ``land``
+        (y, x), 1 on land cells (CF ``land_binary_mask``).
     """
     # lazy: xarray loads on first use, not when this module is imported
     import xarray as xr
@@ -191,6 +197,9 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
         "velocity_y": (("interval", "y", "x"), v[:, 1],
                        {"units": "km h-1", "long_name": "transport velocity u + w, y"}),
     }
+    land = problem.land
+    if land is not None:
+        data["land"] = (("y", "x"), np.asarray(land, dtype=np.int8), LAND_ATTRS)
     if costate is not None:
         data["costate"] = (("time", "y", "x"), costate,
                            {"units": "1", "long_name": "costate (discrete adjoint) lambda"})

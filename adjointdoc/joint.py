@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from adjointdoc.checkpoint import Checkpoint, rng_state, save_checkpoint
-from adjointdoc.controls import project, prolong, restrict
+from adjointdoc.controls import project, prolong, restrict, zero_on_land
 from adjointdoc.detection import TargetModel
 from adjointdoc.doc import (
     DOC_TOLERANCE,
@@ -379,15 +379,22 @@ def solve_joint_optimum(scenario: Scenario, *, model: TargetModel | None = None,
         g = sc.grid
         m = _level_mask(mask, fine, g)
         J = doc_functional(sc, model=model, workers=workers)
+        land = J.problem.land
+        if land is not None:  # sensors are deployed at sea only
+            m = ~land if m is None else (m & ~land)
+            if not m.any():
+                raise ValidationError(f"the mask allows no water cell on the {nx} x {ny} "
+                                      "grid; allow cells at sea")
         if i == first and resume is not None:
             theta, u = resume.arrays["theta"], resume.control
         elif i == first:
             start = restrict(phi0, fine, g)
             theta = _logits(start, m)
-            u = J.problem.zero_control() if u0 is None else J.problem.check_control(u0, "u0")
+            u = J.problem.zero_control() if u0 is None else zero_on_land(
+                J.problem.check_control(u0, "u0"), land)
         else:
             theta = _logits(np.maximum(prolong(phi, prev, g), 0.0), m)
-            u = project(prolong(u, prev, g), sc.u_max_kmh)
+            u = project(prolong(u, prev, g, land=land), sc.u_max_kmh, land=land)
         if on_level is not None:
             on_level(i, len(grids), J)
         level = _Level(J, m, sc.u_max_kmh, tol["rtol"], tol["ftol"], tol["window"], reference,

@@ -48,7 +48,7 @@ def _baseline(case: Case, phi: np.ndarray, name: str) -> MethodResult:
     # lazy: the solvers load Numba (see the module docstring)
     from adjointdoc.detection import probability
 
-    P = probability(phi, case.model, case.scenario.grid)
+    P = probability(phi, case.model, case.scenario.grid, land=case.scenario.land_mask())
     case.log(f"  {name}: P_t = {P:.4f}")
     return _static(case, phi, P_t=float(P), iterations=0, status="evaluated",
                    message="a constant density, evaluated")
@@ -180,7 +180,8 @@ def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
         **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
     }
     return MethodResult(density=phi, control=res.u,
-                        P_t=float(probability(phi, model, sc.grid, velocity=res.u)),
+                        P_t=float(probability(phi, model, sc.grid, velocity=res.u,
+                                              land=sc.land_mask())),
                         iterations=res.n_iter, status=res.status, message=res.message,
                         speed_bound=f"|u| <= {sc.u_max_kmh:g} km/h (disk)", extras=extras,
                         solution=res, functional=J)
@@ -231,7 +232,8 @@ def _joint(case: Case, maxiter: int) -> MethodResult:
         **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
     }
     return MethodResult(density=phi, control=res.u,
-                        P_t=float(probability(phi, model, sc.grid, velocity=res.u)),
+                        P_t=float(probability(phi, model, sc.grid, velocity=res.u,
+                                              land=sc.land_mask())),
                         iterations=res.n_iter, status=res.status, message=res.message,
                         speed_bound=f"|u| <= {sc.u_max_kmh:g} km/h (disk)", extras=extras,
                         solution=res, functional=J)
@@ -313,7 +315,7 @@ def doc_time_averaged(case: Case) -> MethodResult:
     planned = _adjoint(Case(case.scenario, time_averaged_model(case.model), case.budget,
                             case.log, options), optimiser, case.budget.iterations)
     P = float(probability(planned.density, case.model, case.scenario.grid,
-                          velocity=planned.control))
+                          velocity=planned.control, land=case.scenario.land_mask()))
     case.log(f"  scored on the true heading law: P_t = {P:.4f} (planned on the average: "
              f"{planned.P_t:.4f})")
     planned.extras["P_t_planned"] = planned.P_t

@@ -28,6 +28,7 @@ from adjointdoc.mixture.nlp import (
     _KnotProblem,
     _means_checks,
     _project_path,
+    require_open_sea,
 )
 from adjointdoc.mixture.recovery import realise_path
 from adjointdoc.mixture.series import (
@@ -231,6 +232,7 @@ def solve_flyable_mixture(
     its control, both under the model's coverage (the distinct-sensor one by
     default).
     """
+    require_open_sea(scenario, "the flyable Gaussian-mixture NLP")
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
     from adjointdoc.doc import DOC_TOLERANCE, continuation_grids, transport_problem

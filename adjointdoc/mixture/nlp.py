@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.optimize import minimize
 
-from adjointdoc.errors import ValidationError
+from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.mixture.recovery import recover_velocity, transport_residual
 from adjointdoc.mixture.result import MixtureResult
@@ -245,6 +245,26 @@ def _means_checks(means: np.ndarray, grid: Grid, u_max: float, dt: float) -> tup
     return float(disp.max() / (u_max * dt)), float(outside)
 
 
+def require_open_sea(scenario: Scenario, what: str) -> None:
+    """Refuse a scenario with land or currents for a method that models neither.
+
+    The mixture's components are Gaussians over the whole rectangle and its recovered
+    velocity carries no drift, so neither the coast nor a current enters the plan.
+
+    Raises
+    ------
+    ConfigError
+        Naming the keys and the methods that do handle them.
+    """
+    keys = [k for k, none in (("land", scenario.land_mask() is None),
+                              ("currents", scenario.currents_field() is None)) if not none]
+    if keys:
+        raise ConfigError(
+            f"{what} has no model of land or currents, and this scenario sets "
+            f"{' and '.join(keys)}; use the adjoint DOC methods (doc_adjoint, doc_fbsm, "
+            f"static_optimum, joint_optimum), or land=none currents=none")
+
+
 def solve_mixture(
     scenario: Scenario,
     grid: Grid | None = None,
@@ -310,6 +330,7 @@ def solve_mixture(
     recomputed at the projected point: ``P_t_piece_sum`` as the NLP scores it,
     ``P_t`` with the recovered velocity under the model's coverage.
     """
+    require_open_sea(scenario, "the Gaussian-mixture NLP")
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel, probability
 

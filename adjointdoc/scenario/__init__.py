@@ -28,6 +28,7 @@ from adjointdoc.scenario.bounds import (
 from adjointdoc.scenario.files import read_toml
 from adjointdoc.scenario.mixtures import (
     gaussian_mixture,
+    on_water,
     random_mixture_density,
     uniform_mixture_density,
 )
@@ -39,6 +40,7 @@ __all__ = [
     "INT64_MAX",
     "read_toml",
     "gaussian_mixture",
+    "on_water",
     "random_mixture_density",
     "uniform_mixture_density",
     "QUICK_RESOLUTION",

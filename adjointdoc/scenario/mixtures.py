@@ -10,12 +10,37 @@ from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.scenario.model import Scenario
 
-__all__ = ["gaussian_mixture", "random_mixture_density", "uniform_mixture_density"]
+__all__ = ["gaussian_mixture", "random_mixture_density", "uniform_mixture_density", "on_water"]
 
 
 # ---------------------------------------------------------------- baselines
+def on_water(phi: np.ndarray, grid: Grid, land: np.ndarray | None) -> np.ndarray:
+    """``phi`` with its land cells zeroed and its mass renormalised to one on water.
+
+    Parameters
+    ----------
+    phi : ndarray, shape (ny, nx)
+    grid : Grid
+    land : ndarray of bool, shape (ny, nx), or None
+        None returns ``phi`` unchanged.
+
+    Raises
+    ------
+    ValidationError
+        If no mass is left on water.
+    """
+    if land is None:
+        return phi
+    out = np.where(grid.check_land(land), 0.0, phi)
+    if not grid.integrate(out) > 0:
+        raise ValidationError("the density has no mass on water: every component lies on "
+                              "land; move the means to sea or use another land mask")
+    return grid.normalize(out)
+
+
 def gaussian_mixture(
-    grid: Grid, means: np.ndarray, weights: np.ndarray, sigma: float
+    grid: Grid, means: np.ndarray, weights: np.ndarray, sigma: float,
+    land: np.ndarray | None = None,
 ) -> np.ndarray:
     """Isotropic Gaussian mixture truncated to the region.
 
@@ -28,11 +53,13 @@ def gaussian_mixture(
         Non-negative mixing proportions (normalised here).
     sigma : float
         Common standard deviation, km.
+    land : ndarray of bool, shape (ny, nx), optional
+        Land cells: the mixture is zeroed there and renormalised on water.
 
     Returns
     -------
     ndarray, shape (ny, nx)
-        Cell averages, unit mass on the grid.
+        Cell averages, unit mass on the grid (on water).
 
     Notes
     -----
@@ -56,7 +83,7 @@ def gaussian_mixture(
     for m, w in zip(means, weights / weights.sum(), strict=True):
         if w > 0:
             phi += w * grid.gaussian((m[0], m[1]), sigma**2)
-    return grid.normalize(phi)
+    return on_water(grid.normalize(phi), grid, land)
 
 
 def random_mixture_density(
@@ -65,14 +92,17 @@ def random_mixture_density(
     """The "random" baseline: seeded random means (uniform in A) and weights.
 
     Weights are U(0, 1) draws normalised to one; sigma is the scenario's fixed
-    ``component_sigma_km``. Returns an (ny, nx) density of unit mass.
+    ``component_sigma_km``. Returns an (ny, nx) density of unit mass, zero on the
+    scenario's land (the means are drawn in the whole box, so a component on land
+    keeps only its tail at sea).
     """
     grid = grid or scenario.grid
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     z = scenario.n_components
     means = rng.uniform([0.0, 0.0], [grid.Lx, grid.Ly], size=(z, 2))
     weights = rng.uniform(0.0, 1.0, size=z)
-    return gaussian_mixture(grid, means, weights, scenario.component_sigma_km)
+    return gaussian_mixture(grid, means, weights, scenario.component_sigma_km,
+                            scenario.land_mask(grid))
 
 
 def uniform_mixture_density(scenario: Scenario, grid: Grid | None = None) -> np.ndarray:
@@ -80,7 +110,8 @@ def uniform_mixture_density(scenario: Scenario, grid: Grid | None = None) -> np.
 
     Means sit at the centres of a 5 x 4 partition of A, ``((i + 1/2) Lx / 5,
     (j + 1/2) Ly / 4)``. For a ``n_components`` other than 20 the layout is the
-    most square factorisation ``a x b = z`` with ``a >= b``. Returns (ny, nx).
+    most square factorisation ``a x b = z`` with ``a >= b``. Returns (ny, nx),
+    zero on the scenario's land and renormalised on water.
     """
     grid = grid or scenario.grid
     z = scenario.n_components
@@ -90,4 +121,5 @@ def uniform_mixture_density(scenario: Scenario, grid: Grid | None = None) -> np.
     gy = (np.arange(b) + 0.5) * grid.Ly / b
     X, Y = np.meshgrid(gx, gy)
     means = np.stack([X.ravel(), Y.ravel()], axis=1)
-    return gaussian_mixture(grid, means, np.ones(z), scenario.component_sigma_km)
+    return gaussian_mixture(grid, means, np.ones(z), scenario.component_sigma_km,
+                            scenario.land_mask(grid))

@@ -26,11 +26,24 @@ from adjointdoc.scenario.bounds import (
     initial_is_file,
 )
 from adjointdoc.scenario.files import read_toml
+from adjointdoc.scenario.sea import (
+    check_sea_keys,
+    currents_field,
+    is_sea_file,
+    land_mask,
+    normalise_region,
+    region_dict,
+)
 
 __all__ = ["Scenario", "FILE_KEYS", "resolve_file_keys"]
 
-#: the scenario keys whose value may be the path of a file (``initial``: a NetCDF file)
-FILE_KEYS = ("initial",)
+#: the scenario keys whose value may be the path of a file (``initial`` and ``currents``:
+#: NetCDF files; ``land``: a NetCDF or GeoJSON file)
+FILE_KEYS = ("initial", "land", "currents")
+
+#: the south-west corner (lon, lat) of :meth:`Scenario.new_jersey`'s box, off the
+#: barrier islands of southern New Jersey
+NEW_JERSEY_CORNER = (-74.5, 39.3)
 
 
 #: the reduced grid and quadrature of :meth:`Scenario.quick` (and of ``Budget.quick()``)
@@ -107,6 +120,18 @@ class Scenario:
         ``"joint"`` (optimised together with the control) or the path of a NetCDF
         file (``*.nc``) with a density on the scenario grid; see
         :func:`adjointdoc.initial.resolve_initial`.
+    region : tuple of float
+        ``(lon0, lon1, lat0, lat1)`` in degrees, or empty for an abstract
+        rectangle. In a file, ``region = {lon = [lon0, lon1], lat = [lat0, lat1]}``.
+        The box is projected to km about its centre latitude
+        (:class:`adjointdoc.geography.Region`) and sets ``Lx`` and ``Ly``.
+    land : str
+        The land mask: ``"auto"`` (the coast of the region if one is given,
+        else none), ``"coast"``, ``"none"``, or the path of a NetCDF
+        (``land_binary_mask``) or GeoJSON file. Sensors and targets stay on water.
+    currents : str
+        ``"none"`` or the path of a CF NetCDF file of eastward and northward
+        sea-water velocity; it drives the density and the agents.
 
     Raises
     ------
@@ -148,9 +173,18 @@ class Scenario:
     coverage_model: str = "distinct"
     control_effort: float = 1e-5
     initial: str = "random"
+    region: tuple = ()
+    land: str = "auto"
+    currents: str = "none"
 
     # ---------------------------------------------------------------- checks
     def __post_init__(self) -> None:
+        region = normalise_region(self.region)
+        object.__setattr__(self, "region", region)
+        if region:
+            box = self.geographic_region
+            object.__setattr__(self, "Lx", box.extent_km[0])
+            object.__setattr__(self, "Ly", box.extent_km[1])
         types = _field_types()
         for f in fields(self):
             v = getattr(self, f.name)
@@ -166,6 +200,7 @@ class Scenario:
         check_choice("detection_form", self.detection_form, DETECTION_FORMS, ConfigError)
         check_choice("coverage_model", self.coverage_model, COVERAGE_MODELS, ConfigError)
         _check_initial(self)
+        check_sea_keys(self)
         # after the hard ranges: a value that passed them may still be in another unit
         _check_plausible(self)
         _check_substeps(self)
@@ -201,6 +236,30 @@ class Scenario:
         """The scenario :class:`~adjointdoc.grid.Grid`."""
         return Grid(self.nx, self.ny, self.Lx, self.Ly)
 
+    @property
+    def geographic_region(self):
+        """The :class:`adjointdoc.geography.Region` of ``region``, or None."""
+        if not self.region:
+            return None
+        # lazy: only scenarios on the globe need the geography module
+        from adjointdoc.geography import Region
+
+        return Region(lon=self.region[:2], lat=self.region[2:])
+
+    def land_mask(self, grid: Grid | None = None):
+        """The land cells on ``grid`` (default the scenario grid), bool (ny, nx), or None.
+
+        Built from ``land`` (and ``region``) once per grid; read-only.
+        """
+        return land_mask(self, self.grid if grid is None else grid)
+
+    def currents_field(self, grid: Grid | None = None):
+        """The current ``w`` on ``grid``, (K, 2, ny, nx) km/h per control interval, or None.
+
+        Read from the ``currents`` file once per grid; zero on land; read-only.
+        """
+        return currents_field(self, self.grid if grid is None else grid)
+
     # ---------------------------------------------------------- constructors
     @classmethod
     def quick(cls, **overrides: Any) -> Scenario:
@@ -223,6 +282,24 @@ class Scenario:
         """
         base = dict(heading_modes=2, heading_kappa=2.0, heading_drift_rad_per_sqrt_hour=0.3,
                     speed_max_kmh=33.0)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def new_jersey(cls, **overrides: Any) -> Scenario:
+        """The paper's 90 x 82.51 km box on the coast off southern New Jersey.
+
+        Its south-west corner is at :data:`NEW_JERSEY_CORNER`; the west of the box
+        is the mainland and the barrier islands, the east the open Atlantic. The
+        land mask is the coast of the region (``land="auto"``), from the
+        ``coast`` extra's global land mask. Every other value is the default
+        scenario's.
+        """
+        # lazy: only scenarios on the globe need the geography module
+        from adjointdoc.geography import Region
+
+        box = Region.from_corner(*NEW_JERSEY_CORNER, cls.Lx, cls.Ly)
+        base = {"region": (*box.lon, *box.lat)}
         base.update(overrides)
         return cls(**base)
 
@@ -264,12 +341,16 @@ class Scenario:
                     f"override {key}={_show(raw)} cannot be parsed as {want.__name__}"
                 ) from None
             out[key] = val
+        _check_region_extent({**out, "region": out.get("region", self.region)}
+                             if "Lx" in out or "Ly" in out else out)
         return self.replace(**resolve_file_keys(out, os.getcwd()))
 
     # ------------------------------------------------------------ conversion
     def to_dict(self) -> dict[str, Any]:
         """Plain-data description (all fields), for TOML and dataset attributes."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["region"] = region_dict(self.region)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Scenario:
@@ -286,6 +367,7 @@ class Scenario:
         _check_keys(d)
         types = _field_types()
         clean = {k: _coerce(k, v, types[k], ConfigError) for k, v in d.items()}
+        _check_region_extent(clean)
         return cls(**clean)
 
     def to_toml(self, path: str | Path) -> None:
@@ -309,6 +391,22 @@ class Scenario:
 def _field_types() -> dict[str, type]:
     # The defaults fix the type of each field; annotations are strings here.
     return {f.name: type(f.default) for f in fields(Scenario)}
+
+
+def _check_region_extent(d: dict[str, Any]) -> None:
+    """Refuse an ``Lx`` or ``Ly`` given beside a ``region`` that sets another value."""
+    region = normalise_region(d.get("region"))
+    if not region or not ({"Lx", "Ly"} & set(d)):
+        return
+    from adjointdoc.geography import Region
+
+    extent = Region(lon=region[:2], lat=region[2:]).extent_km
+    for name, value in zip(("Lx", "Ly"), extent, strict=True):
+        given = d.get(name)
+        if isinstance(given, int | float) and abs(given - value) > 1e-6 * value:
+            raise ConfigError(f"{name}={given!r} km contradicts the region, whose box is "
+                              f"{value:.6g} km in that direction; the region sets Lx and "
+                              f"Ly, so leave {name} out (or change the region)")
 
 
 def _check_keys(d: dict[str, Any]) -> None:
@@ -349,7 +447,7 @@ def resolve_file_keys(table: dict[str, Any], folder: str | Path) -> dict[str, An
     out = dict(table)
     for key in FILE_KEYS:
         v = out.get(key)
-        if isinstance(v, str) and initial_is_file(v) and "\x00" not in v \
-                and not os.path.isabs(v):
+        is_file = initial_is_file(v) if key == "initial" else is_sea_file(key, v)
+        if isinstance(v, str) and is_file and "\x00" not in v and not os.path.isabs(v):
             out[key] = os.path.abspath(os.path.join(folder, v))
     return out
