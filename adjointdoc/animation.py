@@ -13,8 +13,11 @@ region and one horizon (:func:`adjointdoc.io.check_agents_over`).
 
 The density keeps one colour scale over the whole animation (square root, up
 to the :data:`~adjointdoc.plotting.CLIP_PERCENTILE` of all frames, as in
-Fig. 3), so that brightness means the same in every frame. Frames and agents
-are subsampled (``max_frames``, ``max_agents``) to keep files small.
+Fig. 3), so that brightness means the same in every frame. A solution with a
+``land`` mask has its land cells drawn in
+:data:`~adjointdoc.plotting.LAND_COLOUR` over the density in every frame, the
+density's colour scale untouched. Frames and agents are subsampled
+(``max_frames``, ``max_agents``) to keep files small.
 """
 
 from __future__ import annotations
@@ -50,6 +53,10 @@ def _check_inputs(ds, agents, source: str = "the solution",
             f"adjointdoc"
         )
     check_density_layout(ds, source)
+    # lazy: the command line imports this module for its choices; NumPy loads on first use
+    from adjointdoc.solution_check import stored_land
+
+    stored_land(ds, source)  # a bad mask fails here, before a figure is made
     if agents is None:
         return None
     tracks = agent_tracks(agents, agents_source)
@@ -90,12 +97,15 @@ class _Scene:
         # lazy: Matplotlib loads only when a figure is drawn
         from matplotlib.collections import LineCollection
         from matplotlib.lines import Line2D
+        from matplotlib.patches import Patch
 
         # lazy: the command line imports this module for its choices; NumPy loads on first use
         from adjointdoc.plotting import (
+            LAND_COLOUR,
             add_colorbar,
             coordinate_units,
             density_label,
+            draw_land,
             draw_region,
             pyplot,
             region_of,
@@ -114,6 +124,8 @@ class _Scene:
         self.norm = sqrt_norm(d)
         self.mesh = self.ax.pcolormesh(ds.x.values, ds.y.values, d[0], shading="auto",
                                        cmap="YlGn", norm=self.norm)
+        # the land does not move: one mesh, drawn once, over every frame's density
+        self.land = draw_land(self.ax, ds)
         draw_region(self.ax, region_of(ds), units=coordinate_units(ds))
         self.ax.set_ylabel(f"y ({unit_text(coordinate_units(ds, 'y'))})")
         add_colorbar(self.fig, self.mesh, self.ax, f"{density_label(ds)}, square-root scale",
@@ -123,6 +135,7 @@ class _Scene:
         self.head = textwrap.fill(head, 60)  # the layout is fixed: wrap, do not clip
         self.label = self.ax.set_title("", fontsize=10)
         self.dots = self.tail = None
+        handles = []
         if tracks is not None:
             n = tracks.n_agents
             keep = animation_frames(n, max_agents)  # evenly spread agent indices
@@ -134,11 +147,14 @@ class _Scene:
             (self.dots,) = self.ax.plot([], [], "D", ms=3.5, color="tab:blue", mec="navy",
                                         mew=0.5, zorder=6)
             shown = f"{len(keep)} of {n}" if len(keep) < n else f"{n}"
-            self.fig.legend(handles=[Line2D([], [], ls="none", marker="D", ms=4,
-                                            color="tab:blue", mec="navy", mew=0.5,
-                                            label=f"agents ({shown}), last "
-                                                  f"{TAIL_HOURS:g} h of track")],
-                            loc="lower center", bbox_to_anchor=(0.45, 0.0), frameon=False)
+            handles.append(Line2D([], [], ls="none", marker="D", ms=4, color="tab:blue",
+                                  mec="navy", mew=0.5,
+                                  label=f"agents ({shown}), last {TAIL_HOURS:g} h of track"))
+        if self.land is not None:
+            handles.append(Patch(facecolor=LAND_COLOUR, edgecolor="none", label="land"))
+        if handles:
+            self.fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.45, 0.0),
+                            ncol=len(handles), frameon=False)
 
     def draw(self, k: int):
         # lazy: the command line imports this module for its choices; NumPy loads on first use

@@ -13,7 +13,9 @@ returns the matplotlib figure instead.
 
 Every map draws the region's outline, labels its axes in the units of the
 file's coordinates (km for the files adjointdoc writes) and has a colour bar with
-the density's units. A density is checked first
+the density's units. A file with a ``land`` mask (1 on land, on (y, x)) has its
+land cells drawn in :data:`LAND_COLOUR` over the density, whose colour scale
+stays the one of the density alone. A density is checked first
 (:func:`adjointdoc.io.check_density_layout`), agent tracks too
 (:func:`adjointdoc.io.agent_tracks`), so a file the figure cannot show is an
 error naming the problem, not a broken or empty figure. The animation of a
@@ -36,6 +38,7 @@ from adjointdoc.solution_check import (
     check_agents_over,
     check_density_layout,
     is_agents_dataset,
+    stored_land,
 )
 
 __all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_agent_tracks",
@@ -43,7 +46,7 @@ __all__ = ["plot_density_panels", "plot_sensors_over_density", "plot_agent_track
            "agent_tracks_figure", "solution_title", "save_figure", "atomic_output",
            "draw_region", "region_of", "plot_random_row", "plot_heading_map", "plot_study",
            "study_figure", "is_study_dataset", "density_label", "coordinate_units",
-           "unit_text"]
+           "unit_text", "draw_land", "LAND_COLOUR"]
 
 #: the colour scale of a density map ends at this percentile of the values shown:
 #: optimal densities concentrate into narrow ridges whose few peak cells would
@@ -52,6 +55,36 @@ CLIP_PERCENTILE = 99.5
 DENSITY_LABEL = "density (km$^{-2}$)"
 #: a study figure shows at most this many panels (values of its second dimension)
 MAX_STUDY_PANELS = 6
+#: the solid colour of land cells on every map
+LAND_COLOUR = "tan"
+
+
+def draw_land(ax, ds, land: np.ndarray | None = None):
+    """Draw the land cells of ``ds`` (or of the mask ``land``) in :data:`LAND_COLOUR`.
+
+    The cells are one mesh over the density (``zorder`` 2, below the region's
+    outline and the agents), with the water cells masked out: the density's
+    own mesh, norm and colour bar are untouched. Returns the mesh, or None
+    without land.
+    """
+    # lazy: Matplotlib loads only when a figure is drawn
+    from matplotlib.colors import ListedColormap
+
+    mask = stored_land(ds) if land is None else np.asarray(land, dtype=bool)
+    if mask is None or not mask.any():
+        return None
+    cells = np.ma.masked_array(np.ones(mask.shape), mask=~mask)
+    return ax.pcolormesh(ds.x.values, ds.y.values, cells, shading="auto",
+                         cmap=ListedColormap([LAND_COLOUR]), vmin=0.0, vmax=1.0, zorder=2,
+                         label="land")
+
+
+def _land_handle():
+    """The legend entry of the land cells."""
+    # lazy: Matplotlib loads only when a figure is drawn
+    from matplotlib.patches import Patch
+
+    return Patch(facecolor=LAND_COLOUR, edgecolor="none", label="land")
 
 
 def unit_text(units: str) -> str:
@@ -237,6 +270,7 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
     if scale not in ("shared", "per_panel"):
         raise ValidationError(f"scale={scale!r} must be 'shared' or 'per_panel'")
     dens = _density(ds)
+    land = stored_land(ds)
     fig, axes = _panels(len(times), 3.9)
     x, y = ds.x.values, ds.y.values
     region, units, label = region_of(ds), coordinate_units(ds), density_label(ds)
@@ -246,6 +280,7 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
         d = dens[k]
         top = vmax if scale == "shared" else _clip(d)
         im = ax.pcolormesh(x, y, d, shading="auto", cmap="viridis", vmin=0, vmax=top)
+        draw_land(ax, ds, land)
         draw_region(ax, region, units=units)
         ax.set_title(f"({letter}) t = {ds.time.values[k]:.3g} {_time_units(ds)}")
         if scale == "per_panel":
@@ -254,6 +289,8 @@ def density_panels_figure(ds, times, title: str | None = None, *, scale: str = "
     axes[0][0].set_ylabel(f"y ({unit_text(coordinate_units(ds, 'y'))})")
     if scale == "shared":
         add_colorbar(fig, im, axes[0].tolist(), label)
+    if land is not None and land.any():
+        fig.legend(handles=[_land_handle()], loc="outside lower center", frameon=False)
     if title:
         fig.suptitle(title)
     return fig
@@ -279,6 +316,7 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     from matplotlib.lines import Line2D
 
     dens = _density(ds)
+    land = stored_land(ds)
     tracks = agent_tracks(agents)
     ks = [_nearest(ds, t) for t in times]
     check_agents_over(tracks, ds, times=ds.time.values[ks])
@@ -289,6 +327,7 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     n = tracks.n_agents
     for ax, k, letter in zip(axes[0], ks, "abcdefgh", strict=False):
         im = ax.pcolormesh(x, y, dens[k], shading="auto", cmap="YlGn", norm=norm)
+        draw_land(ax, ds, land)
         ka = int(np.argmin(np.abs(tracks.time - ds.time.values[k])))
         ax.plot(tracks.x[ka], tracks.y[ka], "D", ms=4, color="tab:blue",
                 mec="navy", mew=0.5, zorder=6)
@@ -300,7 +339,9 @@ def sensors_over_density_figure(ds, agents, times, title: str | None = None):
     handles = [Line2D([], [], ls="none", marker="D", ms=5, color="tab:blue", mec="navy",
                       mew=0.5, label=f"sensor (AUV) positions, N = {n}"),
                Line2D([], [], color="0.15", lw=1.2, label="region boundary")]
-    fig.legend(handles=handles, loc="outside lower center", ncol=2, frameon=False)
+    if land is not None and land.any():
+        handles.append(_land_handle())
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), frameon=False)
     if title:
         fig.suptitle(title)
     return fig

@@ -34,7 +34,7 @@ from adjointdoc.scenario import Scenario
 __all__ = ["validate_solution", "check_density_layout", "AgentTracks", "agent_tracks",
            "check_agents_over", "is_agents_dataset", "AGENT_X", "AGENT_Y", "AGENT_VX",
            "AGENT_VY", "AGENT_TIME", "AGENT_DIM", "MODEL_RTOL", "MODEL_LAYOUT",
-           "stored_model"]
+           "stored_model", "stored_land"]
 
 #: the variables and dimensions of an agents file
 AGENT_X, AGENT_Y, AGENT_VX, AGENT_VY = "agent_x", "agent_y", "agent_vx", "agent_vy"
@@ -517,3 +517,41 @@ def check_agents_over(tracks: AgentTracks, ds, source: str = "the agents dataset
             f"{solution} is shown at {shown}; give the agents file of this solution "
             f"(simulated over its horizon)"
         )
+
+
+def stored_land(ds, source: str = "the dataset") -> np.ndarray | None:
+    """The land mask of a dataset (variable ``land`` on (y, x), 1 on land), or None.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+    source : str
+        The file name, for the messages.
+
+    Returns
+    -------
+    ndarray of bool, shape (ny, nx), or None
+        True on land; None when ``ds`` has no ``land`` (open sea).
+
+    Raises
+    ------
+    ShapeError
+        A ``land`` on other dimensions than (y, x).
+    ValidationError
+        Values other than 0 (water) and 1 (land).
+    """
+    if "land" not in ds.variables:
+        return None
+    var = ds["land"]
+    where = str(source)
+    if set(var.dims) != {"y", "x"} or var.ndim != 2:
+        raise ShapeError(f"{where}: variable land has dimensions {tuple(var.dims)}; a land "
+                         f"mask lies on (y, x), 1 on land and 0 on water")
+    values = var.transpose("y", "x").values
+    if values.dtype.kind not in "biuf" or not np.all((values == 0) | (values == 1)):
+        shown = np.unique(values[~((values == 0) | (values == 1))])[:3] \
+            if values.dtype.kind in "biuf" else values.dtype
+        raise ValidationError(f"{where}: variable land holds {shown!r}; a land mask holds 0 "
+                              f"(water) and 1 (land) only (flag_values [0, 1]); rewrite it "
+                              f"as 0/1")
+    return values != 0

@@ -11,7 +11,7 @@ from conftest import assert_cf_file, assert_clean_error, cli
 
 TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
         "kernel_supersample=2"]
-SUBCOMMANDS = ("run", "paper", "verify", "study", "plot", "animate", "evaluate")
+SUBCOMMANDS = ("run", "paper", "verify", "study", "plot", "animate", "evaluate", "fly")
 
 
 @pytest.fixture(scope="module")

@@ -371,6 +371,32 @@ def obstacle_signed_distance(px, py, o, obs, vstart, vx, vy):
     return 0.0, qx, qy, enx, eny
 
 
+@njit(cache=True, inline="always")
+def in_land(land, px, py, dx, dy):
+    """Whether (px, py) lies in a land cell of ``land`` (ny, nx), nonzero on land.
+
+    The cell of a point is ``(floor(py / dy), floor(px / dx))``, clamped to the
+    grid: a point on the edge between two cells belongs to the upper one.
+    """
+    ny, nx = land.shape
+    i = min(max(int(px / dx), 0), nx - 1)
+    j = min(max(int(py / dy), 0), ny - 1)
+    return land[j, i] != 0
+
+
+@njit(cache=True)
+def outside_all(px, py, obs, vstart, vx, vy):
+    """Whether (px, py) lies strictly outside every obstacle."""
+    for o in range(obs.shape[0]):
+        bdx = px - obs[o, O_BCX]
+        bdy = py - obs[o, O_BCY]
+        if bdx * bdx + bdy * bdy > obs[o, O_BRAD] ** 2:
+            continue
+        if obstacle_signed_distance(px, py, o, obs, vstart, vx, vy)[0] <= 0.0:
+            return False
+    return True
+
+
 # ------------------------------------------------------------- one agent step
 # Entries of the scalar parameter vector ``par`` of the agent pass.
 P_DT = 0  # sensor step, hours
@@ -401,7 +427,7 @@ N_PAR = 19
 @njit(cache=True, parallel=True)
 def agents_pass(
     t, st, start, ncx, ncy, gx, gy, wgrid, has_drift, uff, par, obs, vstart, pvx, pvy,
-    new, nn, smax, nguard,
+    land, has_land, new, nn, smax, nguard,
 ):  # fmt: skip
     """Advance every agent by one sensor step; reads ``st``, writes ``new`` (4, N).
 
@@ -421,8 +447,12 @@ def agents_pass(
 
     followed by the backward-Euler vehicle step of
     :func:`adjointdoc.vehicle.step_velocity`, ``x += dt (v + w(x))``, the wall
-    clamp and the hard obstacle guard. Each agent writes only its own column,
-    so the loop is race-free; with one thread it is the serial pass.
+    clamp and the hard obstacle guard. With ``has_land``, ``land`` (ny, nx) is
+    the land mask (nonzero on land) and the last guard: a step that still ends
+    in a land cell (the projection out of one obstacle can land in a touching
+    one, as at a concave corner of a coast made of rectangles) slides along one
+    axis from the start of the step, or stays there. Each agent writes only its
+    own column, so the loop is race-free; with one thread it is the serial pass.
     """
     xs = st[0]
     ys = st[1]
@@ -566,6 +596,22 @@ def agents_pass(
                         ux -= vn * onx
                         uy -= vn * ony
                     nguard[i] += 1
+        if has_land and in_land(land, qx, qy, dx, dy):
+            # the start of the step is in water and outside every obstacle: slide
+            # along x or y from it, else stay, dropping the blocked components
+            if not in_land(land, qx, py, dx, dy) and outside_all(qx, py, obs, vstart, pvx, pvy):
+                qy = py
+                uy = 0.0
+            elif not in_land(land, px, qy, dx, dy) and outside_all(px, qy, obs, vstart, pvx,
+                                                                     pvy):
+                qx = px
+                ux = 0.0
+            else:
+                qx = px
+                qy = py
+                ux = 0.0
+                uy = 0.0
+            nguard[i] += 1
         new[0, i] = min(max(qx, 0.0), Lx)
         new[1, i] = min(max(qy, 0.0), Ly)
         new[2, i] = ux
@@ -580,8 +626,8 @@ def agents_pass(
 @njit(cache=True)
 def run_agents(
     st, step_k, step_w, step_u, phihat, drift, has_drift, control, t0, taps_x, taps_y,
-    kde_every, eps, ncx, ncy, par, obs, vstart, pvx, pvy, record_every, rec, min_nn, smax,
-    nguard,
+    kde_every, eps, ncx, ncy, par, obs, vstart, pvx, pvy, land, has_land, record_every, rec,
+    min_nn, smax, nguard,
 ):  # fmt: skip
     """Integrate all agents over ``len(step_k)`` sensor steps.
 
@@ -602,6 +648,8 @@ def run_agents(
         Scalars, indexed by the ``P_*`` constants.
     obs : (n_obstacles, 8)
         Obstacle table, columns ``O_*``.
+    land : (ny, nx) uint8
+        Land mask, nonzero on land, read when ``has_land`` (else any (1, 1) array).
     rec : (n_steps // record_every + 1, 4, N)
         Recorded states; row 0 is the initial state.
     min_nn : (1,)
@@ -676,7 +724,7 @@ def run_agents(
         wg = drift[step_w[s]]
         agents_pass(
             t, cur, start, ncx, ncy, gx, gy, wg, has_drift, control[step_u[s]], par, obs,
-            vstart, pvx, pvy, nxt, nn, sm, ng,
+            vstart, pvx, pvy, land, has_land, nxt, nn, sm, ng,
         )  # fmt: skip
         cur, nxt = nxt, cur
         min_nn[0] = min(min_nn[0], nn.min())

@@ -16,13 +16,15 @@ The controller descends ``-log(-U_att)``, a pointwise positive rescaling of
 rationale and the steady state.
 
 Modules: :mod:`~adjointdoc.agents.obstacles`, :mod:`~adjointdoc.agents.controller`
-(its parameters and the KDE), :mod:`~adjointdoc.agents.deployment` (the start)
-and :mod:`~adjointdoc.agents.simulation` (the driver).
+(its parameters and the KDE), :mod:`~adjointdoc.agents.deployment` (the start),
+:mod:`~adjointdoc.agents.simulation` (the driver) and :mod:`~adjointdoc.agents.flight`
+(a plan or a solution file flown and scored by the agents' Monte Carlo).
 """
 
 from adjointdoc.agents.controller import MODES, ControllerParams, agent_kde, l1_tracking_error
 from adjointdoc.agents.deployment import hilbert_order, stratified_sample
-from adjointdoc.agents.obstacles import ConvexPolygon, Disc, obstacle_distance
+from adjointdoc.agents.flight import fly_plan, fly_solution
+from adjointdoc.agents.obstacles import ConvexPolygon, Disc, land_obstacles, obstacle_distance
 from adjointdoc.agents.simulation import SENSOR_STEP_HOURS, simulate_agents
 
 __all__ = [
@@ -30,6 +32,9 @@ __all__ = [
     "Disc",
     "ConvexPolygon",
     "simulate_agents",
+    "fly_plan",
+    "fly_solution",
+    "land_obstacles",
     "agent_kde",
     "l1_tracking_error",
     "obstacle_distance",

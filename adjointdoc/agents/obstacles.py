@@ -1,7 +1,8 @@
 """Convex obstacles (discs and polygons), packed for the kernels, and distances to them.
 
 Each obstacle is physical at all times (an agent never enters it) and is seen
-by the controller from its ``known_from`` time on.
+by the controller from its ``known_from`` time on. :func:`land_obstacles` turns a
+land mask into a few axis-aligned rectangles, the obstacles of the land.
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ import numpy as np
 from adjointdoc._kernels import agents as kern
 from adjointdoc.agents.checks import check_positive, float_array
 from adjointdoc.errors import ValidationError
+from adjointdoc.grid import Grid
 
 __all__ = ["Disc", "ConvexPolygon", "Obstacle", "obstacle_distance", "check_obstacles",
-           "pack_obstacles", "inside_any"]
+           "pack_obstacles", "inside_any", "land_obstacles", "land_rectangles"]
 
 
 def _known_from(val: float | None) -> float:
@@ -201,3 +203,78 @@ def inside_any(x, y, obstacles) -> np.ndarray:
     if not obstacles:
         return np.zeros(np.shape(x), bool)
     return np.any(obstacle_distance(x, y, obstacles) <= 0.0, axis=0)
+
+
+def land_rectangles(land: np.ndarray) -> np.ndarray:
+    """The land cells of a mask as disjoint blocks of cells, few of them.
+
+    Parameters
+    ----------
+    land : ndarray of bool, shape (ny, nx)
+        True on land.
+
+    Returns
+    -------
+    ndarray of int64, shape (m, 4)
+        Rows ``(i0, i1, j0, j1)``: the cells ``land[j0:j1, i0:i1]``, all land.
+        Every land cell lies in exactly one block.
+
+    Notes
+    -----
+    Each row is cut into its maximal runs of land; a run is then merged with the
+    block above it when the row before holds the identical run (same first and
+    last column). So ``m`` is at most the number of runs over all rows, and a
+    coast that is straight over several rows is one block.
+    """
+    land = np.asarray(land, dtype=bool)
+    ny, nx = land.shape
+    blocks: list[list[int]] = []
+    open_runs: dict[tuple[int, int], int] = {}  # run of the row above -> its block
+    for j in range(ny):
+        row = np.concatenate(([False], land[j], [False]))
+        edges = np.flatnonzero(row[1:] != row[:-1])
+        runs = list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+        now: dict[tuple[int, int], int] = {}
+        for run in runs:
+            b = open_runs.get(run)
+            if b is None:
+                b = len(blocks)
+                blocks.append([run[0], run[1], j, j + 1])
+            else:
+                blocks[b][3] = j + 1
+            now[run] = b
+        open_runs = now
+    return np.asarray(blocks, dtype=np.int64).reshape(-1, 4)
+
+
+def land_obstacles(land, grid: Grid) -> tuple[ConvexPolygon, ...]:
+    """The land of a mask as axis-aligned rectangular obstacles.
+
+    Parameters
+    ----------
+    land : array_like of bool, shape (ny, nx)
+        True on land cells (:meth:`Grid.check_land` rules; 0/1 numbers too).
+    grid : Grid
+        The grid of the mask.
+
+    Returns
+    -------
+    tuple of ConvexPolygon
+        One rectangle per block of :func:`land_rectangles`, in km, known from
+        the start; together they cover exactly the land cells. Like every
+        obstacle each is physical: an agent never enters it.
+
+    Notes
+    -----
+    The agents' kernels loop over every obstacle for every agent and step, so
+    the land is handed to them as few rectangles, not one square per cell.
+    """
+    if not isinstance(grid, Grid):
+        raise ValidationError(f"grid must be a Grid, got {type(grid).__name__}; e.g. "
+                              f"Grid(nx=64, ny=64, Lx=90.0, Ly=82.51)")
+    mask = grid.check_land(land)
+    out = []
+    for i0, i1, j0, j1 in land_rectangles(mask):
+        x0, x1, y0, y1 = i0 * grid.dx, i1 * grid.dx, j0 * grid.dy, j1 * grid.dy
+        out.append(ConvexPolygon(((x0, y0), (x1, y0), (x1, y1), (x0, y1))))
+    return tuple(out)

@@ -20,7 +20,13 @@ from adjointdoc._version import __version__
 from adjointdoc.agents.checks import check_positive, check_seed, float_array
 from adjointdoc.agents.controller import ControllerParams, gauss_taps
 from adjointdoc.agents.deployment import initial_positions
-from adjointdoc.agents.obstacles import Obstacle, check_obstacles, pack_obstacles
+from adjointdoc.agents.obstacles import (
+    Obstacle,
+    check_obstacles,
+    land_obstacles,
+    land_rectangles,
+    pack_obstacles,
+)
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.solution_check import (
@@ -131,7 +137,8 @@ def simulate_agents(
     obstacles: Sequence[Obstacle] = (),
     record_every: int = 1,
     control: np.ndarray | None = None,
-):
+    land: np.ndarray | None = None,
+) -> xr.Dataset:
     """Drive ``n_agents`` vehicles to follow ``density_series`` and record them.
 
     Parameters
@@ -170,6 +177,12 @@ def simulate_agents(
         ``|u*| <= vehicle.u_max_kmh`` (one vehicle, one speed). With it, the
         default controller flies u* and corrects with the potential field (see
         :class:`ControllerParams` ``mode``).
+    land : ndarray of bool, shape (ny, nx), optional
+        Land mask, True on land (:meth:`Grid.check_land`). Its cells become the
+        rectangles of :func:`~adjointdoc.agents.obstacles.land_obstacles`, added
+        to ``obstacles`` (known from the start, so the controller steers clear of
+        the coast), and no agent ever ends a step in a land cell. None (default):
+        open sea.
 
     Returns
     -------
@@ -180,7 +193,8 @@ def simulate_agents(
         ``xr.merge([solution, agents])`` holds both. Attributes hold the
         controller, vehicle, grid and obstacles as JSON strings plus the run's
         diagnostics ``max_water_speed_kmh``, ``min_neighbour_distance_km`` and
-        ``guard_projections``. :func:`adjointdoc.io.agent_tracks` reads the
+        ``guard_projections``; with ``land``, ``land_rectangles`` (JSON list of
+        ``[x0, y0, x1, y1]`` km) and ``land_cells``. :func:`adjointdoc.io.agent_tracks` reads the
         positions back, checked.
 
     Notes
@@ -239,6 +253,14 @@ def simulate_agents(
             f"record_every={record_every} exceeds the {n_steps} steps of the run"
         )
     obstacles = check_obstacles(obstacles)
+    given = obstacles
+    if land is None:
+        land_mask = np.zeros((1, 1), np.uint8)
+    else:
+        land_mask = grid.check_land(land).astype(np.uint8)
+        # the land's rectangles are physical like any obstacle; the mask is the
+        # kernel's last guard where two rectangles touch
+        obstacles = obstacles + land_obstacles(land_mask, grid)
     obs, vstart, pvx, pvy = pack_obstacles(obstacles)
     for o in range(len(obstacles)):
         # an obstacle with no part in the region is almost surely a unit or sign slip
@@ -324,8 +346,8 @@ def simulate_agents(
     try:
         kern.run_agents(
             st, step_k, step_w, step_u, phihat, w_arr, has_drift, ctrl, t0, taps_x, taps_y,
-            kde_every, eps, ncx, ncy, par, obs, vstart, pvx, pvy, record_every, rec, min_nn,
-            smax, nguard,
+            kde_every, eps, ncx, ncy, par, obs, vstart, pvx, pvy, land_mask, land is not None,
+            record_every, rec, min_nn, smax, nguard,
         )  # fmt: skip
     finally:
         numba.set_num_threads(threads)
@@ -351,7 +373,7 @@ def simulate_agents(
             "controller": c.to_json(),
             "vehicle": vehicle.to_json(),
             "grid": json.dumps(grid.to_dict()),
-            "obstacles": json.dumps([o.to_dict() for o in obstacles]),
+            "obstacles": json.dumps([o.to_dict() for o in given]),
             "initial": initial if isinstance(initial, str) else "given",
             "seed": -1 if seed is None else int(seed),
             "sensor_step_hours": dt,
@@ -365,4 +387,10 @@ def simulate_agents(
             "guard_projections": int(nguard.sum()),
         },
     )
+    if land is not None:
+        blocks = land_rectangles(land_mask.astype(bool))
+        ds.attrs["land_rectangles"] = json.dumps(
+            [[int(i0) * grid.dx, int(j0) * grid.dy, int(i1) * grid.dx, int(j1) * grid.dy]
+             for i0, i1, j0, j1 in blocks])
+        ds.attrs["land_cells"] = int(land_mask.sum())
     return ds

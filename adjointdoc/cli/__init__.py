@@ -1,7 +1,7 @@
 """The ``adjointdoc`` command line.
 
 Subcommands: ``run``, ``paper``, ``verify``, ``study``, ``plot``, ``animate``,
-``evaluate``.
+``evaluate``, ``fly``.
 Every error adjointdoc raises on purpose is printed as one line without a
 traceback, with exit code 2 (bad input) or 3 (numerical failure); a failed
 verification exits with 1. Any other exception is a bug: it is printed as one

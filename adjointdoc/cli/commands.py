@@ -1,16 +1,18 @@
-"""The subcommands: ``paper``, ``verify``, ``run``, ``evaluate``, ``plot``,
+"""The subcommands: ``paper``, ``verify``, ``run``, ``evaluate``, ``fly``, ``plot``,
 ``animate`` and ``study``, each a function of the parsed arguments.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from adjointdoc.animation import animation_frames, write_animation
 from adjointdoc.atomic import atomic_write_text
 from adjointdoc.cli.checks import (
     _at_least,
+    _at_most,
     _checked_path,
     _exists,
     _limits,
@@ -310,6 +312,53 @@ def cmd_evaluate(args) -> int:
     else:
         for k, v in result.items():
             print(f"{k}: {v}")
+    return EXIT_OK
+
+
+def fly_target(output: str, source: str, overwrite: bool) -> Path:
+    """The agents file ``fly`` writes: a new ``.nc`` path (or ``--overwrite``), not its input."""
+    out = Path(output)
+    if out.suffix.lower() != ".nc":
+        raise ValidationError(f"-o {output!r} must name a NetCDF file ending in .nc (the "
+                              f"agents file); use e.g. -o {str(out.with_suffix('.nc'))!r}")
+    if out.is_dir():
+        raise OutputError(f"-o {output!r} is a folder; give a file name such as "
+                          f"{str(out / 'agents.nc')!r}")
+    if _exists(source) and out.exists() and out.resolve() == Path(source).resolve():
+        raise ValidationError(f"-o {output!r} is the solution file fly reads; give another "
+                              f"name, e.g. -o {str(out.with_name(out.stem + '_agents.nc'))!r}")
+    if out.exists() and not overwrite:
+        raise OutputError(f"-o {output!r} exists; pass --overwrite to replace it or choose "
+                          f"another -o")
+    parent = out.parent
+    while not parent.exists():  # write_netcdf creates the missing folders
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"cannot write -o {output!r}: {str(parent)!r} is not a writable "
+                          f"folder; choose another path")
+    return out
+
+
+def cmd_fly(args) -> int:
+    # lazy: Numba loads on first use, not when this module is imported
+    from adjointdoc.agents.flight import MAX_AGENTS, MAX_TARGETS, fly_solution
+    from adjointdoc.io import read_netcdf, write_netcdf
+
+    out = fly_target(args.output, args.file, args.overwrite)  # before the work
+    if args.n_agents is not None:
+        _at_least("--agents", args.n_agents, 1, "agents to fly")
+        _at_most("--agents", args.n_agents, MAX_AGENTS, "agents to fly")
+    _at_least("--targets", args.targets, 1, "targets of the Monte Carlo")
+    _at_most("--targets", args.targets, MAX_TARGETS, "targets of the Monte Carlo")
+    if args.seed is not None:
+        _at_least("--seed", args.seed, 0, "seeds are non-negative integers")
+    ds = read_netcdf(args.file, require=("density", "heading_pdf"))
+    agents, s = fly_solution(ds, n_agents=args.n_agents, mode=args.mode, seed=args.seed,
+                             mc_targets=args.targets, source=args.file)
+    write_netcdf(agents, out, overwrite=args.overwrite)
+    print(f"P_t = {s['P_t_density']:.4f} (density), {s['P_t_monte_carlo']:.4f} +- "
+          f"{s['P_t_monte_carlo_stderr']:.4f} ({s['n_agents']} agents' Monte Carlo, "
+          f"{s['n_targets']} targets, {s['controller_mode']}); wrote {out}")
     return EXIT_OK
 
 

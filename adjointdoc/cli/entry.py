@@ -37,11 +37,11 @@ from adjointdoc.paths import check_regular_file
 __all__ = ["main"]
 
 #: the commands, for naming one in an error raised before the parser runs
-COMMANDS = ("paper", "verify", "run", "study", "plot", "animate", "evaluate")
+COMMANDS = ("paper", "verify", "run", "study", "plot", "animate", "evaluate", "fly")
 #: commands that draw with Matplotlib
 DRAWING = ("plot", "animate", "paper")
 #: commands that run the Numba kernels
-COMPUTING = ("run", "paper", "study", "verify", "evaluate")
+COMPUTING = ("run", "paper", "study", "verify", "evaluate", "fly")
 #: the signals that end a command in order: the checkpoint is written, the lock released
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP")
                      if hasattr(signal, name))

@@ -13,6 +13,7 @@ from adjointdoc.cli.commands import (
     CHECKPOINT,
     cmd_animate,
     cmd_evaluate,
+    cmd_fly,
     cmd_list_keys,
     cmd_paper,
     cmd_plot,
@@ -58,6 +59,14 @@ class _ListKeys(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         cmd_list_keys()
         parser.exit(0)
+
+
+#: ``fly``'s controllers and default Monte Carlo size: the values of
+#: ``adjointdoc.agents.controller.MODES`` and ``adjointdoc.agents.flight.MC_TARGETS``,
+#: restated because importing the agents loads xarray, which every other command's
+#: start would pay for (tests/test_fly.py checks that they agree)
+FLY_MODES = ("feedforward", "potential")
+FLY_TARGETS = 20_000
 
 
 # -------------------------------------------------------------------- parser
@@ -147,6 +156,26 @@ def build_parser() -> argparse.ArgumentParser:
                         "same name (default: off, refuse)")
     _limit_options(s)
     s.set_defaults(func=cmd_study)
+
+    s = sub.add_parser("fly", help="fly agents over a solution's plan and score their P_t "
+                                   "by Monte Carlo")
+    s.add_argument("file", help="solution NetCDF file written by run or paper")
+    s.add_argument("--agents", dest="n_agents", type=int, default=None, metavar="N",
+                   help="agents to fly (default: the file's n_agents)")
+    s.add_argument("--mode", choices=list(FLY_MODES), default=FLY_MODES[0],
+                   help="controller: feedforward flies the stored control with the "
+                        "potential-field correction, potential the potential field alone "
+                        f"(default {FLY_MODES[0]})")
+    s.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="seed of the deployment; the targets take S + 100 (default: the "
+                        "scenario's seed)")
+    s.add_argument("--targets", type=int, default=FLY_TARGETS, metavar="M",
+                   help=f"targets of the Monte Carlo (default {FLY_TARGETS})")
+    s.add_argument("-o", "--output", required=True, metavar="AGENTS.nc",
+                   help="agents file to write (required, no default)")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace an existing agents file (default: off, refuse)")
+    s.set_defaults(func=cmd_fly)
 
     s = sub.add_parser("plot", help="plot a solution, agents or study NetCDF file")
     s.add_argument("file", help="solution, agents or study NetCDF file")

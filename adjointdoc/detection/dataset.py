@@ -14,7 +14,13 @@ from adjointdoc.discretization import Discretization
 from adjointdoc.errors import ConfigError, ResourceError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.scenario import Scenario
-from adjointdoc.solution_check import MODEL_LAYOUT, MODEL_RTOL, stored_model, validate_solution
+from adjointdoc.solution_check import (
+    MODEL_LAYOUT,
+    MODEL_RTOL,
+    stored_land,
+    stored_model,
+    validate_solution,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     import xarray as xr
@@ -166,6 +172,7 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int | Non
             f"interval values or K+1={K + 1} boundary values"
         )
     vel, disc = _stored_motion(ds, K)
+    land = stored_land(ds, source)
     chosen = check_coverage_model(coverage_model or model.coverage_model)
     out: dict[str, Any] = {"n_intervals": K, "nx": grid.nx, "ny": grid.ny}
     for cm in COVERAGE_MODELS:
@@ -174,7 +181,7 @@ def evaluate_dataset(ds: xr.Dataset, form: str | None = None, workers: int | Non
         for f in DETECTION_FORMS:
             out[f"P_t_{cm}_{f}"] = probability(dens, model, grid, form=f, workers=workers,
                                                velocity=vel, coverage_model=cm,
-                                               discretization=disc)
+                                               discretization=disc, land=land)
     out["form"] = form or model.detection_form
     out["coverage_model"] = chosen
     key = f"P_t_{chosen}_{out['form']}"
