@@ -213,6 +213,53 @@ def generic_taylor_rows(points: int = 20, seed: int = 0,
     return rows
 
 
+def coast_mask(grid: Grid) -> np.ndarray:
+    """A test coast: a strip along the west wall with a cape, and an island."""
+    X, Y = grid.mesh()
+    land = X < 0.15 * grid.Lx + 0.1 * grid.Lx * (Y > 0.6 * grid.Ly)
+    land |= (X - 0.6 * grid.Lx) ** 2 + (Y - 0.4 * grid.Ly) ** 2 < (0.12 * grid.Lx) ** 2
+    return land
+
+
+def land_rows(points: int = 5, seed: int = 0) -> list[dict]:
+    """With land: mass on water and an empty land, and Taylor tests of the transport
+    objectives and of -P_t, for every scheme x limiter x stepper."""
+    # lazy: Numba loads on first use, not when this module is imported
+    from adjointdoc.detection import TargetModel, TrackDetectionObjective
+
+    g = Grid(16, 14, 90.0, 82.51)
+    land = coast_mask(g)
+    rng = np.random.default_rng(seed)
+    sc = Scenario.quick(nx=g.nx, ny=g.ny, horizon_hours=2 / 3, window_hours=2 / 3,
+                        n_headings=4, n_speeds=1, control_effort=0.0)
+    objs = [TrackingTerm(g.gaussian((50, 30), 100.0)), ControlEffort(0.1),
+            TrackDetectionObjective(TargetModel.from_scenario(sc), land=land)]
+    rows = []
+    for disc in ALL_DISCRETIZATIONS:
+        p = TransportProblem(g, 1 / 6, 4, 6.0, discretization=disc, land=land)
+        mass, on_land, ok, kinks = 0.0, 0.0, 0, 0
+        for _ in range(points):
+            phi0, u, d = generic_point(p, rng)
+            phi0 = g.normalize(np.where(land, 0.0, phi0))
+            d[:, :, land] = 0.0
+            phi = p.forward(phi0, u)
+            mass = max(mass, float(np.max(np.abs(g.integrate(phi) - 1.0))))
+            on_land = max(on_land, float(np.max(np.abs(phi[:, land]))))
+            for obj in objs:
+                r = taylor_test(ReducedFunctional(p, phi0, obj), u, d)
+                ok += r.passed()
+                kinks += r.diagnosis == "kink crossed"
+        name = _disc_name(disc)
+        rows.append(_row(f"land {name}: mass error on water <= 1e-13", mass, 1e-13,
+                         mass <= 1e-13))
+        rows.append(_row(f"land {name}: largest density on land == 0", on_land, 0.0,
+                         on_land == 0.0))
+        n = points * len(objs)
+        rows.append(_row(f"land {name}: taylor generic points passed >= {n} (kinks crossed "
+                         f"at {kinks})", ok, n, ok == n))
+    return rows
+
+
 def taylor_rows(size: BatterySize = BatterySize(), seed: int = 0) -> list[dict]:
     g = Grid(24, 20, 90.0, 82.51)
     X, Y = g.mesh()
@@ -346,6 +393,7 @@ def run_battery(quick: bool = False, size: BatterySize | None = None) -> list[di
         rows.append(_row(f"dot test {name}", err, 1e-12, err <= 1e-12))
     rows += taylor_rows(size)
     rows += generic_taylor_rows(points=size.generic_points)
+    rows += land_rows(points=max(2, size.generic_points // 4))
     rows += costate_rows(size)
     rows += _detection_rows()
     rows += lq_rows(size)

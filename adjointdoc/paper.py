@@ -17,7 +17,11 @@ Stages, each timed and logged:
    Beside it, the flow-path Monte Carlo: 2,000 independent agents drawn from
    the row's initial density fly its velocity field exactly, the truth of
    what the density plan delivers.
-7. Table I (CSV and Markdown), Fig. 3, the NetCDF datasets and ``summary.json``.
+7. The heading map (``studies/heading_map.toml``), the control-effort
+   sensitivity, and the New Jersey variant: the uniform and adjoint DOC rows on
+   the coast off New Jersey (:func:`new_jersey_stage`), with land for the
+   density, the targets and the agents.
+8. Table I (CSV and Markdown), Fig. 3, the NetCDF datasets and ``summary.json``.
    Every row is scored under the distinct-sensor coverage (the default) and the
    paper's piece sum.
 
@@ -38,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from adjointdoc._version import __version__
-from adjointdoc.agents import ControllerParams, simulate_agents
+from adjointdoc.agents import fly_plan
 from adjointdoc.animation import write_animation
 from adjointdoc.baselines import PAPER_RANDOM, random_row
 from adjointdoc.detection import TargetModel, probability
@@ -47,7 +51,7 @@ from adjointdoc.errors import OutputError
 from adjointdoc.grid import Grid
 from adjointdoc.io import atomic_write_text, json_attr, solution_dataset, write_netcdf
 from adjointdoc.methods import METHODS, Budget, Case, MethodResult, table_methods
-from adjointdoc.montecarlo import flow_path_probability, monte_carlo_probability
+from adjointdoc.montecarlo import flow_path_probability
 from adjointdoc.plotting import (
     plot_density_panels,
     plot_heading_map,
@@ -55,11 +59,12 @@ from adjointdoc.plotting import (
     plot_sensors_over_density,
 )
 from adjointdoc.scenario import Scenario, read_toml
+from adjointdoc.solution_check import agent_tracks
 from adjointdoc.studies import Study, run_study
 from adjointdoc.transport import Discretization, TransportProblem
 from adjointdoc.vehicle import VehicleParams
 
-__all__ = ["PAPER_TABLE", "fig1_dataset", "run_paper"]
+__all__ = ["PAPER_TABLE", "NEW_JERSEY_ROWS", "fig1_dataset", "new_jersey_stage", "run_paper"]
 
 #: Table I of the paper; its DOC row was computed with the mixture NLP
 PAPER_TABLE = {"random": 0.2122, "uniform": 0.2978, "doc_mixture": 0.4348}
@@ -164,7 +169,6 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     out.mkdir(parents=True, exist_ok=True)
     log = _Log(echo)
     scenario = budget.scenario()
-    grid = scenario.grid
     summary: dict = {"adjointdoc_version": __version__, "quick": budget == Budget.quick(),
                      "budget": asdict(budget),
                      "scenario": scenario.to_dict(), "tolerance": DOC_TOLERANCE, "rows": {}}
@@ -179,17 +183,27 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
 
     problem = transport_problem(scenario)
     model = TargetModel.from_scenario(scenario)
-    found: dict[str, MethodResult] = {}
-    seconds: dict[str, float] = {}
+    vehicle = VehicleParams.for_scenario(scenario)
     methods = table_methods()
-    # consecutive methods of one stage are timed together
-    for stage, group in itertools.groupby(methods, key=lambda m: m.stage):
+    found: dict[str, MethodResult] = {}
+    rows, agents_all = [], {}
+    scoring = 0.0
+    # each row is solved and then scored (its agents, their Monte Carlo, the flow
+    # paths and the piece sum); consecutive methods of one stage are timed together
+    for stage, group in itertools.groupby(enumerate(methods), key=lambda im: im[1].stage):
         with log.stage(stage):
-            for method in group:
+            for i, method in group:
                 t = time.perf_counter()
-                options = _start_options(method.name, found)
-                found[method.name] = method(Case(scenario, model, budget, log, options))
-                seconds[method.name] = time.perf_counter() - t
+                res = method(Case(scenario, model, budget, log,
+                                  _start_options(method.name, found)))
+                found[method.name] = res
+                solved = time.perf_counter()
+                row, agents_all[method.name] = _score_row(method, i, res, scenario, model,
+                                                          budget, problem, vehicle, log)
+                scoring += time.perf_counter() - solved
+                row["seconds"] = time.perf_counter() - t
+                rows.append(row)
+    log.stages["agents and Monte Carlo"] = scoring
 
     with log.stage("random row over seeds and readings"):
         summary["random_row"] = _random_row_stage(out, scenario, model,
@@ -202,60 +216,8 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
     with log.stage("heading map (study)"):
         summary["heading_map"] = _heading_map_stage(out, budget, log)
 
-    rows = []
-    agents_all = {}
-    vehicle = VehicleParams.for_scenario(scenario)
-    with log.stage("agents and Monte Carlo"):
-        times = problem.times
-        for i, method in enumerate(methods):
-            case, res = method.name, found[method.name]
-            t = time.perf_counter()
-            P = res.P_t  # every method's P_t is that of its density path
-            # every row flies its control as feed-forward, except a method whose velocity
-            # is not flyable (the mixture NLP's): its agents use the paper's potential field.
-            # The sensors are deployed as the paper deploys them, iid from the row's initial
-            # density; a stratified deployment of the same density is the second column
-            mode = "feedforward" if method.flyable else "potential"
-            fly = {
-                deploy: simulate_agents(
-                    res.density, times, grid, scenario.n_agents, vehicle=vehicle,
-                    controller=ControllerParams(mode=mode),
-                    control=res.control if method.flyable else None, initial=deploy,
-                    seed=scenario.seed + i,
-                    sensor_step_hours=scenario.sensor_step_seconds / 3600.0, record_every=6)
-                for deploy in ("sample", "stratified")}
-            agents = fly["sample"]
-            agents_all[case] = agents
-            mc = monte_carlo_probability(agents, model, budget.mc_targets,
-                                         seed=scenario.seed + 100 + i)
-            mc_strat = monte_carlo_probability(fly["stratified"], model, budget.mc_targets,
-                                               seed=scenario.seed + 100 + i)
-            flow = flow_path_probability(res.density[0], problem.velocity(res.control), model,
-                                         grid, n_agents=budget.flow_path_agents,
-                                         n_targets=budget.flow_path_targets,
-                                         seed=scenario.seed + 200 + i)
-            pieces = probability(res.density, model, grid, coverage_model="piece_sum")
-            seconds[case] += time.perf_counter() - t
-            rows.append({
-                "case": case, "label": method.label, "start": method.start, "P_t": P,
-                "P_t_piece_sum": float(pieces),
-                "P_t_flow_path": flow["P_t"], "P_t_flow_path_stderr": flow["stderr"],
-                "flow_path_over_density": flow["P_t"] / P,
-                "P_t_monte_carlo": float(mc["p_hat"]),
-                "P_t_monte_carlo_stderr": float(mc["stderr"]),
-                "agents_over_density": float(mc["p_hat"]) / P,
-                "P_t_monte_carlo_stratified": float(mc_strat["p_hat"]),
-                "P_t_monte_carlo_stratified_stderr": float(mc_strat["stderr"]),
-                "agents_controller": agents.attrs["controller_mode"],
-                "speed_bound": res.speed_bound,
-                "status": res.table_status,
-                "paper_P_t": PAPER_TABLE.get(case, float("nan")),
-                "seconds": seconds[case],
-            })
-            log(f"  {case}: P_t = {P:.4f} (piece sum {pieces:.4f}), flow paths "
-                f"{flow['P_t']:.4f} +- {flow['stderr']:.4f}, agents' Monte Carlo "
-                f"{mc['p_hat']:.4f} +- {mc['stderr']:.4f} iid, {mc_strat['p_hat']:.4f} +- "
-                f"{mc_strat['stderr']:.4f} stratified ({agents.attrs['controller_mode']})")
+    with log.stage("New Jersey coast (uniform and DOC)"):
+        summary["new_jersey"] = new_jersey_stage(out, budget, log)
 
     with log.stage("outputs"):
         by_case = {r["case"]: r for r in rows}
@@ -284,8 +246,135 @@ def run_paper(out, *, quick: bool = False, overwrite: bool = True, echo: bool = 
         summary["stage_seconds"] = log.stages
         summary["total_seconds"] = time.perf_counter() - log.t0
         atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=float))
-    log(f"wrote {out}/table1.csv, table1.md, fig1.png, fig3.png, summary.json and NetCDF files")
+    log(f"wrote {out}/table1.csv, table1.md, table1_new_jersey.md, fig1.png, fig3.png, "
+        f"fig_new_jersey.png, summary.json and NetCDF files")
     return summary
+
+
+def _score_row(method, i, res, scenario, model, budget, problem, vehicle, log):
+    """One row's agents (iid and stratified), their Monte Carlo, the flow paths and the
+    piece sum: its Table I record and the iid agents' dataset."""
+    P = res.P_t  # every method's P_t is that of its density path
+    # every row flies its control as feed-forward, except a method whose velocity is not
+    # flyable (the mixture NLP's): its agents use the paper's potential field. The sensors
+    # are deployed as the paper deploys them, iid from the row's initial density; a
+    # stratified deployment of the same density is the second column
+    mode = "feedforward" if method.flyable else "potential"
+    grid = problem.grid
+    agents, mc = fly_plan(res.density, problem.times, grid, model,
+                          control=res.control if method.flyable else None, mode=mode,
+                          drift=problem.drift, land=problem.land,
+                          seed=scenario.seed + i, mc_targets=budget.mc_targets,
+                          stratified=True, vehicle=vehicle,
+                          sensor_step_hours=scenario.sensor_step_seconds / 3600.0,
+                          record_every=6)
+    flow = flow_path_probability(res.density[0], problem.velocity(res.control), model,
+                                 grid, n_agents=budget.flow_path_agents,
+                                 n_targets=budget.flow_path_targets,
+                                 seed=scenario.seed + 200 + i, land=problem.land)
+    pieces = probability(res.density, model, grid, coverage_model="piece_sum",
+                         land=problem.land)
+    log(f"P_t = {P:.4f} (piece sum {pieces:.4f}), flow paths {flow['P_t']:.4f} +- "
+        f"{flow['stderr']:.4f}, agents' Monte Carlo {mc['P_t_monte_carlo']:.4f} +- "
+        f"{mc['P_t_monte_carlo_stderr']:.4f} iid, {mc['P_t_monte_carlo_stratified']:.4f} +- "
+        f"{mc['P_t_monte_carlo_stratified_stderr']:.4f} stratified "
+        f"({agents.attrs['controller_mode']})")
+    row = {
+        "case": method.name, "label": method.label, "start": method.start, "P_t": P,
+        "P_t_piece_sum": float(pieces),
+        "P_t_flow_path": flow["P_t"], "P_t_flow_path_stderr": flow["stderr"],
+        "flow_path_over_density": flow["P_t"] / P,
+        "P_t_monte_carlo": mc["P_t_monte_carlo"],
+        "P_t_monte_carlo_stderr": mc["P_t_monte_carlo_stderr"],
+        "agents_over_density": mc["P_t_monte_carlo"] / P,
+        "P_t_monte_carlo_stratified": mc["P_t_monte_carlo_stratified"],
+        "P_t_monte_carlo_stratified_stderr": mc["P_t_monte_carlo_stratified_stderr"],
+        "agents_controller": agents.attrs["controller_mode"],
+        "speed_bound": res.speed_bound,
+        "status": res.table_status,
+        "paper_P_t": PAPER_TABLE.get(method.name, float("nan")),
+    }
+    return row, agents
+
+
+#: the rows of the New Jersey variant of Table I
+NEW_JERSEY_ROWS = ("uniform", "doc_adjoint")
+
+
+def new_jersey_stage(out: Path, budget: Budget, log=print) -> dict:
+    """Table I's uniform and adjoint DOC rows on the coast off New Jersey.
+
+    The scenario is :meth:`Scenario.new_jersey` at the budget's resolution: the
+    paper's box with the coast's land mask. Each row is flown by the agents (land
+    as obstacles) and checked by the flow paths, with targets drawn from the law of
+    tracks at sea. Writes ``solution_new_jersey_*.nc``, ``agents_new_jersey_*.nc``,
+    ``table1_new_jersey.md`` and ``fig_new_jersey.png`` (the coast, the DOC density
+    and its agents).
+
+    Returns
+    -------
+    dict
+        Per row: ``P_t`` (density), the flow paths' and the agents' P_t with their
+        standard errors, ``agent_positions_on_land`` (the recorded agent positions
+        in a land cell: zero, since no agent crosses the coast), ``status`` and
+        ``seconds``; and ``land_fraction``.
+    """
+    keep = {k: v for k, v in budget.scenario().to_dict().items()
+            if k not in ("Lx", "Ly", "region", "land")}
+    sc = Scenario.new_jersey(**keep)
+    model = TargetModel.from_scenario(sc)
+    problem = transport_problem(sc)
+    grid, land = problem.grid, problem.land
+    vehicle = VehicleParams.for_scenario(sc)
+    rows: dict = {}
+    found = {}
+    for i, name in enumerate(NEW_JERSEY_ROWS):
+        t = time.perf_counter()
+        method = METHODS[name]
+        res = method(Case(sc, model, budget, log, {}))
+        agents, mc = fly_plan(res.density, problem.times, grid, model, control=res.control,
+                              drift=problem.drift, land=land, seed=sc.seed + i,
+                              mc_targets=budget.mc_targets, vehicle=vehicle,
+                              sensor_step_hours=sc.sensor_step_seconds / 3600.0,
+                              record_every=6)
+        flow = flow_path_probability(res.density[0], problem.velocity(res.control), model,
+                                     grid, n_agents=budget.flow_path_agents,
+                                     n_targets=budget.flow_path_targets,
+                                     seed=sc.seed + 200 + i, land=land)
+        tracks = agent_tracks(agents, inside=False)
+        ix = np.clip((tracks.x / grid.dx).astype(int), 0, grid.nx - 1)
+        iy = np.clip((tracks.y / grid.dy).astype(int), 0, grid.ny - 1)
+        rows[name] = {
+            "label": method.label, "P_t": res.P_t, "P_t_flow_path": flow["P_t"],
+            "P_t_flow_path_stderr": flow["stderr"],
+            "P_t_monte_carlo": mc["P_t_monte_carlo"],
+            "P_t_monte_carlo_stderr": mc["P_t_monte_carlo_stderr"],
+            "agent_positions_on_land": int(np.count_nonzero(land[iy, ix])),
+            "status": res.table_status, "seconds": time.perf_counter() - t}
+        log(f"  new jersey {name}: P_t = {res.P_t:.4f}, flow paths {flow['P_t']:.4f} +- "
+            f"{flow['stderr']:.4f}, agents {mc['P_t_monte_carlo']:.4f} +- "
+            f"{mc['P_t_monte_carlo_stderr']:.4f}; agent positions on land: "
+            f"{rows[name]['agent_positions_on_land']}")
+        ds = _series_dataset(problem, res.density, res.control, model, sc, method.label,
+                             res.P_t, case=f"new_jersey_{name}")
+        write_netcdf(ds, out / f"solution_new_jersey_{name}.nc")
+        agents.attrs.update({"adjointdoc_version": __version__, "case": f"new_jersey_{name}",
+                             "scenario": json_attr(sc.to_dict()), "seed": sc.seed})
+        write_netcdf(agents, out / f"agents_new_jersey_{name}.nc")
+        found[name] = (ds, agents)
+    ds, agents = found["doc_adjoint"]
+    plot_sensors_over_density(ds, agents, [0, 6, 12], out / "fig_new_jersey.png",
+                              title="Sensors over the optimal PDF off New Jersey (DOC)")
+    lines = ["| Case | P_t (density) | P_t (flow paths) | P_t (agents, iid) | "
+             "Agent positions on land | Status | Time (s) |", "|---|---|---|---|---|---|---|"]
+    for r in rows.values():
+        lines.append(f"| {r['label']} | {r['P_t']:.4f} | {r['P_t_flow_path']:.4f} ± "
+                     f"{r['P_t_flow_path_stderr']:.4f} | {r['P_t_monte_carlo']:.4f} ± "
+                     f"{r['P_t_monte_carlo_stderr']:.4f} | {r['agent_positions_on_land']} | "
+                     f"{r['status']} | {r['seconds']:.1f} |")
+    atomic_write_text(out / "table1_new_jersey.md", "\n".join(lines) + "\n")
+    return {"region": sc.to_dict()["region"], "land_fraction": float(land.mean()),
+            "rows": rows}
 
 
 def _start_options(name: str, found: dict) -> dict:

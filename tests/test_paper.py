@@ -44,7 +44,8 @@ def test_quick_run_writes_every_output(quick_run):
     assert set(s["stage_seconds"]) >= {"random baseline", "uniform baseline",
                                        "DOC, adjoint method (projected_lbfgs)",
                                        "DOC, adjoint method (fbsm)", "static optimum",
-                                       "DOC from the static optimum", "joint optimum"}
+                                       "DOC from the static optimum", "joint optimum",
+                                       "New Jersey coast (uniform and DOC)"}
 
 
 @pytest.mark.parametrize("script", ["fig1.py", "fig3.py", "table1.py"])
@@ -99,6 +100,38 @@ def test_each_free_deployment_row_is_at_least_the_one_it_starts_from(quick_run):
     assert -d["joint_optimum"]["objective_history"][-1] >= \
         -d["doc_from_static"]["objective_history"][-1] - 1e-12, d["joint_optimum"]["message"]
     assert d["joint_optimum"]["initial"]["kind"] == "joint"
+
+
+def test_new_jersey_variant(quick_run):
+    """The coast variant: DOC converged on the disk, no agent on land, the coast drawn.
+
+    The density's promise is checked by the flow paths (targets from the law of
+    tracks at sea): within 5 % plus three standard errors (the quick run's 48 x 44
+    transport is diffusive), and DOC beats uniform on both.
+    """
+    out, summary = quick_run
+    nj = summary["new_jersey"]
+    assert 0.15 < nj["land_fraction"] < 0.4
+    rows = nj["rows"]
+    assert set(rows) == {"uniform", "doc_adjoint"}
+    assert rows["doc_adjoint"]["status"] == "converged"
+    for name, r in rows.items():
+        assert r["agent_positions_on_land"] == 0, name
+        tol = 0.05 * r["P_t"] + 3 * r["P_t_flow_path_stderr"]
+        assert abs(r["P_t_flow_path"] - r["P_t"]) <= tol, (name, r)
+    assert rows["doc_adjoint"]["P_t"] > rows["uniform"]["P_t"]
+    assert rows["doc_adjoint"]["P_t_flow_path"] > rows["uniform"]["P_t_flow_path"]
+    ds = read_netcdf(out / "solution_new_jersey_doc_adjoint.nc", require=("density", "land"))
+    land = ds["land"].values.astype(bool)
+    assert land.mean() == pytest.approx(nj["land_fraction"])
+    assert float(np.abs(ds["density"].values[:, land]).max()) == 0.0
+    speed = np.hypot(ds["control_x"].values, ds["control_y"].values)
+    assert speed.max() <= summary["scenario"]["u_max_kmh"] * (1 + 1e-12)
+    assert float(speed[:, land].max()) == 0.0
+    ag = read_netcdf(out / "agents_new_jersey_doc_adjoint.nc", require=("agent_x",))
+    assert ag.sizes["agent"] == 50
+    assert (out / "fig_new_jersey.png").stat().st_size > 0
+    assert (out / "table1_new_jersey.md").is_file()
 
 
 def test_agents_achieve_what_the_density_promised(quick_run):

@@ -312,12 +312,14 @@ def test_table_matches_docs():
     import test_hostile_contents
     import test_hostile_files
     import test_hostile_numerics
+    import test_sea_scenario
 
     text = DOC.read_text()
     documented = set(re.findall(r"^\| `([a-z][A-Za-z0-9_.-]*)` \|", text, flags=re.M))
     tested = {r[0] for r in ROWS} | {r[0] for r in CLI_ROWS} | {"agents-sampled-in-obstacle"}
     tested |= {r[0] for r in test_hostile.ROWS} | {r[0] for r in test_hostile.MAIN_ROWS}
-    for module in (test_hostile_numerics, test_hostile_files, test_hostile_contents):
+    for module in (test_hostile_numerics, test_hostile_files, test_hostile_contents,
+                   test_sea_scenario):
         tested |= set(module.DOC_IDS)
     assert documented == tested, (documented ^ tested)
     assert len(tested) >= 25

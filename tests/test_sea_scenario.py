@@ -202,3 +202,49 @@ def test_the_mixture_nlp_refuses_land(tmp_path):
 
     with pytest.raises(ConfigError, match="has no model of land or currents"):
         solve_mixture(land_scenario(tmp_path))
+
+
+def test_the_verify_battery_checks_land():
+    from adjointdoc.battery import land_rows
+
+    rows = land_rows(points=1)
+    assert len(rows) == 18  # mass, emptiness and Taylor tests for six discretisations
+    failed = [r["check"] for r in rows if not r["passed"]]
+    assert not failed, failed
+
+
+# ----------------------------------------------------------- the command line
+#: a tiny run for the command line (24 x 24, 2 h)
+CLI_TINY = ["nx=24", "ny=24", "horizon_hours=2", "n_headings=4", "n_speeds=1",
+            "kernel_supersample=2"]
+NJ_BOX = "region=-74.5,-73.44846750749194,39.3,40.042029232109115"
+
+#: the documented bad inputs of the sea keys: (id, argv after "run", message excerpt)
+SEA_ROWS = [
+    ("sea-land-coast-without-region", ["land=coast"], "land=coast needs a region"),
+    ("sea-land-unknown", ["land=island"], "is neither one of ['auto', 'coast', 'none']"),
+    ("sea-currents-unknown", ["currents=tides"], "is neither one of ['none']"),
+    ("sea-region-not-four-numbers", ["region=-74.5,39.3"], "must be four numbers"),
+    ("sea-region-contradicts-lx", [NJ_BOX, "Lx=50"], "Lx=50.0 km contradicts the region"),
+    ("sea-currents-missing-file", ["currents=no_such_file.nc"], "no_such_file.nc"),
+    ("sea-land-missing-file", ["land=no_such_mask.geojson"], "no_such_mask.geojson"),
+]
+DOC_IDS = [r[0] for r in SEA_ROWS] + ["sea-mixture-refuses-land"]
+
+
+@pytest.mark.parametrize(("argv", "match"),
+                         [pytest.param(r[1], r[2], id=r[0]) for r in SEA_ROWS])
+def test_bad_sea_input_on_the_command_line(tmp_path, capsys, monkeypatch, argv, match):
+    from adjointdoc import cli
+
+    monkeypatch.chdir(tmp_path)
+    try:
+        code = cli.main(["run", *CLI_TINY, *argv, "--out", str(tmp_path / "out")])
+    except SystemExit as e:  # argparse's usage errors
+        code = e.code
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("adjointdoc run: error:"), err
+    assert match in lines[0], lines[0]
+    assert not (tmp_path / "out" / "solution.nc").exists()
