@@ -248,3 +248,16 @@ def test_bad_sea_input_on_the_command_line(tmp_path, capsys, monkeypatch, argv, 
     assert len(lines) == 1 and lines[0].startswith("adjointdoc run: error:"), err
     assert match in lines[0], lines[0]
     assert not (tmp_path / "out" / "solution.nc").exists()
+
+
+def test_list_keys_shows_the_sea_keys(capsys):
+    from adjointdoc import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["run", "--list-keys"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    lines = {line.split()[0]: line for line in out.splitlines() if line.strip()}
+    assert "it sets Lx and Ly" in lines["region"]
+    assert "auto, coast, none" in lines["land"] and "*.geojson" in lines["land"]
+    assert "CF NetCDF" in lines["currents"]

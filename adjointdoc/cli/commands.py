@@ -75,6 +75,7 @@ def scenario_keys() -> list[dict]:
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc import choices
     from adjointdoc.scenario import BOUNDS, INT64_MAX, Scenario, initial_allowed
+    from adjointdoc.scenario.sea import SEA_KEYS, sea_allowed
 
     rows = []
     quick = Scenario.quick().to_dict()
@@ -88,6 +89,8 @@ def scenario_keys() -> list[dict]:
             allowed = "one of " + ", ".join(getattr(choices, _CHOICE_KEYS[key]))
         elif key == "initial":
             allowed = initial_allowed()
+        elif key in SEA_KEYS:
+            allowed = sea_allowed(key)
         else:
             allowed = "text"
         rows.append({"key": key, "type": type(default).__name__, "default": default,

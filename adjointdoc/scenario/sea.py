@@ -23,8 +23,9 @@ if TYPE_CHECKING:
     from adjointdoc.grid import Grid
     from adjointdoc.scenario.model import Scenario
 
-__all__ = ["LAND_NAMES", "LAND_FILE_SUFFIXES", "CURRENTS_NAMES", "normalise_region",
-           "region_dict", "check_sea_keys", "is_sea_file", "land_mask", "currents_field"]
+__all__ = ["SEA_KEYS", "sea_allowed", "LAND_NAMES", "LAND_FILE_SUFFIXES", "CURRENTS_NAMES",
+           "normalise_region", "region_dict", "check_sea_keys", "is_sea_file", "land_mask",
+           "currents_field"]
 
 #: the named values of ``land``: "auto" is the region's coast if a region is given
 LAND_NAMES = ("auto", "coast", "none")
@@ -32,6 +33,22 @@ LAND_NAMES = ("auto", "coast", "none")
 LAND_FILE_SUFFIXES = (".nc", ".geojson", ".json")
 #: the named value of ``currents``; any other value names a NetCDF file
 CURRENTS_NAMES = ("none",)
+
+
+#: the scenario keys of this module
+SEA_KEYS = ("region", "land", "currents")
+
+
+def sea_allowed(key: str) -> str:
+    """The allowed values of a sea key, in words (for ``adjointdoc run --list-keys``)."""
+    if key == "region":
+        return ("empty, or {lon = [west, east], lat = [south, north]} in degrees "
+                "(region=lon0,lon1,lat0,lat1); it sets Lx and Ly")
+    if key == "land":
+        return (", ".join(LAND_NAMES) + ", or the path of a NetCDF or GeoJSON mask ("
+                + ", ".join(f"*{x}" for x in LAND_FILE_SUFFIXES) + ")")
+    return ", ".join(CURRENTS_NAMES) + ", or the path of a CF NetCDF file (*.nc) of " \
+        "sea-water velocity"
 
 
 def normalise_region(value: Any) -> tuple[float, ...]:
