@@ -118,13 +118,13 @@ def _limits(args):
     return Limits.default(args.max_memory_gb, args.max_work)
 
 
-def _at_least(option: str, value: int, low: int, what: str) -> None:
+def at_least(option: str, value: int, low: int, what: str) -> None:
     if value < low:
         raise ValidationError(f"{option} {value} must be >= {low} ({what}); use e.g. "
                               f"{option} {max(low, 5)}")
 
 
-def _at_most(option: str, value: int, high: int, what: str) -> None:
+def at_most(option: str, value: int, high: int, what: str) -> None:
     if value > high:
         raise ValidationError(f"{option} {value} must be <= {high} ({what}); use e.g. "
                               f"{option} {high}")

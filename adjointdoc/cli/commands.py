@@ -11,13 +11,13 @@ from pathlib import Path
 from adjointdoc.animation import animation_frames, write_animation
 from adjointdoc.atomic import atomic_write_text
 from adjointdoc.cli.checks import (
-    _at_least,
-    _at_most,
     _checked_path,
     _exists,
     _limits,
     _lock,
     _refuse_existing,
+    at_least,
+    at_most,
     plot_target,
 )
 from adjointdoc.cli.codes import EXIT_FAIL, EXIT_OK
@@ -138,8 +138,8 @@ def _check_run(args, sc) -> None:
     from adjointdoc import resources
     from adjointdoc.initial import check_initial
 
-    _at_least("--maxiter", args.maxiter, 1, "optimiser iterations")
-    _at_least("--checkpoint-every", args.checkpoint_every, 1, "iterations between checkpoints")
+    at_least("--maxiter", args.maxiter, 1, "optimiser iterations")
+    at_least("--checkpoint-every", args.checkpoint_every, 1, "iterations between checkpoints")
     if sc.initial == "joint" and args.method != JOINT_OPTIMISER:
         raise ValidationError(
             f"--method {args.method} does not apply to initial=joint, which optimises the "
@@ -349,12 +349,12 @@ def cmd_fly(args) -> int:
 
     out = fly_target(args.output, args.file, args.overwrite)  # before the work
     if args.n_agents is not None:
-        _at_least("--agents", args.n_agents, 1, "agents to fly")
-        _at_most("--agents", args.n_agents, MAX_AGENTS, "agents to fly")
-    _at_least("--targets", args.targets, 1, "targets of the Monte Carlo")
-    _at_most("--targets", args.targets, MAX_TARGETS, "targets of the Monte Carlo")
+        at_least("--agents", args.n_agents, 1, "agents to fly")
+        at_most("--agents", args.n_agents, MAX_AGENTS, "agents to fly")
+    at_least("--targets", args.targets, 1, "targets of the Monte Carlo")
+    at_most("--targets", args.targets, MAX_TARGETS, "targets of the Monte Carlo")
     if args.seed is not None:
-        _at_least("--seed", args.seed, 0, "seeds are non-negative integers")
+        at_least("--seed", args.seed, 0, "seeds are non-negative integers")
     ds = read_netcdf(args.file, require=("density", "heading_pdf"))
     agents, s = fly_solution(ds, n_agents=args.n_agents, mode=args.mode, seed=args.seed,
                              mc_targets=args.targets, source=args.file)

@@ -11,13 +11,13 @@ from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, MAXITER, Optimize
 from adjointdoc.optimize.run import (
     _common,
     _evaluate,
-    _land,
     _Recorder,
     _resumed,
     _Run,
     _start,
     _Stop,
     _weight,
+    land_of,
 )
 from adjointdoc.optimize.strategies import Checkpointing
 
@@ -112,7 +112,7 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
                                          method, stop.reference))
         n = int(np.prod(shape))
         lower, upper = np.full(shape, -u_max), np.full(shape, u_max)
-        land = _land(J)
+        land = land_of(J)
         if land is not None:  # land controls are fixed at zero
             lower[:, :, land] = 0.0
             upper[:, :, land] = 0.0

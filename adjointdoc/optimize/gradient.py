@@ -11,13 +11,13 @@ from adjointdoc.optimize.run import (
     _common,
     _evaluate,
     _finish,
-    _land,
     _Recorder,
     _resumed,
     _Run,
     _start,
     _Stop,
     _weight,
+    land_of,
 )
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
@@ -76,7 +76,7 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
     run = _Run(method, rec, checkpointing)
     ls = LineSearch(max_halvings=40) if line_search is None else line_search
-    land = _land(J)
+    land = land_of(J)
     start = 1
     with run.guard():
         if run.resume_from is not None:

@@ -17,13 +17,13 @@ from adjointdoc.optimize.run import (
     _dot,
     _evaluate,
     _finish,
-    _land,
     _Recorder,
     _resumed,
     _Run,
     _start,
     _Stop,
     _weight,
+    land_of,
 )
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
@@ -209,7 +209,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
     run = _Run(method, rec, checkpointing)
     ls = LineSearch() if line_search is None else line_search
-    land = _land(J)
+    land = land_of(J)
     S: list[np.ndarray] = []
     Y: list[np.ndarray] = []
     rho: list[float] = []  # 1 / <s, y> of each pair

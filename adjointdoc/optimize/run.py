@@ -36,7 +36,7 @@ def _weight(J: ReducedFunctional) -> float:
     return J.problem.l2_weight
 
 
-def _land(J: ReducedFunctional) -> np.ndarray | None:
+def land_of(J: ReducedFunctional) -> np.ndarray | None:
     """The problem's land mask (True on land) or None: the cells whose controls are fixed at 0.
 
     Every optimiser starts with them zero and keeps them zero (the projection
@@ -299,7 +299,7 @@ class _Run:
 def _restart(run: _Run, J: ReducedFunctional, keep_state: bool = False):
     """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
     ck = run.resume(run.resume_from, J)
-    u = zero_on_land(np.array(ck.control, dtype=float), _land(J), copy=False)
+    u = zero_on_land(np.array(ck.control, dtype=float), land_of(J), copy=False)
     Jv, d = _evaluate(J, u, keep_state=keep_state)
     _check_resumed(ck, Jv)
     return ck, u, Jv, d
@@ -351,7 +351,7 @@ def _common(J, u_max, maxiter):
 def _start(J, u0, u_max, kind, rec, stop, keep_state=False):
     # refused, not reshaped: a start of the right size and another shape would put its
     # values on other cells, and the result would come back in the problem's shape
-    u = project(J.check_control(u0, "u0").copy(), u_max, kind, land=_land(J))
+    u = project(J.check_control(u0, "u0").copy(), u_max, kind, land=land_of(J))
     Jv, d = _evaluate(J, u, keep_state=keep_state)
     r = rec(u, Jv, d, 0.0)
     stop.start(_stationary_start(Jv, d, u, u_max, kind, r))

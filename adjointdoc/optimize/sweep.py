@@ -16,13 +16,13 @@ from adjointdoc.optimize.run import (
     _dot,
     _evaluate,
     _finish,
-    _land,
     _Recorder,
     _resumed,
     _Run,
     _start,
     _Stop,
     _weight,
+    land_of,
 )
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
@@ -106,7 +106,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
     stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
     run = _Run(method, rec, checkpointing)
     ls = LineSearch() if line_search is None else line_search
-    land = _land(J)
+    land = land_of(J)
     U: list[np.ndarray] = []  # past controls and their sweep residuals
     F: list[np.ndarray] = []
 
