@@ -16,11 +16,9 @@ __all__ = ["Discretization", "POSITIVITY_LIMIT", "PARALLEL_MIN_CELLS", "MAX_SUBS
 
 #: largest CFL number (outflow rate times dt) that keeps phi >= 0
 POSITIVITY_LIMIT = {"donor": 1.0, "muscl": 0.5}
-#: cells above which the threads are the default. At 128^2 they paid on 2 free cores
-#: (one J + dJ of the paper's functional 0.81 times the serial time; the paper run's
-#: solve 49.0 and 51.1 s against 55.5 s) but not reliably: one threaded solve took
-#: 120 s on the shared machine, and with the other core busy threads lost at every
-#: size (1.1-1.6x at 128^2). Below 128^2 they lost on free cores too
+#: cells above which the transport's threads are the default: below it the threads'
+#: start-up outweighs the work of a step, and on busy cores they lose at every size
+#: (measurements: ``docs/devnotes/kernels.md``)
 PARALLEL_MIN_CELLS = 200 * 200
 #: most CFL substeps per control interval a problem may need. The paper's scenario
 #: takes 8 and a 1024 x 1024 grid of it 64; a million means the fastest mass crosses

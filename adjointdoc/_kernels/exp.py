@@ -1,13 +1,11 @@
 """``exp(-lam)`` for ``lam >= 0`` as plain arithmetic, so that a loop calling it vectorises.
 
-The P_t sweep needs ``exp(-lambda)`` of every coverage factor: 4.7 million per
-evaluation of the paper's scenario. NumPy's float64 ``exp`` has SIMD code for
-AVX-512 only; on an AVX2 machine it calls libm once per entry (6.4 ns each on a
-2-core AMD EPYC, 30 ms per evaluation). Numba's ``math.exp`` is the same libm
-call, and its vector library (Intel SVML) needs a patched LLVM that the PyPI
-llvmlite is not built with. Written as below, with no call and no branch,
-LLVM vectorises the loop that uses :func:`exp_neg` (1.7 ns per entry in the same
-test, bound by memory there; the sweep's rows are in cache).
+The P_t sweep needs ``exp(-lambda)`` of every coverage factor, millions per
+evaluation. NumPy's float64 ``exp`` has SIMD code for AVX-512 only; on an AVX2
+machine it calls libm once per entry. Numba's ``math.exp`` is the same libm call,
+and its vector library (Intel SVML) needs a patched LLVM that the PyPI llvmlite is
+not built with. Written as below, with no call and no branch, LLVM vectorises the
+loop that uses :func:`exp_neg` (measured speeds: ``docs/devnotes/kernels.md``).
 
 Accuracy: within 1 ulp of the correctly rounded result for every normal result
 (``lam <= 708.39``), within one subnormal step below that, and 0 beyond

@@ -63,10 +63,10 @@ class ControllerParams:
         Kernel truncation, in bandwidths. Default 3 (the target and the agents are
         blurred by the same truncated kernel, so truncation adds no bias).
     parallel : bool
-        Run the agent pass on all Numba threads; otherwise on one. Only worth it
-        from ~10^4 agents on idle cores. On a shared machine, set
+        Run the agent pass on all Numba threads; otherwise on one. It pays only for
+        many agents (about 10^4) on idle cores. Where other jobs share the cores, set
         ``OMP_WAIT_POLICY=PASSIVE`` before numba loads: busy-waiting OpenMP threads
-        made a 10^3-agent step ~50x slower here.
+        then slow every step.
     mode : {"feedforward", "potential"} or None
         ``"feedforward"``: every agent flies the optimal feedback law u*(x, t)
         (the control the density was optimised with), and the potential field

@@ -65,8 +65,8 @@ def check_workers(workers) -> int:
 
 def _sweep_workers(workers) -> int:
     # None: the threads Numba runs now (numba.set_num_threads and NUMBA_NUM_THREADS
-    # decide; a study's worker processes run one). On a 2-core AMD EPYC two threads
-    # made the paper solve 12-16 % faster than one, with the same iterates.
+    # decide; a study's worker processes run one), since the threaded sweep gives
+    # the same iterates faster.
     return numba.get_num_threads() if workers is None else check_workers(workers)
 
 

@@ -9,7 +9,7 @@ from typing import Any
 
 from adjointdoc.errors import ResourceError
 from adjointdoc.resources.estimate import scenario_dict
-from adjointdoc.resources.limits import GB, Estimate, Limits, _gb
+from adjointdoc.resources.limits import GB, Estimate, Limits, format_gb
 from adjointdoc.scenario import Scenario
 
 __all__ = ["check", "describe_seconds"]
@@ -63,7 +63,7 @@ def _driver(kind: str, scenario: dict[str, Any] | None, estimate_of, base: float
     if best is None or not best[0] < base:
         return "", "", ""
     cost, k, v, dv = best
-    amount = _gb(cost) if kind == "memory" else f"{cost:.2g} operations"
+    amount = format_gb(cost) if kind == "memory" else f"{cost:.2g} operations"
     return k, f"{k}={v!r} drives it (at {dv!r} it would need {amount})", _toward(k, v, dv)
 
 
@@ -109,8 +109,9 @@ def check(estimate: Estimate, limits: Limits, *, scenario: Any = None,
 
             key, drive, toward = _driver(kind, sc, cost, value, options or {})
         if kind == "memory":
-            need = (f"{estimate.label} would need about {_gb(value)} of memory (largest item: "
-                    f"{item.what}), above the limit of {_gb(limit)} ({limits.memory_source})")
+            need = (f"{estimate.label} would need about {format_gb(value)} of memory "
+                    f"(largest item: {item.what}), above the limit of {format_gb(limit)} "
+                    f"({limits.memory_source})")
             raise_with = f"--max-memory-gb {value / GB * 1.1:.3g}" \
                 if math.isfinite(value) else "--max-memory-gb"
         else:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from adjointdoc.methods import Budget, get_method
-from adjointdoc.resources.limits import Estimate, Item, _gb
+from adjointdoc.resources.limits import Estimate, Item, format_gb
 from adjointdoc.resources.model import (
     BYTES_PER_CASE,
     WORKER_BYTES,
@@ -153,7 +153,7 @@ def estimate_study(groups, n_cases: int, maxiter: int, workers: int, *, local: b
     workers : int
         Processes that run cases at once.
     local : bool
-        Whether the workers run on this machine (their memory then counts here).
+        Whether the workers run on the local host (their memory then counts here).
     sweep_text : str
         The sweep, for the messages (``"n_agents (1000 values) x gamma (1000 values)"``).
     """
@@ -178,7 +178,7 @@ def estimate_study(groups, n_cases: int, maxiter: int, workers: int, *, local: b
                 ("sweep",))]
     if worst_m and local:
         mem.append(Item(f"{at_once} worker processes at once, each with {worst_m[0].label} "
-                        f"({_gb(worst_m[0].memory_bytes)})",
+                        f"({format_gb(worst_m[0].memory_bytes)})",
                         at_once * (worst_m[0].memory_bytes + WORKER_BYTES), ("--workers",)))
     work = [Item(f"{n_todo} cases to compute{sweep}", ops, ("sweep", "maxiter"), 1.0),
             Item(f"Dask scheduling of {n_todo} tasks", n_todo, ("sweep",), NS_TASK)]

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 from adjointdoc.errors import ValidationError
 
-__all__ = ["DEFAULT_MAX_WORK", "MEMORY_FRACTION", "Item", "Estimate", "Limits"]
+__all__ = ["DEFAULT_MAX_WORK", "MEMORY_FRACTION", "Item", "Estimate", "Limits", "format_gb"]
 
 
 GB = 1e9
@@ -180,5 +180,6 @@ class Limits:
         return cls(limit, work, text)
 
 
-def _gb(b: float) -> str:
+def format_gb(b: float) -> str:
+    """A byte count in GB for the messages (3 significant digits)."""
     return f"{b / GB:.3g} GB" if math.isfinite(b) else "more than a double can count"

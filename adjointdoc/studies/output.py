@@ -13,7 +13,7 @@ from adjointdoc._version import __version__
 from adjointdoc.io import json_attr
 from adjointdoc.studies.study import Study
 
-__all__ = ["summary_table"]
+__all__ = ["summary_table", "merge_cases"]
 
 
 #: UDUNITS units of scenario keys, by the unit their name ends with
@@ -38,7 +38,10 @@ def _key_units(key: str, values) -> dict[str, str]:
     return {"units": "1"}  # counts (n_agents, gamma, nx, ...) and pure numbers
 
 
-def _merge(study: Study, cases: list[dict[str, Any]], results: dict[str, dict[str, Any]]):
+def merge_cases(study: Study, cases: list[dict[str, Any]],
+                results: dict[str, dict[str, Any]]):
+    """The study's Dataset (P_t, iterations, seconds, status on its dims and case) from
+    the finished cases' records; a missing case is NaN / -1 / "failed"."""
     # lazy: xarray loads on first use, not when this module is imported
     import xarray as xr
 

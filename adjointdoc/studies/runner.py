@@ -25,7 +25,7 @@ from adjointdoc.io import json_attr, read_netcdf, write_netcdf
 from adjointdoc.locking import check_owner, prepare_folder
 from adjointdoc.resources import COST_KEYS
 from adjointdoc.studies.cases import run_case
-from adjointdoc.studies.output import _merge
+from adjointdoc.studies.output import merge_cases
 from adjointdoc.studies.study import Study, load_study
 
 __all__ = ["StudyError", "run_study", "run_study_file", "check_study", "check_scheduler_address"]
@@ -156,7 +156,7 @@ def run_study(study: Study, scheduler: str | None = None, workers: int | None = 
     if todo_keys:
         failures = _compute(list(todo_keys.values()), results, cdir, study, scheduler,
                             workers, client, progress, len(cases), atomic_write_text)
-    ds = _merge(study, cases, results)
+    ds = merge_cases(study, cases, results)
     ds.attrs["n_computed"] = len(todo_keys) - len(failures)
     ds.attrs["n_failed"] = len(failures)
 
