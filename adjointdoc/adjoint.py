@@ -21,6 +21,7 @@ import sys
 
 import numpy as np
 
+from adjointdoc._kernels import transport as kt
 from adjointdoc.errors import NumericalError, ShapeError, check_count
 from adjointdoc.objectives import Objective
 from adjointdoc.transport import TransportProblem
@@ -77,9 +78,6 @@ def backward_sweep(problem: TransportProblem, phi: np.ndarray, u: np.ndarray,
     before the transpose of the average: ``u_bar_k = A^T (o * a_bar_k)``. Every
     face of a land cell is closed, so ``du`` is exactly zero on land.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels import transport as kt
-
     g = problem.grid
     K, s = problem.n_intervals, problem.substeps
     sch, lim, stp = problem.discretization.codes()

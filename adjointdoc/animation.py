@@ -25,10 +25,30 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
-from adjointdoc.errors import OutputError, ValidationError
+import numpy as np
 
-# numpy and matplotlib are imported inside the functions: the command line
-# reads the defaults below for its --help without paying for them
+from adjointdoc.choices import ANIMATION_FPS, ANIMATION_MAX_FRAMES
+from adjointdoc.errors import OutputError, ValidationError
+from adjointdoc.plotting import (
+    LAND_COLOUR,
+    add_colorbar,
+    atomic_output,
+    coordinate_units,
+    density_label,
+    draw_land,
+    draw_region,
+    pyplot,
+    region_of,
+    sqrt_norm,
+    sqrt_ticks,
+    unit_text,
+)
+from adjointdoc.solution_check import (
+    agent_tracks,
+    check_agents_over,
+    check_density_layout,
+    stored_land,
+)
 
 __all__ = ["WRITERS", "write_animation", "write_still", "animation_frames"]
 
@@ -36,16 +56,13 @@ __all__ = ["WRITERS", "write_animation", "write_still", "animation_frames"]
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 #: hours of track drawn behind each agent
 TAIL_HOURS = 0.5
-#: defaults of :func:`write_animation` (and of ``adjointdoc animate``)
-FPS, MAX_FRAMES, MAX_AGENTS, DPI = 8, 40, 200, 72
+#: defaults of :func:`write_animation`: agents drawn at most, and dots per inch
+MAX_AGENTS, DPI = 200, 72
 
 
 def _check_inputs(ds, agents, source: str = "the solution",
                   agents_source: str = "the agents dataset"):
     """The checked tracks of ``agents`` over the solution ``ds`` (None without agents)."""
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    from adjointdoc.solution_check import agent_tracks, check_agents_over, check_density_layout
-
     if "density" not in ds.variables or "time" not in ds.coords:
         raise ValidationError(
             f"the animation needs a solution dataset with 'density' on (time, y, x); got "
@@ -53,8 +70,6 @@ def _check_inputs(ds, agents, source: str = "the solution",
             f"adjointdoc"
         )
     check_density_layout(ds, source)
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    from adjointdoc.solution_check import stored_land
 
     stored_land(ds, source)  # a bad mask fails here, before a figure is made
     if agents is None:
@@ -65,9 +80,6 @@ def _check_inputs(ds, agents, source: str = "the solution",
 
 
 def _positive_int(name: str, value, low: int) -> int:
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    import numpy as np
-
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
         raise ValidationError(f"{name}={value!r} must be an integer >= {low}; use e.g. "
                               f"{name}={max(low, 8)}")
@@ -80,9 +92,6 @@ def animation_frames(n_times: int, max_frames: int):
     Every ``s``-th time, with the smallest stride ``s`` that fits, so that the
     frames are equally spaced in time; the last time is always included.
     """
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    import numpy as np
-
     stride = max(1, -(-(n_times - 1) // max(max_frames - 1, 1)))
     idx = np.arange(0, n_times, stride)
     # len(idx) = floor((n - 1) / stride) + 1 <= max_frames, with equality only when
@@ -98,21 +107,6 @@ class _Scene:
         from matplotlib.collections import LineCollection
         from matplotlib.lines import Line2D
         from matplotlib.patches import Patch
-
-        # lazy: the command line imports this module for its choices; NumPy loads on first use
-        from adjointdoc.plotting import (
-            LAND_COLOUR,
-            add_colorbar,
-            coordinate_units,
-            density_label,
-            draw_land,
-            draw_region,
-            pyplot,
-            region_of,
-            sqrt_norm,
-            sqrt_ticks,
-            unit_text,
-        )
 
         self.ds = ds
         # a fixed layout, no layout engine: an engine would lay the figure out
@@ -157,9 +151,6 @@ class _Scene:
                             ncol=len(handles), frameon=False)
 
     def draw(self, k: int):
-        # lazy: the command line imports this module for its choices; NumPy loads on first use
-        import numpy as np
-
         t = float(self.ds.time.values[k])
         self.mesh.set_array(self.density[k].ravel())
         self.label.set_text(f"{self.head}\nt = {t:.2f} h" if self.head else f"t = {t:.2f} h")
@@ -173,9 +164,6 @@ class _Scene:
         return self.mesh, self.label
 
     def close(self) -> None:
-        # lazy: the command line imports this module for its choices; NumPy loads on first use
-        from adjointdoc.plotting import pyplot
-
         pyplot().close(self.fig)
 
 
@@ -198,8 +186,9 @@ def _writer(path: Path, fps: int):
     return animation.writers[name](fps=fps)
 
 
-def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = FPS,
-                    max_frames: int = MAX_FRAMES, max_agents: int = MAX_AGENTS, dpi: int = DPI,
+def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = ANIMATION_FPS,
+                    max_frames: int = ANIMATION_MAX_FRAMES, max_agents: int = MAX_AGENTS,
+                    dpi: int = DPI,
                     title: str | None = None) -> Path:
     """Animate the density of ``ds`` with the agents of ``agents`` moving over it.
 
@@ -238,9 +227,6 @@ def write_animation(ds, agents=None, path="swarm.gif", *, fps: int = FPS,
     OutputError
         For ``.mp4`` without ffmpeg, or an output that cannot be written.
     """
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    from adjointdoc.plotting import atomic_output
-
     path = Path(path)
     fps = _positive_int("fps", fps, 1)
     max_frames = _positive_int("max_frames", max_frames, 2)
@@ -267,12 +253,6 @@ def write_still(ds, agents=None, path="swarm.png", *, time: float | None = None,
 
     ``time`` defaults to the middle of the horizon.
     """
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    import numpy as np
-
-    # lazy: the command line imports this module for its choices; NumPy loads on first use
-    from adjointdoc.plotting import atomic_output
-
     tracks = _check_inputs(ds, agents)
     t = ds.time.values
     k = len(t) // 2 if time is None else int(np.argmin(np.abs(t - time)))

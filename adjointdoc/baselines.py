@@ -17,6 +17,7 @@ import numpy as np
 from scipy.optimize import brentq
 from scipy.special import erf
 
+from adjointdoc.detection import TargetModel, probability
 from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.scenario import Scenario, on_water, uniform_mixture_density
@@ -134,9 +135,6 @@ def random_row(scenario: Scenario, seeds=range(20), readings: dict | None = None
     list of RandomRow
         One per reading, in the order of ``readings`` (default :data:`READINGS`).
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel, probability
-
     model = TargetModel.from_scenario(scenario) if model is None else model
     seeds = np.asarray(list(seeds), dtype=np.int64)
     if seeds.size < 1:
@@ -184,9 +182,6 @@ def calibrate(scenario: Scenario, target: float = PAPER_UNIFORM, key: str = "spe
     small steps as the key moves; the calibration is accurate to one step (about
     1e-5 on the scenario grid, a few 1e-4 on coarse test grids).
     """
-
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel, probability
 
     v0 = float(getattr(scenario, key))
     lo, hi = bracket if bracket is not None else (0.5 * v0, 2.0 * v0)

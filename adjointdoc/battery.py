@@ -14,6 +14,8 @@ import numpy as np
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.choices import SCHEMES
 from adjointdoc.costate import continuous_costate, continuous_gradient
+from adjointdoc.detection import TargetModel, TrackDetectionObjective
+from adjointdoc.doc import doc_functional
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import (
     ControlEffort,
@@ -178,9 +180,6 @@ def generic_taylor_rows(points: int = 20, seed: int = 0,
     when every point does (rate 2 in the asymptotic regime, kinks crossed by
     the larger steps allowed).
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.doc import doc_functional
-
     # a small problem: each face and limiter switch is a kink of J, and the fewer
     # there are, the farther the nearest one lies from a random point
     g = Grid(16, 14, 90.0, 82.51)
@@ -224,9 +223,6 @@ def coast_mask(grid: Grid) -> np.ndarray:
 def land_rows(points: int = 5, seed: int = 0) -> list[dict]:
     """With land: mass on water and an empty land, and Taylor tests of the transport
     objectives and of -P_t, for every scheme x limiter x stepper."""
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel, TrackDetectionObjective
-
     g = Grid(16, 14, 90.0, 82.51)
     land = coast_mask(g)
     rng = np.random.default_rng(seed)
@@ -401,9 +397,6 @@ def run_battery(quick: bool = False, size: BatterySize | None = None) -> list[di
 
 
 def _detection_rows() -> list[dict]:
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.doc import doc_functional
-
     rows = []
     rng = np.random.default_rng(3)
     for scheme in SCHEMES:

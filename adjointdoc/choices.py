@@ -1,10 +1,12 @@
-"""The named choices of the configuration, each defined once.
+"""The named choices and default limits of the configuration, each defined once.
 
 The transport's scheme, limiter and stepper (name -> kernel code), the
-detection forms, the coverage models and the arithmetic of the detection sweep. :class:`Scenario`,
-:class:`Discretization`, the detection functions and the command line all take
-their allowed values from here, and :func:`check_choice` gives every one the
-same error.
+detection forms, the coverage models, the arithmetic of the detection sweep,
+the optimiser names, the default resource limits and the animation's defaults. :class:`Scenario`,
+:class:`Discretization`, the detection functions, the optimisers, the resource
+guard and the command line all take their values from here (a module free of
+NumPy, so that the command line's help starts fast), and :func:`check_choice`
+gives every choice the same error.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ from adjointdoc._kernels import codes
 from adjointdoc.errors import ValidationError, did_you_mean
 
 __all__ = ["SCHEMES", "LIMITERS", "STEPPERS", "DETECTION_FORMS", "COVERAGE_MODELS",
-           "PRECISIONS", "check_choice"]
+           "PRECISIONS", "OPTIMISERS", "MEMORY_FRACTION", "DEFAULT_MAX_WORK", "ANIMATION_FPS",
+           "ANIMATION_MAX_FRAMES", "check_choice"]
 
 #: spatial schemes: donor cell (first-order upwind) and MUSCL (limited, second order)
 SCHEMES = {"donor": codes.DONOR, "muscl": codes.MUSCL}
@@ -28,6 +31,15 @@ DETECTION_FORMS = ("poisson", "binomial")
 COVERAGE_MODELS = ("distinct", "piece_sum")
 #: arithmetic of the detection sweep: float64, or float32 transforms
 PRECISIONS = ("double", "single")
+#: the optimisers of :data:`adjointdoc.optimize.METHODS`, the default first
+OPTIMISERS = ("projected_lbfgs", "fbsm", "projected_gradient", "lbfgsb")
+#: share of the machine's memory (or of the cgroup / address-space limit) a run may plan to use
+MEMORY_FRACTION = 0.5
+#: default bound of the work of one command, operations of 1 ns (about 28 core-hours)
+DEFAULT_MAX_WORK = 1e14
+#: defaults of :func:`adjointdoc.animation.write_animation` (and of ``adjointdoc animate``):
+#: frames per second, and the most frames drawn
+ANIMATION_FPS, ANIMATION_MAX_FRAMES = 8, 40
 
 
 def check_choice(kind: str, value, allowed, error: type[Exception] = ValidationError):

@@ -19,10 +19,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from adjointdoc._kernels.faces import open_faces
+from adjointdoc._kernels.grids import prolong_bilinear
+from adjointdoc._kernels.linalg import disk_residual_squared, project_disk
 from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 
-__all__ = ["KINDS", "speed", "project", "check_kind", "admissibility", "costate_gradient",
+__all__ = ["KINDS", "speed", "project", "check_kind", "admissibility", "optimality_residual",
+           "costate_gradient",
            "prolong", "restrict", "zero_on_land"]
 
 #: admissible sets: the speed disk (physical) and the component box (opt-in)
@@ -102,8 +106,6 @@ def project(u: np.ndarray, u_max: float, kind: str = "disk",
         out = np.clip(u, -u_max, u_max)
     else:
         check_kind(kind)
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc._kernels.linalg import project_disk
 
         u = np.ascontiguousarray(u, dtype=np.float64)
         out = np.empty_like(u)
@@ -163,8 +165,6 @@ def costate_gradient(lam: np.ndarray, grid: Grid,
     if land is None:
         gy, gx = np.gradient(lam, grid.dy, grid.dx, axis=(-2, -1))
         return np.stack([gx, gy], axis=-3)
-    # lazy: only the land branch needs the face factors
-    from adjointdoc._kernels.faces import open_faces
 
     ox, oy = open_faces(land)
     dx = np.diff(lam, axis=-1) / grid.dx * ox[:, 1:-1]  # interior x faces
@@ -231,8 +231,6 @@ def prolong(field: np.ndarray, coarse: Grid, fine: Grid,
             f"prolong: field has shape {field.shape}; its last two axes must be the coarse "
             f"grid's (ny, nx) = {coarse.shape}"
         )
-    # lazy: the kernel loads on first use, so importing this module stays free of Numba
-    from adjointdoc._kernels.grids import prolong_bilinear
 
     jy0, jy1, ty = _axis_weights(coarse.ny, fine.ny)
     ix0, ix1, tx = _axis_weights(coarse.nx, fine.nx)
@@ -293,3 +291,35 @@ def restrict(field: np.ndarray, fine: Grid, coarse: Grid,
     if land is not None:
         zero_on_land(out, land, copy=False)
     return out
+
+
+def optimality_residual(gradient: np.ndarray, u: np.ndarray, u_max: float | None,
+                        kind: str = "disk", weight: float = 1.0) -> float:
+    """Norm of the projected gradient ``|P(u - g) - u|``.
+
+    Parameters
+    ----------
+    gradient : ndarray, shape (K, 2, ny, nx)
+        The L2 gradient of J (the derivative divided by ``cell_area * Dt``).
+    u : ndarray, shape (K, 2, ny, nx)
+    u_max : float or None
+        Speed bound; ``None`` means unconstrained (the residual is ``|g|``).
+    kind : {"disk", "box"}
+    weight : float
+        ``cell_area * Dt``, so that the result is the L2(A x [0, T]) norm.
+
+    Returns
+    -------
+    float
+        Zero exactly at a first-order stationary point of the constrained problem.
+    """
+    if u_max is None:
+        return float(np.sqrt(weight * np.sum(gradient * gradient)))
+    if kind == "disk":
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        g = np.ascontiguousarray(gradient, dtype=np.float64)
+        cells = (u.shape[0], 2, -1)
+        return float(np.sqrt(weight * disk_residual_squared(u.reshape(cells), g.reshape(cells),
+                                                             float(u_max))))
+    r = project(u - gradient, u_max, kind) - u
+    return float(np.sqrt(weight * np.sum(r * r)))

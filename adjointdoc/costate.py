@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from adjointdoc._kernels import transport as kt
 from adjointdoc.controls import costate_gradient
 from adjointdoc.errors import ValidationError
 from adjointdoc.transport import TransportProblem
@@ -140,9 +141,6 @@ def continuous_gradient(problem: TransportProblem, phi0: np.ndarray, u: np.ndarr
     the gradient of the costate stops at the coast (``costate_gradient(...,
     land)``) and the result is zero on land.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels import transport as kt
-
     g = problem.grid
     K, s = problem.n_intervals, problem.substeps
     phi = problem.forward(phi0, u)

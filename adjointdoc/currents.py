@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import xarray as xr
+from scipy.interpolate import RegularGridInterpolator
 
 from adjointdoc._version import __version__
 from adjointdoc.atomic import atomic_path
@@ -226,9 +228,6 @@ def read_currents(path, grid: Grid, interval_hours: float, n_intervals: int, *,
     positive weight in its time mean or its bilinear stencil; that is allowed
     on land cells only, and the current on land is 0.
     """
-    # lazy: SciPy loads on first use, not when this module is imported
-    from scipy.interpolate import RegularGridInterpolator
-
     if (isinstance(interval_hours, bool) or not isinstance(interval_hours, numbers.Real)
             or not math.isfinite(interval_hours) or interval_hours <= 0):
         raise ValidationError(f"interval_hours={interval_hours!r} must be a positive finite "
@@ -368,9 +367,6 @@ def write_currents(path, grid: Grid, times_h, u_east, v_north, *, units: str = "
     ValidationError
         On unknown units, times that are not strictly increasing, or infinite values.
     """
-    # lazy: xarray loads on first use, not when this module is imported
-    import xarray as xr
-
     key = " ".join(units.split()) if isinstance(units, str) else None
     if key not in VELOCITY_UNITS:
         raise ValidationError(f"units={units!r} is not a velocity unit; use one of "

@@ -37,7 +37,7 @@ from adjointdoc.scenario import (
 )
 from adjointdoc.transport import TransportProblem
 
-__all__ = ["DOC_TOLERANCE", "SWEEP_WINDOW", "COARSE_FTOL_FACTOR", "transport_problem",
+__all__ = ["DOC_TOLERANCE", "SWEEP_WINDOW", "transport_problem",
            "doc_functional", "continuation_grids", "resumed_level", "solve_adjoint_doc",
            "StaticResult", "solve_static_optimum"]
 
@@ -49,9 +49,6 @@ DOC_TOLERANCE = {"ftol": 1e-4, "window": 10, "rtol": 1e-3}
 #: and decays slowly, so its J-change test looks over a longer window (measured: with 10
 #: iterations it stopped at 0.53 % below the quasi-Newton optimum, with 25 at 0.35 %).
 SWEEP_WINDOW = 25
-#: The coarser levels of a continuation only supply a start for the next grid: they
-#: stop at this multiple of the finest level's ``ftol`` (the finest meets it exactly).
-COARSE_FTOL_FACTOR = 1.0
 #: the coarsest continuation grid has at least this many cells on its shorter side
 MIN_CELLS = 10
 
@@ -209,7 +206,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
                       model: TargetModel | None = None, u0: np.ndarray | None = None,
                       phi0: np.ndarray | None = None,
                       workers: int | None = None, callback=None, on_level=None,
-                      checkpointing: Checkpointing | None = None, carry_pairs: bool = True,
+                      checkpointing: Checkpointing | None = None,
                       precision: str = "double",
                       **options) -> tuple[OptimizeResult, ReducedFunctional]:
     """Maximise P_t by the adjoint method, coarse to fine.
@@ -229,8 +226,7 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         Stopping tests of the finest level (default :data:`DOC_TOLERANCE`, with
         the window :data:`SWEEP_WINDOW` for ``method="fbsm"``);
         ``rtol`` refers to the projected residual at the start of the coarsest
-        level (mesh-independent). The coarser levels stop at
-        :data:`COARSE_FTOL_FACTOR` times ``ftol``: they only start the next grid.
+        level (mesh-independent). Every level stops on the same tests.
     eps : float, optional
         Effort weight; default ``scenario.control_effort``.
     u0 : ndarray, optional
@@ -248,9 +244,6 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
     checkpointing : Checkpointing, optional
         A checkpoint file for the level in progress (its ``scenario`` is set per
         level); on resume the levels before the checkpoint's grid are skipped.
-    carry_pairs : bool
-        Projected L-BFGS: start each finer level's memory with the coarser
-        level's curvature pairs, interpolated.
     precision : {"double", "single"}
         Of the P_t transforms during the solve; the returned functional is the
         one of the solve (evaluate the final P_t with
@@ -302,17 +295,15 @@ def solve_adjoint_doc(scenario: Scenario, *, method: str = "projected_lbfgs",
         else:
             land = J.problem.land
             start = project(prolong(res.u, prev, g, land=land), sc.u_max_kmh, land=land)
-            if method == "projected_lbfgs" and carry_pairs and res.pairs:
+            if method == "projected_lbfgs" and res.pairs:
                 # the coarse grid's curvature, interpolated: the L2 metric is
                 # mesh-independent, so (P s, P y) is a pair of the fine problem to first order
                 extra["pairs"] = [(prolong(a, prev, g), prolong(b, prev, g)) for a, b in res.pairs]
         if on_level is not None:
             on_level(i, len(grids), J)
         t = time.perf_counter()
-        finest = i == len(grids) - 1
-        ftol_level = tol["ftol"] * (1.0 if finest else COARSE_FTOL_FACTOR)
         res = minimize(J, start, method=method, maxiter=maxiter, rtol=tol["rtol"],
-                       ftol=ftol_level, window=tol["window"], reference_residual=reference,
+                       ftol=tol["ftol"], window=tol["window"], reference_residual=reference,
                        callback=callback,
                        checkpointing=replace(checkpointing, resume=ck if i == first else None,
                                              scenario=sc.to_dict()), **extra)
@@ -456,8 +447,7 @@ def solve_static_optimum(scenario: Scenario, *, model: TargetModel | None = None
             s = on_water(grid.normalize(np.maximum(prolong(phi, prev, grid), 0.0)), grid,
                          land)
         t = time.perf_counter()
-        f = ftol * (1.0 if i == len(grids) - 1 else COARSE_FTOL_FACTOR)
-        phi, P, hist, status, msg, n = _static_level(grid, model, s, maxiter, f, window,
+        phi, P, hist, status, msg, n = _static_level(grid, model, s, maxiter, ftol, window,
                                                      workers, land)
         evals += n
         records.append({"nx": nx, "ny": ny, "P_t": P, "iterations": len(hist),

@@ -25,14 +25,21 @@ __all__ = [
 ]
 
 
+def _spelling_key(value) -> str:
+    return "".join(c for c in str(value).lower() if c.isalnum())
+
+
 def did_you_mean(value, allowed, *, sentence: bool = False) -> str:
     """The closest allowed spelling as a message fragment, or ``""``.
 
     ``"; did you mean 'x'?"`` to end a clause, or ``" Did you mean 'x'?"`` as a
-    sentence of its own.
+    sentence of its own. A spelling that differs only in case and punctuation
+    (``"L-BFGS-B"`` for ``"lbfgsb"``) is the closest of all.
     """
-
-    close = difflib.get_close_matches(str(value), [str(a) for a in allowed], n=1)
+    allowed = [str(a) for a in allowed]
+    key = _spelling_key(value)
+    close = [a for a in allowed if _spelling_key(a) == key] or difflib.get_close_matches(
+        str(value), allowed, n=1)
     if not close:
         return ""
     return f" Did you mean {close[0]!r}?" if sentence else f"; did you mean {close[0]!r}?"

@@ -33,6 +33,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import xarray as xr
+from scipy import ndimage
 
 from adjointdoc.errors import ConfigError, ValidationError, did_you_mean
 from adjointdoc.paths import check_regular_file, read_regular_file
@@ -347,9 +349,6 @@ def keep_connected_water(land: np.ndarray, *, source: str = "the mask") -> np.nd
     water; a lagoon or lake that is closed at the grid's resolution becomes land,
     since sensors released on the open water could never reach it.
     """
-    # lazy: SciPy loads on first use, not when this module is imported
-    from scipy import ndimage
-
     land = np.asarray(land, dtype=bool)
     labels, n = ndimage.label(~land)
     if n == 0:
@@ -484,9 +483,6 @@ def open_cf_dataset(path, what: str):
     ValidationError
         If the path is not a readable regular file or not NetCDF.
     """
-    # lazy: xarray loads on first use, not when this module is imported
-    import xarray as xr
-
     path = check_regular_file(path, what)
     try:
         return xr.open_dataset(path, engine="netcdf4", decode_times=False,

@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import xarray as xr
+from scipy.special import erf
 
 from adjointdoc.errors import ShapeError, ValidationError
 
@@ -151,9 +153,6 @@ class Grid:
         O(dx^2) in convergence tests. A full covariance falls back to the
         midpoint value.
         """
-        # lazy: SciPy loads on first use, not when this module is imported
-        from scipy.special import erf
-
         cov = np.asarray(cov, dtype=float)
         if cov.ndim == 0:
             cov = np.eye(2) * cov
@@ -289,9 +288,6 @@ class Grid:
     # ------------------------------------------------------------------- xarray
     def coords(self) -> dict:
         """xarray coordinates ``x`` and ``y`` (cell centres, km) with attributes."""
-        # lazy: xarray loads on first use, not when this module is imported
-        import xarray as xr
-
         return {
             "x": xr.Variable("x", self.x, {"units": "km", "long_name": "easting (cell centre)"}),
             "y": xr.Variable("y", self.y, {"units": "km", "long_name": "northing (cell centre)"}),

@@ -26,13 +26,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import xarray as xr
 
+from adjointdoc.doc import solve_static_optimum
 from adjointdoc.errors import ValidationError
+from adjointdoc.joint import solve_joint_optimum
 from adjointdoc.paths import check_regular_file
 from adjointdoc.scenario import (
     Scenario,
     initial_allowed,
     initial_is_file,
+    random_mixture_density,
     uniform_mixture_density,
 )
 
@@ -132,9 +136,6 @@ def read_initial_file(path: str | Path, scenario: Scenario) -> np.ndarray:
         NetCDF, no density, other dimensions or grid, NaN, negative values, a mass
         other than 1), the allowed values of ``initial`` and the fix.
     """
-    # lazy: xarray loads only when a file is read
-    import xarray as xr
-
     shown = str(path)
     check_regular_file(path, "initial file",
                        hint=f"give the path of a NetCDF file with a density on the scenario "
@@ -237,16 +238,12 @@ def resolve_initial(scenario: Scenario, *, model: Any = None, maxiter: int = 300
     # lazy: the solvers load Numba, the file and the mixtures do not
     kind = scenario.initial
     if kind == "random":
-        from adjointdoc.scenario import random_mixture_density
-
         return InitialDensity("random", random_mixture_density(scenario, scenario.grid),
                               f"the random mixture (seed {scenario.seed})")
     if kind == "uniform":
         return InitialDensity("uniform", uniform_mixture_density(scenario, scenario.grid),
                               f"the uniform mixture ({scenario.n_components} components)")
     if kind == "static_optimum":
-        from adjointdoc.doc import solve_static_optimum
-
         st = solve_static_optimum(scenario, model=model, maxiter=maxiter, levels=levels,
                                   workers=workers)
         return InitialDensity("static_optimum", st.density,
@@ -255,8 +252,6 @@ def resolve_initial(scenario: Scenario, *, model: Any = None, maxiter: int = 300
                                "message": st.message, "iterations": len(st.history),
                                "levels": st.levels, "seconds": st.seconds})
     if kind == "joint":
-        from adjointdoc.joint import solve_joint_optimum
-
         res, _ = solve_joint_optimum(scenario, model=model, maxiter=maxiter, levels=levels,
                                      workers=workers)
         return InitialDensity("joint", res.phi0,

@@ -2,7 +2,7 @@
 
 The command line's signal handler calls :func:`request_stop`; every optimiser
 checks :func:`stop_requested` after each accepted iterate (in
-``adjointdoc.optimize.run._Run.good``), checkpoints it and raises
+``adjointdoc.optimize.loop.Run.good``), checkpoints it and raises
 ``KeyboardInterrupt`` there. An exception raised by the signal handler itself
 could land anywhere: inside a library's constructor (Numba loading a kernel from
 its cache) or inside a finaliser, where Python drops it and the run goes on.

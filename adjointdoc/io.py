@@ -18,8 +18,8 @@ Every file :func:`write_netcdf` writes follows the CF conventions (CF-1.10):
   command line that wrote it, newest first) and ``source`` (package and
   version);
 * one UDUNITS spelling per quantity, ``km``, ``h``, ``km h-1``, ``km-2``,
-  ``rad-1`` (older spellings such as ``hours`` and ``km/h`` are rewritten on
-  writing, see :data:`UNIT_SPELLINGS`), and ``1`` for dimensionless numbers;
+  ``rad-1``, and ``1`` for dimensionless numbers (given to any numeric
+  variable written without units);
 * ``standard_name`` and ``axis`` on the coordinates CF names (x, y, time);
 * no ``_FillValue`` on coordinates (they are never missing);
 * numeric data variables compressed losslessly (zlib, level 4).
@@ -34,6 +34,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import xarray as xr
 
 from adjointdoc._version import __version__
 from adjointdoc.atomic import atomic_path, atomic_write_text, publish_mode
@@ -49,6 +50,7 @@ from adjointdoc.solution_check import (
 
 __all__ = [
     "solution_dataset",
+    "optimum_dataset",
     "cf_dataset",
     "write_netcdf",
     "read_netcdf",
@@ -69,14 +71,6 @@ ENGINE = "netcdf4"
 
 #: the CF version the files follow
 CONVENTIONS = "CF-1.10"
-#: older unit spellings and the one UDUNITS spelling every file uses instead
-UNIT_SPELLINGS = {
-    "hours": "h", "hour": "h", "hr": "h",
-    "seconds": "s", "second": "s", "sec": "s",
-    "km/h": "km h-1", "km h^-1": "km h-1", "kmh": "km h-1",
-    "1/km^2": "km-2", "km^-2": "km-2",
-    "1/rad": "rad-1", "rad^-1": "rad-1",
-}
 #: lossless compression of every numeric data variable
 COMPRESSION = {"zlib": True, "complevel": 4, "shuffle": True}
 
@@ -168,9 +162,6 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
         ``iteration`` are 0-based indices). A problem with land adds ``land``
         (y, x), 1 on land cells (CF ``land_binary_mask``).
     """
-    # lazy: xarray loads on first use, not when this module is imported
-    import xarray as xr
-
     g = problem.grid
     t = problem.times
     coords = dict(g.coords())
@@ -223,6 +214,26 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
     return xr.Dataset(data, coords=coords, attrs=_clean_attrs(base))
 
 
+
+def optimum_dataset(result, functional, **attrs):
+    """The solution Dataset of an optimiser's result: density, costate, control, history.
+
+    Parameters
+    ----------
+    result : adjointdoc.optimize.OptimizeResult
+    functional : adjointdoc.adjoint.ReducedFunctional
+        The functional the result minimised (its state and costate at ``result.u``).
+    **attrs
+        More global attributes (see :func:`solution_dataset`).
+    """
+    return solution_dataset(
+        functional.problem, functional.state(result.u), result.u,
+        costate=functional.costate(result.u), history=result.history,
+        method=result.method, status=result.status, objective_value=result.J,
+        optimality_residual=result.residual, objective=functional.objective.describe(),
+        **attrs,
+    )
+
 def _command_line() -> str:
     """The command line of this process, as a shell would take it back."""
     argv = list(sys.argv) or [""]
@@ -258,16 +269,13 @@ def cf_dataset(ds, path=None, *, title: str | None = None, history: str | None =
     Returns
     -------
     xarray.Dataset
-        With ``Conventions``, ``title``, ``history`` and ``source``, the unit
-        spellings of :data:`UNIT_SPELLINGS` replaced, and ``units = "1"`` on
-        numeric variables that had no units (CF reads those as dimensionless).
+        With ``Conventions``, ``title``, ``history`` and ``source``, and
+        ``units = "1"`` on numeric variables that had no units (CF reads those
+        as dimensionless).
     """
     out = ds.copy(deep=False)  # new Variable objects: their attrs can be replaced
     for var in out.variables.values():
-        units = var.attrs.get("units")
-        if isinstance(units, str) and units.strip() in UNIT_SPELLINGS:
-            var.attrs = {**var.attrs, "units": UNIT_SPELLINGS[units.strip()]}
-        elif units is None and var.dtype.kind in "fiub":
+        if var.attrs.get("units") is None and var.dtype.kind in "fiub":
             # CF requires units of every dimensional quantity, so a number
             # without them is dimensionless: say so explicitly
             var.attrs = {**var.attrs, "units": "1"}
@@ -320,9 +328,6 @@ def read_netcdf(path, *, require: tuple[str, ...] = ()):
     ValidationError
         If the file is missing, not NetCDF/HDF5, or lacks a required variable.
     """
-    # lazy: xarray loads on first use, not when this module is imported
-    import xarray as xr
-
     path = Path(path)
     if not path.is_file():
         raise ValidationError(f"file {str(path)!r} does not exist; give the path of a .nc file")

@@ -31,10 +31,17 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from scipy import stats
 
-from adjointdoc.errors import ShapeError, ValidationError
+from adjointdoc._kernels import montecarlo as km
+from adjointdoc._kernels.faces import open_faces
+from adjointdoc._kernels.montecarlo import detect_counts
+from adjointdoc.detection import probability
+from adjointdoc.detection.function import check_form
+from adjointdoc.errors import ShapeError, ValidationError, check_count
 from adjointdoc.grid import Grid
 from adjointdoc.solution_check import agent_tracks
+from adjointdoc.transport import cell_to_face
 
 __all__ = [
     "segment_segment_distance",
@@ -74,10 +81,8 @@ def segment_segment_distance(p0, p1, q0, q1) -> float:
     endpoint of one of them, so the result is the least of the four
     endpoint-to-segment distances.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels.montecarlo import segment_segment_distance as kern
-
-    return float(kern(*_pt("p0", p0), *_pt("p1", p1), *_pt("q0", q0), *_pt("q1", q1)))
+    return float(km.segment_segment_distance(*_pt("p0", p0), *_pt("p1", p1), *_pt("q0", q0),
+                                             *_pt("q1", q1)))
 
 
 def closest_approach(a0, a1, b0, b1) -> float:
@@ -101,10 +106,8 @@ def closest_approach(a0, a1, b0, b1) -> float:
     segment, so the minimum is the distance from the origin to that segment.
     It is never below :func:`segment_segment_distance` of the two paths.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels.montecarlo import closest_approach as kern
-
-    return float(kern(*_pt("a0", a0), *_pt("a1", a1), *_pt("b0", b0), *_pt("b1", b1)))
+    return float(km.closest_approach(*_pt("a0", a0), *_pt("a1", a1), *_pt("b0", b0),
+                                     *_pt("b1", b1)))
 
 
 def detect_tracks(
@@ -152,9 +155,6 @@ def detect_tracks(
     :func:`closest_approach` of the two simultaneous motions is ``<= r``. Parts
     of a window outside ``[times[0], times[-1]]`` see no sensors.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels.montecarlo import detect_counts
-
     ax = np.ascontiguousarray(agent_x, dtype=float)
     ay = np.ascontiguousarray(agent_y, dtype=float)
     t = np.ascontiguousarray(times, dtype=float)
@@ -263,9 +263,6 @@ def monte_carlo_probability(
     )  # fmt: skip
     out = {"p_hat": p, "stderr": se, "n_targets": int(n_targets), "counts": counts}
     if density is not None:
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc.detection import probability
-
         sea = {} if land is None else {"land": land}
         out["p_analytic"] = float(probability(np.asarray(density, dtype=float), model, grid,
                                               velocity=velocity, **sea))
@@ -291,8 +288,6 @@ def _unbiased_detection(k: np.ndarray, n: int, N: int, gamma: int, form: str) ->
     over the Poisson(N) sizes gives the Poisson form ``P(Pois(N c) >= gamma)``.
     Plugging ``c = k / n`` into F instead would be biased by F's curvature.
     """
-    from scipy import stats
-
     ks = np.arange(n + 1)
     if form == "binomial":
         table = stats.hypergeom.sf(gamma - 1, n, ks, N)
@@ -369,12 +364,6 @@ def flow_path_probability(
     the bilinear field between face centres need not vanish along the whole
     face, so an agent can clip the corner of a land cell.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc._kernels import montecarlo as km
-    from adjointdoc._kernels.faces import open_faces
-    from adjointdoc.detection.function import check_form
-    from adjointdoc.errors import check_count
-    from adjointdoc.transport import cell_to_face
 
     form = check_form(form or model.detection_form)
     n_agents = check_count("n_agents", n_agents, "independent agents of the flow-path "

@@ -29,6 +29,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from adjointdoc._kernels import effort as ke
+from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
 from adjointdoc.errors import ShapeError, ValidationError
 
 __all__ = [
@@ -265,9 +267,6 @@ class ControlEffort(Objective):
         return self.value_and_derivative(phi, u, problem)[1:]
 
     def value_and_derivative(self, phi, u, problem):
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc._kernels import effort as ke
-
         c = 0.5 * self.eps * problem.interval * problem.grid.cell_area
         sch, lim, _ = problem.discretization.codes()
         K = problem.n_intervals
@@ -294,9 +293,6 @@ class ControlEffort(Objective):
         states ``S_k`` upwind of the transport's face velocities ``o A(u_k + w)``;
         ``dJ/du_k = A^T (o 2 c S_k o a_k)`` and ``dJ/dphi_k = S_k'^T (c (o a_k)^2)``.
         """
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc._kernels import effort as ke
-        from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint
 
         ox, oy = factors
         sch, lim, _ = problem.discretization.codes()

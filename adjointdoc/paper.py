@@ -103,8 +103,9 @@ def fig1_dataset(n: int = 192, speed: float = 6.5, hours: float = 6.0):
     u[:, 0] = -speed * (Y - cy) / r
     u[:, 1] = speed * (X - cx) / r
     phi0 = g.gaussian((cx + 18.0, cy), np.diag([60.0, 120.0]))
-    return p.solve(phi0, u, method="prescribed rotation (paper Fig. 1)",
-                   tangential_speed_kmh=speed)
+    return solution_dataset(p, p.forward(phi0, u), u,
+                            method="prescribed rotation (paper Fig. 1)",
+                            tangential_speed_kmh=speed)
 
 
 # ------------------------------------------------------------------ pipeline

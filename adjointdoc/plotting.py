@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -89,9 +90,6 @@ def _land_handle():
 
 def unit_text(units: str) -> str:
     """A UDUNITS spelling for a label: ``"km h-1"`` -> ``"km h$^{-1}$"``, ``"1"`` stays."""
-    # lazy: only labels need it
-    import re
-
     return re.sub(r"([A-Za-z])(-?\d+)\b", r"\1$^{\2}$", str(units))
 
 

@@ -23,6 +23,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from adjointdoc.detection import TrackDetectionObjective
 from adjointdoc.objectives import Objective, WeightedSum
 
 __all__ = ["RunProgress", "probability_tracker", "format_seconds", "terminal_width"]
@@ -107,9 +108,6 @@ def probability_tracker(J) -> Callable[[np.ndarray], float] | None:
     nothing; at any other control it is computed from a forward solve.
     Returns None when ``J`` has no track-detection term.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TrackDetectionObjective
-
     obj = J.objective
     if isinstance(obj, TrackDetectionObjective):
         rec = J.objective = _Remember(obj)

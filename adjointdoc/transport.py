@@ -23,9 +23,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
+from adjointdoc._kernels import transport as kt
 from adjointdoc._kernels.faces import cell_to_face, cell_to_face_adjoint, open_faces
+from adjointdoc._kernels.linalg import field_sum
+from adjointdoc._kernels.transport import faces_from_cells
 from adjointdoc.choices import LIMITERS, SCHEMES, STEPPERS
 from adjointdoc.discretization import (
     MAX_SUBSTEPS,
@@ -35,7 +39,6 @@ from adjointdoc.discretization import (
 )
 from adjointdoc.errors import CFLError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
-from adjointdoc.io import solution_dataset
 
 #: the kernels' "no drift" array
 _NO_DRIFT = np.empty((0, 0, 0))
@@ -224,9 +227,6 @@ class TransportProblem:
     def parallel(self) -> bool:
         p = self.discretization.parallel
         if p is None:
-            # lazy: Numba loads on first use, not when this module is imported
-            import numba
-
             return self.grid.nx * self.grid.ny >= PARALLEL_MIN_CELLS and numba.get_num_threads() > 1
         return bool(p)
 
@@ -277,9 +277,6 @@ class TransportProblem:
         ``ax``/``ay`` may be given to be overwritten (reused across intervals).
         With land, multiplied by :attr:`face_factors` (zero on every closed face).
         """
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc._kernels.transport import faces_from_cells
-
         ny, nx = self.grid.shape
         ax = np.empty((ny, nx + 1)) if ax is None else ax
         ay = np.empty((ny + 1, nx)) if ay is None else ay
@@ -387,9 +384,6 @@ class TransportProblem:
         -------
         ndarray, shape (K + 1, ny, nx)
         """
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc._kernels import transport as kt
-        from adjointdoc._kernels.linalg import field_sum
 
         if u is None:
             u = self.zero_control()
@@ -441,21 +435,6 @@ class TransportProblem:
             raise ShapeError(f"{name} must be a C-contiguous float64 array of shape (m, s, ny, nx)"
                              f" = {want} with m <= K = {self.n_intervals}, got {store.shape}")
         return self.n_intervals - m
-
-    def solve(self, phi0: np.ndarray, u: np.ndarray | None = None, **attrs):
-        """Forward solve returned as an xarray Dataset (the schema of :mod:`adjointdoc.io`).
-
-        Returns
-        -------
-        xarray.Dataset
-            ``density`` on (time, y, x), ``velocity_x``/``velocity_y`` on
-            (interval, y, x), with units and the discretisation in attributes.
-        """
-
-        if u is None:
-            u = self.zero_control()
-        phi = self.forward(phi0, u)
-        return solution_dataset(self, phi, u, **attrs)
 
     def describe(self) -> dict:
         """Plain-data description for dataset attributes.

@@ -1,4 +1,4 @@
-"""Verification as public API: Taylor tests, dot-product tests, residuals, orders.
+"""Verification as public API: Taylor tests, dot-product tests, orders.
 
 Users check their own objectives with these, and ``adjointdoc verify`` runs the
 whole battery on built-in problems.
@@ -7,7 +7,6 @@ whole battery on built-in problems.
   exact derivative falls as ``h^2``; the rate is fitted above round-off.
 * :func:`dot_test` — ``<A x, y> = <x, A^T y>`` for every registered
   forward/adjoint pair (:data:`adjointdoc.pairs.PAIRS`).
-* :func:`optimality_residual` — the norm of the projected gradient.
 * :func:`fit_order` — least-squares convergence order.
 """
 
@@ -18,14 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adjointdoc.controls import project
 from adjointdoc.errors import ValidationError
+from adjointdoc.pairs import PAIRS
 
 __all__ = [
     "TaylorResult",
     "taylor_test",
     "dot_test",
-    "optimality_residual",
     "fit_order",
 ]
 
@@ -260,65 +258,15 @@ def dot_test(names: list[str] | None = None, seed: int = 0) -> dict[str, float]:
 
     The pairs are those of :data:`adjointdoc.pairs.PAIRS` (the built-in kernel
     pairs and any registered with :func:`adjointdoc.pairs.register_pair`).
+    The projected-gradient residual of an optimum is
+    :func:`adjointdoc.controls.optimality_residual`.
     """
-    # lazy: the pairs load the Numba kernels, which the optimisers importing this
-    # module (for optimality_residual) do not need
-    from adjointdoc.pairs import PAIRS
-
     rng = np.random.default_rng(seed)
     out = {}
     for name in names or sorted(PAIRS):
         lhs, rhs = PAIRS[name](rng)
         out[name] = abs(lhs - rhs) / max(abs(lhs), 1e-300)
     return out
-
-
-def __getattr__(name: str):
-    # ``verification.PAIRS`` and ``register_pair`` are the registry of adjointdoc.pairs,
-    # loaded on first use for the reason given in dot_test
-    if name in ("PAIRS", "register_pair"):
-        from adjointdoc import pairs
-
-        return getattr(pairs, name)
-    raise AttributeError(f"module 'adjointdoc.verification' has no attribute {name!r}")
-
-
-# ------------------------------------------------------------------ residual
-
-
-def optimality_residual(gradient: np.ndarray, u: np.ndarray, u_max: float | None,
-                        kind: str = "disk", weight: float = 1.0) -> float:
-    """Norm of the projected gradient ``|P(u - g) - u|``.
-
-    Parameters
-    ----------
-    gradient : ndarray, shape (K, 2, ny, nx)
-        The L2 gradient of J (the derivative divided by ``cell_area * Dt``).
-    u : ndarray, shape (K, 2, ny, nx)
-    u_max : float or None
-        Speed bound; ``None`` means unconstrained (the residual is ``|g|``).
-    kind : {"disk", "box"}
-    weight : float
-        ``cell_area * Dt``, so that the result is the L2(A x [0, T]) norm.
-
-    Returns
-    -------
-    float
-        Zero exactly at a first-order stationary point of the constrained problem.
-    """
-    if u_max is None:
-        return float(np.sqrt(weight * np.sum(gradient * gradient)))
-    if kind == "disk":
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc._kernels.linalg import disk_residual_squared
-
-        u = np.ascontiguousarray(u, dtype=np.float64)
-        g = np.ascontiguousarray(gradient, dtype=np.float64)
-        cells = (u.shape[0], 2, -1)
-        return float(np.sqrt(weight * disk_residual_squared(u.reshape(cells), g.reshape(cells),
-                                                             float(u_max))))
-    r = project(u - gradient, u_max, kind) - u
-    return float(np.sqrt(weight * np.sum(r * r)))
 
 
 # ---------------------------------------------------------------------- orders

@@ -99,3 +99,11 @@ def assert_cf_file(path) -> dict:
                 f = var.filters()
                 assert f["zlib"] and f["complevel"] == 4, f"{name!r} is not compressed"
     return g
+
+
+def zero_control_solution(problem, phi0):
+    """The solution Dataset of ``problem`` from ``phi0`` with the control zero."""
+    from adjointdoc.io import solution_dataset
+
+    u = problem.zero_control()
+    return solution_dataset(problem, problem.forward(phi0, u), u)

@@ -13,9 +13,11 @@ from adjointdoc._kernels import effort as ke
 from adjointdoc._kernels import transport as kt
 from adjointdoc.adjoint import ReducedFunctional, backward_sweep
 from adjointdoc.battery import contraction_problem, lq_problem, smooth_control, taylor_point
+from adjointdoc.controls import optimality_residual
 from adjointdoc.costate import continuous_costate, continuous_gradient
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.io import optimum_dataset
 from adjointdoc.objectives import (
     ControlEffort,
     TerminalPotential,
@@ -23,8 +25,9 @@ from adjointdoc.objectives import (
     TrackingTerm,
 )
 from adjointdoc.optimize import fbsm, lbfgsb, minimize, projected_gradient, projected_lbfgs
+from adjointdoc.pairs import PAIRS
 from adjointdoc.transport import Discretization, TransportProblem
-from adjointdoc.verification import PAIRS, dot_test, fit_order, optimality_residual, taylor_test
+from adjointdoc.verification import dot_test, fit_order, taylor_test
 
 # ------------------------------------------------------------------ dot tests
 
@@ -453,7 +456,7 @@ def test_solvers_decrease_and_report_honestly(solver):
     if res.status == "converged":
         assert res.residual <= 1e-12 * res.history["residual"][0]
     assert len(res.history["residual"]) == len(hist) == len(res.history["step"])
-    ds = res.to_dataset(J)
+    ds = optimum_dataset(res, J)
     assert ds.objective.dims == ("iteration",) and "costate" in ds
     assert ds.attrs["status"] == res.status
 
@@ -483,8 +486,8 @@ def test_fbsm_needs_effort_and_unknown_method():
         fbsm(J, np.zeros(J.shape))
     with pytest.raises(ValidationError, match=r"unknown optimiser 'newton'"):
         minimize(J, np.zeros(J.shape), method="newton")
-    with pytest.raises(ValidationError, match=r"unknown optimiser 'L-BFGS'.*did you mean"):
-        minimize(J, np.zeros(J.shape), method="L-BFGS")
+    with pytest.raises(ValidationError, match=r"unknown optimiser 'fbms'.*did you mean 'fbsm'"):
+        minimize(J, np.zeros(J.shape), method="fbms")
 
 
 @pytest.mark.parametrize("solver", [projected_lbfgs, projected_gradient, fbsm, lbfgsb])
@@ -513,15 +516,13 @@ def test_relative_change_of_j_stops_and_says_so():
     assert len(res.history["seconds"]) == len(h) and np.all(np.diff(res.history["seconds"]) >= 0)
 
 
-def test_scipy_spellings_reach_the_same_optimiser():
+@pytest.mark.parametrize("spelling, name", [("L-BFGS-B", "lbfgsb"), ("FBSM", "fbsm"),
+                                            ("Projected-LBFGS", "projected_lbfgs")])
+def test_other_spellings_of_an_optimiser_name_it(spelling, name):
     J = _small_lq(8)
-    a = minimize(J, np.zeros(J.shape), method="plbfgs", maxiter=5, rtol=0.0)
-    b = minimize(J, np.zeros(J.shape), method="projected_lbfgs", maxiter=5, rtol=0.0)
-    assert a.method == b.method == "projected_lbfgs"
-    np.testing.assert_array_equal(a.u, b.u)
-    with pytest.warns(UserWarning, match="not admissible for the speed disk"):
-        c = minimize(J, np.zeros(J.shape), method="L-BFGS-B", maxiter=2)
-    assert c.method == "lbfgsb"
+    with pytest.raises(ValidationError, match=rf"unknown optimiser '{spelling}'.*did you mean "
+                                              rf"'{name}'\?"):
+        minimize(J, np.zeros(J.shape), method=spelling)
 
 
 def test_optimiser_kernels_match_numpy(rng):

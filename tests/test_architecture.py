@@ -1,8 +1,9 @@
-"""The shape of the package: an acyclic import graph and a kernel package that is a leaf.
+"""The shape of the package: an acyclic import graph, a kernel package that is a leaf,
+and no module that takes another module's private (underscore) names.
 
-The graph is read from the source with :mod:`ast`, function-local imports
-included (a lazy import still makes one module depend on another); imports
-under ``if TYPE_CHECKING:`` are annotations only and do not count.
+The graph is read from the source with :mod:`ast`, function-local imports and
+imports under ``if TYPE_CHECKING:`` included (a lazy import or an annotation
+still makes one module depend on another).
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ def _imports(path: Path, name: str, modules: set[str]) -> set[str]:
 
     def visit(node: ast.AST) -> None:
         for child in ast.iter_child_nodes(node):
-            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
-                continue
             if isinstance(child, ast.Import):
                 targets = [a.name for a in child.names]
             elif isinstance(child, ast.ImportFrom):
@@ -99,14 +98,69 @@ def test_the_cycle_finder_finds_a_cycle():
 
 def test_the_graph_sees_lazy_imports():
     graph = import_graph()
-    # verification loads the pair registry inside dot_test only
-    assert "adjointdoc.pairs" in graph["adjointdoc.verification"]
+    # the command line loads the paper pipeline inside its command only
+    assert "adjointdoc.paper" in graph["adjointdoc.cli.commands"]
     assert "adjointdoc._kernels.transport" in graph["adjointdoc.pairs"]
 
 
 def test_the_import_graph_is_acyclic():
     cycle = _cycle(import_graph())
     assert not cycle, " -> ".join(cycle)
+
+
+def test_the_graph_sees_annotation_imports(tmp_path):
+    mod = tmp_path / "m.py"
+    mod.write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                   "    from adjointdoc.grid import Grid\n")
+    assert _imports(mod, "adjointdoc.m", {"adjointdoc.grid", "adjointdoc.m"}) == {
+        "adjointdoc.grid"}
+
+
+def private_imports() -> list[str]:
+    """``module: target.name`` for every underscore name a module imports from another.
+
+    The kernel modules inside ``adjointdoc._kernels`` may share names among
+    themselves; every other module imports only public names.
+    """
+    paths = {_module_name(p): p for p in PACKAGE.rglob("*.py")}
+    found = []
+    for name, path in sorted(paths.items()):
+        parts = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            base = node.module or ""
+            if node.level:
+                up = parts[: len(parts) - node.level + 1]
+                base = ".".join([*up, base] if base else up)
+            if not base.startswith("adjointdoc"):
+                continue
+            kernels = name.startswith("adjointdoc._kernels") and base.startswith(
+                "adjointdoc._kernels")
+            for alias in node.names:
+                private = alias.name.startswith("_") and not alias.name.startswith("__")
+                if private and not kernels:
+                    found.append(f"{name}: {base}.{alias.name}")
+    return found
+
+
+def test_no_module_imports_another_modules_private_names():
+    hits = private_imports()
+    assert not hits, "\n".join(hits)
+
+
+#: words of a lab notebook (machines, loads, what was tried) that belong in docs/devnotes/
+_NOTEBOOK = re.compile(r"EPYC|Xeon|at load|(was|were|and) not kept|was tried|shared machine|"
+                       r"this machine", re.I)
+
+
+def test_the_notebook_words_stay_in_the_devnotes():
+    root = PACKAGE.parent
+    files = [*PACKAGE.rglob("*.py"), root / "README.md", *(root / "docs").glob("*.md")]
+    hits = [f"{p.relative_to(root)}:{i}" for p in files
+            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+            if _NOTEBOOK.search(line)]
+    assert not hits, hits
 
 
 def test_the_kernel_package_is_a_leaf():
@@ -191,3 +245,18 @@ def test_no_text_refers_to_files_outside_the_repository():
             for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
             if _OUTSIDE.search(line)]
     assert not hits, "\n".join(hits)
+
+
+def test_help_loads_neither_numpy_nor_numba():
+    """``adjointdoc --help`` builds the whole parser from NumPy-free modules."""
+    import os
+    import sys
+
+    code = ("import sys\nfrom adjointdoc.cli import main\ntry:\n    main(['--help'])\n"
+            "except SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('numpy', 'numba', 'scipy', 'xarray') if m in sys.modules))")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, check=True).stdout
+    assert "usage: adjointdoc" in out
+    assert out.strip().splitlines()[-1] == "[]", out.strip().splitlines()[-1]

@@ -20,6 +20,7 @@ from adjointdoc.detection import (
     subcell_points,
     transforms,
 )
+from adjointdoc.detection.kernels import piece_kernels
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.scenario import Scenario
@@ -105,7 +106,7 @@ def test_static_uniform_coverage_is_the_stadium_area():
 def test_pieces_add_up_to_the_stadium(small):
     sc, model, grid = small
     for j in range(model.heading.size):
-        K, _ = model.kernels(grid, j, 1)
+        K, _ = piece_kernels(model, grid, j, 1)
         # disjoint pieces: each cell fraction is a probability, and the total is one stadium
         assert K.shape[0] == sc.window_intervals
         assert np.all(K >= 0) and np.all(K.sum(axis=0) <= 1 + 1e-12)

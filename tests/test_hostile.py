@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import zero_control_solution
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -34,6 +35,7 @@ from adjointdoc.errors import (
     ValidationError,
 )
 from adjointdoc.grid import Grid
+from adjointdoc.io import optimum_dataset
 from adjointdoc.locking import LOCK_NAME, OutputLock
 from adjointdoc.resources import Limits
 from adjointdoc.scenario import BOUNDS, INT64_MAX, Scenario
@@ -336,7 +338,7 @@ def test_memory_estimate_bounds_what_numpy_allocates():
         J = doc_functional(sc)
         # enough iterations to fill the L-BFGS memory and the Anderson history
         res = minimize(J, J.problem.zero_control(), method=method, maxiter=12, rtol=0.0)
-        res.to_dataset(J)
+        optimum_dataset(res, J)
 
     # load the compiled kernels first: their code is the libraries' memory, not the run's
     for method in ("projected_lbfgs", "fbsm", "lbfgsb"):
@@ -483,7 +485,7 @@ def test_outputs_honour_the_umask(tmp_path, umask, mode):
 
     old = os.umask(umask)
     try:
-        paths = [write_netcdf(TransportProblem(G, 0.1, 2, 1.0).solve(G.uniform()),
+        paths = [write_netcdf(zero_control_solution(TransportProblem(G, 0.1, 2, 1.0), G.uniform()),
                               tmp_path / "sol.nc"),
                  atomic_write_text(tmp_path / "summary.json", "{}"),
                  save_checkpoint(tmp_path / "c.npz",

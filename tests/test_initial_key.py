@@ -201,16 +201,16 @@ def test_run_from_the_static_optimum(tmp_path, capsys, model):
 
 
 def test_run_joint(tmp_path, capsys, monkeypatch):
-    import adjointdoc.joint
+    import adjointdoc.methods.builtin as builtin
 
     solved = []
-    solve = adjointdoc.joint.solve_joint_optimum
+    solve = builtin.solve_joint_optimum
 
     def spy(*args, **kwargs):
         solved.append(solve(*args, **kwargs))
         return solved[-1]
 
-    monkeypatch.setattr(adjointdoc.joint, "solve_joint_optimum", spy)
+    monkeypatch.setattr(builtin, "solve_joint_optimum", spy)
     out = tmp_path / "out"
     code, err = _main(capsys, ["run", *TINY, "initial=joint", "--out", out])
     assert code == 0, err
@@ -485,8 +485,8 @@ def test_joint_takes_no_other_optimiser(tmp_path, capsys):
 
 
 def test_joint_refuses_options_of_the_doc(model):
-    with pytest.raises(ConfigError, match=r"takes none of the options \['carry_pairs'\]"):
-        _doc(tiny(initial="joint"), model, carry_pairs=False)
+    with pytest.raises(ConfigError, match=r"takes none of the options \[.m.\]"):
+        _doc(tiny(initial="joint"), model, m=5)
 
 
 # ------------------------------------------------------------ file paths

@@ -21,14 +21,22 @@ from adjointdoc._kernels import reference as R
 from adjointdoc._kernels import transport as kt
 from adjointdoc._kernels.faces import cell_to_face, open_faces
 from adjointdoc.adjoint import ReducedFunctional, backward_sweep
-from adjointdoc.controls import costate_gradient, project, prolong, restrict, speed, zero_on_land
+from adjointdoc.controls import (
+    costate_gradient,
+    optimality_residual,
+    project,
+    prolong,
+    restrict,
+    speed,
+    zero_on_land,
+)
 from adjointdoc.costate import continuous_costate, continuous_gradient
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort, TerminalPotential, TrackingTerm
 from adjointdoc.optimize import fbsm, lbfgsb, projected_gradient, projected_lbfgs
 from adjointdoc.transport import Discretization, TransportProblem
-from adjointdoc.verification import optimality_residual, taylor_test
+from adjointdoc.verification import taylor_test
 
 GRID = Grid(16, 14, 80.0, 70.0)
 THREADS = [False, True]

@@ -22,7 +22,7 @@ from adjointdoc.mixture import (
     solve_mixture,
     transport_residual,
 )
-from adjointdoc.mixture.nlp import _KnotProblem
+from adjointdoc.mixture.nlp import KnotProblem
 from adjointdoc.scenario import Scenario, gaussian_mixture, random_mixture_density
 from adjointdoc.transport import Discretization, TransportProblem, cell_to_face
 from adjointdoc.verification import taylor_test
@@ -88,7 +88,7 @@ def test_taylor_rate_of_P_t_in_the_knot_variables(small):
     sc, grid, model = small
     B, _ = knot_matrix(sc.n_intervals, 6)
     mu0, w0 = initial_mixture(sc, grid)
-    prob = _KnotProblem(grid, model, B, sc.component_sigma_km, mu0, w0)
+    prob = KnotProblem(grid, model, B, sc.component_sigma_km, mu0, w0)
     rng = np.random.default_rng(3)
     # Move away from the constant start so that every term of the chain is active.
     x = prob.x0() + 0.3 * rng.uniform(-1, 1, prob.x0().size)
@@ -345,7 +345,7 @@ def test_taylor_rate_of_P_t_in_the_frozen_weight_knots(small):
     sc, grid, model = small
     B, _ = knot_matrix(sc.n_intervals, 6)
     mu0, w0 = initial_mixture(sc, grid)
-    prob = _KnotProblem(grid, model, B, sc.component_sigma_km, mu0, w0, free_weights=False)
+    prob = KnotProblem(grid, model, B, sc.component_sigma_km, mu0, w0, free_weights=False)
     assert prob.x0().size == prob.n_mu
     rng = np.random.default_rng(5)
     x = prob.x0() + 0.3 * rng.uniform(-1, 1, prob.n_mu)

@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from adjointdoc import pairs
 from adjointdoc._kernels import transport as kt
 from adjointdoc.grid import Grid
-from adjointdoc.io import read_netcdf, write_netcdf
+from adjointdoc.io import read_netcdf, solution_dataset, write_netcdf
 from adjointdoc.montecarlo import detect_tracks
 from adjointdoc.transport import Discretization, TransportProblem
 
@@ -203,7 +203,7 @@ def test_detection_is_invariant_under_relabelling(T, N, n, gamma, r, seed):
 def test_netcdf_round_trip_is_identical(case, with_attrs):
     p, phi0, u = case
     attrs = {"scenario": {"nx": p.grid.nx, "name": "ü/∂ unicode"}, "seed": 7} if with_attrs else {}
-    ds = p.solve(phi0, u, **attrs)
+    ds = solution_dataset(p, p.forward(phi0, u), u, **attrs)
     with tempfile.TemporaryDirectory() as d:
         path = write_netcdf(ds, Path(d) / "sol.nc")
         back = read_netcdf(path)

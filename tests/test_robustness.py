@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_clean_error, cli
+from conftest import assert_clean_error, cli, zero_control_solution
 
 from adjointdoc.agents import ConvexPolygon, Disc, simulate_agents
 from adjointdoc.battery import lq_problem
@@ -106,7 +106,7 @@ def _resume_wrong_shape(tmp_path):
 
 
 def _existing_output(tmp_path):
-    ds = P.solve(G.uniform())
+    ds = zero_control_solution(P, G.uniform())
     path = tmp_path / "sol.nc"
     write_netcdf(ds, path)
     write_netcdf(ds, path, overwrite=False)
@@ -648,7 +648,7 @@ def test_interrupt_and_resume_through_the_cli(tmp_path, method, sig):
 
 
 def test_interrupted_write_leaves_no_partial_file(tmp_path, monkeypatch):
-    ds = P.solve(G.uniform())
+    ds = zero_control_solution(P, G.uniform())
     target = tmp_path / "sol.nc"
     import xarray as xr
 

@@ -18,10 +18,10 @@ Every forward kernel is followed by its adjoint ("Transpose of ..."). The adjoin
 overwrites ``phi_bar`` and *accumulates* into ``ax_bar``/``ay_bar``, because the
 face velocities are shared by all substeps of one control interval.
 
-Performance notes (measured; see docs/performance.md): each face flux is computed
-once into a row buffer, one loop per direction, which lets LLVM vectorise (one
-loop doing all the work of a cell does not vectorise and was about 5x slower);
-rows are split into chunks for ``prange`` so that each thread allocates its
+Performance rules (their measurements are in docs/devnotes/performance.md): each
+face flux is computed once into a row buffer, one loop per direction, which lets
+LLVM vectorise (one loop doing all the work of a cell does not vectorise); rows
+are split into chunks for ``prange`` so that each thread allocates its
 buffers once. Kernels are module-level functions (one per flag set) so the
 on-disk cache works: the cache ignores a change of flags, and kernels made by a
 factory share one cache entry and evict each other.

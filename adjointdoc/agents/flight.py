@@ -23,8 +23,14 @@ import xarray as xr
 from adjointdoc.agents.controller import MODES, ControllerParams
 from adjointdoc.agents.obstacles import Obstacle
 from adjointdoc.agents.simulation import SENSOR_STEP_HOURS, simulate_agents
+from adjointdoc.detection import TargetModel, check_target_model, probability
+from adjointdoc.discretization import Discretization
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.grid import Grid
+from adjointdoc.io import json_attr, validate_solution
+from adjointdoc.montecarlo import monte_carlo_probability
+from adjointdoc.scenario import Scenario
+from adjointdoc.solution_check import stored_land
 from adjointdoc.vehicle import VehicleParams
 
 __all__ = ["fly_plan", "fly_solution", "RECORD_EVERY", "MC_TARGETS", "MC_SEED_OFFSET",
@@ -161,8 +167,6 @@ def fly_plan(
     mc_seed = seed + MC_SEED_OFFSET if mc_seed is None else mc_seed
     controller = (ControllerParams(mode=mode) if controller is None
                   else dataclasses.replace(controller, mode=mode))
-    # the montecarlo module loads Numba's Monte Carlo kernels: only when agents fly
-    from adjointdoc.montecarlo import monte_carlo_probability
 
     flown = {}
     for deploy in ("sample", "stratified") if stratified else ("sample",):
@@ -261,12 +265,6 @@ def fly_solution(
     ``P_t`` attribute when ``n_agents`` is the file's N; for another N it is
     computed from the stored density, velocity, target model and land.
     """
-    # lazy: the detection modules load Numba's FFT kernels
-    from adjointdoc.detection import TargetModel, check_target_model, probability
-    from adjointdoc.discretization import Discretization
-    from adjointdoc.io import json_attr, validate_solution
-    from adjointdoc.scenario import Scenario
-    from adjointdoc.solution_check import stored_land
 
     where = str(source)
     if mode not in MODES:

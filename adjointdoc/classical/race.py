@@ -9,10 +9,14 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import xarray as xr
 
 from adjointdoc._version import __version__
-from adjointdoc.classical.solve import _Clock, initial_positions, solve_classical
+from adjointdoc.agents import simulate_agents
+from adjointdoc.classical.solve import Clock, initial_positions, solve_classical
 from adjointdoc.controls import project, prolong
+from adjointdoc.detection import TargetModel, probability
+from adjointdoc.doc import solve_adjoint_doc
 from adjointdoc.errors import ConfigError
 from adjointdoc.grid import Grid
 from adjointdoc.io import json_attr
@@ -145,10 +149,6 @@ def race(
     iterations late. Each solve runs serially; set ``NUMBA_NUM_THREADS=1``
     before importing adjointdoc for one thread on both sides.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.agents import simulate_agents
-    from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import solve_adjoint_doc
 
     base = Scenario.quick() if scenario is None else scenario
     opts = {"maxiter": 3000, "coarsen": 6, **(classical or {})}
@@ -184,7 +184,7 @@ def race(
         # DOC: the public solver, timed here; iterates copied with the clock paused
         wanted = set(schedule(doc_maxiter, 1.4))
         kept: list[tuple] = []
-        clock = _Clock()
+        clock = Clock()
 
         def keep(it, u, J, resid, kept=kept, wanted=wanted, clock=clock):
             if it in wanted:
@@ -230,9 +230,6 @@ def race(
 
 def _warm_up(sc: Scenario) -> None:
     """Compile and load both methods once, so that no timed run pays for it."""
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.agents import simulate_agents
-    from adjointdoc.doc import solve_adjoint_doc
 
     small = sc.replace(n_agents=max(sc.gamma, 3))
     solve_classical(small, n_tracks=5, coarsen=sc.n_intervals, maxiter=2, n_eval_tracks=10)
@@ -246,9 +243,6 @@ _RACE_VARS = ("iteration", "seconds", "cpu_seconds", "P_t", "P_t_stderr", "objec
 
 
 def _race_dataset(Ns, runs, agent_seconds, fraction, attrs):
-    # lazy: xarray loads on first use, not when this module is imported
-    import xarray as xr
-
     solvers = ("classical", "doc")
     C = max(len(v["rows"]) for v in runs.values())
     cube = np.full((len(_RACE_VARS), len(Ns), 2, C), np.nan)

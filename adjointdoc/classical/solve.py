@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from adjointdoc.choices import DETECTION_FORMS, check_choice
+from adjointdoc.detection import TargetModel
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.montecarlo import detect_tracks
 from adjointdoc.scenario import Scenario, random_mixture_density
@@ -92,7 +93,7 @@ class ClassicalResult:
     history: list = field(default_factory=list)
 
 
-class _Clock:
+class Clock:
     """Wall and CPU seconds since creation, minus the time spent while paused.
 
     A race records iterates from inside the solvers' callbacks; pausing the
@@ -227,11 +228,8 @@ def solve_classical(
         If CasADi is missing (``pip install adjointdoc[classical]``) or an
         option is out of range.
     """
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel
-
     ca = _casadi()
-    clock = _Clock()  # building the graph counts
+    clock = Clock()  # building the graph counts
     N, r, gamma = scenario.n_agents, scenario.sensor_range_km, scenario.gamma
     K = scenario.n_intervals
     form = scenario.detection_form if form is None else form

@@ -12,7 +12,8 @@ from adjointdoc.errors import OutputError, ValidationError
 from adjointdoc.locking import OutputLock
 
 
-def _refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None:
+def refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None:
+    """Refuse to write into out if it already holds marker, unless overwrite."""
     if (out / marker).exists() and not overwrite:
         raise OutputError(
             f"{path!r} already holds {marker}; pass --overwrite to replace it or choose "
@@ -20,7 +21,7 @@ def _refuse_existing(out: Path, path: str, marker: str, overwrite: bool) -> None
         )
 
 
-def _lock(out: Path, command: str):
+def output_lock(out: Path, command: str):
     """The output-folder lock, with a stale-lock warning printed as one line."""
 
     def warn(msg: str) -> None:
@@ -29,14 +30,15 @@ def _lock(out: Path, command: str):
     return OutputLock(out, command, warn=warn)
 
 
-def _exists(path: str | Path) -> bool:
+def path_exists(path: str | Path) -> bool:
+    """Whether path exists; False also for a path the file system cannot look up."""
     try:
         return Path(path).exists()
     except (OSError, ValueError):  # a name too long for the file system, a NUL byte
         return False
 
 
-def _checked_path(option: str, path: str | Path) -> str:
+def checked_path(option: str, path: str | Path) -> str:
     """``path`` if the file system can look it up (it need not exist); else a clear error."""
 
     try:
@@ -73,7 +75,7 @@ def check_paths(args) -> None:
         if not str(value).strip():
             # an empty name would silently mean the working directory (Path('') is '.')
             raise ValidationError(f"{option} {str(value)!r} is empty; {instead}")
-        _checked_path(option, value)
+        checked_path(option, value)
     if getattr(args, "command", None) == "plot":
         # the figure's path first: a bad -o fails before the input file is looked at
         plot_target(args.output, args.file)
@@ -111,7 +113,8 @@ def plot_target(output: str | None, source: str) -> Path:
     return out
 
 
-def _limits(args):
+def resource_limits(args):
+    """The memory and work limits of the command-line options (defaults if unset)."""
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.resources import Limits
 
@@ -119,12 +122,14 @@ def _limits(args):
 
 
 def at_least(option: str, value: int, low: int, what: str) -> None:
+    """Refuse option below low, naming what it counts."""
     if value < low:
         raise ValidationError(f"{option} {value} must be >= {low} ({what}); use e.g. "
                               f"{option} {max(low, 5)}")
 
 
 def at_most(option: str, value: int, high: int, what: str) -> None:
+    """Refuse option above high, naming what it counts."""
     if value > high:
         raise ValidationError(f"{option} {value} must be <= {high} ({what}); use e.g. "
                               f"{option} {high}")

@@ -8,17 +8,16 @@ import json
 import os
 from pathlib import Path
 
-from adjointdoc.animation import animation_frames, write_animation
 from adjointdoc.atomic import atomic_write_text
 from adjointdoc.cli.checks import (
-    _checked_path,
-    _exists,
-    _limits,
-    _lock,
-    _refuse_existing,
     at_least,
     at_most,
+    checked_path,
+    output_lock,
+    path_exists,
     plot_target,
+    refuse_existing,
+    resource_limits,
 )
 from adjointdoc.cli.codes import EXIT_FAIL, EXIT_OK
 from adjointdoc.errors import ConfigError, OutputError, ValidationError
@@ -28,11 +27,12 @@ from adjointdoc.locking import check_owner, prepare_folder
 
 
 def cmd_paper(args) -> int:
+    """``adjointdoc paper``: Table I, the heading map and the figures."""
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.paper import run_paper
 
     out = prepare_folder(args.out)
-    with _lock(out, "paper"):
+    with output_lock(out, "paper"):
         # paper replaces its own earlier outputs, never another command's
         check_owner(out, "paper", args.overwrite)
         s = run_paper(out, quick=args.quick, overwrite=True)
@@ -43,6 +43,7 @@ def cmd_paper(args) -> int:
 
 
 def cmd_verify(args) -> int:
+    """``adjointdoc verify``: the verification battery."""
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.battery import run_battery
 
@@ -75,7 +76,7 @@ def scenario_keys() -> list[dict]:
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc import choices
     from adjointdoc.scenario import BOUNDS, INT64_MAX, Scenario, initial_allowed
-    from adjointdoc.scenario.sea import SEA_KEYS, sea_allowed
+    from adjointdoc.scenario.model import SEA_KEYS, sea_allowed
 
     rows = []
     quick = Scenario.quick().to_dict()
@@ -118,12 +119,12 @@ def _load_scenario(path: str, overrides: list[str]):
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.scenario import Scenario
 
-    if path and "=" in path and not _exists(path):
+    if path and "=" in path and not path_exists(path):
         # argparse binds the first positional to the scenario file, so
         # ``run n_agents=40`` means an override, not a file called "n_agents=40"
         overrides = [path, *overrides]
         path = ""
-    if path and not _exists(_checked_path("scenario file", path)):
+    if path and not path_exists(checked_path("scenario file", path)):
         raise ConfigError(
             f"scenario file {path!r} does not exist; give the path of a TOML file, or omit it "
             f"to use the paper's Section VI scenario"
@@ -158,7 +159,7 @@ def _check_run(args, sc) -> None:
     def again(d, opts):
         return resources.estimate_run(d, args.method, (opts or {}).get("maxiter", args.maxiter))
 
-    resources.check(est, _limits(args), scenario=sc, estimate_of=again,
+    resources.check(est, resource_limits(args), scenario=sc, estimate_of=again,
                     options={"maxiter": (args.maxiter, 200)})
     # after the resource check: a file on the scenario grid is as large as the grid
     check_initial(sc)
@@ -218,6 +219,7 @@ def _run_title(args, sc) -> str:
 
 
 def cmd_run(args) -> int:
+    """``adjointdoc run``: solve one scenario and write its solution."""
     sc = _load_scenario(args.scenario, args.overrides)
     _check_run(args, sc)
     ckpt = Path(args.out) / CHECKPOINT
@@ -227,10 +229,10 @@ def cmd_run(args) -> int:
             f"{args.out!r} to continue, so run without --resume"
         )
     out = prepare_folder(args.out)
-    with _lock(out, "run"):
+    with output_lock(out, "run"):
         # checked under the lock: another run may have finished meanwhile
         check_owner(out, "run", args.overwrite)
-        _refuse_existing(out, args.out, "solution.nc", args.overwrite)
+        refuse_existing(out, args.out, "solution.nc", args.overwrite)
         if ckpt.is_file() and not (args.resume or args.overwrite):
             raise OutputError(
                 f"{args.out!r} holds {CHECKPOINT} from an interrupted run; pass --resume to "
@@ -242,7 +244,7 @@ def cmd_run(args) -> int:
 def _solve(args, sc, out: Path, ckpt: Path) -> int:
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.detection import TargetModel
-    from adjointdoc.io import jsonable, solution_dataset, write_netcdf
+    from adjointdoc.io import jsonable, optimum_dataset, solution_dataset, write_netcdf
     from adjointdoc.methods import Budget, Case, get_method
     from adjointdoc.optimize import Checkpointing
     from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
@@ -280,7 +282,7 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
             method=JOINT_METHOD, status=res.status, objective_value=res.J,
             optimality_residual=res.residual, objective=J.objective.describe(), **attrs)
     else:
-        ds = res.to_dataset(J, **attrs)
+        ds = optimum_dataset(res, J, **attrs)
     ds = ds.assign(model.to_dataset_vars())
     ds.attrs.update(model.to_attrs())
     write_netcdf(ds, out / "solution.nc")
@@ -299,6 +301,7 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    """``adjointdoc evaluate``: score a stored density."""
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc import resources
     from adjointdoc.detection import evaluate_dataset
@@ -307,7 +310,7 @@ def cmd_evaluate(args) -> int:
 
     ds = read_netcdf(args.file, require=("density", "heading_pdf"))
     sizes = validate_solution(ds, args.file)
-    resources.check(resources.estimate_evaluation(sizes), _limits(args))
+    resources.check(resources.estimate_evaluation(sizes), resource_limits(args))
     result = evaluate_dataset(ds, form=args.form, sizes=sizes, coverage_model=args.coverage,
                               source=args.file)
     if args.json:
@@ -327,7 +330,7 @@ def fly_target(output: str, source: str, overwrite: bool) -> Path:
     if out.is_dir():
         raise OutputError(f"-o {output!r} is a folder; give a file name such as "
                           f"{str(out / 'agents.nc')!r}")
-    if _exists(source) and out.exists() and out.resolve() == Path(source).resolve():
+    if path_exists(source) and out.exists() and out.resolve() == Path(source).resolve():
         raise ValidationError(f"-o {output!r} is the solution file fly reads; give another "
                               f"name, e.g. -o {str(out.with_name(out.stem + '_agents.nc'))!r}")
     if out.exists() and not overwrite:
@@ -343,6 +346,7 @@ def fly_target(output: str, source: str, overwrite: bool) -> Path:
 
 
 def cmd_fly(args) -> int:
+    """``adjointdoc fly``: agents fly a stored plan."""
     # lazy: Numba loads on first use, not when this module is imported
     from adjointdoc.agents.flight import MAX_AGENTS, MAX_TARGETS, fly_solution
     from adjointdoc.io import read_netcdf, write_netcdf
@@ -366,6 +370,7 @@ def cmd_fly(args) -> int:
 
 
 def cmd_plot(args) -> int:
+    """``adjointdoc plot``: the figure of a stored solution."""
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.io import agent_tracks, check_density_layout, is_agents_dataset, read_netcdf
     from adjointdoc.plotting import is_study_dataset, plot_dataset
@@ -390,7 +395,9 @@ def cmd_plot(args) -> int:
 
 
 def cmd_animate(args) -> int:
+    """``adjointdoc animate``: an animation of a stored solution."""
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
+    from adjointdoc.animation import animation_frames, write_animation
     from adjointdoc.io import agent_tracks, check_agents_over, check_density_layout, read_netcdf
 
     ds = read_netcdf(args.file, require=("density",))
@@ -406,12 +413,13 @@ def cmd_animate(args) -> int:
 
 
 def cmd_study(args) -> int:
+    """``adjointdoc study``: a parameter study."""
     # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
     from adjointdoc.io import read_netcdf
     from adjointdoc.studies import run_study_file, summary_table
 
     out = run_study_file(args.study, scheduler=args.scheduler, workers=args.workers,
-                         out=args.out, overrides=args.overrides, limits=_limits(args),
+                         out=args.out, overrides=args.overrides, limits=resource_limits(args),
                          plan=lambda line: print(line, flush=True), overwrite=args.overwrite)
     print(summary_table(read_netcdf(out)))
     print(f"wrote {out}")

@@ -233,6 +233,7 @@ def _check_inputs(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line: parse, check the environment, run the command, map errors to exit codes."""
     with _guarded_output():
         return _main(argv)
 

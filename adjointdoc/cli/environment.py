@@ -11,7 +11,7 @@ loads:
 * a thread count (:data:`THREAD_VARIABLES`) must be a whole number from 1 to
   :func:`max_threads`, else one line naming the variable and exit 2;
 * ``NUMBA_THREADING_LAYER`` must be one of Numba's layers (:data:`NUMBA_LAYERS`)
-  and, for the commands that compute, one that loads here;
+  and, for the commands that compute, one that Numba can load;
 * any other ``NUMBA_*`` value Numba cannot parse, a ``TMPDIR`` that is not a
   writable folder and, for the commands that draw, an ``MPLBACKEND`` Matplotlib
   does not know and an ``MPLCONFIGDIR``, ``XDG_*`` or ``HOME`` in which
@@ -185,7 +185,11 @@ def check_numba_settings(warn: Callable[[str], None]) -> None:
 
     Numba ignores such a value (it uses its default) and warns with the whole
     traceback of its parser; the line names the variable and the exception.
+    Without any ``NUMBA_*`` variable there is nothing to warn about, and Numba
+    is left for the command to load (``--help`` stays free of it).
     """
+    if not any(k.startswith("NUMBA_") for k in os.environ):
+        return
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)
         import numba  # noqa: F401

@@ -5,9 +5,16 @@ from __future__ import annotations
 
 import argparse
 
-from adjointdoc import animation
 from adjointdoc._version import __version__
-from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS
+from adjointdoc.choices import (
+    ANIMATION_FPS,
+    ANIMATION_MAX_FRAMES,
+    COVERAGE_MODELS,
+    DEFAULT_MAX_WORK,
+    DETECTION_FORMS,
+    MEMORY_FRACTION,
+    OPTIMISERS,
+)
 from adjointdoc.cli.codes import EXIT_INPUT
 from adjointdoc.cli.commands import (
     CHECKPOINT,
@@ -73,10 +80,7 @@ FLY_TARGETS = 20_000
 
 
 def build_parser() -> argparse.ArgumentParser:
-    # the parser's choices come from their one definition; imported here, not at the
-    # top, so that importing the command line module stays free of NumPy
-    from adjointdoc.optimize import METHODS as OPTIMISERS
-
+    """The argument parser of every command."""
     p = _Parser(
         prog="adjointdoc",
         description="Distributed optimal control of agent densities by the adjoint method.",
@@ -189,11 +193,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", metavar="OUT.gif|OUT.mp4",
                    help="animation file: .gif (Pillow) or .mp4 (needs ffmpeg) "
                         "(default: FILE with .gif)")
-    s.add_argument("--fps", type=int, default=animation.FPS,
-                   help=f"frames per second (default {animation.FPS})")
-    s.add_argument("--max-frames", type=int, default=animation.MAX_FRAMES, metavar="N",
+    s.add_argument("--fps", type=int, default=ANIMATION_FPS,
+                   help=f"frames per second (default {ANIMATION_FPS})")
+    s.add_argument("--max-frames", type=int, default=ANIMATION_MAX_FRAMES, metavar="N",
                    help=f"at most N frames, evenly spread over the horizon "
-                        f"(default {animation.MAX_FRAMES})")
+                        f"(default {ANIMATION_MAX_FRAMES})")
     s.set_defaults(func=cmd_animate)
 
     s = sub.add_parser("evaluate", help="P_t of a stored density")
@@ -210,9 +214,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _limit_options(s: argparse.ArgumentParser) -> None:
-    # lazy: `import adjointdoc.cli` stays free of NumPy (a command loads what it needs)
-    from adjointdoc.resources import DEFAULT_MAX_WORK, MEMORY_FRACTION
-
     s.add_argument("--max-memory-gb", type=float, default=None, metavar="GB",
                    help=f"largest planned peak memory (default: {MEMORY_FRACTION:g} of the "
                         f"machine's memory)")

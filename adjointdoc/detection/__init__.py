@@ -42,13 +42,14 @@ adjoint solvers) and :mod:`~adjointdoc.detection.dataset` (stored solutions).
 
 from adjointdoc.detection.dataset import check_target_model, evaluate_dataset
 from adjointdoc.detection.function import detection_function
-from adjointdoc.detection.kernels import subcell_points
-from adjointdoc.detection.land import SeaStarts, start_weights, tracks_at_sea
-from adjointdoc.detection.model import TargetModel
+from adjointdoc.detection.kernels import SPECTRA_BYTES, subcell_points
+from adjointdoc.detection.land import SeaStarts, start_weights
+from adjointdoc.detection.model import TargetModel, tracks_at_sea
 from adjointdoc.detection.objective import TrackDetectionObjective
 from adjointdoc.detection.sweep import (
     coverage,
     direct_coverage,
+    pairs_per_chunk,
     probability,
     probability_and_derivative,
 )
@@ -67,4 +68,6 @@ __all__ = [
     "SeaStarts",
     "start_weights",
     "tracks_at_sea",
+    "SPECTRA_BYTES",
+    "pairs_per_chunk",
 ]

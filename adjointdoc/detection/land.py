@@ -8,82 +8,25 @@ start is uniform on the starts whose track stays at sea.
 
 On the quadrature this is a 0/1 weight per start cell for every heading and
 speed node, :func:`start_weights`; :class:`SeaStarts` holds them normalised for
-the detection sweep, and :func:`draw_starts_at_sea` draws the continuous starts of
-the same law for the Monte Carlo checks (:meth:`~adjointdoc.detection.TargetModel.sample`
-with ``land``). With land, the distinct model's sensor flux crosses no coast
-(the face velocities take the factors of
-:func:`adjointdoc._kernels.faces.open_faces`).
+the detection sweep; :func:`~adjointdoc.detection.model.draw_starts_at_sea` draws
+the continuous starts of the same law for the Monte Carlo checks
+(:meth:`~adjointdoc.detection.TargetModel.sample` with ``land``). With land,
+the distinct model's sensor flux crosses no coast (the face velocities take the
+factors of :func:`adjointdoc._kernels.faces.open_faces`).
 """
 
 from __future__ import annotations
 
 import weakref
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from adjointdoc._kernels import detection as kd
-from adjointdoc.errors import ShapeError, ValidationError
+from adjointdoc.detection.model import TargetModel, tracks_at_sea
+from adjointdoc.errors import ValidationError
 from adjointdoc.grid import Grid
 
-if TYPE_CHECKING:  # pragma: no cover
-    from adjointdoc.detection.model import TargetModel
+__all__ = ["start_weights", "SeaStarts"]
 
-__all__ = ["tracks_at_sea", "start_weights", "SeaStarts", "draw_starts_at_sea",
-           "ACCEPTANCE_MIN"]
-
-#: the least fraction of candidate starts that the rejection sampler accepts before it
-#: refuses: below it the mask leaves (almost) no room for the target law's tracks
-ACCEPTANCE_MIN = 1e-3
-
-
-def tracks_at_sea(x0: np.ndarray, theta: np.ndarray, speed: np.ndarray, hours: float,
-                  grid: Grid, land: np.ndarray) -> np.ndarray:
-    """Whether each straight track stays at sea over ``hours``.
-
-    Parameters
-    ----------
-    x0 : ndarray, shape (n, 2)
-        Starts, km.
-    theta : ndarray, shape (n,)
-        Headings, rad.
-    speed : ndarray, shape (n,)
-        Speeds, km/h.
-    hours : float
-        Duration of the track (the window tau), h.
-    grid : Grid
-    land : ndarray of bool, shape (ny, nx)
-        True on land (checked by :meth:`Grid.check_land`).
-
-    Returns
-    -------
-    ndarray of bool, shape (n,)
-
-    Notes
-    -----
-    The track is the segment ``x0 + s V e_theta``, ``s in [0, hours]``. It is at
-    sea when every cell it passes through, the start cell included, is water;
-    points outside the rectangle count as sea, as tracks that leave the region
-    do without land. The cells are walked exactly, in the order the segment
-    crosses them: a track that only touches a land cell's corner stays at sea
-    (a point on a grid line belongs to the cell above or to the right of it).
-    """
-    land = grid.check_land(land)
-    x0 = np.asarray(x0, dtype=float)
-    theta = np.asarray(theta, dtype=float).ravel()
-    speed = np.asarray(speed, dtype=float).ravel()
-    n = theta.size
-    if x0.shape != (n, 2) or speed.shape != (n,):
-        raise ShapeError(f"x0 {x0.shape}, theta {theta.shape} and speed {speed.shape} must be "
-                         f"(n, 2), (n,) and (n,) with the same n")
-    length = speed * float(hours)
-    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(theta))
-            and np.all(np.isfinite(length))):
-        raise ValidationError("tracks_at_sea needs finite starts, headings, speeds and hours")
-    out = np.empty(n, dtype=np.bool_)
-    kd.tracks_at_sea(np.ascontiguousarray(x0[:, 0]), np.ascontiguousarray(x0[:, 1]),
-                     length * np.cos(theta), length * np.sin(theta), land, grid.dx, grid.dy, out)
-    return out
 
 
 def start_weights(model: TargetModel, grid: Grid, land: np.ndarray) -> np.ndarray:
@@ -183,74 +126,3 @@ class SeaStarts:
         return self
 
 
-def draw_starts_at_sea(theta: np.ndarray, speed: np.ndarray, hours: float,
-                       rng: np.random.Generator, grid: Grid, land: np.ndarray) -> np.ndarray:
-    """Starts uniform on the region, redrawn until each track stays at sea.
-
-    Parameters
-    ----------
-    theta, speed : ndarray, shape (n,)
-        The drawn headings (rad) and speeds (km/h), kept.
-    hours : float
-        The window tau, h.
-    rng : numpy.random.Generator
-    grid : Grid
-    land : ndarray of bool, shape (ny, nx)
-
-    Returns
-    -------
-    ndarray, shape (n, 2)
-        ``x0``, km: given its heading and speed, uniform on the starts whose
-        track stays at sea (:func:`tracks_at_sea`).
-
-    Raises
-    ------
-    ValidationError
-        If fewer than :data:`ACCEPTANCE_MIN` of the candidates keep their track at
-        sea, or if none of ``16 / ACCEPTANCE_MIN`` candidates does for one of the
-        headings and speeds.
-
-    Notes
-    -----
-    Only the start is redrawn: the heading and speed keep their law, as the
-    quadrature's weights do (:class:`SeaStarts`). Redrawing them with the start
-    would favour the headings that run along the coast. Candidates are drawn
-    in rounds, doubling for the targets still without a start.
-    """
-    land = grid.check_land(land)
-    theta = np.asarray(theta, dtype=float).ravel()
-    speed = np.asarray(speed, dtype=float).ravel()
-    n = theta.size
-    x0 = np.empty((n, 2))
-    pending = np.arange(n)
-    tried = accepted = 0
-    per_target = 1
-    limit = int(16 / ACCEPTANCE_MIN)
-    while pending.size:
-        k = np.repeat(pending, per_target)
-        cand = np.stack([rng.uniform(0, grid.Lx, k.size), rng.uniform(0, grid.Ly, k.size)],
-                        axis=1)
-        ok = tracks_at_sea(cand, theta[k], speed[k], hours, grid, land)
-        tried += ok.size
-        accepted += int(ok.sum())
-        if tried >= 10 * max(n, 1000) and accepted < ACCEPTANCE_MIN * tried:
-            raise ValidationError(
-                f"only {accepted} of {tried} candidate target starts keep their track at sea "
-                f"(acceptance {accepted / tried:.1e} < {ACCEPTANCE_MIN:g}): the land mask "
-                f"leaves almost no room for tracks of the target law; use a shorter window, "
-                f"slower targets or a mask with more open water")
-        ok = ok.reshape(pending.size, per_target)
-        hit = ok.any(axis=1)
-        first = ok.argmax(axis=1)
-        cand = cand.reshape(pending.size, per_target, 2)
-        x0[pending[hit]] = cand[hit, first[hit]]
-        pending = pending[~hit]
-        if pending.size and 2 * per_target > limit:
-            q = pending[0]
-            raise ValidationError(
-                f"no start of {2 * per_target - 1} candidates keeps a track of heading "
-                f"{np.rad2deg(theta[q]):.1f} deg at {speed[q]:.3g} km/h at sea for {hours} h "
-                f"(acceptance below {ACCEPTANCE_MIN:g}); use a shorter window, slower "
-                f"targets or a mask with more open water")
-        per_target *= 2
-    return x0

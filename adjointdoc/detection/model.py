@@ -14,11 +14,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import xarray as xr
 from scipy import special
 
+from adjointdoc._kernels import detection as kd
 from adjointdoc.choices import COVERAGE_MODELS, DETECTION_FORMS, check_choice
-from adjointdoc.detection.kernels import piece_kernels
-from adjointdoc.detection.land import draw_starts_at_sea
 from adjointdoc.errors import ConfigError, ShapeError, ValidationError
 from adjointdoc.grid import Grid
 
@@ -27,10 +27,140 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from adjointdoc.scenario import Scenario
 
-__all__ = ["TargetModel"]
+__all__ = ["TargetModel", "tracks_at_sea", "draw_starts_at_sea", "ACCEPTANCE_MIN"]
+
+
+# =========================================================== targets at sea
+#: the least fraction of candidate starts that the rejection sampler accepts before it
+#: refuses: below it the mask leaves (almost) no room for the target law's tracks
+ACCEPTANCE_MIN = 1e-3
+
+
+def tracks_at_sea(x0: np.ndarray, theta: np.ndarray, speed: np.ndarray, hours: float,
+                  grid: Grid, land: np.ndarray) -> np.ndarray:
+    """Whether each straight track stays at sea over ``hours``.
+
+    Parameters
+    ----------
+    x0 : ndarray, shape (n, 2)
+        Starts, km.
+    theta : ndarray, shape (n,)
+        Headings, rad.
+    speed : ndarray, shape (n,)
+        Speeds, km/h.
+    hours : float
+        Duration of the track (the window tau), h.
+    grid : Grid
+    land : ndarray of bool, shape (ny, nx)
+        True on land (checked by :meth:`Grid.check_land`).
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+
+    Notes
+    -----
+    The track is the segment ``x0 + s V e_theta``, ``s in [0, hours]``. It is at
+    sea when every cell it passes through, the start cell included, is water;
+    points outside the rectangle count as sea, as tracks that leave the region
+    do without land. The cells are walked exactly, in the order the segment
+    crosses them: a track that only touches a land cell's corner stays at sea
+    (a point on a grid line belongs to the cell above or to the right of it).
+    """
+    land = grid.check_land(land)
+    x0 = np.asarray(x0, dtype=float)
+    theta = np.asarray(theta, dtype=float).ravel()
+    speed = np.asarray(speed, dtype=float).ravel()
+    n = theta.size
+    if x0.shape != (n, 2) or speed.shape != (n,):
+        raise ShapeError(f"x0 {x0.shape}, theta {theta.shape} and speed {speed.shape} must be "
+                         f"(n, 2), (n,) and (n,) with the same n")
+    length = speed * float(hours)
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(theta))
+            and np.all(np.isfinite(length))):
+        raise ValidationError("tracks_at_sea needs finite starts, headings, speeds and hours")
+    out = np.empty(n, dtype=np.bool_)
+    kd.tracks_at_sea(np.ascontiguousarray(x0[:, 0]), np.ascontiguousarray(x0[:, 1]),
+                     length * np.cos(theta), length * np.sin(theta), land, grid.dx, grid.dy, out)
+    return out
+
+
+def draw_starts_at_sea(theta: np.ndarray, speed: np.ndarray, hours: float,
+                       rng: np.random.Generator, grid: Grid, land: np.ndarray) -> np.ndarray:
+    """Starts uniform on the region, redrawn until each track stays at sea.
+
+    Parameters
+    ----------
+    theta, speed : ndarray, shape (n,)
+        The drawn headings (rad) and speeds (km/h), kept.
+    hours : float
+        The window tau, h.
+    rng : numpy.random.Generator
+    grid : Grid
+    land : ndarray of bool, shape (ny, nx)
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        ``x0``, km: given its heading and speed, uniform on the starts whose
+        track stays at sea (:func:`tracks_at_sea`).
+
+    Raises
+    ------
+    ValidationError
+        If fewer than :data:`ACCEPTANCE_MIN` of the candidates keep their track at
+        sea, or if none of ``16 / ACCEPTANCE_MIN`` candidates does for one of the
+        headings and speeds.
+
+    Notes
+    -----
+    Only the start is redrawn: the heading and speed keep their law, as the
+    quadrature's weights do (:class:`SeaStarts`). Redrawing them with the start
+    would favour the headings that run along the coast. Candidates are drawn
+    in rounds, doubling for the targets still without a start.
+    """
+    land = grid.check_land(land)
+    theta = np.asarray(theta, dtype=float).ravel()
+    speed = np.asarray(speed, dtype=float).ravel()
+    n = theta.size
+    x0 = np.empty((n, 2))
+    pending = np.arange(n)
+    tried = accepted = 0
+    per_target = 1
+    limit = int(16 / ACCEPTANCE_MIN)
+    while pending.size:
+        k = np.repeat(pending, per_target)
+        cand = np.stack([rng.uniform(0, grid.Lx, k.size), rng.uniform(0, grid.Ly, k.size)],
+                        axis=1)
+        ok = tracks_at_sea(cand, theta[k], speed[k], hours, grid, land)
+        tried += ok.size
+        accepted += int(ok.sum())
+        if tried >= 10 * max(n, 1000) and accepted < ACCEPTANCE_MIN * tried:
+            raise ValidationError(
+                f"only {accepted} of {tried} candidate target starts keep their track at sea "
+                f"(acceptance {accepted / tried:.1e} < {ACCEPTANCE_MIN:g}): the land mask "
+                f"leaves almost no room for tracks of the target law; use a shorter window, "
+                f"slower targets or a mask with more open water")
+        ok = ok.reshape(pending.size, per_target)
+        hit = ok.any(axis=1)
+        first = ok.argmax(axis=1)
+        cand = cand.reshape(pending.size, per_target, 2)
+        x0[pending[hit]] = cand[hit, first[hit]]
+        pending = pending[~hit]
+        if pending.size and 2 * per_target > limit:
+            q = pending[0]
+            raise ValidationError(
+                f"no start of {2 * per_target - 1} candidates keeps a track of heading "
+                f"{np.rad2deg(theta[q]):.1f} deg at {speed[q]:.3g} km/h at sea for {hours} h "
+                f"(acceptance below {ACCEPTANCE_MIN:g}); use a shorter window, slower "
+                f"targets or a mask with more open water")
+        per_target *= 2
+    return x0
 
 
 # =========================================================== target model
+
+
 @dataclass(frozen=True, eq=False)
 class TargetModel:
     """Distribution of target tracks and the detection parameters.
@@ -270,8 +400,6 @@ class TargetModel:
         on (speed). Assign them to a Dataset with ``ds.assign(...)`` or
         ``xr.Dataset(vars)``.
         """
-        import xarray as xr  # lazy: only the dataset round trip needs xarray (~0.3 s)
-
         return {
             "window_start": xr.Variable(
                 "window_start", self.window_start, {"units": "h", "long_name": "window start"}
@@ -280,12 +408,12 @@ class TargetModel:
                 "heading", self.heading, {"units": "rad", "long_name": "target heading"}
             ),
             "speed": xr.Variable(
-                "speed", self.speed, {"units": "km/h", "long_name": "target speed node"}
+                "speed", self.speed, {"units": "km h-1", "long_name": "target speed node"}
             ),
             "heading_pdf": xr.Variable(
                 ("window_start", "heading"),
                 self.heading_pdf,
-                {"units": "1/rad", "long_name": "heading PDF at window start"},
+                {"units": "rad-1", "long_name": "heading PDF at window start"},
             ),
             "speed_weight": xr.Variable(
                 "speed", self.speed_weight, {"long_name": "speed quadrature weight"}
@@ -294,8 +422,6 @@ class TargetModel:
 
     def to_dataset(self) -> xr.Dataset:
         """A Dataset holding only the target model (variables and attributes)."""
-        import xarray as xr  # lazy: only the dataset round trip needs xarray (~0.3 s)
-
         return xr.Dataset(self.to_dataset_vars(), attrs=self.to_attrs())
 
     @classmethod
@@ -374,7 +500,7 @@ class TargetModel:
             from the law conditioned on tracks that stay at sea over the window:
             t_s, theta and V as without land, then x0 uniform on A and redrawn
             until the track enters no land cell
-            (:func:`adjointdoc.detection.land.draw_starts_at_sea`, which refuses
+            (:func:`draw_starts_at_sea`, which refuses
             an acceptance below 1e-3).
 
         Returns
@@ -417,11 +543,3 @@ class TargetModel:
             "theta": theta,
             "speed": rng.uniform(self.speed_min_kmh, self.speed_max_kmh, n),
         }
-
-    # ----------------------------------------------------------- kernels
-    def kernels(self, grid: Grid, i_heading: int, i_speed: int) -> tuple[np.ndarray, tuple]:
-        """Piece kernels ``K_{theta,V,m}`` of one heading and speed node on ``grid``.
-
-        See :func:`adjointdoc.detection.kernels.piece_kernels`.
-        """
-        return piece_kernels(self, grid, i_heading, i_speed)

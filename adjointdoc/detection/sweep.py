@@ -42,7 +42,7 @@ from adjointdoc._kernels import detection as kd
 from adjointdoc._kernels.faces import open_faces
 from adjointdoc.choices import COVERAGE_MODELS, PRECISIONS, check_choice
 from adjointdoc.detection.function import check_form, detection_function
-from adjointdoc.detection.kernels import SweepPlanes, check_spectra_bytes, spectra
+from adjointdoc.detection.kernels import SweepPlanes, check_spectra_bytes, piece_kernels, spectra
 from adjointdoc.detection.land import SeaStarts
 from adjointdoc.detection.model import TargetModel
 from adjointdoc.detection.transforms import batch_rows, irfft_rows, rfft_rows_into
@@ -493,7 +493,7 @@ def direct_coverage(phi_k: np.ndarray, model: TargetModel, grid: Grid) -> np.nda
     out = np.zeros((model.n_windows, nh, nv, ny, nx))
     for jh in range(nh):
         for v in range(nv):
-            K, (oy, ox) = model.kernels(grid, jh, v)
+            K, (oy, ox) = piece_kernels(model, grid, jh, v)
             by, bx = K.shape[1:]
             for w, s0 in enumerate(model.window_index):
                 for y0 in range(ny):

@@ -16,8 +16,13 @@ import dataclasses
 import numpy as np
 
 from adjointdoc.controls import admissibility
+from adjointdoc.detection import probability
+from adjointdoc.doc import solve_adjoint_doc, solve_static_optimum, transport_problem
 from adjointdoc.errors import ConfigError
+from adjointdoc.initial import joint_details, resolve_initial
+from adjointdoc.joint import solve_joint_optimum
 from adjointdoc.methods.registry import METHODS, Case, MethodResult, register
+from adjointdoc.mixture import solve_flyable_mixture, solve_mixture
 from adjointdoc.scenario import initial_allowed, random_mixture_density, uniform_mixture_density
 
 __all__ = ["random", "uniform", "doc_mixture", "doc_mixture_flyable", "doc_adjoint", "doc_fbsm",
@@ -36,18 +41,12 @@ def constant_series(phi: np.ndarray, K: int) -> np.ndarray:
 
 def _static(case: Case, phi: np.ndarray, **fields) -> MethodResult:
     """The result of a static density: the constant path, no control."""
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.doc import transport_problem
-
     problem = transport_problem(case.scenario)
     return MethodResult(density=constant_series(phi, problem.n_intervals),
                         control=problem.zero_control(), speed_bound="static", **fields)
 
 
 def _baseline(case: Case, phi: np.ndarray, name: str) -> MethodResult:
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.detection import probability
-
     P = probability(phi, case.model, case.scenario.grid, land=case.scenario.land_mask())
     case.log(f"  {name}: P_t = {P:.4f}")
     return _static(case, phi, P_t=float(P), iterations=0, status="evaluated",
@@ -71,9 +70,6 @@ def uniform(case: Case) -> MethodResult:
           stage="DOC, Gaussian-mixture NLP", flyable=False)
 def doc_mixture(case: Case) -> MethodResult:
     """The paper's Section IV mixture NLP (19)-(21); its recovered velocity is not flyable."""
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.mixture import solve_mixture
-
     sc, log = case.scenario, case.log
     mres = solve_mixture(sc, grid=sc.grid, model=case.model, maxiter=case.budget.nlp_iterations,
                          callback=lambda it, p: log(f"  SLSQP iteration {it}: P_t = {p:.4f}")
@@ -105,9 +101,6 @@ def doc_mixture(case: Case) -> MethodResult:
           stage="DOC, flyable Gaussian-mixture NLP")
 def doc_mixture_flyable(case: Case) -> MethodResult:
     """Fixed-mass mixture components, flown on the speed disk (beyond the paper)."""
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.mixture import solve_flyable_mixture
-
     sc, log = case.scenario, case.log
     fres = solve_flyable_mixture(
         sc, model=case.model, maxiter=case.budget.flyable_iterations,
@@ -140,10 +133,6 @@ def _adjoint(case: Case, optimiser: str, maxiter: int) -> MethodResult:
     ``phi0``; for ``"joint"`` the deployment is optimised with the control
     (:func:`_joint`).
     """
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.detection import probability
-    from adjointdoc.doc import solve_adjoint_doc
-    from adjointdoc.initial import resolve_initial
 
     sc, log, model = case.scenario, case.log, case.model
     if sc.initial == "joint":
@@ -194,10 +183,6 @@ def _joint(case: Case, maxiter: int) -> MethodResult:
     the path from the optimised deployment, its ``solution`` the
     :class:`~adjointdoc.joint.JointResult`.
     """
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.detection import probability
-    from adjointdoc.initial import joint_details
-    from adjointdoc.joint import solve_joint_optimum
 
     sc, log, model = case.scenario, case.log, case.model
     other = sorted(k for k in case.options if k not in JOINT_OPTIONS)
@@ -274,9 +259,6 @@ def doc_fbsm(case: Case) -> MethodResult:
           stage="static optimum", start="free")
 def static_optimum(case: Case) -> MethodResult:
     """The best stationary density, placed at t = 0 (no dynamics)."""
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.doc import solve_static_optimum
-
     st = solve_static_optimum(case.scenario, model=case.model,
                               maxiter=case.budget.static_iterations, **case.options)
     case.log(f"  final: P_t = {st.P_t:.4f}, {st.status} ({st.message}); levels "
@@ -307,9 +289,6 @@ def doc_time_averaged(case: Case) -> MethodResult:
     The plan is optimised for :func:`time_averaged_model` and scored on the true
     target model; ``extras["P_t_planned"]`` is what it promised on the averaged law.
     """
-    # lazy: the solvers load Numba (see the module docstring)
-    from adjointdoc.detection import probability
-
     options = dict(case.options)
     optimiser = options.pop("method", "projected_lbfgs")
     planned = _adjoint(Case(case.scenario, time_averaged_model(case.model), case.budget,

@@ -21,13 +21,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from adjointdoc.controls import admissibility, speed
+from adjointdoc.detection import TargetModel, probability
+from adjointdoc.doc import DOC_TOLERANCE, continuation_grids, transport_problem
 from adjointdoc.errors import ValidationError
 from adjointdoc.mixture.nlp import (
-    _check_solve_args,
-    _knot_slsqp,
-    _KnotProblem,
-    _means_checks,
-    _project_path,
+    KnotProblem,
+    check_solve_args,
+    knot_slsqp,
+    means_checks,
+    project_path,
     require_open_sea,
 )
 from adjointdoc.mixture.recovery import realise_path
@@ -233,9 +235,6 @@ def solve_flyable_mixture(
     default).
     """
     require_open_sea(scenario, "the flyable Gaussian-mixture NLP")
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel, probability
-    from adjointdoc.doc import DOC_TOLERANCE, continuation_grids, transport_problem
 
     t_start = time.perf_counter()
     grid = scenario.grid
@@ -243,7 +242,7 @@ def solve_flyable_mixture(
     K = scenario.n_intervals
     ftol = DOC_TOLERANCE["ftol"] if ftol is None else ftol
     window = DOC_TOLERANCE["window"] if window is None else window
-    _check_solve_args(model, K, maxiter, ftol)
+    check_solve_args(model, K, maxiter, ftol)
     if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
         raise ValidationError(f"window={window!r} must be an integer >= 1 (SLSQP iterations); "
                               f"use e.g. window=10")
@@ -261,10 +260,10 @@ def solve_flyable_mixture(
     x = None
     for nx, ny in continuation_grids(scenario, levels):
         g = scenario.replace(nx=nx, ny=ny).grid
-        prob = _KnotProblem(g, model, B, sigma, mu0, w0, workers, free_weights=False)
+        prob = KnotProblem(g, model, B, sigma, mu0, w0, workers, free_weights=False)
         t = time.perf_counter()
         # SLSQP's own ftol is far below the P_t test: the window test is the one that stops
-        res = _knot_slsqp(prob, step, prob.x0() if x is None else x, maxiter, 1e-12,
+        res = knot_slsqp(prob, step, prob.x0() if x is None else x, maxiter, 1e-12,
                           nlp_callback, flat=(ftol, window))
         x = res.x
         records.append({"nx": nx, "ny": ny, "P_t": res.history[-1] if res.history else
@@ -275,7 +274,7 @@ def solve_flyable_mixture(
     P_init = probability(mixture_series(grid, mu0[None], w0[None], sigma)[0], model, grid,
                          workers=workers)
 
-    mu_k, w_k = _project_path(*prob.unpack(x), step, grid)
+    mu_k, w_k = project_path(*prob.unpack(x), step, grid)
     means, weights = prob.levels(mu_k, w_k)
     path = mixture_series(grid, means, weights, sigma)
     # the path's own transport: each component carried with its mean
@@ -298,7 +297,7 @@ def solve_flyable_mixture(
     P_flown = probability(flight.density, model, grid, workers=workers,
                           velocity=flight.velocity, discretization=problem.discretization)
     adm = admissibility(flight.velocity, u_max, flight.density, grid)
-    displacement_ratio, outside = _means_checks(means, grid, u_max, dt)
+    displacement_ratio, outside = means_checks(means, grid, u_max, dt)
 
     nlp = records[-1]
     converged = nlp["status"] == "converged" and flight.converged

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.optimize import minimize
 
+from adjointdoc.detection import TargetModel, probability, probability_and_derivative
 from adjointdoc.errors import ConfigError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.mixture.recovery import recover_velocity, transport_residual
@@ -29,7 +30,7 @@ __all__ = ["solve_mixture"]
 
 
 # ================================================================= solver
-def _project_path(knots_mu: np.ndarray, knots_w: np.ndarray, step: np.ndarray, grid: Grid):
+def project_path(knots_mu: np.ndarray, knots_w: np.ndarray, step: np.ndarray, grid: Grid):
     """Make the knots feasible to round-off.
 
     SLSQP meets its constraints only to its tolerance. Shrinking each knot step
@@ -50,7 +51,7 @@ def _project_path(knots_mu: np.ndarray, knots_w: np.ndarray, step: np.ndarray, g
     return mu, w
 
 
-class _KnotProblem:
+class KnotProblem:
     """P_t as a function of the scaled knot variables, with its exact derivative.
 
     ``x = [mu_{1..N} / sigma, w_{1..N} z]`` (knot 0 is the fixed initial
@@ -95,9 +96,6 @@ class _KnotProblem:
 
     def value_and_derivative(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """``P_t(x)`` and ``dP_t/dx`` (cached on the last x: SLSQP asks twice)."""
-        # lazy: Numba loads on first use, not when this module is imported
-        from adjointdoc.detection import probability_and_derivative
-
         key = np.asarray(x, dtype=float).tobytes()
         if self._key != key:
             mus, ws = self.levels(*self.unpack(np.asarray(x, dtype=float)))
@@ -128,7 +126,7 @@ class _KnotProblem:
 
 @dataclass
 class _KnotSolve:
-    """What :func:`_knot_slsqp` found: the last iterate and how SLSQP stopped."""
+    """What :func:`knot_slsqp` found: the last iterate and how SLSQP stopped."""
 
     x: np.ndarray
     P_start: float
@@ -143,7 +141,7 @@ class _Flat(Exception):
     """Raised by the SLSQP callback when P_t stopped improving (a tolerance, not a fault)."""
 
 
-def _knot_slsqp(prob: _KnotProblem, step: np.ndarray, x0: np.ndarray, maxiter: int,
+def knot_slsqp(prob: KnotProblem, step: np.ndarray, x0: np.ndarray, maxiter: int,
                 ftol: float, callback: Any = None,
                 flat: tuple[float, int] | None = None) -> _KnotSolve:
     """Maximise P_t over the knots by SLSQP under the NLP's constraints.
@@ -226,7 +224,8 @@ def _knot_slsqp(prob: _KnotProblem, step: np.ndarray, x0: np.ndarray, maxiter: i
                       int(res.nit), history)
 
 
-def _check_solve_args(model, K: int, maxiter, ftol) -> None:
+def check_solve_args(model, K: int, maxiter, ftol) -> None:
+    """Check the iteration count and tolerance shared by the mixture NLPs."""
     if model.n_intervals != K:
         raise ValidationError(
             f"model has n_intervals={model.n_intervals} but the scenario has K={K}; build "
@@ -238,7 +237,7 @@ def _check_solve_args(model, K: int, maxiter, ftol) -> None:
         raise ValidationError(f"ftol={ftol!r} must be positive and finite; use e.g. 1e-9")
 
 
-def _means_checks(means: np.ndarray, grid: Grid, u_max: float, dt: float) -> tuple[float, float]:
+def means_checks(means: np.ndarray, grid: Grid, u_max: float, dt: float) -> tuple[float, float]:
     """``max |mu_{k+1} - mu_k| / (u_max Dt)`` and the largest distance of a mean outside A."""
     disp = np.linalg.norm(np.diff(means, axis=0), axis=2)
     outside = np.maximum(np.maximum(-means, means - np.array([grid.Lx, grid.Ly])), 0.0).max()
@@ -326,19 +325,17 @@ def solve_mixture(
     whose displacement rows imply the bound on every interval. The gradient is
     ``B^T mixture_vjp(dP/dphi)``; the displacement Jacobian has two non-zeros
     per variable pair. After SLSQP the knots are projected onto the feasible set
-    (:func:`_project_path`) so that (21) holds to round-off, and P_t is
+    (:func:`project_path`) so that (21) holds to round-off, and P_t is
     recomputed at the projected point: ``P_t_piece_sum`` as the NLP scores it,
     ``P_t`` with the recovered velocity under the model's coverage.
     """
     require_open_sea(scenario, "the Gaussian-mixture NLP")
-    # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel, probability
 
     t_start = time.perf_counter()
     grid = grid or scenario.grid
     model = model or TargetModel.from_scenario(scenario)
     K = scenario.n_intervals
-    _check_solve_args(model, K, maxiter, ftol)
+    check_solve_args(model, K, maxiter, ftol)
     if knot_every is None:
         knot_every = min(12, K)
     B, levels = knot_matrix(K, knot_every)
@@ -348,12 +345,12 @@ def solve_mixture(
     step = np.diff(levels) * u_max * dt  # (N,) bound per knot segment, km
     mu0, w0 = initial_mixture(scenario, grid, seed)
 
-    prob = _KnotProblem(grid, model, B, sigma, mu0, w0, workers)
-    res = _knot_slsqp(prob, step, prob.x0(), maxiter, ftol, callback)
+    prob = KnotProblem(grid, model, B, sigma, mu0, w0, workers)
+    res = knot_slsqp(prob, step, prob.x0(), maxiter, ftol, callback)
     P_init = res.P_start
 
     mu_k, w_k = prob.unpack(res.x)
-    mu_k, w_k = _project_path(mu_k, w_k, step, grid)
+    mu_k, w_k = project_path(mu_k, w_k, step, grid)
     means, weights = prob.levels(mu_k, w_k)
     weights = np.clip(weights, 0.0, None)
     weights /= weights.sum(axis=1, keepdims=True)
@@ -379,7 +376,7 @@ def solve_mixture(
         bulk.append(speed[k].ravel()[order[:n99]].max())
     seconds_velocity = time.perf_counter() - t_vel
 
-    displacement_ratio, outside = _means_checks(means, grid, u_max, dt)
+    displacement_ratio, outside = means_checks(means, grid, u_max, dt)
     return MixtureResult(
         density=density,
         means=means,

@@ -20,13 +20,12 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
 from adjointdoc.adjoint import ReducedFunctional
-from adjointdoc.controls import project
+from adjointdoc.controls import optimality_residual, project
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.grid import Grid
 from adjointdoc.objectives import ControlEffort, TerminalTrackingTerm
 from adjointdoc.optimize import projected_lbfgs
 from adjointdoc.transport import TransportProblem
-from adjointdoc.verification import optimality_residual
 
 __all__ = ["VelocityRecovery", "recover_velocity", "transport_residual", "RealisedPath",
            "realise_path"]
@@ -366,7 +365,7 @@ def realise_path(
         if start is None:
             # the weighted Poisson solve is the exact minimum-energy field without the disk;
             # from it L-BFGS ends lower than from a mixture's own barycentric velocity
-            # (measured in docs/mixture.md)
+            # (measured: docs/devnotes/mixture.md)
             u = project(recover_velocity(np.stack([psi, target]), grid, dt).velocity, u_max)
         else:
             u = project(start[k : k + 1], u_max)

@@ -20,22 +20,23 @@ Each stops on a tolerance — the relative projected residual in the L2 inner
 product, or the relative decrease of J over a window of iterations — records
 J, the projected residual, the step and the wall time per iteration, and
 returns an :class:`OptimizeResult` whose ``status`` says honestly how it
-stopped. ``result.to_dataset()`` writes the history into the solution Dataset.
+stopped. :func:`adjointdoc.io.optimum_dataset` writes it, with its history, as
+the solution Dataset.
 
-Modules: :mod:`~adjointdoc.optimize.result`, :mod:`~adjointdoc.optimize.run`
+Modules: :mod:`~adjointdoc.optimize.result`, :mod:`~adjointdoc.optimize.loop`
 (the bookkeeping they share), one per optimiser family
-(:mod:`~adjointdoc.optimize.lbfgs`, :mod:`~adjointdoc.optimize.gradient`,
-:mod:`~adjointdoc.optimize.sweep`, :mod:`~adjointdoc.optimize.box`) and
+(:mod:`~adjointdoc.optimize.lbfgs`, :mod:`~adjointdoc.optimize.spg`,
+:mod:`~adjointdoc.optimize.fbsm`, :mod:`~adjointdoc.optimize.lbfgsb`) and
 :mod:`~adjointdoc.optimize.registry` (the names).
 """
 
-from adjointdoc.optimize.box import lbfgsb
-from adjointdoc.optimize.gradient import projected_gradient
+from adjointdoc.optimize.fbsm import fbsm
 from adjointdoc.optimize.lbfgs import projected_lbfgs
-from adjointdoc.optimize.registry import ALIASES, METHODS, method_name, minimize
+from adjointdoc.optimize.lbfgsb import lbfgsb
+from adjointdoc.optimize.registry import METHODS, method_name, minimize
 from adjointdoc.optimize.result import OptimizeResult
+from adjointdoc.optimize.spg import projected_gradient
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
-from adjointdoc.optimize.sweep import fbsm
 
-__all__ = ["OptimizeResult", "Checkpointing", "LineSearch", "METHODS", "ALIASES", "method_name",
+__all__ = ["OptimizeResult", "Checkpointing", "LineSearch", "METHODS", "method_name",
            "projected_lbfgs", "projected_gradient", "fbsm", "lbfgsb", "minimize"]

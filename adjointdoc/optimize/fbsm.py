@@ -6,24 +6,12 @@ import contextlib
 
 import numpy as np
 
+import adjointdoc.optimize.loop as loop
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.controls import project
 from adjointdoc.errors import ValidationError, check_count
 from adjointdoc.objectives import ControlEffort, WeightedSum
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
-from adjointdoc.optimize.run import (
-    _common,
-    _dot,
-    _evaluate,
-    _finish,
-    _Recorder,
-    _resumed,
-    _Run,
-    _start,
-    _Stop,
-    _weight,
-    land_of,
-)
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
 __all__ = ["fbsm"]
@@ -99,14 +87,13 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
             "objective, so that dH/du = 0 has a pointwise solution; add ControlEffort(eps) "
             "(the scenario key control_effort) or use projected_lbfgs"
         )
-    u_max, maxiter = _common(J, u_max, maxiter)
+    u_max, maxiter = loop.check_run_args(J, u_max, maxiter)
     check_count("memory", memory, "sweeps kept")
-    w = _weight(J)
-    rec = _Recorder(J, u_max, "disk", callback)
-    stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpointing)
+    w = loop.l2_weight(J)
+    rec, stop, run = loop.open_run(J, method, u_max, "disk", callback, rtol, atol, ftol, window,
+                                   reference_residual, checkpointing)
     ls = LineSearch() if line_search is None else line_search
-    land = land_of(J)
+    land = loop.land_of(J)
     U: list[np.ndarray] = []  # past controls and their sweep residuals
     F: list[np.ndarray] = []
 
@@ -122,13 +109,13 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
 
     with run.guard():
         if run.resume_from is not None:
-            ck, u, Jv, d = _resumed(run, J, stop)
+            ck, u, Jv, d = loop.resume_run(run, J, stop)
             alpha = float(ck.state["alpha"])
             U = [np.asarray(ck.arrays[f"u{i}"]) for i in range(int(ck.state["kept"]))]
             F = [np.asarray(ck.arrays[f"f{i}"]) for i in range(int(ck.state["kept"]))]
             start = ck.iteration + 1
         else:
-            u, Jv, d = _start(J, u0, u_max, "disk", rec, stop)
+            u, Jv, d = loop.start_run(J, u0, u_max, "disk", rec, stop)
             # the first sweep moves the control by at most 0.1 u_max
             alpha = 0.1 * u_max / max(float(np.max(np.abs(d / w))), 1e-300)
             start = 1
@@ -157,8 +144,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                     cand = project(u + f - np.tensordot(gam, dU + dF, axes=1), u_max,
                                    land=land)
                     # keep the densities: the next sweep's curvature eps phi needs them
-                    Jn, dn = _evaluate(J, cand, keep_state=True)
-                    if Jn <= Jv + ls.armijo * _dot(w, g, f):
+                    Jn, dn = loop.evaluate(J, cand, keep_state=True)
+                    if Jn <= Jv + ls.armijo * loop.l2_dot(w, g, f):
                         un, accepted = cand, True
             if not accepted:
                 U.clear()
@@ -166,8 +153,8 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 omega = 1.0
                 for _ in range(ls.max_halvings):
                     un = u + omega * f
-                    Jn, dn = _evaluate(J, un, keep_state=True)
-                    if Jn <= Jv + ls.armijo * omega * _dot(w, g, f):
+                    Jn, dn = loop.evaluate(J, un, keep_state=True)
+                    if Jn <= Jv + ls.armijo * omega * loop.l2_dot(w, g, f):
                         break
                     omega *= 0.5
                 else:
@@ -180,7 +167,7 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
                 U.pop(0)
                 F.pop(0)
             s, y = un - u, (dn - d) / w
-            sy, ss = _dot(w, s, y), _dot(w, s, s)
+            sy, ss = loop.l2_dot(w, s, y), loop.l2_dot(w, s, s)
             if sy > 0:
                 a_new = ss / sy
                 if not alpha / 2 <= a_new <= 2 * alpha:
@@ -192,4 +179,4 @@ def fbsm(J: ReducedFunctional, u0: np.ndarray, *, eps: float | None = None,
             f = sweep(u, g, alpha)
             rec(u, Jv, d, step, gradient=g)
             keep(it, u, Jv, alpha)
-    return _finish(run, rec, stop, u, Jv, maxiter, method)
+    return loop.finish_run(run, rec, stop, u, Jv, maxiter, method)

@@ -7,24 +7,25 @@ from functools import partial
 
 import numpy as np
 
+import adjointdoc.optimize.loop as loop
+from adjointdoc._kernels.linalg import (
+    axpy,
+    axpy_dot,
+    density_metric,
+    dot,
+    dot_cells,
+    dot_step,
+    free_directions,
+    pair_into,
+    push_active_radial,
+    scale_cells,
+    step_project_disk,
+)
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.choices import check_choice
 from adjointdoc.controls import zero_on_land
 from adjointdoc.errors import ShapeError, ValidationError
-from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
-from adjointdoc.optimize.run import (
-    _common,
-    _dot,
-    _evaluate,
-    _finish,
-    _Recorder,
-    _resumed,
-    _Run,
-    _start,
-    _Stop,
-    _weight,
-    land_of,
-)
+from adjointdoc.optimize.result import CONVERGED, OptimizeResult
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
 __all__ = ["projected_lbfgs", "SCALINGS", "DENSITY_SHIFT"]
@@ -38,13 +39,11 @@ SCALINGS = ("density", "scalar")
 DENSITY_SHIFT = 0.3
 #: width of the epsilon-active band below the rim, in units of u_max. A cell in it
 #: whose descent points out of the disk moves along the rim in the quasi-Newton step
-#: and takes the scaled gradient step outward (cut at the rim by the projection). The
-#: band was ``min(1e-3, r / r_ref)``, which shrinks with the residual: on the paper's
-#: finer grids that left cells just inside the rim free, the quasi-Newton step carried
-#: them past it, the projection cut the step, and most steps then needed one or two
-#: halvings (2.2-2.7 evaluations per iteration in 6 of 9 solves of the paper's problem
-#: at 64^2 and 128^2 whose starts differed by round-off; the other 3 took one). With
-#: 1 % every solve tried took one (docs/optimisation.md).
+#: and takes the scaled gradient step outward (cut at the rim by the projection). A
+#: fixed band, not one that shrinks with the residual: a cell left free just inside
+#: the rim is carried past it by the quasi-Newton step, the projection cuts the step,
+#: and the line search must halve it (the measurements are in
+#: ``docs/devnotes/optimisation.md``).
 ACTIVE_BAND = 1e-2
 
 
@@ -54,10 +53,6 @@ def _free(u: np.ndarray, g: np.ndarray, u_max: float, eps: float):
     A cell is active when ``|u| >= u_max - eps`` and ``-g`` points out of the
     disk there; its free direction is the tangent of the rim.
     """
-    # lazy: the Numba kernels load on the first iteration, so that importing the
-    # optimisers (the command line's --method choices) stays free of Numba
-    from adjointdoc._kernels.linalg import free_directions
-
     K = u.shape[0]
     cells = (K, 2, -1)
 
@@ -79,10 +74,6 @@ def _two_loop(q: np.ndarray, S: list, Y: list, rho: list, w: float,
     one pass over memory. q (a fresh array of the caller's) may be overwritten;
     the result is returned.
     """
-    # lazy: the Numba kernels load on first use, so that importing the
-    # optimisers (the command line's --method choices) stays free of Numba
-    from adjointdoc._kernels.linalg import axpy, axpy_dot, dot
-
     f = q.reshape(-1)  # q is the caller's fresh Z g: updated in place
     m = len(S)
     if m == 0:
@@ -191,11 +182,11 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
     L2 curvature does too. ``D`` undoes that scale per cell; the shift keeps
     it bounded in empty cells. Being one factor per cell for both components,
     it commutes with Z and with the disk projection. On the paper's scenario
-    the finest grid reached the scalar start's final J in 24 iterations
-    instead of 68 (``docs/optimisation.md``).
+    it reaches the same J in far fewer iterations than the scalar start
+    ``gamma I`` (``docs/optimisation.md``).
     """
     method = "projected_lbfgs"
-    u_max, maxiter = _common(J, u_max, maxiter)
+    u_max, maxiter = loop.check_run_args(J, u_max, maxiter)
     if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
         raise ValidationError(f"m={m!r} curvature pairs must be an integer >= 1 (e.g. m=10)")
     check_choice("scaling", scaling, SCALINGS)
@@ -204,28 +195,16 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
         raise ValidationError(f"density_shift={density_shift!r} must be a finite number > 0 "
                               f"(in units of the mean density, e.g. {DENSITY_SHIFT})")
     density = scaling == "density"
-    w = _weight(J)
-    rec = _Recorder(J, u_max, "disk", callback)
-    stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpointing)
+    w = loop.l2_weight(J)
+    rec, stop, run = loop.open_run(J, method, u_max, "disk", callback, rtol, atol, ftol, window,
+                                   reference_residual, checkpointing)
     ls = LineSearch() if line_search is None else line_search
-    land = land_of(J)
+    land = loop.land_of(J)
     S: list[np.ndarray] = []
     Y: list[np.ndarray] = []
     rho: list[float] = []  # 1 / <s, y> of each pair
     yy = [1.0]  # <y, y> of the newest pair, for the initial scaling
     spare: list[tuple[np.ndarray, np.ndarray]] = []  # rows for the next pair
-    # lazy: the Numba kernels load on the first iteration, so that importing the
-    # optimisers (the command line's --method choices) stays free of Numba
-    from adjointdoc._kernels.linalg import (
-        density_metric,
-        dot_cells,
-        dot_step,
-        pair_into,
-        push_active_radial,
-        scale_cells,
-        step_project_disk,
-    )
 
     K = J.shape[0]
     cells = (K, 2, -1)
@@ -259,7 +238,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
 
     with run.guard():
         if run.resume_from is not None:
-            ck, u, Jv, d = _resumed(run, J, stop, keep_state=density)
+            ck, u, Jv, d = loop.resume_run(run, J, stop, keep_state=density)
             n_pairs = int(ck.state["pairs"])
             S = [np.ascontiguousarray(ck.arrays[f"s{i}"], np.float32) for i in range(n_pairs)]
             Y = [np.ascontiguousarray(ck.arrays[f"y{i}"], np.float32) for i in range(n_pairs)]
@@ -267,12 +246,12 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 rho = [float(r) for r in ck.state["rho"]]
                 yy[0] = float(ck.state["yy"])
             else:  # a checkpoint that predates them: the same to round-off
-                rho = [1.0 / _dot(w, s, y) for s, y in zip(S, Y, strict=True)]
+                rho = [1.0 / loop.l2_dot(w, s, y) for s, y in zip(S, Y, strict=True)]
                 if Y:
-                    yy[0] = _dot(w, Y[-1], Y[-1])
+                    yy[0] = loop.l2_dot(w, Y[-1], Y[-1])
             start = ck.iteration + 1
         else:
-            u, Jv, d = _start(J, u0, u_max, "disk", rec, stop, keep_state=density)
+            u, Jv, d = loop.start_run(J, u0, u_max, "disk", rec, stop, keep_state=density)
             start = 1
             for s_, y_ in (pairs or [])[-m:]:
                 s_ = np.ascontiguousarray(s_, np.float32)
@@ -283,12 +262,12 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 # pairs from elsewhere (a coarser grid) may move land controls: they act
                 # on the water controls only (copies: the caller's arrays are left alone)
                 s_, y_ = zero_on_land(s_, land), zero_on_land(y_, land)
-                sy = _dot(w, s_, y_)
+                sy = loop.l2_dot(w, s_, y_)
                 if sy > 0:
                     S.append(s_)
                     Y.append(y_)
                     rho.append(1.0 / sy)
-                    yy[0] = _dot(w, y_, y_)
+                    yy[0] = loop.l2_dot(w, y_, y_)
         keep(start - 1, u, Jv)
         g = d / w
         for it in range(start, maxiter + 1):
@@ -312,7 +291,7 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 gamma = 1.0 / (rho[-1] * w * dot_cells(y, D, y))
             dirn = Z(_two_loop(Z(g), S, Y, rho, w, partial(h0, gamma=gamma)))
             np.negative(dirn, out=dirn)
-            if not _dot(w, g, dirn) < 0.0:
+            if not loop.l2_dot(w, g, dirn) < 0.0:
                 # the curvature model points uphill on the free directions: start afresh
                 S.clear()
                 Y.clear()
@@ -331,17 +310,14 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
                 un = np.empty(u.shape)
                 step_project_disk(u.reshape(cells), t, dirn.reshape(cells), u_max,
                                   un.reshape(cells))
-                Jn, dn = _evaluate(J, un, keep_state=density)
+                Jn, dn = loop.evaluate(J, un, keep_state=density)
                 if Jn <= Jv + ls.armijo * w * dot_step(g.reshape(-1), un.reshape(-1),
                                                        u.reshape(-1)):
                     break
                 t *= 0.5
             else:
-                return run.finish(rec.result(
-                    u, Jv, LINE_SEARCH,
-                    f"iteration {it}: the projected line search could not decrease J in "
-                    f"{ls.max_halvings} halvings of the step (is the derivative consistent with "
-                    f"J?)", method, stop.reference))
+                return loop.line_search_failed(run, rec, stop, u, Jv, it, ls.max_halvings,
+                                               method, "projected line search")
             # the pairs are kept in single precision: they only shape the metric, and
             # the two-loop recursion over them is bound by memory traffic. The rows of
             # the pair dropped last time are reused (no checkpoint refers to them).
@@ -364,6 +340,6 @@ def projected_lbfgs(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step, gradient=g)
             keep(it, u, Jv)
-    out = _finish(run, rec, stop, u, Jv, maxiter, method)
+    out = loop.finish_run(run, rec, stop, u, Jv, maxiter, method)
     out.pairs = list(zip(S, Y, strict=True))
     return out

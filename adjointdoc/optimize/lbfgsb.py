@@ -5,20 +5,12 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from scipy.optimize import Bounds
+from scipy.optimize import minimize as sp_minimize
 
+import adjointdoc.optimize.loop as loop
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, MAXITER, OptimizeResult
-from adjointdoc.optimize.run import (
-    _common,
-    _evaluate,
-    _Recorder,
-    _resumed,
-    _Run,
-    _start,
-    _Stop,
-    _weight,
-    land_of,
-)
 from adjointdoc.optimize.strategies import Checkpointing
 
 __all__ = ["lbfgsb"]
@@ -52,9 +44,6 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
     before ``maxiter`` without a stopping test passing (its line search
     failed), the status is ``"line_search_failed"``, never ``"converged"``.
     """
-    # lazy: scipy.optimize takes ~0.2 s to import and only this opt-in needs it
-    from scipy.optimize import Bounds
-    from scipy.optimize import minimize as sp_minimize
 
     warnings.warn(
         "lbfgsb bounds each component, |u_x|, |u_y| <= u_max: the box lets the density move "
@@ -63,29 +52,28 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
         UserWarning, stacklevel=2,
     )
     method = "lbfgsb"
-    u_max, maxiter = _common(J, u_max, maxiter)
+    u_max, maxiter = loop.check_run_args(J, u_max, maxiter)
     shape = J.shape
-    rec = _Recorder(J, u_max, "box", callback)
-    stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpointing)
-    w = _weight(J)
+    rec, stop, run = loop.open_run(J, method, u_max, "box", callback, rtol, atol, ftol, window,
+                                   reference_residual, checkpointing)
+    w = loop.l2_weight(J)
 
     class _Done(Exception):
         pass
 
     with run.guard():
         if run.resume_from is not None:
-            ck, u0, J0, d0 = _resumed(run, J, stop)
+            ck, u0, J0, d0 = loop.resume_run(run, J, stop)
             done = ck.iteration
         else:
-            u0, J0, d0 = _start(J, u0, u_max, "box", rec, stop)
+            u0, J0, d0 = loop.start_run(J, u0, u_max, "box", rec, stop)
             done = 0
         run.good(done, u0.copy(), J0, reference=stop.reference)
         state = {"u": u0.copy(), "J": J0, "d": d0, "it": done, "why": None}
 
         def fun(x):
             u = x.reshape(shape)
-            Jv, d = _evaluate(J, u)
+            Jv, d = loop.evaluate(J, u)
             state["last"] = (u.copy(), Jv, d)
             return Jv, d.ravel()
 
@@ -94,7 +82,7 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
             u, Jv, d = state["last"]
             if not np.array_equal(u.ravel(), x):
                 u = x.reshape(shape).copy()
-                Jv, d = _evaluate(J, u)
+                Jv, d = loop.evaluate(J, u)
             step = float(np.sqrt(w * np.sum((u - state["u"]) ** 2)))
             state.update(u=u, J=Jv, d=d)
             rec(u, Jv, d, step)
@@ -112,7 +100,7 @@ def lbfgsb(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | None = None,
                                          method, stop.reference))
         n = int(np.prod(shape))
         lower, upper = np.full(shape, -u_max), np.full(shape, u_max)
-        land = land_of(J)
+        land = loop.land_of(J)
         if land is not None:  # land controls are fixed at zero
             lower[:, :, land] = 0.0
             upper[:, :, land] = 0.0

@@ -1,7 +1,7 @@
 """The bookkeeping every optimiser shares: history, stopping tests, faults and checkpoints.
 
-:class:`_Recorder` keeps J, the projected residual, the step and the wall time
-per iteration; :class:`_Stop` holds the stopping tests; :class:`_Run` keeps
+:class:`Recorder` keeps J, the projected residual, the step and the wall time
+per iteration; :class:`Stop` holds the stopping tests; :class:`Run` keeps
 the last good iterate, writes checkpoints and names the iteration of a fault.
 The helpers below start, resume and finish a run the same way in every
 optimiser.
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from adjointdoc._kernels.linalg import dot
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.checkpoint import (
     Checkpoint,
@@ -24,15 +25,15 @@ from adjointdoc.checkpoint import (
     rng_state,
     save_checkpoint,
 )
-from adjointdoc.controls import project, zero_on_land
+from adjointdoc.controls import optimality_residual, project, zero_on_land
 from adjointdoc.errors import ConfigError, NumericalError, ShapeError, ValidationError, check_count
 from adjointdoc.interrupts import clear_stop, stop_requested
-from adjointdoc.optimize.result import CONVERGED, MAXITER, OptimizeResult
+from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, MAXITER, OptimizeResult
 from adjointdoc.optimize.strategies import Checkpointing
-from adjointdoc.verification import optimality_residual
 
 
-def _weight(J: ReducedFunctional) -> float:
+def l2_weight(J: ReducedFunctional) -> float:
+    """The weight w of the L2(A x [0, T]) inner product: cell area times interval length."""
     return J.problem.l2_weight
 
 
@@ -46,9 +47,9 @@ def land_of(J: ReducedFunctional) -> np.ndarray | None:
     return getattr(J.problem, "land", None)
 
 
-def _residual(J, u, d, u_max, kind, gradient=None):
+def projected_residual(J, u, d, u_max, kind, gradient=None):
     """The projected residual; ``gradient`` is ``d / w`` if the caller has it already."""
-    w = _weight(J)
+    w = l2_weight(J)
     return optimality_residual(d / w if gradient is None else gradient, u, u_max, kind,
                                weight=w)
 
@@ -66,7 +67,8 @@ def _check_tolerances(rtol, atol, ftol, window) -> None:
         raise ValidationError(f"window={window!r} must be an integer >= 1 (iterations)")
 
 
-class _Recorder:
+class Recorder:
+    """The per-iteration history: J, projected residual, step and wall time."""
     def __init__(self, J, u_max, kind, callback):
         self.J, self.u_max, self.kind, self.callback = J, u_max, kind, callback
         self.history = {"objective": [], "residual": [], "step": [], "seconds": []}
@@ -74,7 +76,7 @@ class _Recorder:
         self.offset = 0.0  # seconds already spent before a resume
 
     def __call__(self, u, Jv, d, step, gradient=None):
-        r = _residual(self.J, u, d, self.u_max, self.kind, gradient)
+        r = projected_residual(self.J, u, d, self.u_max, self.kind, gradient)
         self.history["objective"].append(float(Jv))
         self.history["residual"].append(r)
         self.history["step"].append(float(step))
@@ -129,7 +131,7 @@ def _stationary_start(Jv: float, d: np.ndarray, u: np.ndarray, u_max: float,
             f"projected residual {r:.3g}), so the start is the optimum")
 
 
-class _Stop:
+class Stop:
     """The stopping tests shared by the optimisers.
 
     Converged when the projected residual is at most ``atol + rtol * r_ref``,
@@ -140,7 +142,7 @@ class _Stop:
     of J is below J's round-off) converges at once with a message saying so.
     """
 
-    def __init__(self, rec: _Recorder, rtol, atol, ftol, window, reference):
+    def __init__(self, rec: Recorder, rtol, atol, ftol, window, reference):
         _check_tolerances(rtol, atol, ftol, window)
         self.rec = rec
         self.rtol, self.atol, self.ftol, self.window = rtol, atol, ftol, window
@@ -177,7 +179,7 @@ class _Stop:
         return None
 
 
-class _Run:
+class Run:
     """Fault, interrupt and checkpoint bookkeeping shared by the optimisers.
 
     It remembers the last good (accepted) iterate, writes it to the
@@ -187,7 +189,7 @@ class _Run:
     iteration into one that names the iteration and carries ``last_good``.
     """
 
-    def __init__(self, method: str, rec: _Recorder, checkpointing: Checkpointing | None):
+    def __init__(self, method: str, rec: Recorder, checkpointing: Checkpointing | None):
         ck = Checkpointing() if checkpointing is None else checkpointing
         if not isinstance(ck, Checkpointing):
             raise ValidationError(
@@ -296,16 +298,16 @@ class _Run:
         return ck
 
 
-def _restart(run: _Run, J: ReducedFunctional, keep_state: bool = False):
+def restart(run: Run, J: ReducedFunctional, keep_state: bool = False):
     """Load a checkpoint, re-evaluate J there and check it: ``(ck, u, J, dJ/du)``."""
     ck = run.resume(run.resume_from, J)
     u = zero_on_land(np.array(ck.control, dtype=float), land_of(J), copy=False)
-    Jv, d = _evaluate(J, u, keep_state=keep_state)
+    Jv, d = evaluate(J, u, keep_state=keep_state)
     _check_resumed(ck, Jv)
     return ck, u, Jv, d
 
 
-def _evaluate(J: ReducedFunctional, u: np.ndarray, derivative: bool = True,
+def evaluate(J: ReducedFunctional, u: np.ndarray, derivative: bool = True,
               keep_state: bool = False):
     """``J(u)`` (and dJ/du); a NaN or inf objective value is a fault, like a NaN sweep.
 
@@ -334,7 +336,8 @@ def _check_resumed(ck, Jv: float) -> None:
         )
 
 
-def _common(J, u_max, maxiter):
+def check_run_args(J, u_max, maxiter):
+    """Check ``maxiter`` and ``u_max`` (default: the speed bound): ``(u_max, maxiter)``."""
     maxiter = _check_iterations(maxiter)
     u_max = J.problem.speed_bound if u_max is None else float(u_max)
     if not (np.isfinite(u_max) and u_max > 0):
@@ -348,18 +351,20 @@ def _common(J, u_max, maxiter):
     return u_max, maxiter
 
 
-def _start(J, u0, u_max, kind, rec, stop, keep_state=False):
+def start_run(J, u0, u_max, kind, rec, stop, keep_state=False):
+    """Project ``u0`` on the disk, evaluate J, dJ/du and record iteration 0: ``(u, J, dJ/du)``."""
     # refused, not reshaped: a start of the right size and another shape would put its
     # values on other cells, and the result would come back in the problem's shape
     u = project(J.check_control(u0, "u0").copy(), u_max, kind, land=land_of(J))
-    Jv, d = _evaluate(J, u, keep_state=keep_state)
+    Jv, d = evaluate(J, u, keep_state=keep_state)
     r = rec(u, Jv, d, 0.0)
     stop.start(_stationary_start(Jv, d, u, u_max, kind, r))
     return u, Jv, d
 
 
-def _resumed(run, J, stop, keep_state=False):
-    ck, u, Jv, d = _restart(run, J, keep_state)
+def resume_run(run, J, stop, keep_state=False):
+    """Resume ``run`` from its checkpoint, stopping tests as they were: ``(ck, u, J, dJ/du)``."""
+    ck, u, Jv, d = restart(run, J, keep_state)
     h = run.rec.history
     h.setdefault("seconds", [float("nan")] * len(h["objective"]))
     stop.reference = float(ck.state.get("reference", run.rec.history["residual"][0]))
@@ -372,17 +377,30 @@ def _resumed(run, J, stop, keep_state=False):
     return ck, u, Jv, d
 
 
-def _finish(run, rec, stop, u, Jv, maxiter, method):
+def open_run(J, method, u_max, kind, callback, rtol, atol, ftol, window, reference_residual,
+             checkpointing):
+    """The history, the stopping tests and the run of one optimiser call: ``(rec, stop, run)``."""
+    rec = Recorder(J, u_max, kind, callback)
+    stop = Stop(rec, rtol, atol, ftol, window, reference_residual)
+    return rec, stop, Run(method, rec, checkpointing)
+
+
+def line_search_failed(run, rec, stop, u, Jv, it, halvings, method, search="line search"):
+    """The result of a run whose ``search`` found no decrease of J at iteration ``it``."""
+    return run.finish(rec.result(
+        u, Jv, LINE_SEARCH,
+        f"iteration {it}: the {search} could not decrease J in {halvings} halvings of the "
+        f"step (is the derivative consistent with J?)", method, stop.reference))
+
+
+def finish_run(run, rec, stop, u, Jv, maxiter, method):
+    """The :class:`OptimizeResult` of a run that stopped, converged or at ``maxiter``."""
     why = stop.reason()
     status = CONVERGED if why else MAXITER
     return run.finish(rec.result(u, Jv, status, why or f"stopped after {maxiter} iterations",
                                  method, stop.reference))
 
 
-def _dot(w: float, a: np.ndarray, b: np.ndarray) -> float:
+def l2_dot(w: float, a: np.ndarray, b: np.ndarray) -> float:
     """L2(A x [0, T]) inner product of two controls."""
-    # lazy: the Numba kernels load on first use, so that importing the
-    # optimisers (the command line's --method choices) stays free of Numba
-    from adjointdoc._kernels.linalg import dot
-
     return w * dot(a.reshape(-1), b.reshape(-1))

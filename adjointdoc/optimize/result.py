@@ -7,9 +7,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from adjointdoc.adjoint import ReducedFunctional
-from adjointdoc.io import solution_dataset
-
 __all__ = ["OptimizeResult", "CONVERGED", "MAXITER", "LINE_SEARCH"]
 
 
@@ -89,14 +86,3 @@ class OptimizeResult:
         if ref == 0:
             return 0.0 if r == 0 else math.inf
         return math.nan
-
-    def to_dataset(self, functional: ReducedFunctional, **attrs):
-        """Solution Dataset with density, costate, control and the history."""
-        phi = functional.state(self.u)
-        lam = functional.costate(self.u)
-        return solution_dataset(
-            functional.problem, phi, self.u, costate=lam, history=self.history,
-            method=self.method, status=self.status, objective_value=self.J,
-            optimality_residual=self.residual, objective=functional.objective.describe(),
-            **attrs,
-        )

@@ -4,21 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+import adjointdoc.optimize.loop as loop
 from adjointdoc.adjoint import ReducedFunctional
 from adjointdoc.controls import check_kind, project
-from adjointdoc.optimize.result import CONVERGED, LINE_SEARCH, OptimizeResult
-from adjointdoc.optimize.run import (
-    _common,
-    _evaluate,
-    _finish,
-    _Recorder,
-    _resumed,
-    _Run,
-    _start,
-    _Stop,
-    _weight,
-    land_of,
-)
+from adjointdoc.optimize.result import CONVERGED, OptimizeResult
 from adjointdoc.optimize.strategies import Checkpointing, LineSearch
 
 __all__ = ["projected_gradient"]
@@ -69,22 +58,21 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
     projection is onto ``{0}`` there).
     """
     method = "projected_gradient"
-    u_max, maxiter = _common(J, u_max, maxiter)
+    u_max, maxiter = loop.check_run_args(J, u_max, maxiter)
     check_kind(kind)
-    w = _weight(J)
-    rec = _Recorder(J, u_max, kind, callback)
-    stop = _Stop(rec, rtol, atol, ftol, window, reference_residual)
-    run = _Run(method, rec, checkpointing)
+    w = loop.l2_weight(J)
+    rec, stop, run = loop.open_run(J, method, u_max, kind, callback, rtol, atol, ftol, window,
+                                   reference_residual, checkpointing)
     ls = LineSearch(max_halvings=40) if line_search is None else line_search
-    land = land_of(J)
+    land = loop.land_of(J)
     start = 1
     with run.guard():
         if run.resume_from is not None:
-            ck, u, Jv, d = _resumed(run, J, stop)
+            ck, u, Jv, d = loop.resume_run(run, J, stop)
             alpha = float(ck.state["alpha"])
             start = ck.iteration + 1
         else:
-            u, Jv, d = _start(J, u0, u_max, kind, rec, stop)
+            u, Jv, d = loop.start_run(J, u0, u_max, kind, rec, stop)
             alpha = 1.0 / max(float(np.max(np.abs(d / w))), 1e-300) * 0.1 * u_max
         run.good(start - 1, u, Jv, alpha=alpha, reference=stop.reference)
         g = d / w
@@ -94,17 +82,14 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
                 return run.finish(rec.result(u, Jv, CONVERGED, why, method, stop.reference))
             for _ in range(ls.max_halvings):
                 un = project(u - alpha * g, u_max, kind, land=land)
-                Jn, _d = _evaluate(J, un, derivative=False)
+                Jn, _d = loop.evaluate(J, un, derivative=False)
                 if Jn <= Jv + ls.armijo * float(np.sum(d * (un - u))):
                     break
                 alpha *= 0.5
             else:
-                return run.finish(rec.result(
-                    u, Jv, LINE_SEARCH,
-                    f"iteration {it}: the line search could not decrease J in "
-                    f"{ls.max_halvings} halvings of the step (is the derivative consistent with "
-                    f"J?)", method, stop.reference))
-            Jn, dn = _evaluate(J, un)
+                return loop.line_search_failed(run, rec, stop, u, Jv, it, ls.max_halvings,
+                                               method)
+            Jn, dn = loop.evaluate(J, un)
             s = un - u
             y = (dn - d) / w
             sy, ss = w * float(np.sum(s * y)), w * float(np.sum(s * s))
@@ -113,4 +98,4 @@ def projected_gradient(J: ReducedFunctional, u0: np.ndarray, *, u_max: float | N
             u, Jv, d, g = un, Jn, dn, dn / w
             rec(u, Jv, d, step, gradient=g)
             run.good(it, u, Jv, alpha=alpha, reference=stop.reference)
-    return _finish(run, rec, stop, u, Jv, maxiter, method)
+    return loop.finish_run(run, rec, stop, u, Jv, maxiter, method)

@@ -12,12 +12,12 @@ from adjointdoc.resources.limits import Estimate, Item, format_gb
 from adjointdoc.resources.model import (
     BYTES_PER_CASE,
     WORKER_BYTES,
-    _cost_items,
-    _detection_items,
-    _initial_items,
-    _mixture_items,
-    _model_items,
-    _Sizes,
+    Sizes,
+    cost_items,
+    detection_items,
+    initial_items,
+    mixture_items,
+    model_items,
 )
 
 __all__ = ["estimate_run", "estimate_case", "estimate_evaluation", "estimate_study",
@@ -63,9 +63,9 @@ def estimate_case(scenario: Any, method: str, maxiter: int = 30, *,
     """
     m = get_method(method)
     d = scenario_dict(scenario)
-    z = _Sizes(d)
-    mem, work = _model_items(z)
-    m2, w2 = _mixture_items(z)
+    z = Sizes(d)
+    mem, work = model_items(z)
+    m2, w2 = mixture_items(z)
     mem, work = mem + m2, work + w2
     budget = Budget.for_study(maxiter)
     iterations = m.iterations(budget)
@@ -74,12 +74,12 @@ def estimate_case(scenario: Any, method: str, maxiter: int = 30, *,
     if m.cost == "adjoint" and initial == "joint":
         # the joint solve replaces the DOC's optimiser, at doc_adjoint's iteration limit
         optimiser, iterations = "joint", budget.iterations
-    m2, w2 = _cost_items(z, m.cost, float(iterations), optimiser)
+    m2, w2 = cost_items(z, m.cost, float(iterations), optimiser)
     mem, work = mem + m2, work + w2
     if m.cost == "adjoint":  # the methods that start from the scenario's initial density
         # the joint solve starts from a static optimum at that solve's own default limit,
         # the default budget's
-        m2, w2 = _initial_items(z, initial, float(iterations), float(budget.static_iterations),
+        m2, w2 = initial_items(z, initial, float(iterations), float(budget.static_iterations),
                                 float(Budget().static_iterations))
         mem, work = mem + m2, work + w2
     return Estimate(tuple(mem), tuple(work),
@@ -94,9 +94,9 @@ def estimate_evaluation(sizes: dict[str, Any]) -> Estimate:
     ``n_windows``, ``n_headings``, ``n_speeds``, ``kernel_supersample``,
     ``gamma``, ``sensor_range_km``, ``speed_max_kmh``, ``u_max_kmh``).
     """
-    z = _Sizes(sizes)
-    mem, work = _model_items(z)
-    m2, w2 = _detection_items(z, 2.0, False)
+    z = Sizes(sizes)
+    mem, work = model_items(z)
+    m2, w2 = detection_items(z, 2.0, False)
     return Estimate(tuple(mem + m2), tuple(work + w2), "the evaluation")
 
 

@@ -8,16 +8,13 @@ import math
 import os
 from dataclasses import dataclass
 
+from adjointdoc.choices import DEFAULT_MAX_WORK, MEMORY_FRACTION
 from adjointdoc.errors import ValidationError
 
 __all__ = ["DEFAULT_MAX_WORK", "MEMORY_FRACTION", "Item", "Estimate", "Limits", "format_gb"]
 
 
 GB = 1e9
-#: share of the machine's memory (or of the cgroup / address-space limit) a run may plan to use
-MEMORY_FRACTION = 0.5
-#: default bound of the work of one command, operations of 1 ns (about 28 core-hours)
-DEFAULT_MAX_WORK = 1e14
 #: address space the interpreter and the numerical libraries take before any array
 #: (measured: about 0.65 GB of VmSize with NumPy, SciPy, Numba, xarray and netCDF4 loaded)
 LIBRARY_ADDRESS_SPACE = 1.0e9
@@ -103,7 +100,7 @@ def _physical_memory() -> tuple[float, str]:
     """Memory this process may use: the machine's, or a smaller cgroup limit."""
     try:
         mem = float(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-        source = f"this machine's {mem / GB:.3g} GB"
+        source = f"the computer's {mem / GB:.3g} GB"
     except (ValueError, OSError, AttributeError):  # not POSIX
         mem, source = 8 * GB, "an assumed 8 GB"
     for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):

@@ -10,8 +10,7 @@ from typing import Any
 
 import scipy.fft as sfft
 
-from adjointdoc.detection.kernels import SPECTRA_BYTES
-from adjointdoc.detection.sweep import pairs_per_chunk
+from adjointdoc.detection import SPECTRA_BYTES, pairs_per_chunk
 from adjointdoc.errors import ValidationError
 from adjointdoc.methods import COSTS
 from adjointdoc.resources.limits import GB, Item
@@ -100,7 +99,7 @@ def _log2(n: float) -> float:
     return math.log2(n) if 1 < n < math.inf else (math.inf if n == math.inf else 1.0)
 
 
-class _Sizes:
+class Sizes:
     """Every size the solvers allocate or loop over, as floats (``inf`` past a double)."""
 
     def __init__(self, d: dict[str, Any]):
@@ -160,7 +159,7 @@ class _Sizes:
         self.chunk_bytes = _C16 * nj * 2 * self.nv * self.W * self.Fx
 
 
-def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
+def model_items(z: Sizes) -> tuple[list[Item], list[Item]]:
     """The target model: heading PDF, speed nodes, kernels and their spectra."""
     kern = ("n_headings", "n_speeds", "window_hours", "speed_max_kmh", "sensor_range_km",
             "nx", "ny", "Lx", "Ly")
@@ -190,7 +189,7 @@ def _model_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
     return mem, work
 
 
-def _detection_items(z: _Sizes, evaluations: float, gradient: bool,
+def detection_items(z: Sizes, evaluations: float, gradient: bool,
                      keys: tuple[str, ...] = ()) -> tuple[list[Item], list[Item]]:
     """P_t (and its derivative) of a density series, ``evaluations`` times."""
     dkeys = ("nx", "ny", "horizon_hours", "n_headings", "n_speeds", "window_hours",
@@ -220,7 +219,8 @@ def _detection_items(z: _Sizes, evaluations: float, gradient: bool,
     return mem, work
 
 
-def _mixture_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
+def mixture_items(z: Sizes) -> tuple[list[Item], list[Item]]:
+    """Memory and work items of building the paper's mixture densities."""
     keys = ("n_components", "nx", "ny")
     mem = [Item(f"initial mixture ({z.z:.4g} components)", 4 * _F8 * z.z + 2 * _F8 * z.C, keys)]
     work = [Item(f"initial mixture ({z.z:.4g} components x {z.C:.4g} cells)",
@@ -230,7 +230,7 @@ def _mixture_items(z: _Sizes) -> tuple[list[Item], list[Item]]:
     return mem, work
 
 
-def _optimisation_items(z: _Sizes, method: str, maxiter: float
+def _optimisation_items(z: Sizes, method: str, maxiter: float
                         ) -> tuple[list[Item], list[Item]]:
     """The transport, the adjoint and the optimiser of a DOC run."""
     tkeys = ("nx", "ny", "horizon_hours", "interval_minutes", "u_max_kmh", "Lx", "Ly")
@@ -263,17 +263,17 @@ def _optimisation_items(z: _Sizes, method: str, maxiter: float
                  f"vectors x {2 * KC:.4g} control values)",
                  ev * nvec * 2 * KC, ("horizon_hours", "nx", "ny",
                                                            "maxiter"), NS_OPTIMISER)]
-    dmem, dwork = _detection_items(z, ev, True, ("maxiter",))
+    dmem, dwork = detection_items(z, ev, True, ("maxiter",))
     return mem + dmem, work + dwork
 
 
-def _nlp_items(z: _Sizes, it: float, unknowns_per_component: int
+def _nlp_items(z: Sizes, it: float, unknowns_per_component: int
                ) -> tuple[list[Item], list[Item]]:
     """A knot NLP on the mixture: SLSQP's dense matrices and the mixture series."""
     # SLSQP on (2 or 3) z unknowns per knot (a knot every 12 intervals): dense n x n matrices
     n = unknowns_per_component * z.z * max(1.0, math.ceil(z.K / min(12.0, z.K)))
     ev = 1 + 1.5 * it
-    mem, work = _detection_items(z, ev, True, ("maxiter",))
+    mem, work = detection_items(z, ev, True, ("maxiter",))
     mem = mem + [Item(f"mixture NLP ({n:.4g} unknowns, dense SLSQP matrices)",
                       4 * _F8 * n * n, ("n_components", "horizon_hours")),
                  Item(f"mixture series ({z.K:.4g} levels x {z.z:.4g} components)",
@@ -286,15 +286,15 @@ def _nlp_items(z: _Sizes, it: float, unknowns_per_component: int
     return mem, work
 
 
-def _cost_items(z: _Sizes, cost: str, it: float, optimiser: str
+def cost_items(z: Sizes, cost: str, it: float, optimiser: str
                 ) -> tuple[list[Item], list[Item]]:
     """The items of one cost model of :data:`adjointdoc.methods.COSTS`."""
     if cost == "adjoint":
         return _optimisation_items(z, optimiser, it)
     if cost == "evaluation":
-        return _detection_items(z, 1.0, False)
+        return detection_items(z, 1.0, False)
     if cost == "static":
-        return _detection_items(z, 1 + 1.5 * it, True, ("maxiter",))
+        return detection_items(z, 1 + 1.5 * it, True, ("maxiter",))
     if cost == "mixture":
         return _nlp_items(z, it, 3)
     if cost == "flyable":
@@ -306,11 +306,11 @@ def _cost_items(z: _Sizes, cost: str, it: float, optimiser: str
     raise ValidationError(f"no cost model {cost!r}; allowed: {list(COSTS)}")
 
 
-def _initial_items(z: _Sizes, initial: str, iterations: float, static_iterations: float,
+def initial_items(z: Sizes, initial: str, iterations: float, static_iterations: float,
                    joint_static_iterations: float) -> tuple[list[Item], list[Item]]:
     """The extra cost of a DOC solve's initial density (the scenario key ``initial``).
 
-    ``"random"`` and ``"uniform"`` are mixtures (counted by :func:`_mixture_items`);
+    ``"random"`` and ``"uniform"`` are mixtures (counted by :func:`mixture_items`);
     ``"static_optimum"`` adds one static solve of ``static_iterations`` per level;
     ``"joint"`` the static solve its joint solve starts from (of
     ``joint_static_iterations`` per level) and the deployment's vectors and updates
@@ -324,7 +324,7 @@ def _initial_items(z: _Sizes, initial: str, iterations: float, static_iterations
         # the static solve runs before the DOC and frees its fields; its detection
         # memory is at most the DOC's (counted there), its work comes on top
         it = static_iterations if initial == "static_optimum" else joint_static_iterations
-        _, work = _detection_items(z, CONTINUATION_WORK * (1 + 1.5 * it), True,
+        _, work = detection_items(z, CONTINUATION_WORK * (1 + 1.5 * it), True,
                                    ("initial", "maxiter"))
         work = [Item(f"initial static optimum: {w.what}", w.amount, w.keys, w.ns)
                 for w in work]

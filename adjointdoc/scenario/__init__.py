@@ -12,19 +12,11 @@ point) and :func:`uniform_mixture_density` (20 equal components on a 5 x 4 grid)
 The key ``initial`` chooses the density the DOC methods start from instead
 (:data:`INITIAL_DENSITIES`, or a NetCDF file; see :mod:`adjointdoc.initial`).
 
-Modules: :mod:`~adjointdoc.scenario.model` (the Scenario),
-:mod:`~adjointdoc.scenario.bounds` (the admissible values),
-:mod:`~adjointdoc.scenario.files` (TOML) and :mod:`~adjointdoc.scenario.mixtures`.
+Modules: :mod:`~adjointdoc.scenario.model` (the Scenario, its admissible
+values and its sea keys), :mod:`~adjointdoc.scenario.files` (TOML) and
+:mod:`~adjointdoc.scenario.mixtures`.
 """
 
-from adjointdoc.scenario.bounds import (
-    BOUNDS,
-    INITIAL_DENSITIES,
-    INITIAL_FILE_SUFFIX,
-    INT64_MAX,
-    initial_allowed,
-    initial_is_file,
-)
 from adjointdoc.scenario.files import read_toml
 from adjointdoc.scenario.mixtures import (
     gaussian_mixture,
@@ -32,7 +24,18 @@ from adjointdoc.scenario.mixtures import (
     random_mixture_density,
     uniform_mixture_density,
 )
-from adjointdoc.scenario.model import FILE_KEYS, QUICK_RESOLUTION, Scenario, resolve_file_keys
+from adjointdoc.scenario.model import (
+    BOUNDS,
+    FILE_KEYS,
+    INITIAL_DENSITIES,
+    INITIAL_FILE_SUFFIX,
+    INT64_MAX,
+    QUICK_RESOLUTION,
+    Scenario,
+    initial_allowed,
+    initial_is_file,
+    resolve_file_keys,
+)
 
 __all__ = [
     "Scenario",

@@ -9,6 +9,7 @@ import json
 import time
 from typing import Any
 
+from adjointdoc.detection import TargetModel
 from adjointdoc.methods import Budget, Case, get_method
 from adjointdoc.scenario import Scenario
 
@@ -56,9 +57,6 @@ def run_case(scenario: dict[str, Any], method: str, maxiter: int = 30) -> dict[s
     analytic P_t of the density series it produced, with the scenario's
     detection form.
     """
-    # lazy: the target model loads Numba; loading, checking and planning a study stay light
-    from adjointdoc.detection import TargetModel
-
     t0 = time.perf_counter()
     solve = get_method(method)
     sc = Scenario.from_dict(scenario)

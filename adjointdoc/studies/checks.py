@@ -12,7 +12,8 @@ from adjointdoc.methods import METHODS, get_method
 from adjointdoc.scenario import Scenario
 
 
-def _check_methods(methods: Any) -> tuple[str, ...]:
+def check_methods(methods: Any) -> tuple[str, ...]:
+    """The study's method names, each one of the Table I methods."""
     if isinstance(methods, str) or not isinstance(methods, list | tuple) or not methods:
         raise ConfigError(
             f"study key methods={methods!r} must be a non-empty list; allowed entries: "
@@ -25,7 +26,7 @@ def _check_methods(methods: Any) -> tuple[str, ...]:
     return tuple(methods)
 
 
-def _check_values(sweep: Any, base: Scenario) -> dict[str, tuple]:
+def check_values(sweep: Any, base: Scenario) -> dict[str, tuple]:
     """Each swept key and value on its own, coerced to the key's type."""
     if not isinstance(sweep, dict):
         raise ConfigError(f"study key sweep={sweep!r} must map scenario keys to lists")
@@ -65,7 +66,7 @@ def _check_values(sweep: Any, base: Scenario) -> dict[str, tuple]:
     return out
 
 
-def _check_variants(variants: Any, base: Scenario) -> dict[str, dict[str, Any]]:
+def check_variants(variants: Any, base: Scenario) -> dict[str, dict[str, Any]]:
     """Each variant is a name and a table of scenario overrides that make a valid scenario."""
     if not isinstance(variants, dict):
         raise ConfigError(
@@ -87,7 +88,8 @@ def _check_variants(variants: Any, base: Scenario) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _check_calibrate(cal: Any, base: Scenario) -> dict[str, Any] | None:
+def check_calibrate(cal: Any, base: Scenario) -> dict[str, Any] | None:
+    """The study's calibration entry, checked against the base scenario, or None."""
     if cal is None:
         return None
     if not isinstance(cal, dict) or set(cal) != {"key", "uniform"}:
@@ -104,7 +106,7 @@ def _check_calibrate(cal: Any, base: Scenario) -> dict[str, Any] | None:
     return {"key": key, "uniform": float(target)}
 
 
-def _check_points(sweep: dict[str, tuple], base: Scenario,
+def check_points(sweep: dict[str, tuple], base: Scenario,
                   variants: dict | None = None) -> None:
     """Every sweep point (with every variant) makes a valid scenario."""
     keys = list(sweep)

@@ -8,6 +8,7 @@ import itertools
 from typing import Any
 
 import numpy as np
+import xarray as xr
 
 from adjointdoc._version import __version__
 from adjointdoc.io import json_attr
@@ -42,9 +43,6 @@ def merge_cases(study: Study, cases: list[dict[str, Any]],
                 results: dict[str, dict[str, Any]]):
     """The study's Dataset (P_t, iterations, seconds, status on its dims and case) from
     the finished cases' records; a missing case is NaN / -1 / "failed"."""
-    # lazy: xarray loads on first use, not when this module is imported
-    import xarray as xr
-
     shape = study.shape
     P = np.full(shape, np.nan)
     it = np.full(shape, -1, dtype=np.int64)

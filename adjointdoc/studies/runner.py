@@ -387,7 +387,7 @@ def _compute(todo, results, cdir, study, scheduler, workers, client, progress, n
                     raise ConfigError(
                         f"cannot connect to the Dask scheduler {scheduler!r} ({e}); start one "
                         f"with 'dask scheduler' and 'dask worker ADDRESS', or drop --scheduler "
-                        f"to run on this machine"
+                        f"to run locally"
                     ) from None
                 stack.callback(client.close)
             else:

@@ -12,15 +12,16 @@ from pathlib import Path
 from typing import Any
 
 from adjointdoc import resources
+from adjointdoc.baselines import calibrate
 from adjointdoc.errors import ConfigError, ResourceError, did_you_mean
 from adjointdoc.scenario import Scenario, read_toml, resolve_file_keys
 from adjointdoc.studies.cases import case_key
 from adjointdoc.studies.checks import (
-    _check_calibrate,
-    _check_methods,
-    _check_points,
-    _check_values,
-    _check_variants,
+    check_calibrate,
+    check_methods,
+    check_points,
+    check_values,
+    check_variants,
 )
 
 __all__ = ["Study", "load_study"]
@@ -102,7 +103,7 @@ class Study:
             )
         if not isinstance(self.base, Scenario):
             raise ConfigError(f"study base must be a Scenario, got {type(self.base).__name__}")
-        methods = _check_methods(self.methods)
+        methods = check_methods(self.methods)
         object.__setattr__(self, "methods", methods)
         if isinstance(self.maxiter, bool) or not isinstance(self.maxiter, int) \
                 or self.maxiter < 1:
@@ -116,15 +117,15 @@ class Study:
             )
         if not isinstance(self.quick, bool):
             raise ConfigError(f"study key quick={self.quick!r} must be true or false")
-        sweep = _check_values(self.sweep, self.base)
+        sweep = check_values(self.sweep, self.base)
         object.__setattr__(self, "sweep", sweep)
-        object.__setattr__(self, "variants", _check_variants(self.variants, self.base))
-        object.__setattr__(self, "calibrate", _check_calibrate(self.calibrate, self.base))
+        object.__setattr__(self, "variants", check_variants(self.variants, self.base))
+        object.__setattr__(self, "calibrate", check_calibrate(self.calibrate, self.base))
         _check_setters(sweep, self.variants, self.calibrate)
         _check_size(self)
         checked = math.prod(len(v) for v in sweep.values()) <= VALIDATE_AT_LOAD
         if checked:
-            _check_points(sweep, self.base, self.variants)
+            check_points(sweep, self.base, self.variants)
         object.__setattr__(self, "_points_checked", checked)
 
     # --------------------------------------------------------------- cases
@@ -162,9 +163,9 @@ class Study:
         return sc
 
     def validate_points(self) -> None:
-        """Check every sweep point (done at load time for sweeps up to VALIDATE_AT_LOAD)."""
+        """Check every sweep point (done on reading for sweeps up to VALIDATE_AT_LOAD)."""
         if not self._points_checked:
-            _check_points(self.sweep, self.base, self.variants)
+            check_points(self.sweep, self.base, self.variants)
             object.__setattr__(self, "_points_checked", True)
 
     def sweep_text(self) -> str:
@@ -186,9 +187,6 @@ class Study:
             # the swept values are coerced and the points validated: a merge is the replace
             sc = self.point_scenario(point)
             if self.calibrate:
-                # lazy: SciPy loads on first use, not when this module is imported
-                from adjointdoc.baselines import calibrate
-
                 key = self.calibrate["key"]
                 cal, _ = calibrate(Scenario.from_dict(sc), self.calibrate["uniform"], key)
                 sc[key] = round(getattr(cal, key), 6)
