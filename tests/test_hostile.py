@@ -367,8 +367,8 @@ def test_memory_estimate_follows_the_kernel_spectra_budget(monkeypatch):
     """
     from adjointdoc.detection import TargetModel, probability_and_derivative, sweep
     from adjointdoc.detection.kernels import spectra
+    from adjointdoc.resources import costs as rm
     from adjointdoc.resources import estimate_run
-    from adjointdoc.resources import model as rm
 
     sc = Scenario.quick()
 

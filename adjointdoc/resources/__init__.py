@@ -24,12 +24,13 @@ The key that drives the cost is found by asking, for every scenario key that
 differs from its default, what the estimate would be with that key back at its
 default: the key whose default removes the most is named.
 
-Modules: :mod:`~adjointdoc.resources.limits`, :mod:`~adjointdoc.resources.model`
+Modules: :mod:`~adjointdoc.resources.limits`, :mod:`~adjointdoc.resources.costs`
 (the cost model), :mod:`~adjointdoc.resources.estimate` and
 :mod:`~adjointdoc.resources.check`.
 """
 
 from adjointdoc.resources.check import check, describe_seconds
+from adjointdoc.resources.costs import BYTES_PER_CASE, OPTIMISER_CONTROL_VECTORS, WORKER_BYTES
 from adjointdoc.resources.estimate import (
     COST_KEYS,
     NS_TASK,
@@ -47,7 +48,6 @@ from adjointdoc.resources.limits import (
     Item,
     Limits,
 )
-from adjointdoc.resources.model import BYTES_PER_CASE, OPTIMISER_CONTROL_VECTORS, WORKER_BYTES
 
 __all__ = [
     "DEFAULT_MAX_WORK",

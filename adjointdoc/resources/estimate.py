@@ -8,8 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from adjointdoc.methods import Budget, get_method
-from adjointdoc.resources.limits import Estimate, Item, format_gb
-from adjointdoc.resources.model import (
+from adjointdoc.resources.costs import (
     BYTES_PER_CASE,
     WORKER_BYTES,
     Sizes,
@@ -19,6 +18,7 @@ from adjointdoc.resources.model import (
     mixture_items,
     model_items,
 )
+from adjointdoc.resources.limits import Estimate, Item, format_gb
 
 __all__ = ["estimate_run", "estimate_case", "estimate_evaluation", "estimate_study",
            "StudyEstimate", "COST_KEYS", "scenario_dict"]

@@ -9,8 +9,8 @@ of Table I), written atomically as NetCDF. The last dimension is not called
 ``method`` because ``ds.sel(method=...)`` is xarray's own option of ``sel``;
 ``ds.sel(case="uniform")`` selects the uniform cases.
 
-Modules: :mod:`~adjointdoc.studies.study` (the study as data),
-:mod:`~adjointdoc.studies.checks`, :mod:`~adjointdoc.studies.cases` (one case),
+Modules: :mod:`~adjointdoc.studies.study` (the study as data and its checks),
+:mod:`~adjointdoc.studies.cases` (one case),
 :mod:`~adjointdoc.studies.runner` and :mod:`~adjointdoc.studies.output` (the merged Dataset).
 
 Study file (TOML)::
