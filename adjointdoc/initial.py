@@ -41,7 +41,8 @@ from adjointdoc.scenario import (
 )
 
 __all__ = ["InitialDensity", "MASS_RTOL", "COORDINATE_RTOL", "check_initial",
-           "read_initial_file", "resolve_initial", "initial_density", "joint_details"]
+           "read_initial_file", "resolve_initial", "initial_density", "joint_details",
+           "joint_initial"]
 
 #: the relative mass error a density read from a file may have: that of
 #: :meth:`adjointdoc.transport.TransportProblem.check_density`
@@ -235,7 +236,6 @@ def resolve_initial(scenario: Scenario, *, model: Any = None, maxiter: int = 300
     ValidationError
         For a file, as :func:`read_initial_file`.
     """
-    # lazy: the solvers load Numba, the file and the mixtures do not
     kind = scenario.initial
     if kind == "random":
         return InitialDensity("random", random_mixture_density(scenario, scenario.grid),
@@ -267,6 +267,12 @@ def joint_details(result: Any) -> dict[str, Any]:
             "iterations": int(result.n_iter), "residual": float(result.residual),
             "relative_residual": float(result.relative_residual),
             "levels": list(result.levels), "seconds": float(result.seconds)}
+
+
+def joint_initial(result: Any) -> dict[str, Any]:
+    """The ``initial`` record of a solve whose deployment is the joint optimum's."""
+    return {"kind": "joint", "source": "the deployment of the joint optimum",
+            **joint_details(result)}
 
 
 def initial_density(scenario: Scenario, *, model: Any = None, maxiter: int = 300,

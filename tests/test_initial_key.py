@@ -201,16 +201,16 @@ def test_run_from_the_static_optimum(tmp_path, capsys, model):
 
 
 def test_run_joint(tmp_path, capsys, monkeypatch):
-    import adjointdoc.methods.builtin as builtin
+    import adjointdoc.joint
 
     solved = []
-    solve = builtin.solve_joint_optimum
+    solve = adjointdoc.joint.solve_joint_optimum
 
     def spy(*args, **kwargs):
         solved.append(solve(*args, **kwargs))
         return solved[-1]
 
-    monkeypatch.setattr(builtin, "solve_joint_optimum", spy)
+    monkeypatch.setattr(adjointdoc.joint, "solve_joint_optimum", spy)
     out = tmp_path / "out"
     code, err = _main(capsys, ["run", *TINY, "initial=joint", "--out", out])
     assert code == 0, err

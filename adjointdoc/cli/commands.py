@@ -243,9 +243,11 @@ def cmd_run(args) -> int:
 
 def _solve(args, sc, out: Path, ckpt: Path) -> int:
     # lazy: Numba loads on first use, not when this module is imported
-    from adjointdoc.detection import TargetModel
+    from adjointdoc.detection import TargetModel, probability
+    from adjointdoc.doc import solve_adjoint_doc
+    from adjointdoc.initial import joint_initial, resolve_initial
     from adjointdoc.io import jsonable, optimum_dataset, solution_dataset, write_netcdf
-    from adjointdoc.methods import Budget, Case, get_method
+    from adjointdoc.joint import solve_joint_optimum
     from adjointdoc.optimize import Checkpointing
     from adjointdoc.progress import RunProgress, format_seconds, probability_tracker
 
@@ -260,25 +262,30 @@ def _solve(args, sc, out: Path, ckpt: Path) -> int:
 
     checkpointing = Checkpointing(ckpt, every=args.checkpoint_every,
                                   resume=ckpt if args.resume else None)
-    options = {"levels": args.levels, "callback": progress, "on_level": level,
-               "checkpointing": checkpointing}
-    if not joint:
-        options["method"] = args.method
+    # --maxiter bounds every solve of the run: the DOC's and an initial static optimum's
+    common = {"model": model, "maxiter": args.maxiter, "levels": args.levels,
+              "callback": progress, "on_level": level, "checkpointing": checkpointing}
+    initial = None  # a run from the random mixture writes the files it always wrote
     try:
-        # --maxiter bounds every solve of the run: the DOC's and an initial static optimum's
-        found = get_method("doc_adjoint")(Case(
-            sc, model, Budget(iterations=args.maxiter, static_iterations=args.maxiter),
-            options=options))
+        if joint:
+            res, J = solve_joint_optimum(sc, **common)
+            initial = joint_initial(res)
+        else:
+            phi0 = None
+            if sc.initial != "random":
+                start = resolve_initial(sc, model=model, maxiter=args.maxiter,
+                                        levels=args.levels)
+                phi0, initial = start.density, start.summary()
+            res, J = solve_adjoint_doc(sc, method=args.method, phi0=phi0, **common)
     finally:
         progress.close()
-    res, J, P = found.solution, found.functional, found.P_t
-    # a run from the random mixture writes the files it always wrote
-    initial = None if sc.initial == "random" else found.extras.get("initial")
+    phi = J.state(res.u)
+    P = float(probability(phi, model, sc.grid, velocity=res.u, land=sc.land_mask()))
     attrs = {"scenario": sc.to_dict(), "seed": sc.seed, "P_t": P,
              "title": _run_title(args, sc), "initial_density": initial}
     if joint:
         ds = solution_dataset(
-            J.problem, found.density, res.u, costate=J.costate(res.u), history=res.history,
+            J.problem, phi, res.u, costate=J.costate(res.u), history=res.history,
             method=JOINT_METHOD, status=res.status, objective_value=res.J,
             optimality_residual=res.residual, objective=J.objective.describe(), **attrs)
     else:

@@ -19,7 +19,7 @@ from adjointdoc.controls import admissibility
 from adjointdoc.detection import probability
 from adjointdoc.doc import solve_adjoint_doc, solve_static_optimum, transport_problem
 from adjointdoc.errors import ConfigError
-from adjointdoc.initial import joint_details, resolve_initial
+from adjointdoc.initial import joint_details, joint_initial, resolve_initial
 from adjointdoc.joint import solve_joint_optimum
 from adjointdoc.methods.registry import METHODS, Case, MethodResult, register
 from adjointdoc.mixture import solve_flyable_mixture, solve_mixture
@@ -212,8 +212,7 @@ def _joint(case: Case, maxiter: int) -> MethodResult:
         "objective_history": res.history["objective"],
         "control_effort_weight": sc.control_effort,
         "levels": details["levels"],
-        "initial": {"kind": "joint", "source": "the deployment of the joint optimum",
-                    **details},
+        "initial": joint_initial(res),
         **admissibility(res.u, sc.u_max_kmh, phi, sc.grid),
     }
     return MethodResult(density=phi, control=res.u,
