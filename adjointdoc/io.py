@@ -214,7 +214,6 @@ def solution_dataset(problem, phi: np.ndarray, u: np.ndarray, *, costate: np.nda
     return xr.Dataset(data, coords=coords, attrs=_clean_attrs(base))
 
 
-
 def optimum_dataset(result, functional, **attrs):
     """The solution Dataset of an optimiser's result: density, costate, control, history.
 

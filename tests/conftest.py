@@ -107,3 +107,26 @@ def zero_control_solution(problem, phi0):
 
     u = problem.zero_control()
     return solution_dataset(problem, problem.forward(phi0, u), u)
+
+
+def short_window_scenario(**kw):
+    """Three intervals of 30 min, 1 h windows starting every interval; targets outrun sensors.
+
+    15 x 14 cells on 30 x 27 km; ``kw`` overrides any key.
+    """
+    from adjointdoc.scenario import Scenario
+
+    base = dict(Lx=30.0, Ly=27.0, nx=15, ny=14, horizon_hours=1.5, interval_minutes=30.0,
+                window_hours=1.0, window_stride_intervals=1, sensor_range_km=3.0,
+                speed_min_kmh=8.0, speed_max_kmh=12.0, n_headings=4, n_speeds=2,
+                kernel_supersample=3, n_agents=20, gamma=3, heading_kappa=1.0)
+    return Scenario(**{**base, **kw})
+
+
+def random_path(rng, sc, speed=5.0):
+    """A positive density path of unit mass and a velocity field of speeds up to ``speed``."""
+    g = sc.grid
+    phi = rng.random((sc.n_intervals + 1, *g.shape)) + 0.2
+    phi /= phi.sum(axis=(1, 2), keepdims=True) * g.cell_area
+    vel = rng.uniform(-1.0, 1.0, (sc.n_intervals, 2, *g.shape)) * speed / np.sqrt(2)
+    return phi, vel

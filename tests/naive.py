@@ -32,10 +32,28 @@ def upwind_flux(left, right, a, eps):
     return 0.5 * a * (left + right) + 0.5 * A * (left - right)
 
 
-def front_fields(phi: np.ndarray, vel: np.ndarray, scheme: str, limiter: str, eps: float):
-    """The distinct model's fields: mean density, upwind cell flux, flux times velocity."""
+def open_face_factors(land: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """1 on the faces between two water cells, 0 on the coast's faces and on the walls."""
+    water = ~land
+    ny, nx = land.shape
+    ox, oy = np.zeros((ny, nx + 1)), np.zeros((ny + 1, nx))
+    ox[:, 1:-1] = water[:, :-1] & water[:, 1:]
+    oy[1:-1, :] = water[:-1, :] & water[1:, :]
+    return ox, oy
+
+
+def front_fields(phi: np.ndarray, vel: np.ndarray, scheme: str, limiter: str, eps: float,
+                 land: np.ndarray | None = None):
+    """The distinct model's fields: mean density, upwind cell flux, flux times velocity.
+
+    With ``land`` the face velocities are zeroed on every face that does not lie
+    between two water cells.
+    """
     pb = 0.5 * (phi[:-1] + phi[1:])
     ax, ay = cell_to_face(vel)
+    if land is not None:
+        ox, oy = open_face_factors(land)
+        ax, ay = ax * ox, ay * oy
     codes = (SCHEMES[scheme], LIMITERS[limiter])
     lx, ly = upwind_states(pb, np.ones_like(ax), np.ones_like(ay), *codes)
     rx, ry = upwind_states(pb, -np.ones_like(ax), -np.ones_like(ay), *codes)
@@ -49,14 +67,15 @@ def front_fields(phi: np.ndarray, vel: np.ndarray, scheme: str, limiter: str, ep
 
 
 def distinct_coverage(phi, vel, model, grid, scheme="muscl", limiter="vanleer",
-                      eps=UPWIND_WIDTH) -> np.ndarray:
+                      eps=UPWIND_WIDTH, land=None) -> np.ndarray:
     """Loop twin of ``coverage(..., coverage_model="distinct")``.
 
     ``c = dA [B * phi_s + E * phi_t + sum_m K_m * (pb - f.e / V) + R * q / (2 V^2)]``
     with ``*`` the correlation, the window mean ``q`` of the squared across-track
-    speed times the flux, and the kernels of :func:`front_kernels`.
+    speed times the flux, and the kernels of :func:`front_kernels`; with ``land``
+    the coast's faces are closed (:func:`front_fields`).
     """
-    pb, fx, fy, qxx, qxy, qyy = front_fields(phi, vel, scheme, limiter, eps)
+    pb, fx, fy, qxx, qxy, qyy = front_fields(phi, vel, scheme, limiter, eps, land)
     nh, nv, M = model.heading.size, model.speed.size, model.window_intervals
     out = np.zeros((model.n_windows, nh, nv, *grid.shape))
     for j in range(nh):

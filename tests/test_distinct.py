@@ -5,6 +5,7 @@ from __future__ import annotations
 import naive
 import numpy as np
 import pytest
+from conftest import random_path, short_window_scenario
 
 from adjointdoc._kernels import codes
 from adjointdoc._kernels import detection as kd
@@ -24,28 +25,10 @@ from adjointdoc.transport import Discretization, TransportProblem
 SCHEMES = [("donor", "minmod"), ("muscl", "minmod"), ("muscl", "vanleer")]
 
 
-def small_scenario(**kw) -> Scenario:
-    """Three intervals of 30 min, 1 h windows starting every interval; targets outrun sensors."""
-    base = dict(Lx=30.0, Ly=27.0, nx=15, ny=14, horizon_hours=1.5, interval_minutes=30.0,
-                window_hours=1.0, window_stride_intervals=1, sensor_range_km=3.0,
-                speed_min_kmh=8.0, speed_max_kmh=12.0, n_headings=4, n_speeds=2,
-                kernel_supersample=3, n_agents=20, gamma=3, heading_kappa=1.0)
-    return Scenario(**{**base, **kw})
-
-
 @pytest.fixture(scope="module")
 def small():
-    sc = small_scenario()
+    sc = short_window_scenario()
     return sc, TargetModel.from_scenario(sc), sc.grid
-
-
-def random_path(rng, sc, speed=5.0):
-    """A positive density path of unit mass and a velocity field of speeds up to ``speed``."""
-    g = sc.grid
-    phi = rng.random((sc.n_intervals + 1, *g.shape)) + 0.2
-    phi /= phi.sum(axis=(1, 2), keepdims=True) * g.cell_area
-    vel = rng.uniform(-1.0, 1.0, (sc.n_intervals, 2, *g.shape)) * speed / np.sqrt(2)
-    return phi, vel
 
 
 # ------------------------------------------------------------------ kernels
@@ -212,7 +195,7 @@ def test_bad_inputs_are_refused(small, rng):
     with pytest.raises(ConfigError, match=r"unknown coverage model 'distinkt'.*distinct"):
         probability(phi, model, g, velocity=vel, coverage_model="distinkt")
     with pytest.raises(ConfigError, match="unknown coverage_model"):
-        small_scenario(coverage_model="pieces")
+        short_window_scenario(coverage_model="pieces")
     # the paper's piece sum takes the K interval densities as before
     assert 0 < probability(phi[:K], model, g, coverage_model="piece_sum") < 1
 

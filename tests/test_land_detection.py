@@ -8,12 +8,11 @@ import naive
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import random_path, short_window_scenario
 from scipy import stats
 
 from adjointdoc._kernels import codes
 from adjointdoc._kernels import detection as kd
-from adjointdoc._kernels.reference import upwind_states
-from adjointdoc.choices import LIMITERS, SCHEMES
 from adjointdoc.detection import (
     SeaStarts,
     TargetModel,
@@ -27,8 +26,6 @@ from adjointdoc.detection import (
     tracks_at_sea,
 )
 from adjointdoc.detection import objective as objective_module
-from adjointdoc.detection.kernels import front_kernels
-from adjointdoc.detection.sweep import UPWIND_WIDTH
 from adjointdoc.errors import ShapeError, ValidationError
 from adjointdoc.montecarlo import flow_path_probability, monte_carlo_probability
 from adjointdoc.scenario import Scenario
@@ -41,11 +38,8 @@ MODELS = ["distinct", "piece_sum"]
 
 def coast_scenario(**kw) -> Scenario:
     """24 x 20 cells of 1 km, three intervals of 30 min, 1 h windows; targets outrun sensors."""
-    base = dict(Lx=24.0, Ly=20.0, nx=24, ny=20, horizon_hours=1.5, interval_minutes=30.0,
-                window_hours=1.0, window_stride_intervals=1, sensor_range_km=3.0,
-                speed_min_kmh=8.0, speed_max_kmh=12.0, n_headings=6, n_speeds=2,
-                kernel_supersample=3, n_agents=20, gamma=3, heading_kappa=1.0)
-    return Scenario(**{**base, **kw})
+    return short_window_scenario(**{"Lx": 24.0, "Ly": 20.0, "nx": 24, "ny": 20,
+                                    "n_headings": 6, **kw})
 
 
 def coast_mask(grid) -> np.ndarray:
@@ -60,15 +54,6 @@ def coast_mask(grid) -> np.ndarray:
 def coast():
     sc = coast_scenario()
     return sc, TargetModel.from_scenario(sc), sc.grid, coast_mask(sc.grid)
-
-
-def random_path(rng, sc, speed=5.0):
-    """A positive density path of unit mass and a velocity field of speeds up to ``speed``."""
-    g = sc.grid
-    phi = rng.random((sc.n_intervals + 1, *g.shape)) + 0.2
-    phi /= phi.sum(axis=(1, 2), keepdims=True) * g.cell_area
-    vel = rng.uniform(-1.0, 1.0, (sc.n_intervals, 2, *g.shape)) * speed / np.sqrt(2)
-    return phi, vel
 
 
 def law_weights(model) -> np.ndarray:
@@ -112,50 +97,6 @@ def crosses_land(x0, theta, speed, hours, grid, land) -> np.ndarray:
         t0 = np.maximum(0.0, tmin.max(axis=2))
         t1 = np.minimum(1.0, tmax.min(axis=2))
         out[k0:k0 + 2000] = ((t1 - t0) > 1e-12).any(axis=1)
-    return out
-
-
-def masked_distinct_coverage(phi, vel, land, model, grid, scheme="muscl", limiter="vanleer"):
-    """Loop twin of the distinct coverage with the coast's faces closed.
-
-    As ``naive.distinct_coverage``; the face velocities are zeroed on every face
-    that does not lie between two water cells.
-    """
-    water = ~land
-    ox = np.zeros((grid.ny, grid.nx + 1))
-    oy = np.zeros((grid.ny + 1, grid.nx))
-    ox[:, 1:-1] = water[:, :-1] & water[:, 1:]
-    oy[1:-1, :] = water[:-1, :] & water[1:, :]
-    pb = 0.5 * (phi[:-1] + phi[1:])
-    ax, ay = cell_to_face(vel)
-    ax, ay = ax * ox, ay * oy
-    cs = (SCHEMES[scheme], LIMITERS[limiter])
-    lx, ly = upwind_states(pb, np.ones_like(ax), np.ones_like(ay), *cs)
-    rx, ry = upwind_states(pb, -np.ones_like(ax), -np.ones_like(ay), *cs)
-    Fx, Fy = np.zeros(ax.shape), np.zeros(ay.shape)  # the walls are closed
-    Fx[..., 1:-1] = naive.upwind_flux(lx, rx, ax[..., 1:-1], UPWIND_WIDTH)
-    Fy[..., 1:-1, :] = naive.upwind_flux(ly, ry, ay[..., 1:-1, :], UPWIND_WIDTH)
-    fx, fy = 0.5 * (Fx[..., :-1] + Fx[..., 1:]), 0.5 * (Fy[..., :-1, :] + Fy[..., 1:, :])
-    cx, cy = 0.5 * (ax[..., :-1] + ax[..., 1:]), 0.5 * (ay[..., :-1, :] + ay[..., 1:, :])
-    qxx, qxy, qyy = fx * cx, 0.5 * (fx * cy + fy * cx), fy * cy
-    nh, nv, M = model.heading.size, model.speed.size, model.window_intervals
-    out = np.zeros((model.n_windows, nh, nv, *grid.shape))
-    for j in range(nh):
-        c, s = np.cos(model.heading[j]), np.sin(model.heading[j])
-        for v in range(nv):
-            V = model.speed[v]
-            K, (oy_, ox_) = front_kernels(model, grid, j, v)
-            for w, s0 in enumerate(model.window_index):
-                total = (naive.correlate(phi[s0], K[M], oy_, ox_)
-                         + naive.correlate(phi[s0 + M], K[M + 1], oy_, ox_))
-                q = np.mean([s * s * qxx[k] - 2 * s * c * qxy[k] + c * c * qyy[k]
-                             for k in range(s0, s0 + M)], axis=0)
-                total += naive.correlate(q / (2 * V * V), K[M + 2], oy_, ox_)
-                for m in range(M):
-                    k = s0 + m
-                    total += naive.correlate(pb[k] - (c * fx[k] + s * fy[k]) / V, K[m], oy_,
-                                             ox_)
-                out[w, j, v] = total * grid.cell_area
     return out
 
 
@@ -287,7 +228,7 @@ def test_land_probability_of_the_distinct_model_equals_a_loop(coast, rng, form):
     sc, model, g, land = coast
     phi, vel = random_path(rng, sc)
     c = coverage(phi, model, g, velocity=vel, land=land)
-    twin = masked_distinct_coverage(phi, vel, land, model, g)
+    twin = naive.distinct_coverage(phi, vel, model, g, land=land)
     np.testing.assert_allclose(c, twin, rtol=1e-12, atol=1e-14 * np.abs(twin).max())
     # the closed faces matter: the coverage differs from the one without land
     assert np.abs(c - coverage(phi, model, g, velocity=vel)).max() > 1e-3 * np.abs(c).max()
@@ -348,11 +289,7 @@ def test_open_front_fields_are_transposed_exactly(scheme):
     r = np.random.default_rng(9)
     K, ny, nx = 3, 9, 11
     land = r.random((ny, nx)) < 0.3
-    water = ~land
-    ox = np.zeros((ny, nx + 1))
-    oy = np.zeros((ny + 1, nx))
-    ox[:, 1:-1] = water[:, :-1] & water[:, 1:]
-    oy[1:-1, :] = water[:-1, :] & water[1:, :]
+    ox, oy = naive.open_face_factors(land)
     phi = r.random((K + 1, ny, nx))
     vel = r.standard_normal((K, 2, ny, nx)) * 3.0
     g = r.standard_normal((6, K, ny, nx))
@@ -532,5 +469,5 @@ def test_velocity_discretization_is_the_flux_of_the_land_sweep(coast, rng):
     phi, vel = random_path(rng, sc)
     disc = Discretization("donor", "minmod")
     c = coverage(phi, model, g, velocity=vel, land=land, discretization=disc)
-    twin = masked_distinct_coverage(phi, vel, land, model, g, "donor", "minmod")
+    twin = naive.distinct_coverage(phi, vel, model, g, "donor", "minmod", land=land)
     np.testing.assert_allclose(c, twin, rtol=1e-12, atol=1e-14 * np.abs(twin).max())

@@ -28,7 +28,6 @@ from adjointdoc.grid import Grid
 __all__ = ["start_weights", "SeaStarts"]
 
 
-
 def start_weights(model: TargetModel, grid: Grid, land: np.ndarray) -> np.ndarray:
     """The 0/1 weights ``m_{j,v}(x0)`` of the start cells of every heading and speed node.
 
